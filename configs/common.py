@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import ml_collections
 
+from configs import model
+
 VARIANTS = ("full", "small", "tiny")
 
 
@@ -46,4 +48,54 @@ def base_config(variant: str = "full") -> ml_collections.ConfigDict:
   c.data.pose_noise_pos_std = 0.0  # metres, on x and y
   c.data.pose_noise_yaw_std = 0.0  # degrees
   c.data.num_workers = 0
+  # Training samples every vehicle (or UAV, stage 2) of a frame as ego; False, and
+  # always in evaluation: only the first (lowest id) agent of `ego_kind`.
+  c.data.all_egos_train = True
+  # z range (m) of labels in a UAV's own frame (x, y come from lidar_range).
+  c.data.uav_label_z_range = (-60.0, 10.0)
+  # grain: threads preparing samples, and batches prepared ahead.
+  c.data.read_threads = 2
+  c.data.prefetch_batches = 2
+
+  # ---------------------------------------------------------------- model
+  c.model = model.model_config(variant)
+
+  # ---------------------------------------------------------------- loss
+  # HEAL's point_pillar_pyramid_loss / depth loss, plus the paper's L_offset
+  # and L_z_align (used only when SOPT runs, i.e. stage 2).
+  c.loss = ml_collections.ConfigDict()
+  c.loss.focal_alpha = 0.25
+  c.loss.focal_gamma = 2.0
+  c.loss.pos_cls_weight = 2.0
+  c.loss.cls_weight = 1.0
+  c.loss.reg_weight = 2.0
+  c.loss.reg_sigma = 3.0  # smooth-L1 beta = 1 / sigma^2
+  c.loss.dir_weight = 0.2
+  c.loss.depth_weight = 1.0
+  c.loss.depth_alpha = 0.25
+  c.loss.depth_gamma = 2.0
+  c.loss.occ_weight = 1.0  # HEAL's single_weight
+  c.loss.occ_level_weights = (0.4, 0.2, 0.1)
+  c.loss.offset_weight = 1.0
+  c.loss.offset_beta = 1.0  # metres
+  c.loss.z_align_weight = 1.0
+
+  # ---------------------------------------------------------------- train
+  # The paper's schedule: Adam 1e-3, x0.1 at epochs 20 and 40 of 50.
+  c.train = ml_collections.ConfigDict()
+  c.train.learning_rate = 1e-3
+  c.train.epochs = 2 if tiny else 50
+  c.train.lr_decay_epochs = (20, 40)
+  c.train.lr_decay_factor = 0.1
+  # Optimizer steps per epoch; 0 = len(train split) // global batch size.
+  c.train.steps_per_epoch = 0
+  # Total steps; 0 = epochs * steps_per_epoch.
+  c.train.steps = 0
+  c.train.log_every = 1 if tiny else 20
+  c.train.checkpoint_every = 10 if tiny else 1000
+  c.train.max_to_keep = 2
+  # Top-level parameter groups whose params get zero updates (stage 2).
+  c.train.frozen_modules = ()
+  # Call jax.distributed.initialize() first (multi-host runs).
+  c.train.multihost = False
   return c

@@ -1,0 +1,76 @@
+"""The ``model`` section of every config: `model_config(variant)` for full / small / tiny.
+
+`full` is HEAL's camera setup (384x512 images, +-51.2 m, 0.4 m splat grid ->
+128x128x64 BEV, D=48 LID bins in [2, 50] m, C=128, Pyramid Fusion [3,5,8] /
+[64,128,256]); `small` is the CPU demo (192x256 images, +-25.6 m); `tiny`
+trains in seconds per step on a 2-core CPU (96x128 images, +-25.6 m).
+
+Both encoders use the same image trunk and the same number of depth bins so
+that stage 2 can initialise ``uav_encoder`` from ``veh_encoder`` parameter by
+parameter; they differ in grid, z range and depth range. The UAV grid is 2x
+coarser than the vehicle grid over the same extent, so CDSC's lambda = 2.
+"""
+
+from __future__ import annotations
+
+import ml_collections
+
+VARIANTS = ("full", "small", "tiny")
+
+
+def _encoder(half: float, step: float, zbound, ddiscr, image: dict, bev_filters: int):
+  enc = ml_collections.ConfigDict()
+  enc.xbound = [-half, half, step]
+  enc.ybound = [-half, half, step]
+  enc.zbound = list(zbound)
+  enc.ddiscr = list(ddiscr)  # [d_min, d_max, D], LID spacing
+  enc.image = ml_collections.ConfigDict(image)
+  enc.bev = ml_collections.ConfigDict(dict(layer_nums=[3], strides=[2], filters=[bev_filters]))
+  return enc
+
+
+def model_config(variant: str = "full") -> ml_collections.ConfigDict:
+  """Returns the ``model`` ConfigDict of ``variant`` (one of VARIANTS)."""
+  if variant not in VARIANTS:
+    raise ValueError(f"configs/model.py: unknown variant {variant!r}; expected one of {VARIANTS}")
+  m = ml_collections.ConfigDict()
+  m.name = "opencood_air"
+  if variant == "full":
+    half, veh_step, num_bins = 51.2, 0.4, 48
+    image = dict(stem_channels=32, stage_channels=[32, 64, 128, 256], stage_blocks=[1, 2, 2, 2],
+                 up_channels=512, downsample=8, feature_channels=128)
+    bev_filters = 64
+    m.pyramid = dict(layer_nums=[3, 5, 8], strides=[1, 2, 2], filters=[64, 128, 256], groups=32,
+                     width_per_group=4, upsample_filters=[128, 128, 128])
+    m.shrink = dict(channels=[256, 256])
+    m.cdsc = dict(dim=64, num_blocks=3)
+    m.sopt = dict(dim=128, num_layers=2, num_heads=4, mlp_ratio=4, patch=8, clip=70.0)
+  elif variant == "small":
+    half, veh_step, num_bins = 25.6, 0.4, 32
+    image = dict(stem_channels=16, stage_channels=[16, 32, 48, 64], stage_blocks=[1, 1, 1, 1],
+                 up_channels=64, downsample=8, feature_channels=32)
+    bev_filters = 32
+    m.pyramid = dict(layer_nums=[1, 2, 2], strides=[1, 2, 2], filters=[32, 64, 96], groups=8,
+                     width_per_group=8, upsample_filters=[32, 32, 32])
+    m.shrink = dict(channels=[64, 64])
+    m.cdsc = dict(dim=32, num_blocks=3)
+    m.sopt = dict(dim=32, num_layers=1, num_heads=4, mlp_ratio=4, patch=4, clip=70.0)
+  else:
+    half, veh_step, num_bins = 25.6, 0.8, 16
+    image = dict(stem_channels=8, stage_channels=[8, 16, 24, 32], stage_blocks=[1, 1, 1, 1],
+                 up_channels=32, downsample=8, feature_channels=16)
+    bev_filters = 16
+    m.pyramid = dict(layer_nums=[1, 1, 1], strides=[1, 2, 2], filters=[16, 24, 32], groups=4,
+                     width_per_group=16, upsample_filters=[16, 16, 16])
+    m.shrink = dict(channels=[32, 32])
+    m.cdsc = dict(dim=16, num_blocks=3)
+    m.sopt = dict(dim=16, num_layers=1, num_heads=2, mlp_ratio=2, patch=4, clip=70.0)
+  # Vehicles: HEAL's single z bin [-10, 10]; UAVs: z in [-60, 10] of the UAV frame
+  # (the ground is ~50 m below), depths around 50 m, a 2x coarser grid.
+  m.veh_encoder = _encoder(half, veh_step, [-10.0, 10.0, 20.0], [2.0, 50.0, num_bins], image, bev_filters)
+  m.uav_encoder = _encoder(half, 2 * veh_step, [-60.0, 10.0, 70.0], [5.0, 80.0, num_bins], image, bev_filters)
+  m.anchor = dict(l=3.9, w=1.6, h=1.56, z=-1.0, yaws_deg=[0.0, 90.0])
+  m.targets = dict(pos_threshold=0.6, neg_threshold=0.45, dir_offset=0.7853, num_dir_bins=2)
+  m.use_sopt = True
+  m.freeze_fusion = False
+  return m

@@ -1,0 +1,33 @@
+r"""Stage 1: the vehicle-only detector (camera encoder, Pyramid Fusion, head), all trainable.
+
+  python -m gair_jax.train --config configs/stage1.py[:tiny|:small] --workdir runs/stage1 \
+      [--config.data.data_dir=data/full/tfds] [--config.train.steps=N]
+
+`full` is the paper's schedule (Adam 1e-3, x0.1 at epochs 20 and 40 of 50,
+one epoch = len(train split) // batch unless `train.steps_per_epoch` is set);
+`tiny` trains on the `tiny` synthetic preset (data/tiny/tfds) on a CPU in
+minutes. Only vehicles are loaded (`data.max_uavs = 0`); stage 2
+(`configs/stage2.py`) starts from this run's checkpoint.
+"""
+
+from __future__ import annotations
+
+import ml_collections
+
+from configs import common
+
+
+def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
+  """`arg` is the variant: `full` (default), `small` or `tiny`."""
+  variant = arg or "full"
+  c = common.base_config(variant)
+  c.stage = 1
+  c.data.ego_kind = "vehicle"
+  c.data.max_uavs = 0
+  c.model.use_sopt = False
+  c.model.freeze_fusion = False
+  c.train.frozen_modules = ()
+  if variant == "tiny":
+    c.train.steps = 40
+    c.train.checkpoint_every = 20
+  return c

@@ -1,0 +1,36 @@
+r"""Stage 2: UAV encoder + CDSC + SOPT on UAV-as-ego samples, fusion backbone and head frozen.
+
+  python -m gair_jax.train --config configs/stage2.py[:tiny|:small] --workdir runs/stage2 \
+      --config.stage1_workdir=runs/stage1 [--config.data.data_dir=...] [--config.train.steps=N]
+
+Needs a finished stage-1 run (`configs/stage1.py`) in `stage1_workdir`:
+`pyramid`, `shrink` and `head` are copied from it and frozen (zero updates,
+BatchNorm on running averages), `uav_encoder` starts as a copy of its
+`veh_encoder` (every leaf whose shape matches), `cdsc` and `sopt` start fresh.
+Samples have a UAV as ego and no vehicles (`max_vehicles = 0`, `max_uavs = 1`);
+losses add the paper's L_offset and L_z_align with the calibrated t_z.
+"""
+
+from __future__ import annotations
+
+import ml_collections
+
+from configs import common
+
+
+def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
+  """`arg` is the variant: `full` (default), `small` or `tiny`."""
+  variant = arg or "full"
+  c = common.base_config(variant)
+  c.stage = 2
+  c.stage1_workdir = {"full": "runs/stage1", "small": "runs/small_stage1", "tiny": "runs/tiny_stage1"}[variant]
+  c.data.ego_kind = "uav"
+  c.data.max_vehicles = 0
+  c.data.max_uavs = 1
+  c.model.use_sopt = True
+  c.model.freeze_fusion = True
+  c.train.frozen_modules = ("pyramid", "shrink", "head")
+  if variant == "tiny":
+    c.train.steps = 40
+    c.train.checkpoint_every = 20
+  return c

@@ -1,0 +1,124 @@
+"""Builds the `opv2v_air` TFDS dataset from an OPV2V(-Air) folder, and reads it back.
+
+    python -m data_prep.build --raw RAW --data_dir TFDS_DIR [--splits train validate]
+        [--strict] [--allow-missing-depth]
+
+Writes array_record shards to `TFDS_DIR/opv2v_air/1.0.0/` (no TensorFlow
+needed). Frames with bad input are skipped, counted and listed (file + reason)
+in the report printed at the end and written to
+`TFDS_DIR/opv2v_air/1.0.0/build_report.json`; `--strict` raises instead.
+
+TFDS writes into a temporary `incomplete.*` folder and renames it when every
+split is done, so an interrupted build never reads as complete and a rerun
+starts over; a rerun of a complete build is a no-op that returns the saved
+report. `--splits` picks the splits of a new build; to change the splits of a
+finished build, use a fresh `--data_dir`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+from typing import Any, Sequence
+
+import tensorflow_datasets as tfds
+
+from data_prep import reader
+from data_prep.opv2v_air import Opv2vAir
+
+REPORT_NAME = "build_report.json"
+
+
+def build_dataset(raw_dir, data_dir, splits: Sequence[str] | None = None, *,
+                  strict: bool = False, allow_missing_depth: bool = False) -> dict[str, Any]:
+  """Builds `opv2v_air` from `raw_dir` into `data_dir`; returns the build report.
+
+  Args:
+    raw_dir: OPV2V(-Air) folder with `train/`, `validate/`, `test/` (some of them).
+    data_dir: TFDS data_dir; the dataset goes to `data_dir/opv2v_air/1.0.0/`.
+    splits: splits to build; default: every split folder present in `raw_dir`.
+    strict: raise `reader.DataError` on the first bad frame instead of skipping it.
+    allow_missing_depth: cameras without `_depth{i}.png` get all-zero depth
+      (= unknown) instead of making their frame bad.
+
+  Returns:
+    `{"dataset_dir", "already_built", "splits": {split: {"frames", "examples",
+    "skipped", "agents_without_visibility", "cameras_without_depth"}},
+    "skipped": [{"split", "scenario", "timestamp", "file", "field", "reason"}]}`,
+    also saved as `build_report.json` in the dataset folder.
+  """
+  raw_dir = pathlib.Path(raw_dir)
+  present = reader.list_splits(raw_dir)
+  for split in splits or ():
+    if split not in present:
+      raise reader.DataError(raw_dir / split, "splits", f"split folder missing (present: {present})")
+  builder = Opv2vAir(data_dir=str(data_dir), file_format="array_record", splits=splits,
+                     strict=strict, allow_missing_depth=allow_missing_depth)
+  report_path = pathlib.Path(builder.data_dir) / REPORT_NAME
+  if builder.is_prepared():
+    report = json.loads(report_path.read_text()) if report_path.exists() else {"splits": {}, "skipped": []}
+    return {**report, "dataset_dir": str(builder.data_dir), "already_built": True}
+  builder.download_and_prepare(download_config=tfds.download.DownloadConfig(
+      manual_dir=str(raw_dir), download_mode=tfds.download.GenerateMode.REUSE_DATASET_IF_EXISTS))
+  report = {"dataset_dir": str(builder.data_dir), "raw_dir": str(raw_dir), "already_built": False,
+            "splits": builder.counts, "skipped": builder.skipped}
+  report_path.write_text(json.dumps(report, indent=1))
+  return report
+
+
+def load_split(data_dir, split: str):
+  """Random-access source of one split (`tfds.data_source`): `len()`, `[i]` -> example dict.
+
+  Raises:
+    FileNotFoundError: `data_dir` holds no complete `opv2v_air` build, or not that split.
+  """
+  builder = Opv2vAir(data_dir=str(data_dir), file_format="array_record")
+  if not builder.is_prepared():
+    raise FileNotFoundError(
+        f"no complete opv2v_air dataset in {builder.data_dir} (an interrupted build leaves only "
+        f"an incomplete.* folder); build it with: "
+        f"python -m data_prep.build --raw RAW --data_dir {data_dir}")
+  if split not in builder.info.splits:
+    raise FileNotFoundError(
+        f"split {split!r} is not in the opv2v_air build at {builder.data_dir} "
+        f"(built: {sorted(builder.info.splits)}); rebuild into a fresh --data_dir with --splits")
+  return tfds.data_source("opv2v_air", split=split, data_dir=str(data_dir))
+
+
+def format_report(report: dict[str, Any]) -> str:
+  """Human-readable summary of a build report."""
+  lines = [f"opv2v_air at {report['dataset_dir']}"
+           + (" (already built, nothing to do)" if report.get("already_built") else "")]
+  for split, c in report["splits"].items():
+    lines.append(f"  {split}: {c['examples']} examples from {c['frames']} frames, {c['skipped']} skipped, "
+                 f"{c['agents_without_visibility']} agent-frames without _bev_visibility.png (all visible), "
+                 f"{c['cameras_without_depth']} cameras without depth")
+  for s in report["skipped"]:
+    lines.append(f"  skipped {s['split']}/{s['scenario']}/{s['timestamp']}: {s['file']}: "
+                 f"{s['field']}: {s['reason']}")
+  return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+  parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+  parser.add_argument("--raw", required=True, help="OPV2V(-Air) folder with train/validate/test")
+  parser.add_argument("--data_dir", required=True, help="TFDS data_dir to write")
+  parser.add_argument("--splits", nargs="+", choices=reader.SPLITS, help="default: all present")
+  parser.add_argument("--strict", action="store_true", help="fail on the first bad frame")
+  parser.add_argument("--allow-missing-depth", action="store_true",
+                      help="zero depth (unknown) for cameras without _depth{i}.png (plain OPV2V)")
+  args = parser.parse_args(argv)
+  try:
+    report = build_dataset(args.raw, args.data_dir, args.splits, strict=args.strict,
+                           allow_missing_depth=args.allow_missing_depth)
+  except reader.DataError as e:
+    print(f"error: {e}", file=sys.stderr)
+    return 1
+  print(format_report(report))
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

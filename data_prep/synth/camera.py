@@ -1,0 +1,99 @@
+"""Pinhole cameras: intrinsics, mounting poses (`cords`) and world rays.
+
+`cords` are a camera's world pose ``[x, y, z, roll, yaw, pitch]`` (m, deg) in
+UE4 camera axes (x forward, y right, z up), as in OPV2V. Rays are built with
+`gair_jax.geometry.UE4_FROM_OPENCV`, the same matrix that
+`geometry.camera_to_agent` uses, so projecting a world point with the stored
+intrinsic and `camera_to_agent(cords, lidar_pose)` lands on the pixel whose
+ray hit it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from gair_jax import geometry
+
+# OPV2V camera yaws relative to the vehicle: front, right-rear, left-rear, back.
+VEHICLE_CAMERA_YAWS = (0.0, 100.0, -100.0, 180.0)
+_ROOF_CLEARANCE = 0.15  # camera height above the roof (m)
+_ROOF_FORWARD = 0.3  # camera offset from the roof centre along its view (m)
+
+
+def intrinsic_from_fov(width: int, height: int, fov_deg: float) -> np.ndarray:
+  """``(3, 3)`` pinhole matrix: fx = fy = W / (2 tan(FOV/2)), principal point at the image centre."""
+  f = width / (2.0 * np.tan(np.deg2rad(fov_deg) / 2.0))
+  return np.array([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]])
+
+
+def vehicle_camera_cords(actor_pose: np.ndarray, vehicle_height: float) -> np.ndarray:
+  """World `cords` ``(4, 6)`` of the four roof cameras of a vehicle.
+
+  Args:
+    actor_pose: ``(6,)`` world pose of the vehicle (ground contact point, level).
+    vehicle_height: roof height above the ground (m).
+  """
+  x, y, z, _, yaw, _ = np.asarray(actor_pose, dtype=np.float64)
+  cords = []
+  for cam_yaw in VEHICLE_CAMERA_YAWS:
+    heading = np.deg2rad(yaw + cam_yaw)
+    cords.append([x + _ROOF_FORWARD * np.cos(heading), y + _ROOF_FORWARD * np.sin(heading),
+                  z + vehicle_height + _ROOF_CLEARANCE, 0.0, _wrap_deg(yaw + cam_yaw), 0.0])
+  return np.array(cords)
+
+
+def uav_camera_cords(uav_pose: np.ndarray) -> np.ndarray:
+  """World `cords` ``(1, 6)`` of a UAV's nadir camera (pitch -90, image top toward the UAV's heading)."""
+  x, y, z, _, yaw, _ = np.asarray(uav_pose, dtype=np.float64)
+  return np.array([[x, y, z, 0.0, yaw, -90.0]])
+
+
+def _wrap_deg(a: float) -> float:
+  return float((a + 180.0) % 360.0 - 180.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class PinholeCamera:
+  """A camera ready to cast rays.
+
+  Attributes:
+    cords: ``(6,)`` world pose (UE4 axes).
+    intrinsic: ``(3, 3)``.
+    width, height: image size in pixels.
+  """
+  cords: np.ndarray
+  intrinsic: np.ndarray
+  width: int
+  height: int
+
+  @property
+  def world_from_opencv(self) -> np.ndarray:
+    """``(4, 4)`` OpenCV camera (x right, y down, z forward) -> world."""
+    return geometry.pose_to_matrix(self.cords) @ geometry.UE4_FROM_OPENCV
+
+  def rays(self) -> tuple[np.ndarray, np.ndarray]:
+    """Rays through pixel centres.
+
+    Returns:
+      origin ``(3,)`` and directions ``(H * W, 3)`` in the world frame, row-major
+      over pixels; each direction has unit OpenCV z, so a hit's ray parameter is
+      its depth along the optical axis.
+    """
+    k = self.intrinsic
+    u = np.arange(self.width) + 0.5
+    v = np.arange(self.height) + 0.5
+    uu, vv = np.meshgrid(u, v)
+    d_cam = np.stack([(uu - k[0, 2]) / k[0, 0], (vv - k[1, 2]) / k[1, 1], np.ones_like(uu)], axis=-1)
+    m = self.world_from_opencv
+    return m[:3, 3].copy(), d_cam.reshape(-1, 3) @ m[:3, :3].T
+
+  def project_world(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel coordinates ``(N, 2)`` and optical-axis depth ``(N,)`` of world points ``(N, 3)``."""
+    m = np.linalg.inv(self.world_from_opencv)
+    p = np.asarray(points, dtype=np.float64) @ m[:3, :3].T + m[:3, 3]
+    z = p[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+      uv = (p[:, :2] / z[:, None]) * np.diag(self.intrinsic)[:2] + self.intrinsic[:2, 2]
+    return uv, z

@@ -1,0 +1,222 @@
+"""Writes whole synthetic datasets in the OPV2V layout (docs/data_format.md §1).
+
+One scenario = one town, its traffic, its sun, its CAVs and UAVs, rendered at
+10 Hz. Every scenario has its own random stream, seeded from
+``(seed, split, index)``, so splits never share a town and reruns are
+byte-identical. See docs/synthetic_scenes.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import pathlib
+import time
+
+import numpy as np
+import tqdm
+import yaml
+
+from data_prep.synth import camera as camera_lib
+from data_prep.synth import lidar as lidar_lib
+from data_prep.synth import presets
+from data_prep.synth import renderer
+from data_prep.synth import town as town_lib
+from data_prep.synth import traffic as traffic_lib
+from data_prep.synth import visibility
+from data_prep.synth import writer
+from gair_jax import geometry
+
+SPLITS = ("train", "validate", "test")
+FRAME_PERIOD_S = 0.1
+FIRST_TIMESTAMP = 68
+TIMESTAMP_STEP = 2
+VEHICLE_LIDAR_HEIGHT = 1.85  # m above the ground
+VEHICLE_LIDAR_VFOV = (-30.0, 10.0)
+UAV_LIDAR_VFOV = (-90.0, -30.0)
+_DECIMALS = 4  # poses are rounded before use so the stored yaml is exactly what was rendered
+
+
+@dataclasses.dataclass(frozen=True)
+class _Agent:
+  agent_id: int
+  kind: str  # 'vehicle' | 'uav'
+  actor_pose: np.ndarray  # (6,) world
+  lidar_pose: np.ndarray  # (6,) world
+  speed_kmh: float
+  cameras: list  # of camera_lib.PinholeCamera
+
+
+def scenario_name(seed: int, global_index: int) -> str:
+  """OPV2V-style ``YYYY_MM_DD_HH_MM_SS`` name, unique per (seed, index)."""
+  base = datetime.datetime(2021, 1, 1) + datetime.timedelta(days=seed % 3650)
+  return (base + datetime.timedelta(minutes=10 * global_index)).strftime("%Y_%m_%d_%H_%M_%S")
+
+
+def timestamp_name(k: int) -> str:
+  return f"{FIRST_TIMESTAMP + TIMESTAMP_STEP * k:06d}"
+
+
+def generate(preset: str, out_dir, seed: int = 0, *, progress: bool = False, **overrides) -> dict:
+  """Generates a dataset into ``out_dir/{train,validate,test}/<scenario>/``.
+
+  Complete scenarios already present are kept; ``*.partial`` ones are redone.
+
+  Args:
+    preset: 'tiny', 'small' or 'full' (`presets.PRESETS`).
+    out_dir: output root.
+    seed: dataset seed; the same seed gives the same bytes.
+    progress: show a tqdm bar over frames.
+    **overrides: `presets.SynthConfig` fields to change.
+
+  Returns:
+    ``{split: {'scenarios', 'frames', 'agent_frames', 'bytes', 'seconds'}, 'total': {...}}``.
+  """
+  cfg = presets.get_config(preset, **overrides)
+  out = pathlib.Path(out_dir)
+  jobs = []
+  for split_index, split in enumerate(SPLITS):
+    for k in range(cfg.scenarios_per_split()[split]):
+      jobs.append((split_index, split, k, scenario_name(seed, len(jobs))))
+  stats = {s: dict(scenarios=0, frames=0, agent_frames=0, bytes=0, seconds=0.0) for s in SPLITS}
+  bar = tqdm.tqdm(total=len(jobs) * cfg.timestamps, unit="frame", disable=not progress)
+  for split_index, split, k, name in jobs:
+    start = time.perf_counter()
+    split_dir = out / split
+    split_dir.mkdir(parents=True, exist_ok=True)
+    partial = writer.begin_scenario(split_dir, name)
+    if partial is not None:
+      rng = np.random.default_rng(np.random.SeedSequence([seed, split_index, k]))
+      _write_scenario(cfg, preset, seed, rng, partial, bar)
+      final = writer.finish_scenario(partial)
+    else:
+      final = split_dir / name
+      bar.update(cfg.timestamps)
+    with open(final / "data_protocol.yaml") as f:
+      protocol = yaml.safe_load(f)
+    s = stats[split]
+    s["scenarios"] += 1
+    s["frames"] += protocol["num_timestamps"]
+    s["agent_frames"] += protocol["num_timestamps"] * len(protocol["agents"])
+    s["bytes"] += writer.folder_bytes(final)
+    s["seconds"] += time.perf_counter() - start
+  bar.close()
+  stats["total"] = {key: sum(stats[s][key] for s in SPLITS) for key in stats["train"]}
+  return stats
+
+
+def _round_pose(pose) -> np.ndarray:
+  return np.round(np.asarray(pose, dtype=np.float64), _DECIMALS) + 0.0
+
+
+def _write_scenario(cfg: presets.SynthConfig, preset: str, seed: int, rng: np.random.Generator,
+                    folder: pathlib.Path, bar) -> None:
+  town = town_lib.make_town(rng, cfg.town_blocks)
+  traffic = traffic_lib.make_traffic(rng, town, cfg.traffic_density)
+  cav_index = traffic_lib.choose_cavs(rng, traffic, town, cfg.num_cavs, cfg.cav_radius)
+  uav_plans = traffic_lib.plan_uavs(rng, cfg.num_uavs, cfg.num_cavs, cfg.uav_max_offset)
+  lighting = renderer.random_lighting(rng)
+  b = town.buildings
+  building_boxes = np.concatenate([b.centers, 2 * b.half_sizes, b.yaws[:, None]], axis=1)
+  static_shadows = renderer.ShadowMap.empty(-np.full(2, 80.0), town.extent + 80.0,
+                                            cfg.shadow_resolution).with_boxes(building_boxes, lighting.sun_dir)
+  intrinsic = camera_lib.intrinsic_from_fov(cfg.image_width, cfg.image_height, cfg.fov_deg)
+  agent_ids = [int(traffic.ids[i]) for i in cav_index] + [p.uav_id for p in uav_plans]
+  kinds = ["vehicle"] * len(cav_index) + ["uav"] * len(uav_plans)
+  for aid in agent_ids:
+    (folder / str(aid)).mkdir()
+
+  for k in range(cfg.timestamps):
+    t = k * FRAME_PERIOD_S
+    boxes = traffic.boxes_world(t)
+    scene = renderer.Scene(
+        town=town, solids=renderer.make_solids(town.buildings, boxes, traffic.colors, traffic.ids),
+        lighting=lighting, shadows=static_shadows.with_boxes(boxes, lighting.sun_dir))
+    agents = _agents_at(cfg, traffic, cav_index, uav_plans, intrinsic, t)
+    for agent in agents:
+      _write_agent_frame(cfg, scene, traffic, boxes, agent, folder / str(agent.agent_id), timestamp_name(k))
+    bar.update(1)
+
+  protocol = dict(
+      town=f"SynthTown_{seed}_{rng.integers(1 << 30)}", seed=int(seed), preset=preset,
+      num_timestamps=int(cfg.timestamps), agents={aid: kind for aid, kind in zip(agent_ids, kinds)},
+      sun_direction=[round(float(v), 6) for v in lighting.sun_dir],
+      town_extent=[round(float(v), 3) for v in town.extent],
+      settings={f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)})
+  writer.write_yaml(folder / "data_protocol.yaml", protocol)
+
+
+def _agents_at(cfg, traffic, cav_index, uav_plans, intrinsic, t) -> list[_Agent]:
+  """Poses and cameras of every agent at time t."""
+  pos, yaw = traffic.poses(t)
+  agents = []
+  for i in cav_index:
+    actor = _round_pose([pos[i, 0], pos[i, 1], 0.0, 0.0, np.rad2deg(yaw[i]), 0.0])
+    lidar_pose = actor + np.array([0, 0, VEHICLE_LIDAR_HEIGHT, 0, 0, 0])
+    cords = camera_lib.vehicle_camera_cords(actor, traffic.sizes[i, 2])
+    agents.append(_Agent(int(traffic.ids[i]), "vehicle", actor, lidar_pose, float(traffic.speed[i] * 3.6),
+                         [camera_lib.PinholeCamera(_round_pose(c), intrinsic, cfg.image_width, cfg.image_height)
+                          for c in cords]))
+  pos_next, _ = traffic.poses(t + FRAME_PERIOD_S)
+  for plan in uav_plans:
+    cav = cav_index[plan.cav_index]
+    xy = plan.position_xy(pos[cav, :2], t)
+    xy_next = plan.position_xy(pos_next[cav, :2], t + FRAME_PERIOD_S)
+    pose = _round_pose([xy[0], xy[1], cfg.uav_altitude, 0.0, plan.yaw_deg(t), 0.0])
+    cords = camera_lib.uav_camera_cords(pose)
+    speed = float(np.linalg.norm(xy_next - xy) / FRAME_PERIOD_S * 3.6)
+    agents.append(_Agent(plan.uav_id, "uav", pose, pose, speed,
+                         [camera_lib.PinholeCamera(_round_pose(c), intrinsic, cfg.image_width, cfg.image_height)
+                          for c in cords]))
+  return agents
+
+
+def _write_agent_frame(cfg, scene: renderer.Scene, traffic, boxes_world: np.ndarray, agent: _Agent,
+                       folder: pathlib.Path, ts: str) -> None:
+  """Renders one agent's cameras and writes its images, yaml and maps for one timestamp."""
+  others = traffic.ids != agent.agent_id
+  solids = renderer.subset(scene.solids, np.concatenate([np.ones(len(scene.town.buildings.yaws), bool), others]))
+  agent_scene = dataclasses.replace(scene, solids=solids)
+  instances = []
+  meta = dict(agent_type=agent.kind, lidar_pose=_floats(agent.lidar_pose),
+              true_ego_pos=_floats(agent.actor_pose), predicted_ego_pos=_floats(agent.actor_pose),
+              ego_speed=round(agent.speed_kmh, 4))
+  if agent.kind == "uav":
+    meta["uav_altitude"] = float(cfg.uav_altitude)
+  for i, cam in enumerate(agent.cameras):
+    out = renderer.render(agent_scene, cam)
+    writer.write_rgb(folder / f"{ts}_camera{i}.png", out.rgb)
+    writer.write_depth_8bit(folder / f"{ts}_depth{i}.png", out.depth)
+    if cfg.write_instance:
+      writer.write_instance(folder / f"{ts}_instance{i}.png", out.instance)
+    instances.append(out.instance)
+    extrinsic = geometry.camera_to_agent(cam.cords, agent.lidar_pose)
+    meta[f"camera{i}"] = dict(cords=_floats(cam.cords), intrinsic=[_floats(r) for r in cam.intrinsic],
+                              extrinsic=[_floats(r, 8) for r in extrinsic])
+
+  ground_dist = np.linalg.norm(boxes_world[:, :2] - agent.lidar_pose[:2], axis=1)
+  listed = np.flatnonzero(others & (ground_dist < cfg.label_radius))
+  meta["vehicles"] = {int(traffic.ids[j]): _vehicle_entry(boxes_world[j], traffic.speed[j]) for j in listed}
+  writer.write_yaml(folder / f"{ts}.yaml", meta)
+
+  counts = visibility.pixel_counts(instances, traffic.ids[listed])
+  visible = listed[counts >= cfg.visible_min_pixels]
+  to_agent = np.linalg.inv(geometry.pose_to_matrix(agent.lidar_pose))
+  writer.write_grey(folder / f"{ts}_bev_visibility.png",
+                    visibility.bev_visibility_map(geometry.transform_boxes(to_agent, boxes_world[visible])))
+  if cfg.write_lidar:
+    vfov = VEHICLE_LIDAR_VFOV if agent.kind == "vehicle" else UAV_LIDAR_VFOV
+    points = lidar_lib.scan(solids, agent.lidar_pose, cfg.lidar_channels, cfg.lidar_azimuth_steps, vfov,
+                            cfg.lidar_range)
+    writer.write_pcd(folder / f"{ts}.pcd", points)
+
+
+def _vehicle_entry(box: np.ndarray, speed_ms: float) -> dict:
+  """OPV2V `vehicles` entry of a world box standing on the ground."""
+  return dict(location=_floats([box[0], box[1], 0.0]), center=_floats([0.0, 0.0, box[5] / 2]),
+              extent=_floats(box[3:6] / 2), angle=_floats([0.0, np.rad2deg(box[6]), 0.0]),
+              speed=round(float(speed_ms * 3.6), 4))
+
+
+def _floats(values, decimals: int = _DECIMALS) -> list[float]:
+  return [round(float(v), decimals) + 0.0 for v in np.asarray(values).reshape(-1)]

@@ -1,0 +1,86 @@
+"""Generator settings and the `tiny`, `small` and `full` presets."""
+
+from __future__ import annotations
+
+import dataclasses
+
+
+@dataclasses.dataclass(frozen=True)
+class SynthConfig:
+  """Everything that shapes a generated dataset.
+
+  Attributes:
+    image_width, image_height, fov_deg: every camera (vehicle and UAV).
+    train_scenarios, validate_scenarios, test_scenarios: scenarios per split.
+    timestamps: frames per scenario (10 Hz).
+    num_cavs, num_uavs: agents per scenario.
+    uav_altitude: UAV height above the ground (m).
+    cav_radius: every CAV starts within this distance of the first CAV (m).
+    uav_max_offset: a UAV hovers at most this far (plus drift) from its CAV (m).
+    town_blocks: the town is a town_blocks x town_blocks street grid.
+    traffic_density: scales how many vehicles are spawned.
+    label_radius: a yaml's `vehicles` lists vehicles within this ground distance of the agent (m).
+    visible_min_pixels: instance pixels (over an agent's cameras) for an object to count as visible.
+    write_instance, write_lidar: also write `_instance{i}.png` / `.pcd`.
+    lidar_channels, lidar_azimuth_steps, lidar_range: LiDAR pattern and range (m).
+    shadow_resolution: metres per cell of the ground shadow map.
+  """
+  image_width: int
+  image_height: int
+  fov_deg: float
+  train_scenarios: int
+  validate_scenarios: int
+  test_scenarios: int
+  timestamps: int
+  num_cavs: int
+  num_uavs: int
+  uav_altitude: float
+  cav_radius: float
+  uav_max_offset: float
+  town_blocks: int
+  traffic_density: float
+  label_radius: float
+  visible_min_pixels: int
+  write_instance: bool
+  write_lidar: bool
+  lidar_channels: int
+  lidar_azimuth_steps: int
+  lidar_range: float
+  shadow_resolution: float
+
+  def scenarios_per_split(self) -> dict[str, int]:
+    return {"train": self.train_scenarios, "validate": self.validate_scenarios, "test": self.test_scenarios}
+
+
+_COMMON = dict(fov_deg=100.0, uav_altitude=50.0, cav_radius=25.0, uav_max_offset=25.0, traffic_density=1.0,
+               lidar_channels=64, shadow_resolution=0.25)
+
+PRESETS = {
+    "tiny": SynthConfig(
+        image_width=160, image_height=120, train_scenarios=3, validate_scenarios=1, test_scenarios=1,
+        timestamps=5, num_cavs=3, num_uavs=2, town_blocks=3, label_radius=80.0, visible_min_pixels=3,
+        write_instance=True, write_lidar=False, lidar_azimuth_steps=512, lidar_range=100.0, **_COMMON),
+    "small": SynthConfig(
+        image_width=320, image_height=240, train_scenarios=10, validate_scenarios=2, test_scenarios=3,
+        timestamps=12, num_cavs=3, num_uavs=2, town_blocks=4, label_radius=80.0, visible_min_pixels=6,
+        write_instance=True, write_lidar=False, lidar_azimuth_steps=512, lidar_range=100.0, **_COMMON),
+    "full": SynthConfig(
+        image_width=800, image_height=600, train_scenarios=20, validate_scenarios=4, test_scenarios=6,
+        timestamps=40, num_cavs=7, num_uavs=7, town_blocks=6, label_radius=120.0, visible_min_pixels=20,
+        write_instance=True, write_lidar=True, lidar_azimuth_steps=1024, lidar_range=120.0,
+        **{**_COMMON, "cav_radius": 35.0}),
+}
+
+
+def get_config(preset: str, **overrides) -> SynthConfig:
+  """The named preset with fields replaced by `overrides`; unknown names raise ValueError."""
+  if preset not in PRESETS:
+    raise ValueError(f"unknown synth preset {preset!r}; expected one of {sorted(PRESETS)}")
+  fields = {f.name for f in dataclasses.fields(SynthConfig)}
+  unknown = sorted(set(overrides) - fields)
+  if unknown:
+    raise ValueError(f"unknown synth setting(s) {unknown}; valid: {sorted(fields)}")
+  cfg = dataclasses.replace(PRESETS[preset], **overrides)
+  if cfg.num_cavs < 1 or cfg.num_uavs < 0 or cfg.timestamps < 1:
+    raise ValueError(f"synth preset {preset!r}: need num_cavs >= 1, num_uavs >= 0, timestamps >= 1; got {cfg}")
+  return cfg

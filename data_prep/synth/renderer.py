@@ -1,0 +1,367 @@
+"""Vectorised NumPy ray casting of a town scene: RGB, depth and instance ids.
+
+Scene content, all in the world frame (ground plane z = 0):
+  * the ground, coloured by `town.ground_albedo`, with cast shadows of every
+    box looked up in a world-space `ShadowMap`;
+  * `Solids`: yaw-oriented boxes, either buildings (facade with a window grid,
+    flat roof) or vehicles (paint, glass band, wheels, head/tail lights).
+Lambert shading with a per-scenario sun (`Lighting`), a sky gradient and light
+distance haze. Occlusion is exact: every ray keeps its nearest hit.
+
+Speed: each box is tested only against the rays inside its projected screen
+rectangle (corners clipped at the near plane), so the cost scales with the
+pixels a box covers, not pixels x boxes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from data_prep.synth import camera as camera_lib
+from data_prep.synth import town as town_lib
+from gair_jax import geometry
+
+_NEAR = 0.05
+_EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4],
+                   [0, 4], [1, 5], [2, 6], [3, 7]])
+_GLASS = np.array([0.09, 0.11, 0.14])
+_TYRE = np.array([0.05, 0.05, 0.05])
+_HEADLIGHT = np.array([0.95, 0.95, 0.85])
+_TAILLIGHT = np.array([0.70, 0.05, 0.05])
+_WINDOW = np.array([0.14, 0.18, 0.24])
+_ROOF = np.array([0.42, 0.41, 0.40])
+
+
+@dataclasses.dataclass(frozen=True)
+class Solids:
+  """Boxes to render (arrays share the leading axis N), world frame.
+
+  Attributes:
+    centers: ``(N, 3)``; half_sizes: ``(N, 3)`` along the box's own axes;
+    yaws: ``(N,)`` rad; albedos: ``(N, 3)``.
+    is_vehicle: ``(N,)`` bool (vehicle styling, else building styling).
+    instance: ``(N,)`` int, value written to the instance buffer (vehicle id + 1; 0 for buildings).
+    floor_heights, window_spacings: ``(N,)`` building facade pattern (ignored for vehicles).
+  """
+  centers: np.ndarray
+  half_sizes: np.ndarray
+  yaws: np.ndarray
+  albedos: np.ndarray
+  is_vehicle: np.ndarray
+  instance: np.ndarray
+  floor_heights: np.ndarray
+  window_spacings: np.ndarray
+
+  @property
+  def boxes(self) -> np.ndarray:
+    """``(N, 7)`` boxes ``(x, y, z, l, w, h, yaw)``."""
+    return np.concatenate([self.centers, 2 * self.half_sizes, self.yaws[:, None]], axis=1)
+
+
+def make_solids(buildings: town_lib.Buildings, vehicle_boxes: np.ndarray, vehicle_colors: np.ndarray,
+                vehicle_ids: np.ndarray) -> Solids:
+  """Buildings plus vehicles (``(M, 7)`` world boxes, ``(M, 3)`` paint, ``(M,)`` ids)."""
+  m = len(vehicle_boxes)
+  return Solids(
+      centers=np.concatenate([buildings.centers, vehicle_boxes[:, :3]]),
+      half_sizes=np.concatenate([buildings.half_sizes, vehicle_boxes[:, 3:6] / 2]),
+      yaws=np.concatenate([buildings.yaws, vehicle_boxes[:, 6]]),
+      albedos=np.concatenate([buildings.albedos, vehicle_colors]),
+      is_vehicle=np.concatenate([np.zeros(len(buildings.yaws), bool), np.ones(m, bool)]),
+      instance=np.concatenate([np.zeros(len(buildings.yaws), np.int64), np.asarray(vehicle_ids) + 1]),
+      floor_heights=np.concatenate([buildings.floor_heights, np.ones(m)]),
+      window_spacings=np.concatenate([buildings.window_spacings, np.ones(m)]))
+
+
+def subset(solids: Solids, keep: np.ndarray) -> Solids:
+  """The solids selected by a boolean or index array."""
+  return Solids(*(getattr(solids, f.name)[keep] for f in dataclasses.fields(Solids)))
+
+
+@dataclasses.dataclass(frozen=True)
+class Lighting:
+  """Per-scenario lighting.
+
+  Attributes:
+    sun_dir: ``(3,)`` unit world vector toward the sun.
+    ambient, sun: light intensities.
+    tint: ``(3,)`` colour of the sunlight.
+    sky_horizon, sky_zenith: ``(3,)`` sky colours.
+  """
+  sun_dir: np.ndarray
+  ambient: float
+  sun: float
+  tint: np.ndarray
+  sky_horizon: np.ndarray
+  sky_zenith: np.ndarray
+
+
+def random_lighting(rng: np.random.Generator) -> Lighting:
+  elevation = np.deg2rad(rng.uniform(25.0, 70.0))
+  azimuth = rng.uniform(0, 2 * np.pi)
+  sun_dir = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth),
+                      np.sin(elevation)])
+  return Lighting(sun_dir=sun_dir, ambient=float(rng.uniform(0.35, 0.5)), sun=float(rng.uniform(0.6, 0.85)),
+                  tint=np.clip(1.0 + rng.normal(0, 0.04, 3), 0.9, 1.1),
+                  sky_horizon=np.clip(np.array([0.78, 0.84, 0.90]) + rng.normal(0, 0.03, 3), 0, 1),
+                  sky_zenith=np.clip(np.array([0.35, 0.55, 0.85]) + rng.normal(0, 0.04, 3), 0, 1))
+
+
+@dataclasses.dataclass(frozen=True)
+class ShadowMap:
+  """Boolean world-space map of the ground in shadow.
+
+  Attributes:
+    origin: ``(2,)`` world xy of cell (0, 0)'s corner; cells index ``[ix, iy]``.
+    resolution: metres per cell.
+    mask: ``(Nx, Ny)`` bool, True where the sun is blocked.
+  """
+  origin: np.ndarray
+  resolution: float
+  mask: np.ndarray
+
+  @classmethod
+  def empty(cls, lo_xy, hi_xy, resolution: float) -> "ShadowMap":
+    shape = np.ceil((np.asarray(hi_xy) - np.asarray(lo_xy)) / resolution).astype(int)
+    return cls(np.asarray(lo_xy, dtype=np.float64), resolution, np.zeros(tuple(shape), bool))
+
+  def with_boxes(self, boxes: np.ndarray, sun_dir: np.ndarray) -> "ShadowMap":
+    """A copy with the ground shadows of ``(N, 7)`` world boxes standing on z = 0 added.
+
+    A box's shadow is its footprint swept along the sun's ground shift
+    ``-h * sun_xy / sun_z``: a point p is shadowed when ``p - lam * shift`` lies
+    in the footprint for some lam in [0, 1].
+    """
+    mask = self.mask.copy()
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
+    shift_per_m = -sun_dir[:2] / max(sun_dir[2], 1e-3)
+    for box in boxes:
+      top = box[2] + box[5] / 2
+      shift = shift_per_m * top
+      corners = geometry.box_corners(box)[:4, :2]
+      pts = np.concatenate([corners, corners + shift])
+      i0, j0 = np.floor((pts.min(0) - self.origin) / self.resolution).astype(int)
+      i1, j1 = np.ceil((pts.max(0) - self.origin) / self.resolution).astype(int)
+      i0, j0 = max(i0, 0), max(j0, 0)
+      i1, j1 = min(i1, mask.shape[0]), min(j1, mask.shape[1])
+      if i0 >= i1 or j0 >= j1:
+        continue
+      xs = self.origin[0] + (np.arange(i0, i1) + 0.5) * self.resolution
+      ys = self.origin[1] + (np.arange(j0, j1) + 0.5) * self.resolution
+      px, py = np.meshgrid(xs - box[0], ys - box[1], indexing="ij")
+      c, s = np.cos(box[6]), np.sin(box[6])
+      lx, ly = c * px + s * py, -s * px + c * py
+      sx, sy = c * shift[0] + s * shift[1], -s * shift[0] + c * shift[1]
+      lam_lo, lam_hi = np.zeros_like(lx), np.ones_like(lx)
+      for q, sq, h in ((lx, sx, box[3] / 2), (ly, sy, box[4] / 2)):
+        if abs(sq) < 1e-9:
+          inside = np.abs(q) <= h
+          lam_hi = np.where(inside, lam_hi, -1.0)
+        else:
+          a, b = (q - h) / sq, (q + h) / sq
+          lam_lo = np.maximum(lam_lo, np.minimum(a, b))
+          lam_hi = np.minimum(lam_hi, np.maximum(a, b))
+      mask[i0:i1, j0:j1] |= lam_lo <= lam_hi
+    return ShadowMap(self.origin, self.resolution, mask)
+
+  def lookup(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bool ``(N,)``: world ground points in shadow (False outside the map)."""
+    i = np.floor((x - self.origin[0]) / self.resolution).astype(np.int64)
+    j = np.floor((y - self.origin[1]) / self.resolution).astype(np.int64)
+    ok = (i >= 0) & (j >= 0) & (i < self.mask.shape[0]) & (j < self.mask.shape[1])
+    out = np.zeros(i.shape, bool)
+    out[ok] = self.mask[i[ok], j[ok]]
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Scene:
+  """Everything a render needs at one timestamp."""
+  town: town_lib.Town
+  solids: Solids
+  lighting: Lighting
+  shadows: ShadowMap
+
+
+@dataclasses.dataclass(frozen=True)
+class Render:
+  """One camera image.
+
+  Attributes:
+    rgb: ``(H, W, 3)`` uint8.
+    depth: ``(H, W)`` float32 metres along the optical axis (OpenCV z); inf = sky.
+    instance: ``(H, W)`` uint16 vehicle id + 1, 0 = no vehicle.
+  """
+  rgb: np.ndarray
+  depth: np.ndarray
+  instance: np.ndarray
+
+
+def intersect_box(origin: np.ndarray, dirs: np.ndarray, center: np.ndarray, half: np.ndarray,
+                  yaw: float) -> np.ndarray:
+  """Ray parameter of the first hit of rays ``origin + t * dirs`` (``(R, 3)``) with one box.
+
+  Returns:
+    ``(R,)`` t > 0 of the entry point, inf where the ray misses.
+  """
+  c, s = np.cos(yaw), np.sin(yaw)
+  o = origin - center
+  o_local = np.array([c * o[0] + s * o[1], -s * o[0] + c * o[1], o[2]])
+  d_local = np.stack([c * dirs[:, 0] + s * dirs[:, 1], -s * dirs[:, 0] + c * dirs[:, 1], dirs[:, 2]], -1)
+  d_local = np.where(np.abs(d_local) < 1e-12, 1e-12, d_local)
+  inv = 1.0 / d_local
+  t1 = (-half - o_local) * inv
+  t2 = (half - o_local) * inv
+  t_near = np.minimum(t1, t2).max(axis=1)
+  t_far = np.maximum(t1, t2).min(axis=1)
+  return np.where((t_far >= t_near) & (t_near > 1e-6), t_near, np.inf)
+
+
+def ground_hits(origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+  """``(R,)`` ray parameter of the hit with the ground plane z = 0 (inf if none)."""
+  with np.errstate(divide="ignore", invalid="ignore"):
+    t = -origin[2] / dirs[:, 2]
+  return np.where((dirs[:, 2] < 0) & (t > 0), t, np.inf)
+
+
+def _screen_rects(cam: camera_lib.PinholeCamera, solids: Solids) -> np.ndarray:
+  """``(N, 4)`` inclusive pixel rectangles ``[row0, row1, col0, col1]`` (row0 > row1 = not visible)."""
+  n = len(solids.yaws)
+  if n == 0:
+    return np.zeros((0, 4), np.int64)
+  m = np.linalg.inv(cam.world_from_opencv)
+  corners = geometry.box_corners(solids.boxes) @ m[:3, :3].T + m[:3, 3]  # (N, 8, 3) camera frame
+  a, b = corners[:, _EDGES[:, 0]], corners[:, _EDGES[:, 1]]
+  za, zb = a[..., 2], b[..., 2]
+  crosses = (za - _NEAR) * (zb - _NEAR) < 0
+  with np.errstate(divide="ignore", invalid="ignore"):
+    lam = np.where(crosses, (_NEAR - za) / (zb - za), 0.0)
+  clipped = a + lam[..., None] * (b - a)
+  pts = np.concatenate([corners, clipped], axis=1)
+  valid = np.concatenate([corners[..., 2] >= _NEAR, crosses], axis=1)
+  z = np.where(valid, pts[..., 2], 1.0)
+  k = cam.intrinsic
+  u = k[0, 0] * pts[..., 0] / z + k[0, 2]
+  v = k[1, 1] * pts[..., 1] / z + k[1, 2]
+  big = 1e9
+  u_lo = np.where(valid, u, big).min(1)
+  u_hi = np.where(valid, u, -big).max(1)
+  v_lo = np.where(valid, v, big).min(1)
+  v_hi = np.where(valid, v, -big).max(1)
+  col0 = np.clip(np.floor(u_lo - 0.5), 0, cam.width)
+  col1 = np.clip(np.ceil(u_hi - 0.5), -1, cam.width - 1)
+  row0 = np.clip(np.floor(v_lo - 0.5), 0, cam.height)
+  row1 = np.clip(np.ceil(v_hi - 0.5), -1, cam.height - 1)
+  return np.stack([row0, row1, col0, col1], axis=1).astype(np.int64)
+
+
+def cast_camera(cam: camera_lib.PinholeCamera, solids: Solids):
+  """Nearest hits of a camera's rays.
+
+  Returns:
+    origin ``(3,)``, dirs ``(H, W, 3)`` world rays, depth ``(H, W)`` (inf = sky),
+    and hit ``(H, W)`` int: solid index, -1 ground, -2 sky.
+  """
+  origin, dirs = cam.rays()
+  dirs = dirs.reshape(cam.height, cam.width, 3)
+  depth = ground_hits(origin, dirs.reshape(-1, 3)).reshape(cam.height, cam.width)
+  hit = np.where(np.isfinite(depth), -1, -2)
+  rects = _screen_rects(cam, solids)
+  for i in np.flatnonzero((rects[:, 0] <= rects[:, 1]) & (rects[:, 2] <= rects[:, 3])):
+    r0, r1, c0, c1 = rects[i]
+    window = dirs[r0:r1 + 1, c0:c1 + 1]
+    t = intersect_box(origin, window.reshape(-1, 3), solids.centers[i], solids.half_sizes[i],
+                      solids.yaws[i]).reshape(window.shape[:2])
+    d_win = depth[r0:r1 + 1, c0:c1 + 1]
+    closer = t < d_win
+    d_win[closer] = t[closer]
+    hit[r0:r1 + 1, c0:c1 + 1][closer] = i
+  return origin, dirs, depth, hit
+
+
+def render(scene: Scene, cam: camera_lib.PinholeCamera) -> Render:
+  """Renders one camera: shaded RGB, optical-axis depth and the instance buffer."""
+  origin, dirs, depth, hit = cast_camera(cam, scene.solids)
+  flat_dirs = dirs.reshape(-1, 3)
+  flat_depth = depth.reshape(-1)
+  flat_hit = hit.reshape(-1)
+  colour = np.empty((flat_hit.size, 3))
+  sky = flat_hit == -2
+  colour[sky] = _sky(scene.lighting, flat_dirs[sky])
+  ground = flat_hit == -1
+  if ground.any():
+    p = origin + flat_depth[ground, None] * flat_dirs[ground]
+    lit = ~scene.shadows.lookup(p[:, 0], p[:, 1])
+    albedo = town_lib.ground_albedo(scene.town, p[:, 0], p[:, 1])
+    light = scene.lighting.ambient + scene.lighting.sun * scene.lighting.sun_dir[2] * lit
+    colour[ground] = albedo * light[:, None] * scene.lighting.tint
+  boxes = flat_hit >= 0
+  if boxes.any():
+    idx = flat_hit[boxes]
+    p = origin + flat_depth[boxes, None] * flat_dirs[boxes]
+    albedo, normal = _surface(scene.solids, idx, p)
+    lambert = np.clip(normal @ scene.lighting.sun_dir, 0.0, None)
+    light = scene.lighting.ambient * (0.85 + 0.15 * normal[:, 2]) + scene.lighting.sun * lambert
+    colour[boxes] = albedo * light[:, None] * scene.lighting.tint
+  hit_any = ~sky
+  if hit_any.any():
+    dist = flat_depth[hit_any] * np.linalg.norm(flat_dirs[hit_any], axis=1)
+    haze = (1.0 - np.exp(-dist / 900.0))[:, None]
+    colour[hit_any] = (1 - haze) * colour[hit_any] + haze * scene.lighting.sky_horizon
+  rgb = np.clip(np.round(255.0 * np.sqrt(np.clip(colour, 0, 1))), 0, 255).astype(np.uint8)
+  instance = np.zeros(flat_hit.size, np.uint16)
+  instance[boxes] = scene.solids.instance[flat_hit[boxes]].astype(np.uint16)
+  return Render(rgb.reshape(cam.height, cam.width, 3), depth.astype(np.float32),
+                instance.reshape(cam.height, cam.width))
+
+
+def _sky(lighting: Lighting, dirs: np.ndarray) -> np.ndarray:
+  up = dirs[:, 2] / np.linalg.norm(dirs, axis=1)
+  w = np.clip(up * 2.5, 0, 1)[:, None]
+  return (1 - w) * lighting.sky_horizon + w * lighting.sky_zenith
+
+
+def _surface(solids: Solids, idx: np.ndarray, p_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+  """Albedo ``(K, 3)`` and world normal ``(K, 3)`` at hit points ``(K, 3)`` on solids ``idx``."""
+  yaw = solids.yaws[idx]
+  half = solids.half_sizes[idx]
+  c, s = np.cos(yaw), np.sin(yaw)
+  rel = p_world - solids.centers[idx]
+  local = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2]], -1)
+  q = local / half
+  axis = np.argmax(np.abs(q), axis=1)
+  sign = np.sign(q[np.arange(len(q)), axis])
+  n_local = np.zeros_like(q)
+  n_local[np.arange(len(q)), axis] = sign
+  normal = np.stack([c * n_local[:, 0] - s * n_local[:, 1], s * n_local[:, 0] + c * n_local[:, 1],
+                     n_local[:, 2]], -1)
+  albedo = solids.albedos[idx].copy()
+  height = local[:, 2] + half[:, 2]  # metres above the box bottom
+  veh = solids.is_vehicle[idx]
+  side = axis < 2
+  # Buildings: window grid on facades, grey flat roofs.
+  b = ~veh
+  along = np.where(axis == 0, local[:, 1] + half[:, 1], local[:, 0] + half[:, 0])
+  fz = np.mod(height / solids.floor_heights[idx], 1.0)
+  fa = np.mod(along / solids.window_spacings[idx], 1.0)
+  window = b & side & (fz > 0.35) & (fz < 0.8) & (fa > 0.2) & (fa < 0.75) & (height > 1.0)
+  albedo[window] = _WINDOW
+  roof = b & (axis == 2)
+  albedo[roof] = 0.5 * albedo[roof] + 0.5 * _ROOF
+  # Vehicles: tyres and bumpers low, a glass band high, lights front and back.
+  zf = height / (2 * half[:, 2])
+  cabin = np.where(axis == 1, np.abs(q[:, 0]) < 0.55, np.abs(q[:, 1]) < 0.85)
+  glass = veh & side & cabin & (zf > 0.6) & (zf < 0.92)
+  albedo[glass] = _GLASS
+  low = veh & side & (zf < 0.18)
+  albedo[low] = 0.3 * albedo[low]
+  wheel_r = 0.33
+  wheel_x = np.abs(np.abs(local[:, 0]) - 0.62 * half[:, 0])
+  wheel = veh & (axis == 1) & (wheel_x ** 2 + (height - wheel_r) ** 2 < wheel_r ** 2)
+  albedo[wheel] = _TYRE
+  lamp = veh & (axis == 0) & (zf > 0.3) & (zf < 0.45) & (np.abs(q[:, 1]) > 0.6)
+  albedo[lamp & (sign > 0)] = _HEADLIGHT
+  albedo[lamp & (sign < 0)] = _TAILLIGHT
+  return albedo, normal

@@ -1,0 +1,115 @@
+"""Orbax checkpoints of training runs and of the merged, deployable model.
+
+A workdir holds `DIR/checkpoints/<step>/` written by an orbax
+`CheckpointManager` (atomic: orbax writes a temporary folder and renames it).
+Items of one step:
+
+- `variables`: `{'params', 'batch_stats'}`, the model's flax variables;
+- `opt`: `{'opt_state', 'step'}` (training runs only);
+- `data`: the grain iterator state (training runs only);
+- `config`: the run's config as JSON.
+
+`load_model(workdir)` rebuilds the model of any of them (stage 1, stage 2 or
+`gair_jax.merge`'s output) for evaluation.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import grain
+import jax
+import ml_collections
+import orbax.checkpoint as ocp
+
+from gair_jax import models
+
+CHECKPOINT_SUBDIR = "checkpoints"
+
+
+def make_manager(workdir, max_to_keep: int = 2) -> ocp.CheckpointManager:
+  """The workdir's checkpoint manager (creates `DIR/checkpoints`)."""
+  directory = pathlib.Path(workdir).absolute() / CHECKPOINT_SUBDIR
+  return ocp.CheckpointManager(directory, options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True))
+
+
+def config_to_json(config: ml_collections.ConfigDict) -> dict:
+  """The config as a JSON-able dict."""
+  return json.loads(config.to_json_best_effort())
+
+
+def config_from_json(data: dict) -> ml_collections.ConfigDict:
+  """Inverse of `config_to_json`; lists come back as tuples (configs use tuples)."""
+  def to_tuples(value):
+    if isinstance(value, dict):
+      return {k: to_tuples(v) for k, v in value.items()}
+    if isinstance(value, list):
+      return tuple(to_tuples(v) for v in value)
+    return value
+  return ml_collections.ConfigDict(to_tuples(data))
+
+
+def save_train_state(manager: ocp.CheckpointManager, state: dict, config: ml_collections.ConfigDict,
+                     data_iterator) -> None:
+  """Saves a training step (`state['step']` names it) and waits until it is committed."""
+  step = int(jax.device_get(state["step"]))
+  manager.save(step, args=ocp.args.Composite(
+      variables=ocp.args.StandardSave({"params": state["params"], "batch_stats": state["batch_stats"]}),
+      opt=ocp.args.StandardSave({"opt_state": state["opt_state"], "step": state["step"]}),
+      data=grain.checkpoint.CheckpointSave(data_iterator),
+      config=ocp.args.JsonSave(config_to_json(config))))
+  manager.wait_until_finished()
+
+
+def restore_train_state(manager: ocp.CheckpointManager, like_state: dict, data_iterator) -> dict:
+  """Restores the latest step into the structure, shapes and shardings of `like_state`.
+
+  `data_iterator` is moved to the saved position in place.
+  """
+  abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like_state)
+  restored = manager.restore(manager.latest_step(), args=ocp.args.Composite(
+      variables=ocp.args.StandardRestore({"params": abstract["params"], "batch_stats": abstract["batch_stats"]}),
+      opt=ocp.args.StandardRestore({"opt_state": abstract["opt_state"], "step": abstract["step"]}),
+      data=grain.checkpoint.CheckpointRestore(data_iterator)))
+  return {**restored["variables"], **restored["opt"]}
+
+
+def save_variables(out_dir, step: int, variables: dict, config: ml_collections.ConfigDict) -> None:
+  """Writes a model-only checkpoint (`variables` + `config`) at `out_dir`."""
+  manager = make_manager(out_dir, max_to_keep=1)
+  manager.save(step, args=ocp.args.Composite(variables=ocp.args.StandardSave(variables),
+                                             config=ocp.args.JsonSave(config_to_json(config))))
+  manager.wait_until_finished()
+  manager.close()
+
+
+def load_variables(workdir) -> tuple[dict, ml_collections.ConfigDict, int]:
+  """`(variables, config, step)` of the latest checkpoint of a workdir.
+
+  Raises:
+    FileNotFoundError: naming the workdir, when it holds no checkpoint.
+  """
+  directory = pathlib.Path(workdir).absolute() / CHECKPOINT_SUBDIR
+  if not directory.is_dir():
+    raise FileNotFoundError(f"no checkpoint folder {directory}")
+  manager = ocp.CheckpointManager(directory)
+  step = manager.latest_step()
+  if step is None:
+    raise FileNotFoundError(f"{directory} holds no finished checkpoint")
+  restored = manager.restore(step, args=ocp.args.Composite(variables=ocp.args.StandardRestore(),
+                                                           config=ocp.args.JsonRestore()))
+  manager.close()
+  variables = jax.device_get(restored["variables"])
+  variables.setdefault("batch_stats", {})
+  return variables, config_from_json(restored["config"]), step
+
+
+def load_model(workdir):
+  """`(model, variables, config)` of a stage-1, stage-2 or merged workdir.
+
+  `model.apply(variables, batch, train=False)` runs it; the batch's group sizes
+  decide which paths run (`docs/model_interface.md`).
+  """
+  variables, config, _ = load_variables(workdir)
+  return models.build_model(config.model), variables, config

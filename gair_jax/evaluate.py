@@ -1,0 +1,270 @@
+r"""Evaluates a checkpoint on a split: BEV and 3D AP tables, PR curves and BEV plots.
+
+  python -m gair_jax.evaluate --config configs/eval.py[:tiny] --workdir DIR \
+      [--config.eval.checkpoint_dir=OTHER_WORKDIR] [--config.data.max_uavs=0] ...
+
+Runs the model of `eval.checkpoint_dir` (default DIR; a merged model or any
+stage's checkpoint) on `eval.split` with the config's agent combination (ego =
+the first vehicle of each frame, as OpenCOOD; collaborators within
+`data.comm_range`, at most `data.max_vehicles` / `data.max_uavs`) and pose
+noise, post-processes (`gair_jax.postprocess`) and computes AP at
+`eval.iou_thresholds` with `gair_jax.metrics` for BEV (2D) and 3D IoU.
+
+Writes into DIR/eval/: `results.json` (all numbers as fractions in [0, 1],
+plus the agent combination, noise, split, frame count and checkpoint step),
+`results.md` (the table, in percent), `pr_curves.png` and, for the first
+`eval.num_plot_frames` frames, `frame_<i>_bev.png` (predictions with scores vs
+ground truth, agents drawn) and `frame_<i>_camera.png` (the ego's front camera
+with both box sets projected).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import pathlib
+import sys
+from typing import Any
+
+import jax
+import ml_collections
+import numpy as np
+import tqdm
+
+from gair_jax import checkpoint, geometry, metrics, models, postprocess, visualize
+from gair_jax.data import augment, pipeline
+
+EVAL_SUBDIR = 'eval'
+MODE_NAMES = {'bev': 'BEV (2D)', '3d': '3D'}
+TRAIN_COMMANDS = ('python -m gair_jax.train --config configs/stage1.py --workdir DIR '
+                  '(then configs/stage2.py and python -m gair_jax.merge for the merged model)')
+BUILD_COMMAND = 'python -m data_prep.build --raw RAW --data_dir DATA_DIR'
+
+
+def _load_checkpoint(checkpoint_dir):
+  """``(model config, variables, step)`` of a workdir; FileNotFoundError naming the training command."""
+  try:
+    variables, run_config, step = checkpoint.load_variables(checkpoint_dir)
+  except FileNotFoundError as e:
+    raise FileNotFoundError(f'{e}: no model to evaluate in {checkpoint_dir}. Train one with {TRAIN_COMMANDS}, '
+                            'or point --config.eval.checkpoint_dir at a workdir that has one.') from e
+  if 'model' not in run_config:
+    raise ValueError(f'{checkpoint_dir}: the checkpoint config has no model section')
+  return run_config.model, variables, int(step)
+
+
+@functools.lru_cache(maxsize=4)
+def _detector(model_config_json: str, settings: postprocess.PostprocessSettings):
+  """Jitted ``(variables, batch) -> detections`` of a model config (cached, so repeated runs share compiles)."""
+  model_config = checkpoint.config_from_json(json.loads(model_config_json))
+  model = models.build_model(model_config)
+  anchors = models.anchors.make_anchors(model_config)
+
+  @jax.jit
+  def detect(variables, batch):
+    return postprocess.postprocess(model.apply(variables, batch, train=False), anchors, settings)
+
+  return detect
+
+
+def _open_split(data_dir, split: str):
+  """The split's data source; FileNotFoundError naming the build command when it is missing."""
+  dataset_dir = pathlib.Path(data_dir) / pipeline.DATASET_NAME
+  if not any(dataset_dir.glob('*/dataset_info.json')):
+    raise FileNotFoundError(f'no {pipeline.DATASET_NAME} dataset under {pathlib.Path(data_dir).absolute()} '
+                            f'(config field data.data_dir); build it with {BUILD_COMMAND}')
+  try:
+    return pipeline.open_split(data_dir, split)
+  except (ValueError, KeyError) as e:
+    raise FileNotFoundError(f'{dataset_dir}: split {split!r} (config field eval.split) is not in the dataset: '
+                            f'{e}') from e
+
+
+def _pad_batch(batch: dict[str, np.ndarray], batch_size: int) -> tuple[dict[str, np.ndarray], int]:
+  """Pads a short last batch to ``batch_size`` by repeating its last sample; returns it and the real count."""
+  count = len(batch['gt_mask'])
+  if count == batch_size:
+    return batch, count
+  padded = {k: np.concatenate([v, np.repeat(v[-1:], batch_size - count, axis=0)]) for k, v in batch.items()}
+  return padded, count
+
+
+def _camera_view(batch, index: int):
+  """The ego's front camera of sample ``index``: ``(uint8 image, intrinsic, cam_to_ego)``, or None.
+
+  The batch image is the eval-transformed one, so its camera matrix is the raw
+  intrinsic followed by the pixel map ``post_rot, post_trans``.
+  """
+  group = 'uav' if int(batch['ego_kind'][index]) == 1 else 'veh'
+  if batch[f'{group}_images'].shape[1] == 0 or not batch[f'{group}_mask'][index, 0]:
+    return None
+  image = batch[f'{group}_images'][index, 0, 0] * augment.IMAGENET_STD + augment.IMAGENET_MEAN
+  pixel_map = np.eye(3)
+  pixel_map[:2, :2] = batch[f'{group}_post_rot'][index, 0, 0, :2, :2]
+  pixel_map[:2, 2] = batch[f'{group}_post_trans'][index, 0, 0, :2]
+  intrinsic = pixel_map @ batch[f'{group}_intrinsics'][index, 0, 0]
+  return (np.clip(image * 255.0, 0, 255).astype(np.uint8), intrinsic,
+          batch[f'{group}_cam_to_agent'][index, 0, 0].astype(np.float64))
+
+
+def _agents(batch, index: int):
+  """Clean positions ``(N, 3)`` in the ego frame, kinds ``(N,)`` and ids ``(N,)`` of a sample's agents."""
+  ego_pose = batch['ego_pose'][index]
+  positions, kinds, ids = [], [], []
+  for kind, group in enumerate(('veh', 'uav')):
+    for slot in np.flatnonzero(batch[f'{group}_mask'][index]):
+      positions.append(geometry.relative_transform(batch[f'{group}_pose'][index, slot], ego_pose)[:3, 3])
+      kinds.append(kind)
+      ids.append(int(batch[f'{group}_ids'][index, slot]))
+  return np.reshape(positions, (-1, 3)), np.asarray(kinds, np.int32), np.asarray(ids)
+
+
+def _plot_frame(eval_dir, number, frame, view, agents, bev_range) -> list[str]:
+  """Writes the BEV and camera plots of one frame; returns their file names."""
+  title = f"frame {number}: {len(frame['pred_boxes'])} predictions, {len(frame['gt_boxes'])} GT"
+  bev = visualize.bev_detections_figure(frame['pred_boxes'], frame['pred_scores'], frame['gt_boxes'], bev_range,
+                                        *agents, title=title)
+  names = [visualize.save_figure(bev, eval_dir / f'frame_{number}_bev.png').name]
+  if view is not None:
+    image, intrinsic, cam_to_ego = view
+    camera = visualize.camera_detections_figure(image, frame['pred_boxes'], frame['pred_scores'], frame['gt_boxes'],
+                                                cam_to_ego, intrinsic, title=f'frame {number}: ego front camera')
+    names.append(visualize.save_figure(camera, eval_dir / f'frame_{number}_camera.png').name)
+  return names
+
+
+def _percent(value: float) -> str:
+  return f'{100.0 * value:.2f}'
+
+
+def format_table(results: dict[str, Any]) -> str:
+  """The AP table of ``results`` as markdown (percent)."""
+  thresholds = results['iou_thresholds']
+  agents, noise = results['agents'], results['pose_noise']
+  lines = [
+      f"Split `{results['split']}`, {results['num_frames']} frames, {results['num_gt']} GT boxes, "
+      f"{results['num_detections']} detections; checkpoint step {results['checkpoint']['step']}; "
+      f"agents: up to {agents['max_vehicles']} vehicles + {agents['max_uavs']} UAVs (ego: first vehicle); "
+      f"pose noise σp = {noise['pos_std_m']} m, σr = {noise['yaw_std_deg']}°; "
+      f"{results['sort']} sort.",
+      '',
+      '| IoU | ' + ' | '.join(f'AP@{t}' for t in thresholds) + ' |',
+      '|---|' + '---|' * len(thresholds),
+  ]
+  for mode, name in MODE_NAMES.items():
+    lines.append(f'| {name} | ' + ' | '.join(_percent(results['ap'][mode][str(t)]) for t in thresholds) + ' |')
+  return '\n'.join(lines) + '\n'
+
+
+def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
+  """Runs the evaluation described in the module docstring.
+
+  Args:
+    config: an eval config (`configs/eval.py`).
+    workdir: output folder (results go to ``workdir/eval/``) and the default
+      checkpoint folder.
+
+  Returns:
+    The ``results.json`` dict: ``ap`` = ``{'bev' | '3d': {str(threshold): AP}}``
+    (fractions), ``split``, ``num_frames``, ``num_gt``, ``num_detections``,
+    ``agents``, ``pose_noise``, ``sort``, ``checkpoint`` (``dir``, ``step``),
+    ``postprocess`` settings and ``plots`` (file names under ``eval/``).
+
+  Raises:
+    FileNotFoundError: no checkpoint or no dataset, naming the command that
+      makes it.
+  """
+  workdir = pathlib.Path(workdir)
+  checkpoint_dir = pathlib.Path(config.eval.checkpoint_dir or workdir)
+  model_config, variables, step = _load_checkpoint(checkpoint_dir)
+  source = _open_split(config.data.data_dir, config.eval.split)
+  eval_dir = workdir / EVAL_SUBDIR
+  eval_dir.mkdir(parents=True, exist_ok=True)
+  settings = postprocess.settings_from_config(config)
+  detect = _detector(json.dumps(checkpoint.config_to_json(model_config), sort_keys=True), settings)
+
+  data_config = config.data.copy_and_resolve_references()
+  data_config.batch_size = int(config.eval.batch_size)
+  data_config.ego_kind = 'vehicle'
+  dataset = pipeline.dataset_from_source(source, data_config, seed=config.seed, train=False,
+                                         lidar_range=config.lidar_range, process_index=0, process_count=1)
+  max_frames = int(config.eval.max_frames) or len(source)
+  variables = jax.device_put(variables)
+  frames, plots = [], []
+  progress = tqdm.tqdm(total=min(max_frames, len(source)), desc=f'eval {config.eval.split}', unit='frame',
+                       file=sys.stdout)
+  for batch in dataset:
+    padded, count = _pad_batch(batch, data_config.batch_size)
+    detections = jax.device_get(detect(variables, jax.device_put(padded)))
+    for i in range(min(count, max_frames - len(frames))):
+      keep = detections['mask'][i]
+      frame = {'pred_boxes': detections['boxes'][i][keep], 'pred_scores': detections['scores'][i][keep],
+               'gt_boxes': batch['gt_boxes'][i][batch['gt_mask'][i]]}
+      if len(frames) < config.eval.num_plot_frames:
+        plots += _plot_frame(eval_dir, len(frames), frame, _camera_view(batch, i), _agents(batch, i),
+                             config.lidar_range)
+      frames.append(frame)
+    progress.update(min(count, progress.total - progress.n))
+    if len(frames) >= max_frames:
+      break
+  progress.close()
+  if not frames:
+    raise ValueError(f'split {config.eval.split!r} of {config.data.data_dir} has no frame with a vehicle ego')
+
+  sort = 'global' if config.eval.global_sort else 'per_frame'
+  thresholds = tuple(float(t) for t in config.eval.iou_thresholds)
+  curves = {mode: metrics.precision_recall(frames, thresholds, mode=mode, sort=sort) for mode in MODE_NAMES}
+  results = {
+      'ap': {mode: {str(t): float(c.ap) for t, c in per_mode.items()} for mode, per_mode in curves.items()},
+      'iou_thresholds': list(thresholds),
+      'split': config.eval.split,
+      'data_dir': str(config.data.data_dir),
+      'num_frames': len(frames),
+      'num_gt': int(sum(len(f['gt_boxes']) for f in frames)),
+      'num_detections': int(sum(len(f['pred_boxes']) for f in frames)),
+      'agents': {'max_vehicles': int(config.data.max_vehicles), 'max_uavs': int(config.data.max_uavs),
+                 'comm_range_m': float(config.data.comm_range), 'ego': 'first vehicle'},
+      'pose_noise': {'pos_std_m': float(config.data.pose_noise_pos_std),
+                     'yaw_std_deg': float(config.data.pose_noise_yaw_std)},
+      'sort': sort,
+      'checkpoint': {'dir': str(checkpoint_dir.absolute()), 'step': step},
+      'postprocess': {'score_threshold': settings.score_threshold, 'nms_threshold': settings.nms_threshold,
+                      'max_extent_m': settings.max_extent, 'range': list(settings.detection_range),
+                      'pre_nms_top_k': settings.top_k, 'max_detections': settings.max_detections},
+  }
+  pr_figure = visualize.pr_curves_figure(
+      {MODE_NAMES[mode]: {t: (c.recall, c.precision, c.ap) for t, c in per_mode.items()}
+       for mode, per_mode in curves.items()},
+      title=f"{config.eval.split}: {len(frames)} frames, {results['num_gt']} GT boxes")
+  plots.append(visualize.save_figure(pr_figure, eval_dir / 'pr_curves.png').name)
+  results['plots'] = plots
+  (eval_dir / 'results.json').write_text(json.dumps(results, indent=1))
+  (eval_dir / 'results.md').write_text(format_table(results))
+  return results
+
+
+def main(argv) -> None:
+  del argv
+  from absl import flags  # pylint: disable=g-import-not-at-top
+  try:
+    results = evaluate(flags.FLAGS.config, flags.FLAGS.workdir)
+  except FileNotFoundError as error:
+    print(f'error: {error}', file=sys.stderr)
+    sys.exit(2)
+  print(format_table(results))
+  print(f'wrote {pathlib.Path(flags.FLAGS.workdir) / EVAL_SUBDIR}/results.json, results.md and '
+        f"{len(results['plots'])} plots")
+
+
+def _define_flags():
+  from absl import flags  # pylint: disable=g-import-not-at-top
+  from ml_collections import config_flags  # pylint: disable=g-import-not-at-top
+  config_flags.DEFINE_config_file('config', None, 'eval config file, e.g. configs/eval.py:tiny', lock_config=True)
+  flags.DEFINE_string('workdir', None, 'output folder (and default checkpoint folder)')
+  flags.mark_flags_as_required(['config', 'workdir'])
+
+
+if __name__ == '__main__':
+  from absl import app  # pylint: disable=g-import-not-at-top
+  _define_flags()
+  app.run(main)

@@ -1,0 +1,21 @@
+"""Models of gair_jax: `build_model(model_config)` and the anchor utilities (`anchors`).
+
+The contract (inputs, outputs, parameter names) is docs/model_interface.md.
+"""
+
+from __future__ import annotations
+
+import ml_collections
+
+from gair_jax.models import anchors
+from gair_jax.models.opencood_air import OpenCOODAir
+
+
+def build_model(model_config: ml_collections.ConfigDict) -> OpenCOODAir:
+  """The flax.linen module of ``model_config`` (the ``model`` section of a config)."""
+  if model_config.name != "opencood_air":
+    raise ValueError(f"model config: name must be 'opencood_air', got {model_config.name!r}")
+  return OpenCOODAir(model_config)
+
+
+__all__ = ["OpenCOODAir", "anchors", "build_model"]

@@ -1,0 +1,35 @@
+"""Shrink header and the anchor head (cls / reg / dir 1x1 convs)."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import flax.linen as nn
+import jax
+
+
+class Shrink(nn.Module):
+  """HEAL's ``DownsampleConv``: 3x3 convs, each with ReLU. ``(B, H, W, C) -> (B, H, W, channels[-1])``."""
+  channels: Sequence[int]
+
+  @nn.compact
+  def __call__(self, x: jax.Array) -> jax.Array:
+    for i, width in enumerate(self.channels):
+      x = nn.relu(nn.Conv(width, (3, 3), padding=1, name=f"conv{i}")(x))
+    return x
+
+
+class AnchorHead(nn.Module):
+  """``(B, H, W, C)`` -> cls ``(B, H, W, A)``, reg ``(B, H, W, A, 7)``, dir ``(B, H, W, A, 2)``."""
+  num_anchors: int
+  num_dir_bins: int = 2
+
+  @nn.compact
+  def __call__(self, x: jax.Array) -> dict:
+    b, h, w, _ = x.shape
+    a = self.num_anchors
+    return {
+        "cls_logits": nn.Conv(a, (1, 1), name="cls")(x),
+        "reg": nn.Conv(7 * a, (1, 1), name="reg")(x).reshape(b, h, w, a, 7),
+        "dir_logits": nn.Conv(self.num_dir_bins * a, (1, 1), name="dir")(x).reshape(b, h, w, a, self.num_dir_bins),
+    }

@@ -1,0 +1,114 @@
+"""The OpenCOOD-Air model: vehicle and UAV camera paths, Pyramid Fusion, anchor head.
+
+Which paths run is fixed by the batch shapes (see docs/model_interface.md):
+vehicles when ``veh_images`` has ``V > 0`` agents, UAVs (encoder -> CDSC) when
+``U > 0``, SOPT when ``use_sopt`` and ``U > 0``. Agents are concatenated
+vehicles first, warped into the ego frame with ``{g}_agent_to_ego`` and fused.
+"""
+
+from __future__ import annotations
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import ml_collections
+
+from gair_jax.models import camera_encoder
+from gair_jax.models import cdsc
+from gair_jax.models import head
+from gair_jax.models import lift_splat
+from gair_jax.models import pyramid_fusion
+from gair_jax.models import sopt
+from gair_jax.models import warp
+
+_CAMERA_FIELDS = ("images", "intrinsics", "cam_to_agent", "post_rot", "post_trans", "mask")
+
+
+def bev_cell_size(encoder_config: ml_collections.ConfigDict) -> float:
+  """Metres per cell of an encoder's output BEV map (splat step x BEV backbone strides)."""
+  stride = 1
+  for s in encoder_config.bev.strides:
+    stride *= int(s)
+  return float(encoder_config.xbound[2]) * stride
+
+
+def uav_scale(model_config: ml_collections.ConfigDict) -> float:
+  """CDSC's lambda: UAV BEV cell size over the vehicle (fusion) BEV cell size."""
+  return bev_cell_size(model_config.uav_encoder) / bev_cell_size(model_config.veh_encoder)
+
+
+def grid_extent(encoder_config: ml_collections.ConfigDict):
+  """Physical ``(extent_x, extent_y)`` metres of an encoder's BEV grid."""
+  xb, yb = encoder_config.xbound, encoder_config.ybound
+  return (float(xb[1] - xb[0]), float(yb[1] - yb[0]))
+
+
+def group_size(batch: dict, group: str) -> int:
+  """Number of agent slots of ``group`` in the batch (0 when absent)."""
+  images = batch.get(f"{group}_images")
+  if images is None:
+    return 0
+  if images.ndim != 6:
+    raise ValueError(f"batch field {group}_images: expected (B, N, C, H, W, 3), got shape {images.shape}")
+  return images.shape[1]
+
+
+def check_grids(model_config: ml_collections.ConfigDict):
+  """Raises unless the UAV grid covers the vehicle grid's extent (one warp for all agents)."""
+  veh, uav = grid_extent(model_config.veh_encoder), grid_extent(model_config.uav_encoder)
+  if veh != uav:
+    raise ValueError(f"model config: uav_encoder grid extent {uav} m differs from veh_encoder's {veh} m")
+  for name in ("veh_encoder", "uav_encoder"):
+    enc = model_config[name]
+    if lift_splat.grid_shape(enc.xbound) != lift_splat.grid_shape(enc.ybound):
+      raise ValueError(f"model config: {name} xbound/ybound give a non-square grid")
+
+
+class OpenCOODAir(nn.Module):
+  """``apply(variables, batch, train)`` -> the output dict of docs/model_interface.md."""
+  config: ml_collections.ConfigDict
+
+  def _encode(self, batch, group, train):
+    fields = [batch[f"{group}_{f}"] for f in _CAMERA_FIELDS]
+    enc_cfg = self.config[f"{group}_encoder"]
+    return camera_encoder.CameraEncoder(enc_cfg, name=f"{group}_encoder")(*fields, train=train)
+
+  @nn.compact
+  def __call__(self, batch: dict, train: bool) -> dict:
+    cfg = self.config
+    check_grids(cfg)
+    num_veh, num_uav = group_size(batch, "veh"), group_size(batch, "uav")
+    if num_veh + num_uav == 0:
+      raise ValueError("batch: neither veh_images nor uav_images has any agent slot")
+    out = {"depth_logits": {}}
+    features, masks, to_ego = [], [], []
+    if num_veh:
+      bev, depth = self._encode(batch, "veh", train)
+      out["depth_logits"]["veh"] = depth
+      features.append(bev)
+      masks.append(batch["veh_mask"])
+      to_ego.append(batch["veh_agent_to_ego"])
+    if num_uav:
+      bev, depth = self._encode(batch, "uav", train)
+      out["depth_logits"]["uav"] = depth
+      b, u = bev.shape[:2]
+      converted = cdsc.CDSC(cfg.cdsc.dim, cfg.cdsc.num_blocks, cfg.veh_encoder.bev.filters[-1],
+                            uav_scale(cfg), name="cdsc")(bev.reshape((b * u,) + bev.shape[2:]))
+      if cfg.use_sopt:
+        s = cfg.sopt
+        offset = sopt.SOPT(s.dim, s.num_layers, s.num_heads, s.mlp_ratio, s.patch, s.clip, name="sopt")(converted)
+        out["offset"] = offset.reshape(b, u, 3)
+      converted = converted.reshape((b, u) + converted.shape[1:])
+      features.append(converted * batch["uav_mask"][:, :, None, None, None])
+      masks.append(batch["uav_mask"])
+      to_ego.append(batch["uav_agent_to_ego"])
+    features = jnp.concatenate(features, axis=1)
+    mask = jnp.concatenate(masks, axis=1).astype(bool)
+    theta = warp.normalized_affine(jnp.concatenate(to_ego, axis=1).astype(jnp.float32),
+                                   grid_extent(cfg.veh_encoder))
+    fused, occupancy = pyramid_fusion.PyramidFusion(cfg.pyramid, cfg.freeze_fusion, name="pyramid")(
+        features, mask, theta, train)
+    x = head.Shrink(cfg.shrink.channels, name="shrink")(fused)
+    out.update(head.AnchorHead(len(cfg.anchor.yaws_deg), cfg.targets.num_dir_bins, name="head")(x))
+    out["occupancy"] = occupancy
+    return out

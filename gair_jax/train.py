@@ -1,0 +1,238 @@
+r"""Training of both stages: `python -m gair_jax.train --config configs/stage{1,2}.py[:tiny] --workdir DIR`.
+
+Stage 1 (`configs/stage1.py`) trains the vehicle-only detector from scratch.
+Stage 2 (`configs/stage2.py`) starts from the checkpoint in
+`config.stage1_workdir` (`gair_jax.warm_start.stage2_from_stage1`), freezes
+`config.train.frozen_modules` and trains the UAV path. A run resumes from
+`DIR/checkpoints` first, so re-running the same command after a crash goes on
+where the last checkpoint left off (model, optimizer, step and data position).
+
+Outputs in DIR: `checkpoints/` (orbax), `tb/` (TensorBoard: every loss term,
+lr, grad_norm), `metrics.jsonl`, `loss_curves.png` and `summary.json` (final
+losses and the parameter-group table, also printed).
+
+Parallelism: data parallel over every device, the `jax.pmap` pattern written
+as `jax.jit` over a `jax.make_mesh((n,), ('data',))` mesh (pmap is a wrapper
+of jit + shard_map in this JAX). The batch is sharded on its leading axis
+(`NamedSharding(mesh, P('data'))`), the train state is replicated, and XLA
+inserts the gradient all-reduce; BatchNorm means and variances over the batch
+axis are therefore global batch statistics, as with one device.
+`data.batch_size` is the global batch and must divide by the device count.
+
+Multi-host: pass `--config.train.multihost=True` and start the same command
+on every host (coordinator address, process count and id from the
+environment or cluster, as `jax.distributed.initialize()` reads them). Each
+process reads its own `1 / process_count` shard of the split (grain, in
+`gair_jax.data`) and holds `batch_size / process_count` examples of each
+step; `jax.make_array_from_process_local_data` joins them into the global
+batch. Orbax writes checkpoints collectively; process 0 writes the logs.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import time
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+import tqdm
+from absl import app
+from absl import flags
+from jax.sharding import NamedSharding
+from jax.sharding import PartitionSpec as P
+from ml_collections import config_flags
+
+from gair_jax import checkpoint
+from gair_jax import data as data_lib
+from gair_jax import losses
+from gair_jax import models
+from gair_jax import train_state
+from gair_jax import training_logs
+from gair_jax import warm_start
+
+_CONFIG = config_flags.DEFINE_config_file("config", None, "Training config file (configs/stage1.py or stage2.py).",
+                                          lock_config=True)
+_WORKDIR = flags.DEFINE_string("workdir", None, "Run directory: checkpoints, logs, summary.")
+
+# Compiled init / train-step / forward functions, shared by every run of one
+# process with the same model, loss, optimizer and devices (tests, benchmarks).
+_COMPILED: dict[str, "Compiled"] = {}
+
+
+class Compiled:
+  """The jitted functions of one (model, loss, optimizer, mesh)."""
+
+  def __init__(self, config: ml_collections.ConfigDict, steps_per_epoch: int, mesh: jax.sharding.Mesh):
+    self.model = models.build_model(config.model)
+    self.schedule = train_state.learning_rate_schedule(config.train, steps_per_epoch)
+    self.tx = train_state.make_optimizer(config.train, steps_per_epoch)
+    self.frozen = tuple(config.train.frozen_modules)
+    self.replicated = NamedSharding(mesh, P())
+    self.batch_sharding = NamedSharding(mesh, P("data"))
+    model_config, loss_config = config.model, config.loss
+
+    def init(rng, batch):
+      return self.model.init({"params": rng}, batch, train=False)
+
+    def loss_fn(params, batch_stats, batch):
+      out, updates = self.model.apply({"params": params, "batch_stats": batch_stats}, batch, train=True,
+                                      mutable=["batch_stats"])
+      terms = losses.compute_losses(out, batch, model_config, loss_config)
+      return terms["total"], (terms, updates["batch_stats"])
+
+    def step(state, batch):
+      grads, (terms, new_stats) = jax.grad(loss_fn, has_aux=True)(state["params"], state["batch_stats"], batch)
+      updates, opt_state = self.tx.update(grads, state["opt_state"], state["params"])
+      params = train_state.apply_updates(state["params"], updates, self.frozen)
+      batch_stats = {k: (v if k in self.frozen else new_stats[k]) for k, v in state["batch_stats"].items()}
+      grad_norm = train_state.trainable_grad_norm(grads, self.frozen)
+      finite = jnp.isfinite(terms["total"]) & jnp.isfinite(grad_norm)
+      new_state = {"params": params, "batch_stats": batch_stats, "opt_state": opt_state,
+                   "step": state["step"] + 1}
+      # A non-finite step leaves the state as it was; the host stops the run.
+      new_state = train_state.select_state(finite, new_state, state)
+      return new_state, {**terms, "grad_norm": grad_norm, "finite": finite}
+
+    def forward(variables, batch):
+      return self.model.apply(variables, batch, train=False)
+
+    self.init = jax.jit(init, out_shardings=self.replicated)
+    self.opt_init = jax.jit(self.tx.init, out_shardings=self.replicated)
+    self.step = jax.jit(step, out_shardings=(self.replicated, self.replicated), donate_argnums=0)
+    self.loss_and_grads = jax.jit(jax.grad(loss_fn, has_aux=True))
+    self.forward = jax.jit(forward)
+
+
+def compiled_for(config: ml_collections.ConfigDict, steps_per_epoch: int, mesh: jax.sharding.Mesh) -> Compiled:
+  """The cached `Compiled` of this config's model, loss and optimizer on `mesh`."""
+  train = config.train
+  key = json.dumps({
+      "model": checkpoint.config_to_json(config.model), "loss": checkpoint.config_to_json(config.loss),
+      "optimizer": [train.learning_rate, list(train.lr_decay_epochs), train.lr_decay_factor, steps_per_epoch,
+                    list(train.frozen_modules)],
+      "devices": [d.id for d in mesh.devices.flat]}, sort_keys=True)
+  if key not in _COMPILED:
+    _COMPILED[key] = Compiled(config, steps_per_epoch, mesh)
+  return _COMPILED[key]
+
+
+def make_mesh() -> jax.sharding.Mesh:
+  """1-D data-parallel mesh over every device of every process.
+
+  The axis is `Auto` (XLA propagates shardings, as under pmap-style data
+  parallelism); `Explicit` would ask every model op to state its sharding.
+  """
+  return jax.make_mesh((jax.device_count(),), ("data",), axis_types=(jax.sharding.AxisType.Auto,))
+
+
+def global_batch(local_batch: dict, sharding: NamedSharding) -> dict:
+  """This process's NumPy batch as one global array per field, sharded on the batch axis."""
+  return {k: jax.make_array_from_process_local_data(sharding, np.asarray(v)) for k, v in local_batch.items()}
+
+
+def training_dataset(config: ml_collections.ConfigDict):
+  """`(grain dataset, number of training samples)` of this process's shard, repeating forever."""
+  source = data_lib.open_split(config.data.data_dir, "train")
+  num_samples = len(data_lib.pipeline.build_index(source, config.data.ego_kind, config.data.all_egos_train))
+  if num_samples == 0:
+    raise ValueError(f"{config.data.data_dir}: the train split has no sample with a "
+                     f"{config.data.ego_kind!r} ego (config.data.ego_kind)")
+  dataset = data_lib.dataset_from_source(source, config.data, seed=config.seed, train=True,
+                                         lidar_range=config.lidar_range, num_epochs=None)
+  return dataset, num_samples
+
+
+def _initial_variables(compiled: Compiled, config: ml_collections.ConfigDict, batch: dict) -> tuple[dict, dict]:
+  """Fresh variables (stage 1) or stage 2's warm start; returns `(variables, warm-start report)`."""
+  variables = compiled.init(jax.random.key(config.seed), batch)
+  variables = {"params": variables["params"], "batch_stats": variables.get("batch_stats", {})}
+  train_state.check_frozen_modules(variables["params"], compiled.frozen)
+  stage1_workdir = config.get("stage1_workdir")
+  if not stage1_workdir:
+    return variables, {}
+  try:
+    stage1_variables, _, stage1_step = checkpoint.load_variables(stage1_workdir)
+  except FileNotFoundError as e:
+    raise FileNotFoundError(
+        f"stage 2 needs a stage-1 checkpoint in config.stage1_workdir={stage1_workdir!r} ({e}); make it with "
+        f"`python -m gair_jax.train --config configs/stage1.py:{config.variant} --workdir {stage1_workdir}`"
+    ) from e
+  variables, report = warm_start.stage2_from_stage1(jax.device_get(variables), stage1_variables, stage1_workdir)
+  report["stage1_step"] = stage1_step
+  return jax.device_put(variables, compiled.replicated), report
+
+
+def train(config: ml_collections.ConfigDict, workdir) -> dict:
+  """Runs (or resumes) one training stage in `workdir`; returns the summary dict."""
+  if config.train.multihost:
+    jax.distributed.initialize()
+  workdir = pathlib.Path(workdir)
+  mesh = make_mesh()
+  if config.data.batch_size % jax.device_count():
+    raise ValueError(f"config.data.batch_size={config.data.batch_size} is not divisible by the "
+                     f"{jax.device_count()} devices")
+  dataset, num_samples = training_dataset(config)
+  steps_per_epoch, total_steps = train_state.resolve_schedule_steps(config.train, num_samples,
+                                                                    config.data.batch_size)
+  compiled = compiled_for(config, steps_per_epoch, mesh)
+  data_iter = data_lib.iterate(dataset)
+  start_position = data_iter.get_state()
+  first_batch = global_batch(next(data_iter), compiled.batch_sharding)
+  data_iter.set_state(start_position)
+
+  variables, warm_report = _initial_variables(compiled, config, first_batch)
+  state = {**variables, "opt_state": compiled.opt_init(variables["params"]),
+           "step": jax.device_put(jnp.zeros((), jnp.int32), compiled.replicated)}
+  manager = checkpoint.make_manager(workdir, config.train.max_to_keep)
+  if manager.latest_step() is not None:
+    state = checkpoint.restore_train_state(manager, state, data_iter)
+  start_step = int(state["step"])
+  groups = train_state.parameter_groups(state["params"], compiled.frozen)
+
+  log = training_logs.TrainingLog(workdir, enabled=jax.process_index() == 0)
+  last_metrics, last_saved, started = {}, manager.latest_step(), time.time()
+  with tqdm.tqdm(total=total_steps, initial=start_step, desc=f"stage {config.get('stage', '?')}",
+                 disable=jax.process_index() > 0) as progress:
+    for step in range(start_step, total_steps):
+      batch = global_batch(next(data_iter), compiled.batch_sharding)
+      state, metrics = compiled.step(state, batch)
+      if not bool(metrics["finite"]):
+        raise FloatingPointError(
+            f"non-finite loss or gradient at step {step + 1} "
+            f"({ {k: float(v) for k, v in jax.device_get(metrics).items()} }); stopped without saving it. "
+            f"The last good checkpoint is step {manager.latest_step()} in {manager.directory}.")
+      done = step + 1
+      if done % config.train.log_every == 0 or done == total_steps:
+        last_metrics = {k: float(v) for k, v in jax.device_get(metrics).items() if k != "finite"}
+        last_metrics["lr"] = float(compiled.schedule(step))
+        log.write(done, last_metrics)
+        progress.set_postfix(loss=f"{last_metrics['total']:.4f}")
+      if done % config.train.checkpoint_every == 0 or done == total_steps:
+        checkpoint.save_train_state(manager, state, config, data_iter)
+        last_saved = done
+      progress.update(1)
+  manager.close()
+
+  summary = {
+      "stage": config.get("stage"), "variant": config.variant, "steps": int(state["step"]),
+      "steps_per_epoch": steps_per_epoch, "devices": jax.device_count(), "checkpoint_step": last_saved,
+      "wall_seconds": round(time.time() - started, 2), "final_metrics": last_metrics,
+      "parameter_groups": groups, "warm_start": warm_report,
+  }
+  log.finish(summary, train_state.format_parameter_groups(groups))
+  return summary
+
+
+def main(argv):
+  if len(argv) > 1:
+    raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+  if _WORKDIR.value is None:
+    raise app.UsageError("--workdir is required")
+  train(_CONFIG.value, _WORKDIR.value)
+
+
+if __name__ == "__main__":
+  app.run(main)

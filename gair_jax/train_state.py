@@ -1,0 +1,96 @@
+"""Optimizer, parameter freezing and the train-state pytree.
+
+The train state is a plain dict `{'params', 'batch_stats', 'opt_state', 'step'}`.
+Freezing is by top-level parameter group (`docs/model_interface.md`): every
+leaf under a name in `config.train.frozen_modules` is labelled `'frozen'` and
+gets `optax.set_to_zero()` inside `optax.multi_transform`, so it keeps no Adam
+moments and never moves.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+import optax
+from flax import traverse_util
+
+TRAINABLE = "trainable"
+FROZEN = "frozen"
+
+
+def resolve_schedule_steps(train_config: ml_collections.ConfigDict, num_train_examples: int,
+                           global_batch_size: int) -> tuple[int, int]:
+  """`(steps_per_epoch, total_steps)` with the config's 0 = derive rule.
+
+  Args:
+    train_config: `config.train` (`steps_per_epoch`, `steps`, `epochs`).
+    num_train_examples: size of the training split.
+    global_batch_size: examples per optimizer step over all devices/hosts.
+  """
+  steps_per_epoch = train_config.steps_per_epoch or max(num_train_examples // global_batch_size, 1)
+  total = train_config.steps or train_config.epochs * steps_per_epoch
+  return int(steps_per_epoch), int(total)
+
+
+def learning_rate_schedule(train_config: ml_collections.ConfigDict, steps_per_epoch: int) -> optax.Schedule:
+  """MultiStep schedule: `learning_rate` x `lr_decay_factor` at each of `lr_decay_epochs`."""
+  boundaries = {int(e) * steps_per_epoch: train_config.lr_decay_factor for e in train_config.lr_decay_epochs}
+  return optax.piecewise_constant_schedule(train_config.learning_rate, boundaries)
+
+
+def param_labels(params, frozen_modules) -> dict:
+  """`'frozen'` / `'trainable'` label per leaf of `params`, from its top-level name."""
+  frozen = set(frozen_modules)
+  return traverse_util.path_aware_map(lambda path, _: FROZEN if path[0] in frozen else TRAINABLE, params)
+
+
+def check_frozen_modules(params, frozen_modules) -> None:
+  """Raises unless every name in `frozen_modules` is a top-level group of `params`."""
+  missing = set(frozen_modules) - set(params)
+  if missing:
+    raise ValueError(f"config.train.frozen_modules names {sorted(missing)}, which the model does not have "
+                     f"(its parameter groups: {sorted(params)})")
+
+
+def make_optimizer(train_config: ml_collections.ConfigDict, steps_per_epoch: int) -> optax.GradientTransformation:
+  """Adam with the MultiStep schedule on the trainable groups, `set_to_zero` on the frozen ones."""
+  adam = optax.adam(learning_rate_schedule(train_config, steps_per_epoch))
+  frozen = tuple(train_config.frozen_modules)
+  return optax.multi_transform({TRAINABLE: adam, FROZEN: optax.set_to_zero()},
+                               lambda params: param_labels(params, frozen))
+
+
+def apply_updates(params, updates, frozen_modules):
+  """`params + updates` on trainable groups; frozen groups are returned as they are (bit-identical)."""
+  return {name: (group if name in frozen_modules else optax.apply_updates(group, updates[name]))
+          for name, group in params.items()}
+
+
+def trainable_grad_norm(grads, frozen_modules) -> jax.Array:
+  """Global L2 norm of the gradients of the trainable groups only."""
+  return optax.global_norm({k: v for k, v in grads.items() if k not in frozen_modules})
+
+
+def parameter_groups(params, frozen_modules) -> list[dict]:
+  """One row per top-level group: `name`, `count` (scalars), `status`."""
+  return [{"name": name,
+           "count": int(sum(np.prod(x.shape) for x in jax.tree.leaves(group))),
+           "status": FROZEN if name in frozen_modules else TRAINABLE}
+          for name, group in params.items()]
+
+
+def format_parameter_groups(rows: list[dict]) -> str:
+  """The `parameter_groups` rows as a fixed-width text table with a total line."""
+  lines = [f"{'group':<14}{'parameters':>14}  status", "-" * 38]
+  lines += [f"{r['name']:<14}{r['count']:>14,}  {r['status']}" for r in rows]
+  trainable = sum(r["count"] for r in rows if r["status"] == TRAINABLE)
+  lines.append("-" * 38)
+  lines.append(f"{'total':<14}{sum(r['count'] for r in rows):>14,}  ({trainable:,} trainable)")
+  return "\n".join(lines)
+
+
+def select_state(keep_new: jax.Array, new_state, old_state):
+  """`new_state` where `keep_new` (a scalar bool) else `old_state`, leaf by leaf."""
+  return jax.tree.map(lambda n, o: jnp.where(keep_new, n, o), new_state, old_state)

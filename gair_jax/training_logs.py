@@ -1,0 +1,92 @@
+"""What a training run writes besides checkpoints: TensorBoard, metrics.jsonl, loss curves, summary.
+
+Files in the workdir:
+- `tb/`: TensorBoard event files (tensorboardX), one scalar per metric;
+- `metrics.jsonl`: one `{"step": s, <metric>: value, ...}` line per logged step,
+  appended across resumed runs (the latest line of a step wins);
+- `loss_curves.png`: every metric against the step, written at the end;
+- `summary.json`: the run's summary dict.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top,wrong-import-position
+from tensorboardX import SummaryWriter  # pylint: disable=g-import-not-at-top,wrong-import-position
+
+
+def read_metrics(path) -> dict[int, dict[str, float]]:
+  """`{step: metrics}` of a `metrics.jsonl`; a step logged twice (a resumed run) keeps its last line."""
+  rows = {}
+  path = pathlib.Path(path)
+  if path.exists():
+    for line in path.read_text().splitlines():
+      row = json.loads(line)
+      rows[int(row.pop("step"))] = row
+  return dict(sorted(rows.items()))
+
+
+def plot_metrics(rows: dict[int, dict[str, float]], png_path) -> None:
+  """One panel per metric (log y for positive series) against the step."""
+  names = sorted({k for row in rows.values() for k in row})
+  if not names:
+    return
+  cols = min(4, len(names))
+  nrows = -(-len(names) // cols)
+  fig, axes = plt.subplots(nrows, cols, figsize=(3.2 * cols, 2.4 * nrows), squeeze=False)
+  for ax, name in zip(axes.flat, names):
+    steps = [s for s, row in rows.items() if name in row]
+    values = [rows[s][name] for s in steps]
+    ax.plot(steps, values, lw=1.2)
+    if values and min(values) > 0:
+      ax.set_yscale("log")
+    ax.set_title(name, fontsize=9)
+    ax.set_xlabel("step", fontsize=8)
+    ax.tick_params(labelsize=7)
+  for ax in list(axes.flat)[len(names):]:
+    ax.axis("off")
+  fig.tight_layout()
+  fig.savefig(png_path, dpi=110)
+  plt.close(fig)
+
+
+class TrainingLog:
+  """Per-step scalars to TensorBoard and metrics.jsonl; the PNG and summary at the end."""
+
+  def __init__(self, workdir, enabled: bool = True):
+    self.workdir = pathlib.Path(workdir)
+    self.enabled = enabled
+    self._writer = None
+    if enabled:
+      self.workdir.mkdir(parents=True, exist_ok=True)
+      self._writer = SummaryWriter(str(self.workdir / "tb"))
+
+  @property
+  def metrics_path(self) -> pathlib.Path:
+    return self.workdir / "metrics.jsonl"
+
+  def write(self, step: int, metrics: dict[str, float]) -> None:
+    if not self.enabled:
+      return
+    for name, value in metrics.items():
+      self._writer.add_scalar(f"train/{name}", value, step)
+    with self.metrics_path.open("a") as f:
+      f.write(json.dumps({"step": step, **metrics}) + "\n")
+
+  def finish(self, summary: dict, groups_table: str) -> None:
+    """Writes summary.json and loss_curves.png, prints the parameter-group table and final losses."""
+    if not self.enabled:
+      return
+    self._writer.close()
+    plot_metrics(read_metrics(self.metrics_path), self.workdir / "loss_curves.png")
+    (self.workdir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(groups_table)
+    final = summary.get("final_metrics", {})
+    if final:
+      print("final: " + ", ".join(f"{k}={v:.4g}" for k, v in final.items()))
+    print(f"wrote {self.workdir / 'summary.json'}")

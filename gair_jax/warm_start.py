@@ -1,0 +1,79 @@
+"""Copying trained parameter groups between runs: stage 2's start and the merge.
+
+Variables are flax dicts `{'params': {group: ...}, 'batch_stats': {group: ...}}`
+with the top-level groups of `docs/model_interface.md`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from flax import traverse_util
+
+COLLECTIONS = ("params", "batch_stats")
+
+
+def copy_group(target: dict, source: dict, target_name: str, source_name: str, *,
+               strict: bool, where: str) -> tuple[dict, list[str]]:
+  """Copies group `source_name` of `source` over group `target_name` of `target`.
+
+  Both are flax variable dicts. With `strict`, every leaf of the target group
+  must exist in the source with the same shape (else ValueError naming
+  `where`); otherwise mismatching leaves keep the target's values and are
+  reported.
+
+  Returns:
+    `(new_target, kept)`: `kept` lists `collection/path: target shape vs source
+    shape` of every leaf not copied.
+  """
+  new_target = {c: dict(target.get(c, {})) for c in target}
+  kept = []
+  for collection in COLLECTIONS:
+    target_group = target.get(collection, {}).get(target_name)
+    if target_group is None:
+      continue
+    source_flat = traverse_util.flatten_dict(source.get(collection, {}).get(source_name, {}))
+    new_flat = {}
+    for path, value in traverse_util.flatten_dict(target_group).items():
+      other = source_flat.get(path)
+      if other is not None and np.shape(other) == np.shape(value):
+        new_flat[path] = np.asarray(other)
+        continue
+      other_shape = "missing" if other is None else tuple(np.shape(other))
+      message = f"{collection}/{target_name}/{'/'.join(path)}: {tuple(np.shape(value))} vs {other_shape}"
+      if strict:
+        raise ValueError(f"{where}: group {source_name!r} does not fit the model: {message}")
+      kept.append(message)
+      new_flat[path] = value
+    new_target[collection][target_name] = traverse_util.unflatten_dict(new_flat)
+  return new_target, kept
+
+
+def stage2_from_stage1(variables: dict, stage1_variables: dict, where: str) -> tuple[dict, dict]:
+  """Stage 2's initial variables from a freshly initialised stage-2 model and stage 1.
+
+  Every group the two share by name (`pyramid`, `shrink`, `head`) is copied
+  exactly; `uav_encoder` is initialised from `veh_encoder` wherever a leaf's
+  shape matches; the rest (`cdsc`, `sopt`) keeps its fresh initialisation.
+
+  Args:
+    variables: the stage-2 model's initial variables.
+    stage1_variables: variables of the stage-1 checkpoint.
+    where: the stage-1 workdir, for error messages.
+
+  Returns:
+    `(variables, report)`; the report names the copied and fresh groups and
+    lists the `uav_encoder` leaves that kept their initialisation.
+  """
+  groups = set(variables["params"])
+  shared = sorted(groups & set(stage1_variables["params"]))
+  for name in shared:
+    variables, _ = copy_group(variables, stage1_variables, name, name, strict=True, where=where)
+  report = {"copied_from_stage1": shared}
+  if "uav_encoder" in groups:
+    if "veh_encoder" not in stage1_variables["params"]:
+      raise ValueError(f"{where}: the stage-1 checkpoint has no 'veh_encoder' to initialise 'uav_encoder' from")
+    variables, kept = copy_group(variables, stage1_variables, "uav_encoder", "veh_encoder", strict=False,
+                                 where=where)
+    report["uav_encoder_from_veh_encoder_kept_init"] = kept
+  report["fresh"] = sorted(groups - set(shared) - {"uav_encoder"})
+  return variables, report

@@ -1,0 +1,64 @@
+"""The scene command on a generated frame, and box projection on a hand-made camera."""
+
+from __future__ import annotations
+
+import numpy as np
+import PIL.Image
+
+from gair_jax import geometry, visualize
+
+FOCAL, CX, CY = 200.0, 160.0, 120.0
+INTRINSIC = np.array([[FOCAL, 0, CX], [0, FOCAL, CY], [0, 0, 1]])
+
+
+def test_box_projection_on_hand_made_camera():
+  # Camera at the agent origin, 1.5 m up, looking along the agent's +x.
+  cam_to_agent = geometry.camera_to_agent([0.0, 0.0, 1.5, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+  box = np.array([[10.0, 2.0, 1.5, 2.0, 1.0, 1.0, 0.0]])  # centre at the camera's height, 2 m right
+  pixels, in_front = visualize.project_boxes(box, cam_to_agent, INTRINSIC)
+  assert in_front.tolist() == [True]
+  corners = geometry.box_corners(box)[0]  # agent frame
+  # OpenCV axes: right = agent y, down = -(z - 1.5), forward = agent x.
+  expected_u = CX + FOCAL * corners[:, 1] / corners[:, 0]
+  expected_v = CY - FOCAL * (corners[:, 2] - 1.5) / corners[:, 0]
+  np.testing.assert_allclose(pixels[0, :, 0], expected_u, atol=1e-6)
+  np.testing.assert_allclose(pixels[0, :, 1], expected_v, atol=1e-6)
+  # Corner 0 is (+l/2, +w/2, bottom) = (11, 2.5, 1.0): right of and below the centre.
+  np.testing.assert_allclose(pixels[0, 0], [CX + FOCAL * 2.5 / 11, CY + FOCAL * 0.5 / 11], atol=1e-6)
+
+
+def test_box_projection_on_a_camera_turned_right_and_behind():
+  # Camera yawed +90 deg (CARLA: towards the agent's +y, its right side).
+  cam_to_agent = geometry.camera_to_agent([0.0, 0.0, 0.0, 0.0, 90.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+  boxes = np.array([[0.0, 8.0, 0.0, 2.0, 2.0, 2.0, 0.0],    # straight ahead of this camera
+                    [0.0, -8.0, 0.0, 2.0, 2.0, 2.0, 0.0]])  # behind it
+  pixels, in_front = visualize.project_boxes(boxes, cam_to_agent, INTRINSIC)
+  assert in_front.tolist() == [True, False]
+  np.testing.assert_allclose(pixels[0].mean(axis=0), [CX, CY], atol=1e-6)
+  shown = visualize.boxes_in_image(pixels, in_front, (240, 320))
+  assert shown.tolist() == [True, False]
+
+
+def test_scene_command_writes_png(tiny_raw, tmp_path):
+  from data_prep import reader
+  split = reader.list_splits(tiny_raw)[0]
+  ref = reader.list_frames(tiny_raw, split)[0]
+  out = tmp_path / 'scene.png'
+  code = visualize.main(['scene', str(tiny_raw), '--split', split, '--scenario', ref.scenario,
+                         '--timestamp', ref.timestamp, '--out', str(out)])
+  assert code == 0
+  with PIL.Image.open(out) as image:
+    assert image.size == (int(visualize.SCENE_FIGSIZE[0] * visualize.DPI),
+                          int(visualize.SCENE_FIGSIZE[1] * visualize.DPI))
+    pixels = np.asarray(image.convert('RGB'))
+  assert pixels.std() > 10  # not a blank canvas
+
+
+def test_scene_command_reports_missing_frame(tiny_raw, tmp_path, capsys):
+  from data_prep import reader
+  split = reader.list_splits(tiny_raw)[0]
+  code = visualize.main(['scene', str(tiny_raw), '--split', split, '--scenario', 'no_such_scenario',
+                         '--timestamp', '000068', '--out', str(tmp_path / 'x.png')])
+  assert code == 2
+  assert 'no_such_scenario' in capsys.readouterr().err
+  assert not (tmp_path / 'x.png').exists()
