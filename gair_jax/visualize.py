@@ -159,7 +159,7 @@ def draw_bev_boxes(ax, boxes, color, label=None, scores=None, linestyle='-', lin
     front = 0.5 * (corners[i, 0] + corners[i, 3])
     ax.plot([box[1], front[1]], [box[0], front[0]], color=color, linewidth=linewidth, linestyle=linestyle)
     if scores is not None:
-      ax.text(box[1] + 1.0, box[0] + 1.0, f'{scores[i]:.2f}', color=color, fontsize=6)
+      ax.text(box[1] + 1.0, box[0] + 1.0, f'{scores[i]:.2f}', color=color, fontsize=6, clip_on=True)
 
 
 def draw_agents(ax, positions, kinds, ids=None, headings=None):
@@ -184,10 +184,11 @@ def draw_agents(ax, positions, kinds, ids=None, headings=None):
     if headings is not None:
       ax.annotate('', xy=(positions[i, 1] + 4 * np.sin(headings[i]), positions[i, 0] + 4 * np.cos(headings[i])),
                   xytext=(positions[i, 1], positions[i, 0]),
-                  arrowprops=dict(arrowstyle='->', color=AGENT_COLORS[int(kinds[i])], lw=1.2), zorder=5)
+                  arrowprops=dict(arrowstyle='->', color=AGENT_COLORS[int(kinds[i])], lw=1.2), zorder=5,
+                  annotation_clip=True)
     if ids is not None:
       ax.text(positions[i, 1] + 1.5, positions[i, 0] - 3.0, str(ids[i]), fontsize=7,
-              color=AGENT_COLORS[int(kinds[i])], zorder=6)
+              color=AGENT_COLORS[int(kinds[i])], zorder=6, clip_on=True)
 
 
 def setup_bev_axes(ax, bev_range, title=''):
@@ -228,7 +229,7 @@ def bev_detections_figure(pred_boxes, pred_scores, gt_boxes, bev_range, agent_po
   Returns:
     The figure.
   """
-  fig = Figure(figsize=(size, size), dpi=DPI)
+  fig = Figure(figsize=(size, size + 0.5), dpi=DPI)
   ax = fig.add_subplot()
   draw_bev_boxes(ax, gt_boxes, GT_COLOR, label=f'ground truth ({len(gt_boxes)})', linewidth=1.6)
   draw_bev_boxes(ax, pred_boxes, PRED_COLOR, label=f'prediction ({len(pred_boxes)})', scores=pred_scores,
@@ -236,7 +237,7 @@ def bev_detections_figure(pred_boxes, pred_scores, gt_boxes, bev_range, agent_po
   if agent_positions is not None and len(agent_positions):
     draw_agents(ax, agent_positions, agent_kinds, agent_ids)
   setup_bev_axes(ax, bev_range, title)
-  ax.legend(loc='upper right', fontsize=7, framealpha=0.8)
+  ax.legend(loc='upper center', bbox_to_anchor=(0.5, -0.1), ncol=4, fontsize=7, frameon=False)
   fig.tight_layout()
   return fig
 

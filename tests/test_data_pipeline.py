@@ -261,15 +261,17 @@ def test_iterator_state_restores_mid_epoch():
 
 
 def test_process_shards_are_disjoint_and_cover_the_data():
-  def sample_keys(process_index, process_count):
+  def sample_keys(process_index):  # (ego x, ego id, vehicles in the sample) names a (frame, ego) pair
     ds = dataset_from_source(SOURCE, data_config(batch_size=2), seed=0, train=True, lidar_range=LIDAR_RANGE,
-                             process_index=process_index, process_count=process_count)
-    return [(float(p[0]), int(i)) for b in iterate(ds) for p, i in zip(b["ego_pose"], b["veh_ids"][:, 0])]
-  shards = [sample_keys(p, 2) for p in range(2)]
-  assert len(shards[0]) == len(shards[1]) == 3  # 7 pairs -> 6 kept, 3 per process, batch 1 each
+                             process_index=process_index, process_count=2)
+    return [(float(b["ego_pose"][i, 0]), int(b["veh_ids"][i, 0]), int(b["veh_mask"][i].sum()))
+            for b in iterate(ds) for i in range(len(b["ego_pose"]))]
+  shards = [sample_keys(p) for p in range(2)]
+  every_pair = {(100.0, 10, 2), (120.0, 11, 2), (100.0, 12, 1), (1100.0, 10, 2), (1120.0, 11, 2),
+                (1100.0, 12, 1), (120.0, 11, 1)}
+  assert len(shards[0]) == len(shards[1]) == 3  # 7 pairs -> 6 kept, 3 per process, batches of 1
   assert not set(shards[0]) & set(shards[1])
-  assert len(set(shards[0]) | set(shards[1])) == 6
-  assert set(shards[0]) | set(shards[1]) <= set(sample_keys(0, 1)) | {(1100.0, 12), (100.0, 12)}
+  assert len(set(shards[0]) | set(shards[1])) == 6 and set(shards[0]) | set(shards[1]) <= every_pair
 
 
 def test_bad_example_names_the_field():
