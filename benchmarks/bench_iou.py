@@ -23,6 +23,8 @@ import shapely
 from gair_jax import geometry
 from gair_jax import iou
 
+_WIDTHS = (4, 12, 8, 9, 11, 12, 11)  # columns of the printed table
+
 
 def random_boxes(rng, count):
   """``(count, 7)`` float32 boxes of car-like sizes in a 20 m square, so many overlap."""
@@ -75,7 +77,8 @@ def main():
   ]
   print(f'device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}, '
         f'shapely {shapely.__version__}; best of {args.repeats}')
-  print(f"{'iou':>4} {'layout':>12} {'pairs':>8} {'jnp ms':>9} {'shapely ms':>11} {'shapely/jnp':>12} {'max |diff|':>11}")
+  header = ('iou', 'layout', 'pairs', 'jnp ms', 'shapely ms', 'shapely/jnp', 'max |diff|')
+  print(' '.join(f'{name:>{width}}' for name, width in zip(header, _WIDTHS)))
   for mode, layout, fn, boxes_a, boxes_b in cases:
     device_a, device_b = jax.device_put(boxes_a), jax.device_put(boxes_b)
     jax.block_until_ready(fn(device_a, device_b))  # compile and warm up
@@ -87,8 +90,9 @@ def main():
     shapely_time, shapely_result = best_time(lambda: shapely_iou(ref_a, ref_b, mode), args.repeats)
     num_pairs = int(np.prod(shapely_result.shape))
     diff = float(np.max(np.abs(np.asarray(jnp_result, np.float64) - shapely_result)))
-    print(f'{mode:>4} {layout:>12} {num_pairs:>8} {jnp_time * 1e3:>9.2f} {shapely_time * 1e3:>11.2f} '
-          f'{shapely_time / jnp_time:>12.1f} {diff:>11.2e}')
+    row = (mode, layout, num_pairs, f'{jnp_time * 1e3:.2f}', f'{shapely_time * 1e3:.2f}',
+           f'{shapely_time / jnp_time:.1f}', f'{diff:.2e}')
+    print(' '.join(f'{value:>{width}}' for value, width in zip(row, _WIDTHS)))
 
 
 if __name__ == '__main__':

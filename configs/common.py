@@ -40,7 +40,7 @@ def base_config(variant: str = "full") -> ml_collections.ConfigDict:
   # Image augmentation (HEAL's data_aug_conf), per agent group.
   c.data.veh_final_dim = (96, 128) if tiny else ((192, 256) if small else (384, 512))
   c.data.uav_final_dim = (96, 128) if tiny else ((192, 256) if small else (384, 512))
-  c.data.resize_lim = (0.75, 0.85) if tiny else ((0.75, 0.85) if small else (0.65, 0.7))
+  c.data.resize_lim = (0.8, 0.9) if (tiny or small) else (0.65, 0.7)
   c.data.rot_lim = (-3.6, 3.6)
   c.data.bot_pct_lim = (0.0, 0.05)
   c.data.augment = True

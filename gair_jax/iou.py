@@ -7,8 +7,8 @@ move boxes between frames.
 
 The BEV overlap of two rotated rectangles is computed exactly by
 Sutherland-Hodgman clipping of rectangle A by the four half-planes of
-rectangle B, with a fixed buffer of 8 vertices (a convex quadrilateral clipped
-by four half-planes has at most 8) and a vertex count, then the shoelace
+rectangle B, with fixed-size vertex buffers and a vertex count (each step adds
+at most one vertex, so the buffer grows 4, 5, 6, 7, 8), then the shoelace
 formula. Every pair is first centred at the midpoint of its two box centres so
 that large world coordinates (hundreds of metres) lose no float32 precision.
 Boxes with a non-positive length or width (or height, for 3D) have IoU 0
@@ -24,10 +24,6 @@ import functools
 
 import jax
 import jax.numpy as jnp
-
-# Vertex buffer size of a clipped polygon: 4 corners + at most one new vertex
-# for each of the 4 clipping half-planes.
-MAX_VERTICES = 8
 
 # Clipping tolerance in float32 ulps of the pair's coordinate scale (see
 # _clip_by_half_plane); rounding of the signed distances is about 4 ulps.
@@ -47,22 +43,23 @@ def _corners(center, half_l, half_w, cos, sin):
   return jnp.stack([x, y], axis=-1)
 
 
-def _compact(candidates, keep):
+def _compact(candidates, keep, size):
   """Packs the kept candidates into a fixed buffer, in their original order.
 
   Args:
     candidates: ``(..., C, 2)`` candidate vertices.
     keep: ``(..., C)`` bool, which candidates are vertices of the polygon.
+    size: static buffer size V (at most ``size`` candidates are kept).
 
   Returns:
-    ``(points (..., MAX_VERTICES, 2), count (...,))``: the kept vertices first,
-    the remaining slots filled with the last kept vertex (zeros if none).
+    ``(points (..., V, 2), count (...,))``: the kept vertices first, the
+    remaining slots filled with the last kept vertex (zeros if none).
   """
   kept_so_far = jnp.cumsum(keep, axis=-1)  # (..., C)
-  count = jnp.minimum(kept_so_far[..., -1], MAX_VERTICES)
+  count = jnp.minimum(kept_so_far[..., -1], size)
   # Slot v takes kept vertex k = min(v, count - 1), which is candidate number
   # #{c : kept_so_far[c] <= k} (the candidates before it keep at most k).
-  target = jnp.minimum(jnp.arange(MAX_VERTICES), jnp.maximum(count - 1, 0)[..., None])  # (..., V)
+  target = jnp.minimum(jnp.arange(size), jnp.maximum(count - 1, 0)[..., None])  # (..., V)
   source = jnp.sum(kept_so_far[..., None, :] <= target[..., :, None], axis=-1)
   source = jnp.minimum(source, candidates.shape[-2] - 1)
   points = jnp.take_along_axis(candidates, source[..., None], axis=-2)
@@ -90,7 +87,7 @@ def _clip_by_half_plane(points, count, normal, offset, center, tolerance):
     tolerance: ``(...,)`` distance (m) outside the edge still counted as inside.
 
   Returns:
-    The clipped polygon, in the same layout.
+    The clipped polygon in a buffer one vertex longer, same layout.
   """
   signed = offset[..., None] - jnp.einsum('...vd,...d->...v', points - center[..., None, :], normal)
   prev_points = jnp.roll(points, 1, axis=-2)
@@ -105,8 +102,8 @@ def _clip_by_half_plane(points, count, normal, offset, center, tolerance):
   # Per input vertex: the crossing of the edge into it (if any), then itself (if inside).
   candidates = jnp.stack([crossing_points, points], axis=-2).reshape(
       points.shape[:-2] + (2 * points.shape[-2], 2))
-  keep = jnp.stack([crossing, valid & inside], axis=-1).reshape(points.shape[:-2] + (2 * points.shape[-2],))
-  return _compact(candidates, keep)
+  keep = jnp.stack([crossing, valid & inside], axis=-1).reshape(candidates.shape[:-1])
+  return _compact(candidates, keep, points.shape[-2] + 1)
 
 
 def _shoelace(points):
@@ -126,10 +123,9 @@ def _intersection_area(boxes_a, boxes_b):
   cos_a, sin_a = jnp.cos(boxes_a[..., 6]), jnp.sin(boxes_a[..., 6])
   cos_b, sin_b = jnp.cos(boxes_b[..., 6]), jnp.sin(boxes_b[..., 6])
 
-  corners = _corners(center_a, half_l_a, half_w_a, cos_a, sin_a)  # (..., 4, 2)
-  batch_shape = corners.shape[:-2]
-  padding = jnp.broadcast_to(corners[..., 3:4, :], batch_shape + (MAX_VERTICES - 4, 2))
-  points = jnp.concatenate([corners, padding], axis=-2)
+  # Each clipping step adds at most one vertex, so the buffer grows 4, 5, 6, 7, 8.
+  points = _corners(center_a, half_l_a, half_w_a, cos_a, sin_a)  # (..., 4, 2)
+  batch_shape = points.shape[:-2]
   count = jnp.full(batch_shape, 4, dtype=jnp.int32)
 
   axis_u = jnp.stack([cos_b, sin_b], axis=-1)
@@ -140,7 +136,8 @@ def _intersection_area(boxes_a, boxes_b):
       jnp.sum(jnp.abs(center_a), axis=-1) + half_l_a + half_w_a,
       jnp.sum(jnp.abs(center_b), axis=-1) + half_l_b + half_w_b)
   tolerance = jnp.broadcast_to(tolerance, batch_shape)
-  for normal, offset in ((axis_u, half_l_b), (axis_v, half_w_b), (-axis_u, half_l_b), (-axis_v, half_w_b)):
+  edges = ((axis_u, half_l_b), (axis_v, half_w_b), (-axis_u, half_l_b), (-axis_v, half_w_b))
+  for normal, offset in edges:
     points, count = _clip_by_half_plane(
         points, count, jnp.broadcast_to(normal, batch_shape + (2,)),
         jnp.broadcast_to(offset, batch_shape), center_b, tolerance)
@@ -150,7 +147,8 @@ def _intersection_area(boxes_a, boxes_b):
 def _as_boxes(boxes):
   boxes = jnp.asarray(boxes, dtype=jnp.float32)
   if boxes.shape[-1:] != (7,):
-    raise ValueError(f'gair_jax/iou.py: boxes must have shape (..., 7) (x, y, z, l, w, h, yaw); got {boxes.shape}')
+    raise ValueError('gair_jax/iou.py: boxes must have shape (..., 7) (x, y, z, l, w, h, yaw); '
+                     f'got {boxes.shape}')
   return boxes
 
 
@@ -174,7 +172,7 @@ def bev_iou_elementwise(boxes_a, boxes_b):
   inter = _intersection_area(boxes_a, boxes_b)
   area_a = boxes_a[..., 3] * boxes_a[..., 4]
   area_b = boxes_b[..., 3] * boxes_b[..., 4]
-  valid = (boxes_a[..., 3] > 0) & (boxes_a[..., 4] > 0) & (boxes_b[..., 3] > 0) & (boxes_b[..., 4] > 0)
+  valid = jnp.all(boxes_a[..., 3:5] > 0, axis=-1) & jnp.all(boxes_b[..., 3:5] > 0, axis=-1)
   return _safe_ratio(inter, area_a + area_b - inter, valid)
 
 
@@ -194,8 +192,9 @@ def iou3d_elementwise(boxes_a, boxes_b):
   """
   boxes_a, boxes_b = _as_boxes(boxes_a), _as_boxes(boxes_b)
   inter_area = _intersection_area(boxes_a, boxes_b)
-  z_top = jnp.minimum(boxes_a[..., 2] + 0.5 * boxes_a[..., 5], boxes_b[..., 2] + 0.5 * boxes_b[..., 5])
-  z_bottom = jnp.maximum(boxes_a[..., 2] - 0.5 * boxes_a[..., 5], boxes_b[..., 2] - 0.5 * boxes_b[..., 5])
+  half_h_a, half_h_b = 0.5 * boxes_a[..., 5], 0.5 * boxes_b[..., 5]
+  z_top = jnp.minimum(boxes_a[..., 2] + half_h_a, boxes_b[..., 2] + half_h_b)
+  z_bottom = jnp.maximum(boxes_a[..., 2] - half_h_a, boxes_b[..., 2] - half_h_b)
   inter = inter_area * jnp.maximum(z_top - z_bottom, 0.0)
   volume_a = boxes_a[..., 3] * boxes_a[..., 4] * boxes_a[..., 5]
   volume_b = boxes_b[..., 3] * boxes_b[..., 4] * boxes_b[..., 5]
@@ -206,7 +205,8 @@ def iou3d_elementwise(boxes_a, boxes_b):
 def _pairwise(elementwise, boxes_a, boxes_b):
   boxes_a, boxes_b = _as_boxes(boxes_a), _as_boxes(boxes_b)
   if boxes_a.ndim != 2 or boxes_b.ndim != 2:
-    raise ValueError(f'gair_jax/iou.py: pairwise IoU needs (N, 7) and (M, 7) boxes; got {boxes_a.shape}, {boxes_b.shape}')
+    raise ValueError('gair_jax/iou.py: pairwise IoU needs (N, 7) and (M, 7) boxes; '
+                     f'got {boxes_a.shape}, {boxes_b.shape}')
   return elementwise(boxes_a[:, None, :], boxes_b[None, :, :])
 
 
@@ -248,7 +248,8 @@ def rotated_nms(boxes, scores, iou_threshold, max_output, score_threshold=-jnp.i
   boxes = _as_boxes(boxes)
   scores = jnp.asarray(scores, dtype=jnp.float32)
   if boxes.ndim != 2 or scores.shape != boxes.shape[:1]:
-    raise ValueError(f'gair_jax/iou.py: rotated_nms needs boxes (N, 7) and scores (N,); got {boxes.shape}, {scores.shape}')
+    raise ValueError('gair_jax/iou.py: rotated_nms needs boxes (N, 7) and scores (N,); '
+                     f'got {boxes.shape}, {scores.shape}')
   num = boxes.shape[0]
   k = num if top_k is None else min(top_k, num)
   candidate = scores > score_threshold  # False for NaN

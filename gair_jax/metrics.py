@@ -113,21 +113,26 @@ def _as_boxes(value, index: int, field: str) -> np.ndarray:
   if boxes.size == 0:
     return boxes.reshape(0, 7)
   if boxes.ndim != 2 or boxes.shape[1] != 7:
-    raise ValueError(f"gair_jax/metrics.py: frames[{index}]['{field}'] has shape {boxes.shape}; expected (N, 7)")
+    raise ValueError(f"gair_jax/metrics.py: frames[{index}]['{field}'] has shape {boxes.shape}; "
+                     'expected (N, 7)')
   return boxes
 
 
 def _checked_frame(frame: Mapping, index: int):
-  """``(pred_boxes (N, 7), pred_scores (N,), gt_boxes (M, 7))`` of a frame, NaN scores dropped, by score."""
+  """``(pred_boxes (N, 7), pred_scores (N,), gt_boxes (M, 7))`` of a frame.
+
+  Predictions with a NaN score are dropped, the others sorted by descending score.
+  """
   for field in ('pred_boxes', 'pred_scores', 'gt_boxes'):
     if field not in frame:
-      raise ValueError(f"gair_jax/metrics.py: frames[{index}] has no '{field}' (keys: {sorted(frame)})")
+      raise ValueError(f"gair_jax/metrics.py: frames[{index}] has no '{field}' "
+                       f'(keys: {sorted(frame)})')
   pred_boxes = _as_boxes(frame['pred_boxes'], index, 'pred_boxes')
   gt_boxes = _as_boxes(frame['gt_boxes'], index, 'gt_boxes')
   scores = np.asarray(frame['pred_scores'], dtype=np.float64).reshape(-1)
   if scores.shape[0] != pred_boxes.shape[0]:
-    raise ValueError(f"gair_jax/metrics.py: frames[{index}]['pred_scores'] has {scores.shape[0]} entries but "
-                     f"'pred_boxes' has {pred_boxes.shape[0]} boxes")
+    raise ValueError(f"gair_jax/metrics.py: frames[{index}]['pred_scores'] has {scores.shape[0]} "
+                     f"entries but 'pred_boxes' has {pred_boxes.shape[0]} boxes")
   keep = ~np.isnan(scores)
   order = np.argsort(-scores[keep], kind='stable')
   return pred_boxes[keep][order], scores[keep][order], gt_boxes
@@ -142,7 +147,8 @@ def _pair_ious(boxes_a: np.ndarray, boxes_b: np.ndarray, mode: str) -> np.ndarra
     size = chunk_a.shape[0]
     bucket = max(_MIN_PAIR_BUCKET, 1 << (size - 1).bit_length())
     pad = ((0, bucket - size), (0, 0))
-    out[start:start + size] = np.asarray(elementwise(np.pad(chunk_a, pad), np.pad(chunk_b, pad)))[:size]
+    padded = elementwise(np.pad(chunk_a, pad), np.pad(chunk_b, pad))
+    out[start:start + size] = np.asarray(padded)[:size]
   return out
 
 
@@ -193,13 +199,18 @@ def precision_recall(frames: Sequence[Mapping], iou_thresholds: Sequence[float] 
     precision = tp_count / np.arange(1, true_positive.shape[0] + 1)
     recall = tp_count / num_gt if num_gt else np.zeros(true_positive.shape[0])
     results[threshold] = PrecisionRecall(
-        iou_threshold=threshold, ap=voc_ap(recall, precision) if num_gt else 0.0, scores=scores[rank],
-        true_positive=true_positive, precision=precision, recall=recall, num_gt=num_gt)
+        iou_threshold=threshold, ap=voc_ap(recall, precision) if num_gt else 0.0,
+        scores=scores[rank], true_positive=true_positive, precision=precision, recall=recall,
+        num_gt=num_gt)
   return results
 
 
-def evaluate_detections(frames: Sequence[Mapping], iou_thresholds: Sequence[float] = (0.3, 0.5, 0.7),
+def evaluate_detections(frames: Sequence[Mapping],
+                        iou_thresholds: Sequence[float] = (0.3, 0.5, 0.7),
                         mode: str = 'bev', sort: str = 'global') -> dict[float, float]:
-  """AP of a detection set at each IoU threshold, ``{threshold: AP}``; arguments as ``precision_recall``."""
+  """AP of a detection set at each IoU threshold, ``{threshold: AP}``.
+
+  Arguments as ``precision_recall``, which also gives the curves.
+  """
   curves = precision_recall(frames, iou_thresholds, mode=mode, sort=sort)
   return {threshold: curve.ap for threshold, curve in curves.items()}

@@ -178,7 +178,7 @@ def test_elementwise_vmaps_and_broadcasts():
   mapped = np.asarray(jax.vmap(iou.bev_iou_elementwise)(jnp.asarray(boxes_a), jnp.asarray(boxes_b)))
   assert direct.shape == (3, 4)
   np.testing.assert_allclose(mapped, direct, atol=1e-6)
-  np.testing.assert_allclose(iou.bev_iou_elementwise(boxes_a, boxes_a[0]), 
+  np.testing.assert_allclose(iou.bev_iou_elementwise(boxes_a, boxes_a[0]),
                              iou.bev_iou_elementwise(boxes_a, np.broadcast_to(boxes_a[0], (3, 4, 7))), atol=1e-6)
 
 

@@ -10,6 +10,7 @@ import pathlib
 
 import numpy as np
 import pytest
+import shapely
 import yaml
 from PIL import Image
 
@@ -67,8 +68,26 @@ def _project(world_to_cam: np.ndarray, intrinsic: np.ndarray, points: np.ndarray
   return u, v, z
 
 
+def _inner_margin_px(u_box, v_box, u, v) -> np.ndarray:
+  """Pixels from each projected point to the edge of its box's projected outline (negative = outside).
+
+  Args:
+    u_box, v_box: ``(N, 8)`` projected corners of N boxes.
+    u, v: ``(N, 8)`` projected points to measure, one row per box.
+  """
+  hulls = shapely.convex_hull(shapely.multipoints(np.stack([u_box, v_box], -1)))
+  pts = shapely.points(np.stack([u, v], -1))
+  dist = shapely.distance(shapely.boundary(hulls)[:, None], pts)
+  return np.where(shapely.contains(hulls[:, None], pts), dist, -dist)
+
+
 def test_calibration_projects_boxes_onto_their_instance_pixels(tiny_raw):
-  """Box corners projected with the stored calibration land on their own instance id, where unoccluded."""
+  """Box corners projected with the stored calibration land on their own instance id, where unoccluded.
+
+  Corners are pulled 10 % toward the box centre and kept where their pixel lies
+  at least a pixel inside the box's projected outline (a distant car is only a
+  few pixels wide at 160 x 120, so a 10 % pull alone can be sub-pixel).
+  """
   checked = {"vehicle": 0, "uav": 0}
   hits = {"vehicle": 0, "uav": 0}
   for _, agent, ts, meta in _frames(tiny_raw):
@@ -76,15 +95,20 @@ def test_calibration_projects_boxes_onto_their_instance_pixels(tiny_raw):
     if not len(ids):
       continue
     centres = boxes[:, None, :3]
-    # Pulled 20 % toward the centre: at 160 x 120 a 10 % pull of a bottom corner is under a pixel.
-    corners = centres + 0.8 * (geometry.box_corners(boxes) - centres)  # (N, 8, 3)
+    outline = geometry.box_corners(boxes)  # (N, 8, 3)
+    corners = centres + 0.9 * (outline - centres)
     for i in _cameras(meta):
       k = np.array(meta[f"camera{i}"]["intrinsic"])
       depth = _png(agent / f"{ts}_depth{i}.png").astype(np.float64)
       instance = _png(agent / f"{ts}_instance{i}.png")
       h, w = depth.shape
-      u, v, z = _project(_world_to_camera(meta, i), k, corners)
-      ok = (z > 1.0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+      world_to_cam = _world_to_camera(meta, i)
+      u, v, z = _project(world_to_cam, k, corners)
+      u_box, v_box, z_box = _project(world_to_cam, k, outline)
+      front = np.all(z_box > 1.0, axis=1)
+      ok = np.zeros_like(z, bool)
+      ok[front] = ((u[front] >= 0) & (u[front] < w) & (v[front] >= 0) & (v[front] < h)
+                   & (_inner_margin_px(u_box[front], v_box[front], u[front], v[front]) >= 1.0))
       rows, cols = np.floor(v[ok]).astype(int), np.floor(u[ok]).astype(int)
       seen = np.abs(depth[rows, cols] - z[ok]) < 1.5  # depth map agrees: not hidden behind something
       expected = np.broadcast_to(ids[:, None] + 1, z.shape)[ok]
@@ -231,9 +255,8 @@ def test_buildings_occlude_objects_that_another_agent_sees(tiny_raw):
       for oid, n in counts.items():
         if n == 0 and any(other.get(oid, 0) >= min_pixels for o, other in per_agent.items() if o != name):
           seen_elsewhere += 1
-  print(building_hidden, seen_elsewhere)
-  assert building_hidden >= 5
-  assert seen_elsewhere >= 5
+  assert building_hidden >= 20
+  assert seen_elsewhere >= 20
 
 
 @pytest.fixture(scope="module")

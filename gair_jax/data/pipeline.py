@@ -2,11 +2,11 @@
 
     ds = make_dataset(cfg.data, cfg.data.data_dir, "train", seed=cfg.seed, train=True,
                       lidar_range=cfg.lidar_range, num_epochs=None)
-    it = iterate(ds, cfg.data)          # grain DatasetIterator
+    it = iterate(ds)                    # grain DatasetIterator
     batch = next(it)                    # dict of NumPy arrays, docs/data_format.md §3
     state = it.get_state(); it.set_state(state)   # resume mid-epoch
 
-Order of operations: the (frame, ego) index (built once from the light fields),
+Order of operations: the (frame, ego) index (one pass over the split, images left undecoded),
 the process's shard (`index[process_index::process_count]`, equal lengths when
 training), a shuffle per epoch (training only), `num_epochs` repeats, the
 per-sample transform with a generator grain derives from the seed, the process

@@ -1,0 +1,37 @@
+r"""The main job: synthetic scenes -> TFDS -> stage 1 -> stage 2 -> merge -> evaluate -> report.
+
+  python -m gair_jax.demo --workdir runs/demo [--config configs/demo.py[:tiny]] \
+      [--config.stage1_steps=N] [--config.stage2_steps=N]
+
+`small` (default) trains on the `small` synthetic preset and is sized to end
+within about 40 minutes on a 2-core CPU; `tiny` is the few-minute version CI
+runs. Scale up by raising the step counts or `preset` (`full` is the paper's
+sensor setup and needs an accelerator).
+"""
+
+from __future__ import annotations
+
+import ml_collections
+
+from configs import eval as eval_config
+from configs import stage1, stage2
+
+
+def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
+  """`arg` is the variant: `small` (default) or `tiny`."""
+  variant = arg or "small"
+  if variant not in ("small", "tiny"):
+    raise ValueError(f"configs/demo.py has variants 'small' and 'tiny', not {variant!r}")
+  c = ml_collections.ConfigDict()
+  c.variant = variant
+  c.preset = variant  # synthetic-scene preset (data_prep.synth)
+  c.seed = 0
+  c.stage1 = stage1.get_config(variant)
+  c.stage2 = stage2.get_config(variant)
+  c.eval = eval_config.get_config(variant)
+  c.stage1_steps = c.stage1.train.steps
+  c.stage2_steps = c.stage2.train.steps
+  # Agent combinations of the report: the paper's "Ours (Vehicles)" row and V2V2U.
+  c.vehicles_only = (3, 0)
+  c.vehicles_and_uavs = (3, 2)
+  return c

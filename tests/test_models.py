@@ -1,0 +1,239 @@
+"""Shapes and geometry of the OpenCOOD-Air modules (tiny config, one init per module)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from configs.model import model_config
+from gair_jax import models
+from gair_jax.models import bev_backbone
+from gair_jax.models import camera_encoder
+from gair_jax.models import cdsc
+from gair_jax.models import convnext
+from gair_jax.models import head
+from gair_jax.models import lift_splat
+from gair_jax.models import pyramid_fusion
+from gair_jax.models import sopt
+from gair_jax.models import warp
+
+IMAGE_HW = (96, 128)
+# Camera looking along the agent's +x axis: OpenCV x -> agent -y, y -> -z, z -> +x.
+FORWARD_CAMERA = np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], np.float32)
+NADIR_CAMERA = np.array([[0, -1, 0], [-1, 0, 0], [0, 0, -1]], np.float32)
+
+
+def pose_matrix(x, y, yaw_deg):
+  c, s = np.cos(np.deg2rad(yaw_deg)), np.sin(np.deg2rad(yaw_deg))
+  m = np.eye(4, dtype=np.float32)
+  m[:2, :2] = [[c, -s], [s, c]]
+  m[:2, 3] = [x, y]
+  return m
+
+
+def fake_batch(num_veh, num_uav, veh_mask=None, seed=0, max_boxes=4):
+  """One-sample batch with the docs/data_format.md §3 fields the model reads."""
+  rng = np.random.default_rng(seed)
+  h, w = IMAGE_HW
+  intrinsics = np.array([[w / 2, 0, w / 2], [0, w / 2, h / 2], [0, 0, 1]], np.float32)
+  batch = {"gt_boxes": np.zeros((1, max_boxes, 7), np.float32), "gt_mask": np.zeros((1, max_boxes), bool)}
+  for group, n, k, rot in (("veh", num_veh, 4, FORWARD_CAMERA), ("uav", num_uav, 1, NADIR_CAMERA)):
+    cam = np.eye(4, dtype=np.float32)
+    cam[:3, :3] = rot
+    batch.update({
+        f"{group}_images": rng.normal(size=(1, n, k, h, w, 3)).astype(np.float32),
+        f"{group}_depth": np.zeros((1, n, k, h, w), np.float32),
+        f"{group}_intrinsics": np.broadcast_to(intrinsics, (1, n, k, 3, 3)).copy(),
+        f"{group}_cam_to_agent": np.broadcast_to(cam, (1, n, k, 4, 4)).copy(),
+        f"{group}_post_rot": np.broadcast_to(np.eye(3, dtype=np.float32), (1, n, k, 3, 3)).copy(),
+        f"{group}_post_trans": np.zeros((1, n, k, 3), np.float32),
+        f"{group}_mask": np.ones((1, n), bool),
+        f"{group}_agent_to_ego": np.stack([pose_matrix(8.0 * i, -4.0 * i, 30.0 * i) for i in range(n)])[None]
+                                 if n else np.zeros((1, 0, 4, 4), np.float32),
+    })
+  if veh_mask is not None:
+    batch["veh_mask"] = np.asarray(veh_mask, bool)[None]
+  return batch
+
+
+@pytest.fixture(scope="module")
+def tiny():
+  cfg = model_config("tiny")
+  model = models.build_model(cfg)
+  variables = jax.jit(lambda b: model.init({"params": jax.random.key(0)}, b, train=False))(fake_batch(2, 1))
+  return cfg, model, variables
+
+
+def sub_variables(variables, *path):
+  out = {}
+  for collection in ("params", "batch_stats"):
+    tree = variables[collection]
+    for key in path:
+      tree = tree.get(key, {}) if isinstance(tree, dict) else tree[key]
+    out[collection] = tree
+  return {k: v for k, v in out.items() if v}
+
+
+def shapes(tree):
+  return jax.tree.map(lambda x: tuple(x.shape), tree)
+
+
+def test_parameter_groups_match_the_contract(tiny):
+  _, _, variables = tiny
+  assert set(variables["params"]) == {"veh_encoder", "uav_encoder", "cdsc", "sopt", "pyramid", "shrink", "head"}
+  # Stage 2 initialises the UAV encoder from the vehicle encoder: same tree, same shapes.
+  assert shapes(variables["params"]["veh_encoder"]) == shapes(variables["params"]["uav_encoder"])
+
+
+def test_full_model_with_vehicles_and_uavs(tiny):
+  cfg, model, variables = tiny
+  out = model.apply(variables, fake_batch(2, 1), train=False)
+  assert out["cls_logits"].shape == (1, 32, 32, 2)
+  assert out["reg"].shape == (1, 32, 32, 2, 7)
+  assert out["dir_logits"].shape == (1, 32, 32, 2, 2)
+  assert [o.shape for o in out["occupancy"]] == [(1, 3, 32, 32), (1, 3, 16, 16), (1, 3, 8, 8)]
+  assert out["depth_logits"]["veh"].shape == (1, 2, 4, 12, 16, 16)
+  assert out["depth_logits"]["uav"].shape == (1, 1, 1, 12, 16, 16)
+  assert out["offset"].shape == (1, 1, 3)
+  assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(out))
+  assert models.anchors.make_anchors(cfg).shape[:3] == out["cls_logits"].shape[1:]
+
+
+def test_masked_agent_contributes_nothing(tiny):
+  _, model, variables = tiny
+  batch = fake_batch(2, 1, veh_mask=[True, False])
+  changed = dict(batch, veh_images=batch["veh_images"].copy())
+  changed["veh_images"][:, 1] = 100.0
+  a = model.apply(variables, batch, train=False)
+  b = model.apply(variables, changed, train=False)
+  np.testing.assert_allclose(a["cls_logits"], b["cls_logits"], atol=1e-5)
+  np.testing.assert_allclose(a["reg"], b["reg"], atol=1e-5)
+
+
+def test_vehicles_only_stage1_batch(tiny):
+  _, model, variables = tiny
+  stage1 = {k: v for k, v in variables["params"].items() if k in ("veh_encoder", "pyramid", "shrink", "head")}
+  out = model.apply({"params": stage1, "batch_stats": variables["batch_stats"]}, fake_batch(2, 0), train=False)
+  assert out["cls_logits"].shape == (1, 32, 32, 2)
+  assert set(out["depth_logits"]) == {"veh"} and "offset" not in out
+  assert [o.shape[1] for o in out["occupancy"]] == [2, 2, 2]
+
+
+def test_uav_only_with_sopt(tiny):
+  cfg, model, variables = tiny
+  stage2 = {k: v for k, v in variables["params"].items() if k != "veh_encoder"}
+  out = model.apply({"params": stage2, "batch_stats": variables["batch_stats"]}, fake_batch(0, 1), train=False)
+  assert out["reg"].shape == (1, 32, 32, 2, 7)
+  assert set(out["depth_logits"]) == {"uav"}
+  assert out["offset"].shape == (1, 1, 3)
+  assert bool(jnp.all(jnp.abs(out["offset"]) <= cfg.sopt.clip))
+
+
+def test_module_output_shapes(tiny):
+  cfg, _, variables = tiny
+  batch = fake_batch(2, 1)
+  enc = camera_encoder.CameraEncoder(cfg.veh_encoder)
+  fields = [batch[f"veh_{f}"] for f in ("images", "intrinsics", "cam_to_agent", "post_rot", "post_trans", "mask")]
+  bev, depth = enc.apply(sub_variables(variables, "veh_encoder"), *fields, train=False)
+  assert bev.shape == (1, 2, 32, 32, 16) and depth.shape == (1, 2, 4, 12, 16, 16)
+
+  backbone = bev_backbone.BEVBackbone(cfg.veh_encoder.bev.layer_nums, cfg.veh_encoder.bev.strides,
+                                      cfg.veh_encoder.bev.filters)
+  y = backbone.apply(sub_variables(variables, "veh_encoder", "bev_backbone"), jnp.ones((3, 64, 64, 16)),
+                     jnp.array([True, True, False]), train=False)
+  assert y.shape == (3, 32, 32, 16)
+
+  theta = warp.normalized_affine(jnp.asarray(batch["veh_agent_to_ego"]), (51.2, 51.2))
+  fusion = pyramid_fusion.PyramidFusion(cfg.pyramid)
+  fused, occ = fusion.apply(sub_variables(variables, "pyramid"), bev, jnp.asarray(batch["veh_mask"]), theta,
+                            train=False)
+  assert fused.shape == (1, 32, 32, 48) and [o.shape for o in occ] == [(1, 2, 32, 32), (1, 2, 16, 16), (1, 2, 8, 8)]
+
+  x = head.Shrink(cfg.shrink.channels).apply(sub_variables(variables, "shrink"), fused)
+  outs = head.AnchorHead(2).apply(sub_variables(variables, "head"), x)
+  assert x.shape == (1, 32, 32, 32)
+  assert shapes(outs) == {"cls_logits": (1, 32, 32, 2), "reg": (1, 32, 32, 2, 7), "dir_logits": (1, 32, 32, 2, 2)}
+
+  uav = jnp.ones((2, 16, 16, 16))
+  block = convnext.ConvNeXtBlock().apply(sub_variables(variables, "cdsc", "block0"), jnp.ones((2, 32, 32, 16)))
+  assert block.shape == (2, 32, 32, 16)
+  converted = cdsc.CDSC(cfg.cdsc.dim, cfg.cdsc.num_blocks, 16, 2.0).apply(sub_variables(variables, "cdsc"), uav)
+  assert converted.shape == (2, 32, 32, 16)
+  s = cfg.sopt
+  offset = sopt.SOPT(s.dim, s.num_layers, s.num_heads, s.mlp_ratio, s.patch, s.clip).apply(
+      sub_variables(variables, "sopt"), converted)
+  assert offset.shape == (2, 3)
+
+
+def test_freeze_fusion_keeps_fusion_batch_stats(tiny):
+  cfg, _, variables = tiny
+  frozen_cfg = model_config("tiny")
+  frozen_cfg.freeze_fusion = True
+  frozen = models.build_model(frozen_cfg)
+  _, updates = frozen.apply(variables, fake_batch(2, 1), train=True, mutable=["batch_stats"])
+  for name in ("pyramid", "shrink", "head"):
+    jax.tree.map(np.testing.assert_array_equal, updates["batch_stats"].get(name, {}),
+                 variables["batch_stats"].get(name, {}))
+  assert jax.tree.leaves(updates["batch_stats"]["pyramid"])  # the pyramid does have BN statistics
+  # In the same call the encoders did train their statistics.
+  before = jax.tree.leaves(variables["batch_stats"]["veh_encoder"])
+  after = jax.tree.leaves(updates["batch_stats"]["veh_encoder"])
+  assert any(not np.array_equal(a, b) for a, b in zip(before, after))
+
+
+def test_warp_moves_feature_to_ego_cell():
+  # 32x32 map, 1.6 m cells over +-25.6 m; agent rotated 90 deg and translated.
+  n, cell, half = 32, 1.6, 25.6
+  feature = np.zeros((n, n, 1), np.float32)
+  ax, ay = 4.0, -2.4  # agent-frame point at a cell centre
+  feature[int((ay + half) / cell), int((ax + half) / cell), 0] = 1.0
+  centres = -half + cell * (np.arange(n) + 0.5)
+  for tx, ty in ((9.6, -3.2), (10.0, 0.0)):
+    theta = warp.normalized_affine(jnp.asarray(pose_matrix(tx, ty, 90.0)), (2 * half, 2 * half))
+    out = np.asarray(warp.warp_affine(jnp.asarray(feature), theta))[..., 0]
+    ex, ey = -ay + tx, ax + ty  # R(90) (x, y) = (-y, x), plus translation
+    assert out.sum() == pytest.approx(1.0, abs=1e-5)
+    assert (out * centres[None, :]).sum() == pytest.approx(ex, abs=1e-4)  # cols = x
+    assert (out * centres[:, None]).sum() == pytest.approx(ey, abs=1e-4)  # rows = y
+    if (tx, ty) == (9.6, -3.2):
+      row, col = np.unravel_index(np.argmax(out), out.shape)
+      assert (row, col) == (int((ey + half) / cell), int((ex + half) / cell))
+      assert out[row, col] == pytest.approx(1.0, abs=1e-5)
+
+
+def test_splat_puts_known_depth_into_right_cell():
+  cfg = model_config("tiny").veh_encoder
+  h, w, s = IMAGE_HW[0], IMAGE_HW[1], cfg.image.downsample
+  depths = lift_splat.lid_depth_bins(cfg.ddiscr)
+  raw_k = np.array([[128.0, 0, 128.0], [0, 128.0, 96.0], [0, 0, 1]], np.float32)  # a 192x256 raw image
+  # Augmentation: resize by 0.5 then shift by (-3, 2) pixels.
+  post_rot = np.diag([0.5, 0.5, 1.0]).astype(np.float32)
+  post_trans = np.array([-3.0, 2.0, 0.0], np.float32)
+  cam = np.eye(4, dtype=np.float32)
+  cam[:3, :3] = FORWARD_CAMERA
+  cam[:3, 3] = [1.0, 0.5, 1.5]
+  i, j, k = 5, 10, 9
+  c = 3
+  lifted = np.zeros((1, 1, 1, h // s, w // s, len(depths), c), np.float32)
+  lifted[0, 0, 0, i, j, k] = [1.0, 2.0, 3.0]
+  points = lift_splat.frustum_to_agent(jnp.asarray(lift_splat.frustum((h, w), s, depths)), raw_k[None, None, None],
+                                       cam[None, None, None], post_rot[None, None, None],
+                                       post_trans[None, None, None], jnp.ones((1, 1, 1), bool))
+  bev = np.asarray(lift_splat.splat(jnp.asarray(lifted), points, jnp.ones((1, 1, 1), bool),
+                                    cfg.xbound, cfg.ybound, cfg.zbound))
+  # Expected: augmented pixel -> raw pixel -> camera ray at depth d -> agent frame.
+  u_aug, v_aug, d = s * j + s // 2, s * i + s // 2, depths[k]
+  u, v = (u_aug - post_trans[0]) / 0.5, (v_aug - post_trans[1]) / 0.5
+  p_cam = d * np.linalg.inv(raw_k) @ np.array([u, v, 1.0])
+  p = FORWARD_CAMERA @ p_cam + cam[:3, 3]
+  row = int(np.floor((p[1] - cfg.ybound[0]) / cfg.ybound[2]))
+  col = int(np.floor((p[0] - cfg.xbound[0]) / cfg.xbound[2]))
+  assert bev.shape == (1, 1, 64, 64, c)
+  np.testing.assert_allclose(bev[0, 0, row, col], [1.0, 2.0, 3.0], rtol=1e-6)
+  assert bev.sum() == pytest.approx(6.0)
+  # An invalid camera contributes nothing.
+  empty = lift_splat.splat(jnp.asarray(lifted), points, jnp.zeros((1, 1, 1), bool), cfg.xbound, cfg.ybound,
+                           cfg.zbound)
+  assert float(jnp.abs(empty).sum()) == 0.0
