@@ -62,15 +62,19 @@ def save_train_state(manager: ocp.CheckpointManager, state: dict, config: ml_col
   manager.wait_until_finished()
 
 
-def restore_train_state(manager: ocp.CheckpointManager, like_state: dict, data_iterator) -> dict:
-  """Restores the latest step into the structure, shapes and shardings of `like_state`.
+def restore_train_state(manager: ocp.CheckpointManager, abstract_state: dict, data_iterator) -> dict:
+  """Restores the latest step as the train state described by `abstract_state`.
 
-  `data_iterator` is moved to the saved position in place.
+  Args:
+    manager: the workdir's manager.
+    abstract_state: `jax.ShapeDtypeStruct`s (with shardings) of
+      `{'params', 'batch_stats', 'opt_state', 'step'}`.
+    data_iterator: grain iterator, moved to the saved position in place.
   """
-  abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like_state)
+  a = abstract_state
   restored = manager.restore(manager.latest_step(), args=ocp.args.Composite(
-      variables=ocp.args.StandardRestore({"params": abstract["params"], "batch_stats": abstract["batch_stats"]}),
-      opt=ocp.args.StandardRestore({"opt_state": abstract["opt_state"], "step": abstract["step"]}),
+      variables=ocp.args.StandardRestore({"params": a["params"], "batch_stats": a["batch_stats"]}),
+      opt=ocp.args.StandardRestore({"opt_state": a["opt_state"], "step": a["step"]}),
       data=grain.checkpoint.CheckpointRestore(data_iterator)))
   return {**restored["variables"], **restored["opt"]}
 

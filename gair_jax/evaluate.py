@@ -24,6 +24,7 @@ import functools
 import json
 import pathlib
 import sys
+import warnings
 from typing import Any
 
 import jax
@@ -42,7 +43,7 @@ BUILD_COMMAND = 'python -m data_prep.build --raw RAW --data_dir DATA_DIR'
 
 
 def _load_checkpoint(checkpoint_dir):
-  """``(model config, variables, step)`` of a workdir; FileNotFoundError naming the training command."""
+  """``(run config, variables, step)`` of a workdir; FileNotFoundError naming the training command."""
   try:
     variables, run_config, step = checkpoint.load_variables(checkpoint_dir)
   except FileNotFoundError as e:
@@ -50,7 +51,18 @@ def _load_checkpoint(checkpoint_dir):
                             'or point --config.eval.checkpoint_dir at a workdir that has one.') from e
   if 'model' not in run_config:
     raise ValueError(f'{checkpoint_dir}: the checkpoint config has no model section')
-  return run_config.model, variables, int(step)
+  return run_config, variables, int(step)
+
+
+def _check_matches_training(config, run_config, checkpoint_dir) -> None:
+  """Warns where the eval config's range or image sizes differ from those the model was trained with."""
+  fields = [('lidar_range', config.lidar_range, run_config.get('lidar_range'))]
+  fields += [(f'data.{name}', config.data[name], run_config.get('data', {}).get(name))
+             for name in ('veh_final_dim', 'uav_final_dim')]
+  for name, value, trained in fields:
+    if trained is not None and tuple(value) != tuple(trained):
+      warnings.warn(f'config field {name} is {tuple(value)}, but the model in {checkpoint_dir} was trained '
+                    f'with {tuple(trained)}', stacklevel=3)
 
 
 @functools.lru_cache(maxsize=4)
@@ -176,12 +188,13 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
   """
   workdir = pathlib.Path(workdir)
   checkpoint_dir = pathlib.Path(config.eval.checkpoint_dir or workdir)
-  model_config, variables, step = _load_checkpoint(checkpoint_dir)
+  run_config, variables, step = _load_checkpoint(checkpoint_dir)
+  _check_matches_training(config, run_config, checkpoint_dir)
   source = _open_split(config.data.data_dir, config.eval.split)
   eval_dir = workdir / EVAL_SUBDIR
   eval_dir.mkdir(parents=True, exist_ok=True)
   settings = postprocess.settings_from_config(config)
-  detect = _detector(json.dumps(checkpoint.config_to_json(model_config), sort_keys=True), settings)
+  detect = _detector(json.dumps(checkpoint.config_to_json(run_config.model), sort_keys=True), settings)
 
   data_config = config.data.copy_and_resolve_references()
   data_config.batch_size = int(config.eval.batch_size)
@@ -245,7 +258,8 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
 
 def main(argv) -> None:
   del argv
-  from absl import flags  # pylint: disable=g-import-not-at-top
+  from absl import flags, logging  # pylint: disable=g-import-not-at-top
+  logging.set_verbosity(logging.WARNING)  # orbax / TFDS info lines would bury the table
   try:
     results = evaluate(flags.FLAGS.config, flags.FLAGS.workdir)
   except FileNotFoundError as error:

@@ -252,6 +252,8 @@ def rotated_nms(boxes, scores, iou_threshold, max_output, score_threshold=-jnp.i
                      f'got {boxes.shape}, {scores.shape}')
   num = boxes.shape[0]
   k = num if top_k is None else min(top_k, num)
+  if k == 0:
+    return jnp.zeros(max_output, jnp.int32), jnp.zeros(max_output, bool)
   candidate = scores > score_threshold  # False for NaN
   order = jnp.argsort(jnp.where(candidate, -scores, jnp.inf), stable=True)[:k]
   ious = bev_iou(boxes[order], boxes[order])

@@ -41,6 +41,7 @@ import numpy as np
 import tqdm
 from absl import app
 from absl import flags
+from absl import logging
 from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 from ml_collections import config_flags
@@ -101,7 +102,8 @@ class Compiled:
 
     self.init = jax.jit(init, out_shardings=self.replicated)
     self.opt_init = jax.jit(self.tx.init, out_shardings=self.replicated)
-    self.step = jax.jit(step, out_shardings=(self.replicated, self.replicated), donate_argnums=0)
+    self.step = jax.jit(step, in_shardings=(self.replicated, self.batch_sharding),
+                        out_shardings=(self.replicated, self.replicated), donate_argnums=0)
     self.loss_and_grads = jax.jit(jax.grad(loss_fn, has_aux=True))
     self.forward = jax.jit(forward)
 
@@ -145,24 +147,42 @@ def training_dataset(config: ml_collections.ConfigDict):
   return dataset, num_samples
 
 
-def _initial_variables(compiled: Compiled, config: ml_collections.ConfigDict, batch: dict) -> tuple[dict, dict]:
-  """Fresh variables (stage 1) or stage 2's warm start; returns `(variables, warm-start report)`."""
-  variables = compiled.init(jax.random.key(config.seed), batch)
-  variables = {"params": variables["params"], "batch_stats": variables.get("batch_stats", {})}
-  train_state.check_frozen_modules(variables["params"], compiled.frozen)
+def load_stage1(config: ml_collections.ConfigDict):
+  """`(variables, step)` of `config.stage1_workdir`'s checkpoint, or None when the config has none (stage 1)."""
   stage1_workdir = config.get("stage1_workdir")
   if not stage1_workdir:
-    return variables, {}
+    return None
   try:
-    stage1_variables, _, stage1_step = checkpoint.load_variables(stage1_workdir)
+    variables, _, step = checkpoint.load_variables(stage1_workdir)
   except FileNotFoundError as e:
     raise FileNotFoundError(
         f"stage 2 needs a stage-1 checkpoint in config.stage1_workdir={stage1_workdir!r} ({e}); make it with "
         f"`python -m gair_jax.train --config configs/stage1.py:{config.variant} --workdir {stage1_workdir}`"
     ) from e
-  variables, report = warm_start.stage2_from_stage1(jax.device_get(variables), stage1_variables, stage1_workdir)
-  report["stage1_step"] = stage1_step
+  return variables, step
+
+
+def initial_variables(compiled: Compiled, config: ml_collections.ConfigDict, batch: dict,
+                      stage1=None) -> tuple[dict, dict]:
+  """Fresh variables, warm-started from `stage1 = (variables, step)` if given; returns `(variables, report)`."""
+  variables = compiled.init(jax.random.key(config.seed), batch)
+  variables = {"params": variables["params"], "batch_stats": variables.get("batch_stats", {})}
+  train_state.check_frozen_modules(variables["params"], compiled.frozen)
+  if stage1 is None:
+    return variables, {}
+  variables, report = warm_start.stage2_from_stage1(jax.device_get(variables), stage1[0], config.stage1_workdir)
+  report["stage1_step"] = stage1[1]
   return jax.device_put(variables, compiled.replicated), report
+
+
+def abstract_state(compiled: Compiled, config: ml_collections.ConfigDict, batch: dict) -> dict:
+  """Shapes, dtypes and (replicated) shardings of the train state, without running or compiling init."""
+  def init_state(rng):
+    variables = compiled.model.init({"params": rng}, batch, train=False)
+    return {"params": variables["params"], "batch_stats": variables.get("batch_stats", {}),
+            "opt_state": compiled.tx.init(variables["params"]), "step": jnp.zeros((), jnp.int32)}
+  shapes = jax.eval_shape(init_state, jax.random.key(config.seed))
+  return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=compiled.replicated), shapes)
 
 
 def train(config: ml_collections.ConfigDict, workdir) -> dict:
@@ -174,6 +194,9 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
   if config.data.batch_size % jax.device_count():
     raise ValueError(f"config.data.batch_size={config.data.batch_size} is not divisible by the "
                      f"{jax.device_count()} devices")
+  manager = checkpoint.make_manager(workdir, config.train.max_to_keep)
+  resuming = manager.latest_step() is not None
+  stage1 = None if resuming else load_stage1(config)
   dataset, num_samples = training_dataset(config)
   steps_per_epoch, total_steps = train_state.resolve_schedule_steps(config.train, num_samples,
                                                                     config.data.batch_size)
@@ -183,12 +206,13 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
   first_batch = global_batch(next(data_iter), compiled.batch_sharding)
   data_iter.set_state(start_position)
 
-  variables, warm_report = _initial_variables(compiled, config, first_batch)
-  state = {**variables, "opt_state": compiled.opt_init(variables["params"]),
-           "step": jax.device_put(jnp.zeros((), jnp.int32), compiled.replicated)}
-  manager = checkpoint.make_manager(workdir, config.train.max_to_keep)
-  if manager.latest_step() is not None:
-    state = checkpoint.restore_train_state(manager, state, data_iter)
+  if resuming:
+    state = checkpoint.restore_train_state(manager, abstract_state(compiled, config, first_batch), data_iter)
+    warm_report = {}
+  else:
+    variables, warm_report = initial_variables(compiled, config, first_batch, stage1)
+    state = {**variables, "opt_state": compiled.opt_init(variables["params"]),
+             "step": jax.device_put(jnp.zeros((), jnp.int32), compiled.replicated)}
   start_step = int(state["step"])
   groups = train_state.parameter_groups(state["params"], compiled.frozen)
 
@@ -231,6 +255,7 @@ def main(argv):
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
   if _WORKDIR.value is None:
     raise app.UsageError("--workdir is required")
+  logging.set_verbosity(logging.WARNING)  # orbax logs every file it writes at INFO
   train(_CONFIG.value, _WORKDIR.value)
 
 

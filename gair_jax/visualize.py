@@ -1,10 +1,16 @@
-"""Plots: BEV scenes and detections, camera images with boxes, PR and training curves.
+"""Plots: BEV scenes and detections, camera images with boxes, PR curves, BEV feature maps.
+
+Training curves are `gair_jax.training_logs.plot_metrics`.
 
 Command line (a BEV plot of one raw frame with its camera images, the way to
 check a dataset's calibration)::
 
   python -m gair_jax.visualize scene RAW --split test --scenario 2021_08_20_21_10_24 \\
       --timestamp 000068 [--ego 641] --out scene.png
+
+Buildings are drawn when the scenario's ``data_protocol.yaml`` has a
+``buildings`` key (world boxes ``[x, y, z, l, w, h, yaw]``); otherwise the
+plot's title says ``[buildings unknown]`` and the command prints a note.
 
 BEV axes: every BEV plot is drawn in one agent frame (the ego's) with the
 frame's x axis (forward) pointing up and its y axis pointing right, as HEAL's
@@ -339,32 +345,6 @@ def pr_curves_figure(curves: Mapping[str, Mapping[float, tuple]], title=''):
   return fig
 
 
-def training_curves_figure(scalars: Mapping[str, tuple], title=''):
-  """Training curves, one panel per scalar.
-
-  Args:
-    scalars: ``{name: (steps (K,), values (K,))}``.
-    title: figure title.
-
-  Returns:
-    The figure.
-  """
-  cols = min(3, max(len(scalars), 1))
-  rows = -(-len(scalars) // cols)
-  fig = Figure(figsize=(3.6 * cols, 2.6 * rows), dpi=DPI)
-  for index, (name, (steps, values)) in enumerate(scalars.items()):
-    ax = fig.add_subplot(rows, cols, index + 1)
-    ax.plot(steps, values, linewidth=1.0)
-    ax.set_title(name, fontsize=8)
-    ax.set_xlabel('step', fontsize=7)
-    ax.tick_params(labelsize=7)
-    ax.grid(True, linewidth=0.3, alpha=0.5)
-  if title:
-    fig.suptitle(title, fontsize=10)
-  fig.tight_layout()
-  return fig
-
-
 def feature_map_figure(features, bev_range=None, title='', channels: int = 3):
   """A BEV feature tensor: the per-cell L2 norm over channels, then its first channels.
 
@@ -400,7 +380,7 @@ def feature_map_figure(features, bev_range=None, title='', channels: int = 3):
     ax = fig.add_subplot(1, len(panels), index + 1)
     # origin='lower' puts x_min at the bottom, so x points up.
     shown = ax.imshow(image, origin='lower', extent=extent, cmap='viridis')
-    fig.colorbar(shown, ax=ax, fraction=0.046, pad=0.04)
+    fig.colorbar(shown, ax=ax, fraction=0.046, pad=0.04).ax.tick_params(labelsize=6)
     ax.set_title(name, fontsize=8)
     ax.set_xlabel(xlabel, fontsize=7)
     ax.set_ylabel(ylabel, fontsize=7)
@@ -554,6 +534,9 @@ def scene_figure(frame, ego_index=None, buildings_world=None, ground_z_world=Non
 def _scene_extras(ref, frame):
   """Buildings ``(N, 7)`` world boxes from ``data_protocol.yaml`` (or None) and per-agent ground heights.
 
+  Buildings are read from the protocol's optional ``buildings`` key: a list of
+  world-frame boxes ``[x, y, z, l, w, h, yaw]`` (z at the centre, yaw radians).
+
   The ground under a UAV is its ``lidar_pose`` z minus its yaml's
   ``uav_altitude``; vehicles get NaN (their cameras are drawn as wedges).
   """
@@ -574,7 +557,7 @@ def _scene_extras(ref, frame):
 
 
 def render_scene(raw_dir, split: str, scenario: str, timestamp: str, out_path, ego_id=None,
-                 bev_half_range: float = 51.2) -> pathlib.Path:
+                 bev_half_range: float = 51.2) -> dict:
   """Reads one raw frame with ``data_prep.reader`` and writes ``scene_figure`` as a PNG.
 
   Args:
@@ -587,7 +570,8 @@ def render_scene(raw_dir, split: str, scenario: str, timestamp: str, out_path, e
     bev_half_range: half side of the BEV (m).
 
   Returns:
-    ``out_path``.
+    ``{'path': out_path, 'buildings': number drawn, or None when the
+    scenario's data_protocol.yaml has no ``buildings`` key}``.
 
   Raises:
     data_prep.reader.DataError: the frame or the ego does not exist.
@@ -609,7 +593,8 @@ def render_scene(raw_dir, split: str, scenario: str, timestamp: str, out_path, e
                              f"agents: {frame['agent_ids'].tolist()}")
     ego_index = int(matches[0])
   buildings, ground = _scene_extras(ref, frame)
-  return save_figure(scene_figure(frame, ego_index, buildings, ground, bev_half_range), out_path)
+  path = save_figure(scene_figure(frame, ego_index, buildings, ground, bev_half_range), out_path)
+  return {'path': path, 'buildings': None if buildings is None else len(buildings)}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -626,11 +611,13 @@ def main(argv: Sequence[str] | None = None) -> int:
   args = parser.parse_args(argv)
   from data_prep import reader
   try:
-    path = render_scene(args.raw, args.split, args.scenario, args.timestamp, args.out, args.ego, args.range)
+    written = render_scene(args.raw, args.split, args.scenario, args.timestamp, args.out, args.ego, args.range)
   except reader.DataError as e:
     print(f'error: {e}', file=sys.stderr)
     return 2
-  print(f'wrote {path}')
+  if written['buildings'] is None:
+    print('buildings: data_protocol.yaml has no "buildings" key, none drawn')
+  print(f"wrote {written['path']}")
   return 0
 
 

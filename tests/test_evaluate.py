@@ -90,3 +90,112 @@ def test_postprocess_drops_large_low_and_out_of_range_boxes():
   kept = det['boxes'][det['mask']]
   assert len(kept) == 1
   np.testing.assert_allclose(kept[0, :2], [12.7, -8.0], atol=1e-4)
+
+
+def test_perfect_detections_give_ap_one(perfect_detections):
+  from gair_jax import metrics
+  frames = [{'pred_boxes': perfect_detections['boxes'][perfect_detections['mask']],
+             'pred_scores': perfect_detections['scores'][perfect_detections['mask']],
+             'gt_boxes': GT_BOXES}]
+  for mode in ('bev', '3d'):
+    ap = metrics.evaluate_detections(frames, (0.3, 0.5, 0.7), mode=mode, sort='global')
+    assert ap == pytest.approx({0.3: 1.0, 0.5: 1.0, 0.7: 1.0})
+
+
+# ------------------------------------------------------------------ end to end
+
+def _eval_config(data_dir):
+  from configs import eval as eval_config
+  config = eval_config.get_config('tiny')
+  config.data.data_dir = str(data_dir)
+  return config
+
+
+@pytest.fixture(scope='module')
+def tiny_checkpoint(tiny_tfds, tmp_path_factory):
+  """A workdir holding a freshly initialised tiny model, saved with ``checkpoint.save_variables``.
+
+  The variables have the shapes ``model.init`` gives (from ``jax.eval_shape``,
+  no compile), params drawn from N(0, 0.05^2), BatchNorm statistics (0, 1).
+  """
+  import jax
+  from flax import traverse_util
+  from gair_jax import checkpoint, models
+  from gair_jax.data import pipeline
+  config = _eval_config(tiny_tfds)
+  dataset = pipeline.make_dataset(config.data, tiny_tfds, 'test', seed=0, train=False,
+                                  lidar_range=config.lidar_range, process_index=0, process_count=1)
+  batch = next(iter(dataset))
+  model = models.build_model(config.model)
+  shapes = jax.eval_shape(lambda b: model.init({'params': jax.random.key(0)}, b, train=False), batch)
+  rng = np.random.default_rng(0)
+
+  def fill(path, leaf):
+    if path[-1] == 'var':
+      return np.ones(leaf.shape, leaf.dtype)
+    if path[-1] == 'mean':
+      return np.zeros(leaf.shape, leaf.dtype)
+    return (0.05 * rng.standard_normal(leaf.shape)).astype(leaf.dtype)
+
+  variables = {k: traverse_util.path_aware_map(fill, v) for k, v in shapes.items()}
+  workdir = tmp_path_factory.mktemp('eval_workdir')
+  checkpoint.save_variables(workdir, 7, variables, config)
+  return workdir
+
+
+def test_evaluate_end_to_end(tiny_checkpoint, tiny_tfds, tmp_path):
+  import json
+  import PIL.Image
+  from gair_jax import evaluate
+  from gair_jax.data import pipeline
+  config = _eval_config(tiny_tfds)
+  config.eval.checkpoint_dir = str(tiny_checkpoint)
+  config.eval.num_plot_frames = 1
+  results = evaluate.evaluate(config, tmp_path)
+
+  num_frames = len(pipeline.build_index(pipeline.open_split(tiny_tfds, 'test'), 'vehicle', False))
+  assert results['num_frames'] == num_frames > 0
+  assert results['checkpoint']['step'] == 7
+  assert results['agents']['max_vehicles'] == 3 and results['agents']['max_uavs'] == 2
+  assert results['sort'] == 'global'
+  assert results['num_gt'] > 0
+  for mode in ('bev', '3d'):
+    assert set(results['ap'][mode]) == {'0.3', '0.5', '0.7'}
+    assert all(0.0 <= ap <= 1.0 for ap in results['ap'][mode].values())
+    # A stricter IoU never gives a higher AP.
+    assert results['ap'][mode]['0.3'] >= results['ap'][mode]['0.5'] >= results['ap'][mode]['0.7']
+  eval_dir = tmp_path / 'eval'
+  assert json.loads((eval_dir / 'results.json').read_text()) == results
+  table = (eval_dir / 'results.md').read_text()
+  assert '| BEV (2D) |' in table and '| 3D |' in table
+  assert set(results['plots']) == {'frame_0_bev.png', 'frame_0_camera.png', 'pr_curves.png'}
+  for name in results['plots']:
+    with PIL.Image.open(eval_dir / name) as image:
+      assert min(image.size) > 200
+
+  # Pose noise, a per-frame sort and fewer frames are recorded; the compile is reused.
+  config.data.pose_noise_pos_std = 0.4
+  config.data.pose_noise_yaw_std = 0.4
+  config.eval.global_sort = False
+  config.eval.max_frames = 3
+  config.eval.num_plot_frames = 0
+  noisy = evaluate.evaluate(config, tmp_path / 'noisy')
+  assert noisy['num_frames'] == min(3, num_frames)
+  assert noisy['pose_noise'] == {'pos_std_m': 0.4, 'yaw_std_deg': 0.4}
+  assert noisy['sort'] == 'per_frame'
+  assert noisy['plots'] == ['pr_curves.png']
+
+
+def test_evaluate_reports_missing_checkpoint_and_data(tiny_tfds, tmp_path):
+  from gair_jax import evaluate
+  config = _eval_config(tiny_tfds)
+  with pytest.raises(FileNotFoundError, match='gair_jax.train'):
+    evaluate.evaluate(config, tmp_path / 'empty')
+
+
+def test_evaluate_reports_missing_dataset(tiny_checkpoint, tmp_path):
+  from gair_jax import evaluate
+  config = _eval_config(tmp_path / 'no_data')
+  config.eval.checkpoint_dir = str(tiny_checkpoint)
+  with pytest.raises(FileNotFoundError, match='data_prep.build'):
+    evaluate.evaluate(config, tmp_path)

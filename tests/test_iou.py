@@ -25,14 +25,15 @@ def _hard_cases():
   for yaw in (0.0, 0.3, PI / 2, -PI / 2, PI, -PI, 3 * PI / 2, 2 * PI, -2.7):
     pairs.append((_box(yaw=yaw), _box(yaw=yaw)))  # identical
     pairs.append((_box(yaw=yaw), _box(yaw=yaw + PI)))  # identical footprint, flipped heading
-    pairs.append((_box(300.0, -250.0, 1.0, yaw=yaw), _box(300.0, -250.0, 1.0, yaw=yaw)))  # identical, far from origin
+    far = _box(300.0, -250.0, 1.0, yaw=yaw)
+    pairs.append((far, far))  # identical, far from the origin
   pairs += [
       (_box(), _box(x=4.0)),  # shared edge, touching from outside
       (_box(), _box(y=2.0)),
       (_box(), _box(x=2.0)),  # shared edge segment inside, half overlap
       (_box(), _box(y=1.0, w=2.0)),
       (_box(), _box(x=4.0, y=2.0)),  # touching corners
-      (_box(), _box(x=2.0 + np.sqrt(2.0), y=1.0, l=2.0, w=2.0, yaw=PI / 4)),  # corner touches an edge
+      (_box(), _box(x=2.0 + np.sqrt(2.0), y=1.0, l=2.0, w=2.0, yaw=PI / 4)),  # corner on an edge
       (_box(), _box(x=0.5, y=0.2, l=1.0, w=0.5, yaw=0.3)),  # one inside the other
       (_box(x=0.5, y=0.2, l=1.0, w=0.5, yaw=0.3), _box()),
       (_box(), _box(l=4.0, w=2.0, yaw=PI / 2)),  # cross
@@ -64,9 +65,9 @@ def _hard_cases():
 def _random_pairs(rng, count, spread):
   """Random pairs, most of them overlapping: b is a small perturbation of a."""
   a = np.stack([
-      rng.uniform(-spread, spread, count), rng.uniform(-spread, spread, count), rng.uniform(-2, 2, count),
-      rng.uniform(0.3, 6.0, count), rng.uniform(0.3, 3.0, count), rng.uniform(0.3, 3.0, count),
-      rng.uniform(-PI, PI, count)], axis=1)
+      rng.uniform(-spread, spread, count), rng.uniform(-spread, spread, count),
+      rng.uniform(-2, 2, count), rng.uniform(0.3, 6.0, count), rng.uniform(0.3, 3.0, count),
+      rng.uniform(0.3, 3.0, count), rng.uniform(-PI, PI, count)], axis=1)
   b = a.copy()
   b[:, :3] += rng.normal(0.0, 1.0, (count, 3))
   b[:, 3:6] *= rng.uniform(0.5, 1.5, (count, 3))
@@ -104,7 +105,8 @@ def _same_footprint_pairs(rng, count):
   square = rng.random(count) < 0.5
   a[square, 3] = a[square, 4]
   b = a.copy()
-  b[:, 6] += np.where(square, rng.integers(-2, 3, count) * PI / 2, rng.choice([0.0, PI, -PI], count))
+  quarter_turns = rng.integers(-2, 3, count) * PI / 2
+  b[:, 6] += np.where(square, quarter_turns, rng.choice([0.0, PI, -PI], count))
   b[:, :2] += rng.normal(0.0, 1e-6, (count, 2)) * (rng.random((count, 1)) < 0.5)
   return a, b.astype(np.float32)
 
@@ -118,8 +120,9 @@ def box_pairs():
   far_a[:, :2] += 300.0
   far_b[:, :2] += 300.0
   same_a, same_b = _same_footprint_pairs(rng, 1000)
-  return (np.concatenate([hard_a, near_a, far_a, same_a]), np.concatenate([hard_b, near_b, far_b, same_b]),
-          len(hard_a))
+  boxes_a = np.concatenate([hard_a, near_a, far_a, same_a])
+  boxes_b = np.concatenate([hard_b, near_b, far_b, same_b])
+  return boxes_a, boxes_b, len(hard_a)
 
 
 def test_bev_and_3d_iou_match_shapely(box_pairs):
@@ -139,18 +142,21 @@ def test_hard_cases_have_the_expected_values(box_pairs):
   boxes_a, boxes_b, num_hard = box_pairs
   bev = np.asarray(iou.bev_iou_elementwise(boxes_a, boxes_b))[:num_hard]
   iou_3d = np.asarray(iou.iou3d_elementwise(boxes_a, boxes_b))[:num_hard]
-  identical = np.all(boxes_a[:num_hard] == boxes_b[:num_hard], axis=1) & (boxes_a[:num_hard, 3] > 0.1)
+  boxes_a, boxes_b = boxes_a[:num_hard], boxes_b[:num_hard]
+  identical = np.all(boxes_a == boxes_b, axis=1) & (boxes_a[:, 3] > 0.1)
   np.testing.assert_allclose(bev[identical], 1.0, atol=1e-5)
   np.testing.assert_allclose(iou_3d[identical], 1.0, atol=1e-5)
-  zero_size = np.any(boxes_a[:num_hard, 3:5] == 0, axis=1)
+  zero_size = np.any(boxes_a[:, 3:5] == 0, axis=1)
   assert np.all(bev[zero_size] == 0.0) and np.all(iou_3d[zero_size] == 0.0)
-  flat = boxes_a[:num_hard, 5] == 0
+  flat = boxes_a[:, 5] == 0
   assert np.all(iou_3d[flat] == 0.0) and np.all(bev[flat] > 0.99)
 
 
 def test_iou_examples_by_hand():
   boxes_a = np.asarray([_box(), _box(), _box(z=0.0, h=2.0), _box(l=2.0, w=2.0)], np.float32)
-  boxes_b = np.asarray([_box(x=1.0), _box(x=2.0, yaw=PI), _box(z=1.0, h=2.0), _box(l=2.0, w=2.0, yaw=PI / 4)], np.float32)
+  boxes_b = np.asarray(
+      [_box(x=1.0), _box(x=2.0, yaw=PI), _box(z=1.0, h=2.0), _box(l=2.0, w=2.0, yaw=PI / 4)],
+      np.float32)
   octagon = 8 * (np.sqrt(2.0) - 1)  # area of two unit-half-size squares at 45 degrees
   expected_bev = [3 / 5, 1 / 3, 1.0, octagon / (8 - octagon)]
   expected_3d = [3 / 5, 1 / 3, 1 / 3, octagon / (8 - octagon)]
@@ -158,19 +164,20 @@ def test_iou_examples_by_hand():
   np.testing.assert_allclose(iou.iou3d_elementwise(boxes_a, boxes_b), expected_3d, atol=1e-5)
 
 
-def test_pairwise_matches_elementwise_and_is_symmetric():
+def test_pairwise_matches_shapely_and_is_symmetric():
   rng = np.random.default_rng(1)
-  boxes_a, _ = _random_pairs(rng, 7, spread=3.0)
-  boxes_b, _ = _random_pairs(rng, 5, spread=3.0)
-  for pairwise, elementwise in ((iou.bev_iou, iou.bev_iou_elementwise), (iou.iou3d, iou.iou3d_elementwise)):
+  boxes_a, _ = _random_pairs(rng, 6, spread=3.0)
+  boxes_b, _ = _random_pairs(rng, 6, spread=3.0)
+  ref_bev, ref_3d = _shapely_ious(np.repeat(boxes_a, 6, axis=0), np.tile(boxes_b, (6, 1)))
+  for pairwise, reference in ((iou.bev_iou, ref_bev), (iou.iou3d, ref_3d)):
     matrix = np.asarray(pairwise(boxes_a, boxes_b))
-    assert matrix.shape == (7, 5)
-    np.testing.assert_allclose(matrix, elementwise(boxes_a[:, None], boxes_b[None, :]), atol=1e-6)
+    assert matrix.shape == (6, 6)
+    np.testing.assert_allclose(matrix, reference.reshape(6, 6), atol=TOLERANCE)
     np.testing.assert_allclose(matrix, np.asarray(pairwise(boxes_b, boxes_a)).T, atol=1e-5)
     assert np.any(matrix > 0.05)
 
 
-def test_elementwise_vmaps_and_broadcasts():
+def test_elementwise_vmaps_over_leading_axes():
   rng = np.random.default_rng(2)
   boxes_a, boxes_b = _random_pairs(rng, 12, spread=2.0)
   boxes_a, boxes_b = boxes_a.reshape(3, 4, 7), boxes_b.reshape(3, 4, 7)
@@ -178,8 +185,8 @@ def test_elementwise_vmaps_and_broadcasts():
   mapped = np.asarray(jax.vmap(iou.bev_iou_elementwise)(jnp.asarray(boxes_a), jnp.asarray(boxes_b)))
   assert direct.shape == (3, 4)
   np.testing.assert_allclose(mapped, direct, atol=1e-6)
-  np.testing.assert_allclose(iou.bev_iou_elementwise(boxes_a, boxes_a[0]),
-                             iou.bev_iou_elementwise(boxes_a, np.broadcast_to(boxes_a[0], (3, 4, 7))), atol=1e-6)
+  reference, _ = _shapely_ious(boxes_a.reshape(-1, 7), boxes_b.reshape(-1, 7))
+  np.testing.assert_allclose(direct.reshape(-1), reference, atol=TOLERANCE)
 
 
 def test_bad_box_shape_raises():
@@ -210,23 +217,29 @@ def test_rotated_nms_matches_greedy_reference():
   num = 64
   centres = rng.uniform(-10, 10, (8, 2))[rng.integers(0, 8, num)] + rng.normal(0, 0.8, (num, 2))
   boxes = np.concatenate([
-      centres, rng.uniform(-1, 1, (num, 1)), rng.uniform(3, 5, (num, 1)), rng.uniform(1.5, 2.2, (num, 1)),
-      rng.uniform(1.4, 1.7, (num, 1)), rng.normal(0, 0.4, (num, 1)) + rng.choice([0, PI / 2], (num, 1))],
-      axis=1).astype(np.float32)
+      centres, rng.uniform(-1, 1, (num, 1)), rng.uniform(3, 5, (num, 1)),
+      rng.uniform(1.5, 2.2, (num, 1)), rng.uniform(1.4, 1.7, (num, 1)),
+      rng.normal(0, 0.4, (num, 1)) + rng.choice([0, PI / 2], (num, 1))], axis=1).astype(np.float32)
   scores = rng.random(num).astype(np.float32)
-  for iou_threshold, score_threshold in ((0.15, -np.inf), (0.5, 0.3), (0.01, 0.0)):
+  max_output = 16
+  kept_counts = []
+  for iou_threshold, score_threshold in ((0.15, -np.inf), (0.5, 0.3), (0.01, 0.0), (0.9, -np.inf)):
     expected = _greedy_nms_reference(boxes, scores, iou_threshold, score_threshold)
-    indices, valid = iou.rotated_nms(boxes, scores, iou_threshold, max_output=40, score_threshold=score_threshold)
+    kept_counts.append(len(expected))
+    indices, valid = iou.rotated_nms(
+        boxes, scores, iou_threshold, max_output=max_output, score_threshold=score_threshold)
     indices, valid = np.asarray(indices), np.asarray(valid)
-    assert 0 < len(expected) < 40
-    assert indices[valid].tolist() == expected
+    assert indices[valid].tolist() == expected[:max_output]  # truncated to the best max_output
     assert not valid[len(expected):].any() and np.all(indices[~valid] == 0)
+  assert min(kept_counts) < max_output < max(kept_counts)  # both padding and truncation happened
 
 
-def test_rotated_nms_truncates_and_drops_nan_scores():
+def test_rotated_nms_drops_nan_scores_and_keeps_top_k():
   boxes = np.asarray([_box(x=10.0 * i) for i in range(6)], np.float32)  # disjoint boxes
   scores = np.asarray([0.1, np.nan, 0.9, 0.5, 0.7, 0.3], np.float32)
-  indices, valid = iou.rotated_nms(boxes, scores, 0.15, max_output=3)
-  assert np.asarray(indices).tolist() == [2, 4, 3] and np.asarray(valid).all()
-  indices, valid = iou.rotated_nms(boxes, scores, 0.15, max_output=8, top_k=4)
-  assert np.asarray(indices)[np.asarray(valid)].tolist() == [2, 4, 3, 5]
+  # Ranked candidates 2, 4, 3, 5, 0 (NaN dropped); only the top 3 are considered.
+  indices, valid = iou.rotated_nms(boxes, scores, 0.15, max_output=4, top_k=3)
+  assert np.asarray(indices).tolist() == [2, 4, 3, 0]
+  assert np.asarray(valid).tolist() == [True, True, True, False]
+  indices, valid = iou.rotated_nms(np.zeros((0, 7)), np.zeros(0), 0.15, max_output=3)
+  assert np.asarray(indices).tolist() == [0, 0, 0] and not np.asarray(valid).any()

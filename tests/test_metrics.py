@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import shapely
 
+from gair_jax import geometry
 from gair_jax import metrics
 
 
@@ -27,7 +29,8 @@ SHIFTED = _box(x=1.0)  # IoU with GT_A: (4 - 1) / (4 + 1) = 0.6 in BEV and 3D
 
 def test_voc_ap_all_point_interpolation():
   # Envelope of precision [1, .5, 2/3, .5] is [1, 2/3, 2/3, .5]; recall steps 0->.5 and .5->1.
-  assert metrics.voc_ap([0.5, 0.5, 1.0, 1.0], [1.0, 0.5, 2 / 3, 0.5]) == pytest.approx(0.5 * 1 + 0.5 * 2 / 3)
+  ap = metrics.voc_ap([0.5, 0.5, 1.0, 1.0], [1.0, 0.5, 2 / 3, 0.5])
+  assert ap == pytest.approx(0.5 * 1 + 0.5 * 2 / 3)
   assert metrics.voc_ap([], []) == 0.0
 
 
@@ -44,13 +47,16 @@ def test_perfect_detector_scores_one():
   frames = [_frame([GT_A, GT_B], [0.9, 0.4], [GT_A, GT_B]), _frame([GT_B], [0.7], [GT_B])]
   for mode in metrics.IOU_MODES:
     for sort in metrics.SORT_MODES:
-      assert metrics.evaluate_detections(frames, mode=mode, sort=sort) == pytest.approx({0.3: 1.0, 0.5: 1.0, 0.7: 1.0})
+      aps = metrics.evaluate_detections(frames, mode=mode, sort=sort)
+      assert aps == pytest.approx({0.3: 1.0, 0.5: 1.0, 0.7: 1.0})
 
 
 def test_empty_detector_scores_zero():
   frames = [_frame([], [], [GT_A, GT_B]), _frame(np.zeros((0, 7)), np.zeros(0), [GT_A])]
   curves = metrics.precision_recall(frames)
-  assert all(curve.ap == 0.0 and curve.num_gt == 3 and curve.precision.size == 0 for curve in curves.values())
+  assert sorted(curves) == [0.3, 0.5, 0.7]
+  for curve in curves.values():
+    assert curve.ap == 0.0 and curve.num_gt == 3 and curve.precision.size == 0
 
 
 def test_half_right_detector_by_hand():
@@ -73,8 +79,10 @@ def test_threshold_and_mode_change_matches():
   assert metrics.evaluate_detections(frames) == pytest.approx({0.3: 1.0, 0.5: 1.0, 0.7: 0.25})
   # Raised by half its height, GT_B keeps BEV IoU 1 but has 3D IoU 1/3.
   lifted = _frame([GT_A, _box(x=20.0, z=1.0, yaw=0.5)], [0.9, 0.5], [GT_A, GT_B])
-  assert metrics.evaluate_detections([lifted], mode='bev') == pytest.approx({0.3: 1.0, 0.5: 1.0, 0.7: 1.0})
-  assert metrics.evaluate_detections([lifted], mode='3d') == pytest.approx({0.3: 1.0, 0.5: 0.5, 0.7: 0.5})
+  bev_aps = metrics.evaluate_detections([lifted], mode='bev')
+  assert bev_aps == pytest.approx({0.3: 1.0, 0.5: 1.0, 0.7: 1.0})
+  aps_3d = metrics.evaluate_detections([lifted], mode='3d')
+  assert aps_3d == pytest.approx({0.3: 1.0, 0.5: 0.5, 0.7: 0.5})
 
 
 def test_global_and_per_frame_sorting_differ_by_hand():
@@ -82,8 +90,10 @@ def test_global_and_per_frame_sorting_differ_by_hand():
   # per_frame: [hit .9, miss .1, hit .8] -> recall [.5,.5,1], precision [1,.5,2/3] -> AP 5/6.
   # global:    [hit .9, hit .8, miss .1] -> recall [.5,1,1], precision [1,1,2/3]   -> AP 1.
   frames = [_frame([GT_A, FAR], [0.9, 0.1], [GT_A]), _frame([GT_B], [0.8], [GT_B])]
-  assert metrics.evaluate_detections(frames, iou_thresholds=(0.5,), sort='per_frame')[0.5] == pytest.approx(5 / 6)
-  assert metrics.evaluate_detections(frames, iou_thresholds=(0.5,), sort='global')[0.5] == pytest.approx(1.0)
+  per_frame = metrics.evaluate_detections(frames, iou_thresholds=(0.5,), sort='per_frame')
+  assert per_frame[0.5] == pytest.approx(5 / 6)
+  global_sort = metrics.evaluate_detections(frames, iou_thresholds=(0.5,), sort='global')
+  assert global_sort[0.5] == pytest.approx(1.0)
 
 
 def test_frames_without_predictions_or_ground_truth():
@@ -124,3 +134,53 @@ def test_bad_input_names_the_field():
     metrics.evaluate_detections([{'pred_boxes': np.zeros((0, 7)), 'pred_scores': np.zeros(0)}])
   with pytest.raises(ValueError, match="mode must be one of"):
     metrics.evaluate_detections([], mode='2d')
+
+
+def _reference_ap(frames, iou_threshold, global_sort):
+  """Plain-loop AP with Shapely BEV IoU, written from OpenCOOD's description."""
+  def polygon(box):
+    return shapely.Polygon(geometry.box_corners(np.asarray(box, np.float64))[:4, :2])
+
+  tp, scores, num_gt = [], [], 0
+  for frame in frames:
+    num_gt += len(frame['gt_boxes'])
+    remaining = [polygon(box) for box in frame['gt_boxes']]
+    for index in np.argsort(-frame['pred_scores'], kind='stable'):
+      det = polygon(frame['pred_boxes'][index])
+      ious = [det.intersection(gt).area / det.union(gt).area for gt in remaining]
+      hit = bool(ious) and max(ious) >= iou_threshold
+      if hit:
+        remaining.pop(int(np.argmax(ious)))
+      tp.append(hit)
+      scores.append(frame['pred_scores'][index])
+  if global_sort:
+    tp = [tp[i] for i in np.argsort(-np.asarray(scores), kind='stable')]
+  recall, precision, hits = [0.0], [0.0], 0
+  for rank, hit in enumerate(tp, start=1):
+    hits += hit
+    recall.append(hits / num_gt)
+    precision.append(hits / rank)
+  recall.append(1.0)
+  precision.append(0.0)
+  for i in range(len(precision) - 2, -1, -1):
+    precision[i] = max(precision[i], precision[i + 1])
+  return sum((recall[i] - recall[i - 1]) * precision[i]
+             for i in range(1, len(recall)) if recall[i] != recall[i - 1])
+
+
+def test_random_frames_match_a_plain_loop_reference():
+  rng = np.random.default_rng(0)
+  frames = []
+  for _ in range(6):
+    num_gt, num_pred = rng.integers(0, 7), rng.integers(0, 7)
+    gt = np.asarray([_box(x=rng.uniform(-8, 8), y=rng.uniform(-8, 8), yaw=rng.uniform(-3, 3))
+                     for _ in range(num_gt)]).reshape(-1, 7)
+    # Predictions: jittered copies of ground truth (some far off) and clutter.
+    source = gt[rng.integers(0, num_gt, num_pred)] if num_gt else np.zeros((num_pred, 7)) + _box()
+    pred = source + rng.normal(0, [0.6, 0.6, 0.2, 0.3, 0.2, 0.1, 0.2], (num_pred, 7))
+    frames.append(_frame(pred, rng.random(num_pred), gt))
+  for sort in metrics.SORT_MODES:
+    aps = metrics.evaluate_detections(frames, sort=sort)
+    for threshold, ap in aps.items():
+      assert ap == pytest.approx(_reference_ap(frames, threshold, sort == 'global'), abs=1e-9)
+  assert len({round(ap, 6) for ap in aps.values()}) > 1  # thresholds really differ

@@ -1,4 +1,9 @@
-"""Shapes and geometry of the OpenCOOD-Air modules (tiny config, one init per module)."""
+"""Shapes and geometry of the OpenCOOD-Air modules (tiny config, one init per module).
+
+Whole-model functions are jitted with XLA's backend optimisations off
+(`FAST_COMPILE`): on this CPU that cuts compile time about 3x, and these tests
+check values and shapes, not speed.
+"""
 
 from __future__ import annotations
 
@@ -20,6 +25,7 @@ from gair_jax.models import sopt
 from gair_jax.models import warp
 
 IMAGE_HW = (96, 128)
+FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
 # Camera looking along the agent's +x axis: OpenCV x -> agent -y, y -> -z, z -> +x.
 FORWARD_CAMERA = np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], np.float32)
 NADIR_CAMERA = np.array([[0, -1, 0], [-1, 0, 0], [0, 0, -1]], np.float32)
@@ -58,11 +64,29 @@ def fake_batch(num_veh, num_uav, veh_mask=None, seed=0, max_boxes=4):
   return batch
 
 
+def fast_jit(fn, *args):
+  """``fn`` compiled for ``args`` with low XLA optimisation."""
+  return jax.jit(fn).lower(*args).compile(FAST_COMPILE)
+
+
+_EVAL_CACHE = {}
+
+
+def apply_eval(model, variables, batch):
+  """``model.apply(variables, batch, train=False)``, compiled once per model and batch shapes."""
+  key = (id(model), tuple(sorted((k, v.shape) for k, v in batch.items())),
+         tuple(sorted(variables["params"])))
+  if key not in _EVAL_CACHE:
+    _EVAL_CACHE[key] = fast_jit(lambda v, b: model.apply(v, b, train=False), variables, batch)
+  return _EVAL_CACHE[key](variables, batch)
+
+
 @pytest.fixture(scope="module")
 def tiny():
   cfg = model_config("tiny")
   model = models.build_model(cfg)
-  variables = jax.jit(lambda b: model.init({"params": jax.random.key(0)}, b, train=False))(fake_batch(2, 1))
+  batch = fake_batch(2, 1)
+  variables = fast_jit(lambda b: model.init({"params": jax.random.key(0)}, b, train=False), batch)(batch)
   return cfg, model, variables
 
 
@@ -89,7 +113,7 @@ def test_parameter_groups_match_the_contract(tiny):
 
 def test_full_model_with_vehicles_and_uavs(tiny):
   cfg, model, variables = tiny
-  out = model.apply(variables, fake_batch(2, 1), train=False)
+  out = apply_eval(model, variables, fake_batch(2, 1))
   assert out["cls_logits"].shape == (1, 32, 32, 2)
   assert out["reg"].shape == (1, 32, 32, 2, 7)
   assert out["dir_logits"].shape == (1, 32, 32, 2, 2)
@@ -106,8 +130,8 @@ def test_masked_agent_contributes_nothing(tiny):
   batch = fake_batch(2, 1, veh_mask=[True, False])
   changed = dict(batch, veh_images=batch["veh_images"].copy())
   changed["veh_images"][:, 1] = 100.0
-  a = model.apply(variables, batch, train=False)
-  b = model.apply(variables, changed, train=False)
+  a = apply_eval(model, variables, batch)
+  b = apply_eval(model, variables, changed)
   np.testing.assert_allclose(a["cls_logits"], b["cls_logits"], atol=1e-5)
   np.testing.assert_allclose(a["reg"], b["reg"], atol=1e-5)
 
@@ -115,7 +139,7 @@ def test_masked_agent_contributes_nothing(tiny):
 def test_vehicles_only_stage1_batch(tiny):
   _, model, variables = tiny
   stage1 = {k: v for k, v in variables["params"].items() if k in ("veh_encoder", "pyramid", "shrink", "head")}
-  out = model.apply({"params": stage1, "batch_stats": variables["batch_stats"]}, fake_batch(2, 0), train=False)
+  out = apply_eval(model, {"params": stage1, "batch_stats": variables["batch_stats"]}, fake_batch(2, 0))
   assert out["cls_logits"].shape == (1, 32, 32, 2)
   assert set(out["depth_logits"]) == {"veh"} and "offset" not in out
   assert [o.shape[1] for o in out["occupancy"]] == [2, 2, 2]
@@ -124,7 +148,7 @@ def test_vehicles_only_stage1_batch(tiny):
 def test_uav_only_with_sopt(tiny):
   cfg, model, variables = tiny
   stage2 = {k: v for k, v in variables["params"].items() if k != "veh_encoder"}
-  out = model.apply({"params": stage2, "batch_stats": variables["batch_stats"]}, fake_batch(0, 1), train=False)
+  out = apply_eval(model, {"params": stage2, "batch_stats": variables["batch_stats"]}, fake_batch(0, 1))
   assert out["reg"].shape == (1, 32, 32, 2, 7)
   assert set(out["depth_logits"]) == {"uav"}
   assert out["offset"].shape == (1, 1, 3)
@@ -134,37 +158,39 @@ def test_uav_only_with_sopt(tiny):
 def test_module_output_shapes(tiny):
   cfg, _, variables = tiny
   batch = fake_batch(2, 1)
-  enc = camera_encoder.CameraEncoder(cfg.veh_encoder)
   fields = [batch[f"veh_{f}"] for f in ("images", "intrinsics", "cam_to_agent", "post_rot", "post_trans", "mask")]
-  bev, depth = enc.apply(sub_variables(variables, "veh_encoder"), *fields, train=False)
-  assert bev.shape == (1, 2, 32, 32, 16) and depth.shape == (1, 2, 4, 12, 16, 16)
-
-  backbone = bev_backbone.BEVBackbone(cfg.veh_encoder.bev.layer_nums, cfg.veh_encoder.bev.strides,
-                                      cfg.veh_encoder.bev.filters)
-  y = backbone.apply(sub_variables(variables, "veh_encoder", "bev_backbone"), jnp.ones((3, 64, 64, 16)),
-                     jnp.array([True, True, False]), train=False)
-  assert y.shape == (3, 32, 32, 16)
-
-  theta = warp.normalized_affine(jnp.asarray(batch["veh_agent_to_ego"]), (51.2, 51.2))
-  fusion = pyramid_fusion.PyramidFusion(cfg.pyramid)
-  fused, occ = fusion.apply(sub_variables(variables, "pyramid"), bev, jnp.asarray(batch["veh_mask"]), theta,
-                            train=False)
-  assert fused.shape == (1, 32, 32, 48) and [o.shape for o in occ] == [(1, 2, 32, 32), (1, 2, 16, 16), (1, 2, 8, 8)]
-
-  x = head.Shrink(cfg.shrink.channels).apply(sub_variables(variables, "shrink"), fused)
-  outs = head.AnchorHead(2).apply(sub_variables(variables, "head"), x)
-  assert x.shape == (1, 32, 32, 32)
-  assert shapes(outs) == {"cls_logits": (1, 32, 32, 2), "reg": (1, 32, 32, 2, 7), "dir_logits": (1, 32, 32, 2, 2)}
-
-  uav = jnp.ones((2, 16, 16, 16))
-  block = convnext.ConvNeXtBlock().apply(sub_variables(variables, "cdsc", "block0"), jnp.ones((2, 32, 32, 16)))
-  assert block.shape == (2, 32, 32, 16)
-  converted = cdsc.CDSC(cfg.cdsc.dim, cfg.cdsc.num_blocks, 16, 2.0).apply(sub_variables(variables, "cdsc"), uav)
-  assert converted.shape == (2, 32, 32, 16)
   s = cfg.sopt
-  offset = sopt.SOPT(s.dim, s.num_layers, s.num_heads, s.mlp_ratio, s.patch, s.clip).apply(
-      sub_variables(variables, "sopt"), converted)
-  assert offset.shape == (2, 3)
+
+  def run_modules(variables, fields, agent_to_ego):
+    bev, depth = camera_encoder.CameraEncoder(cfg.veh_encoder).apply(
+        sub_variables(variables, "veh_encoder"), *fields, train=False)
+    backbone = bev_backbone.BEVBackbone(cfg.veh_encoder.bev.layer_nums, cfg.veh_encoder.bev.strides,
+                                        cfg.veh_encoder.bev.filters)
+    bev_out = backbone.apply(sub_variables(variables, "veh_encoder", "bev_backbone"), jnp.ones((3, 64, 64, 16)),
+                             jnp.array([True, True, False]), train=False)
+    theta = warp.normalized_affine(agent_to_ego, (51.2, 51.2))
+    fused, occ = pyramid_fusion.PyramidFusion(cfg.pyramid).apply(
+        sub_variables(variables, "pyramid"), bev, fields[-1], theta, train=False)
+    shrunk = head.Shrink(cfg.shrink.channels).apply(sub_variables(variables, "shrink"), fused)
+    heads = head.AnchorHead(2).apply(sub_variables(variables, "head"), shrunk)
+    block = convnext.ConvNeXtBlock().apply(sub_variables(variables, "cdsc", "block0"), jnp.ones((2, 32, 32, 16)))
+    converted = cdsc.CDSC(cfg.cdsc.dim, cfg.cdsc.num_blocks, 16, 2.0).apply(
+        sub_variables(variables, "cdsc"), jnp.ones((2, 16, 16, 16)))
+    offset = sopt.SOPT(s.dim, s.num_layers, s.num_heads, s.mlp_ratio, s.patch, s.clip).apply(
+        sub_variables(variables, "sopt"), converted)
+    return dict(encoder=(bev, depth), bev_backbone=bev_out, pyramid=(fused, occ), shrink=shrunk, head=heads,
+                convnext=block, cdsc=converted, sopt=offset)
+
+  out = shapes(fast_jit(run_modules, variables, fields, batch["veh_agent_to_ego"])(
+      variables, fields, batch["veh_agent_to_ego"]))
+  assert out["encoder"] == ((1, 2, 32, 32, 16), (1, 2, 4, 12, 16, 16))
+  assert out["bev_backbone"] == (3, 32, 32, 16)
+  assert out["pyramid"] == ((1, 32, 32, 48), ((1, 2, 32, 32), (1, 2, 16, 16), (1, 2, 8, 8)))
+  assert out["shrink"] == (1, 32, 32, 32)
+  assert out["head"] == {"cls_logits": (1, 32, 32, 2), "reg": (1, 32, 32, 2, 7), "dir_logits": (1, 32, 32, 2, 2)}
+  assert out["convnext"] == (2, 32, 32, 16)
+  assert out["cdsc"] == (2, 32, 32, 16)
+  assert out["sopt"] == (2, 3)
 
 
 def test_freeze_fusion_keeps_fusion_batch_stats(tiny):
@@ -172,7 +198,9 @@ def test_freeze_fusion_keeps_fusion_batch_stats(tiny):
   frozen_cfg = model_config("tiny")
   frozen_cfg.freeze_fusion = True
   frozen = models.build_model(frozen_cfg)
-  _, updates = frozen.apply(variables, fake_batch(2, 1), train=True, mutable=["batch_stats"])
+  batch = fake_batch(2, 1)
+  train_apply = fast_jit(lambda v, b: frozen.apply(v, b, train=True, mutable=["batch_stats"]), variables, batch)
+  _, updates = train_apply(variables, batch)
   for name in ("pyramid", "shrink", "head"):
     jax.tree.map(np.testing.assert_array_equal, updates["batch_stats"].get(name, {}),
                  variables["batch_stats"].get(name, {}))
@@ -190,9 +218,10 @@ def test_warp_moves_feature_to_ego_cell():
   ax, ay = 4.0, -2.4  # agent-frame point at a cell centre
   feature[int((ay + half) / cell), int((ax + half) / cell), 0] = 1.0
   centres = -half + cell * (np.arange(n) + 0.5)
+  warp_fn = jax.jit(warp.warp_affine)
   for tx, ty in ((9.6, -3.2), (10.0, 0.0)):
     theta = warp.normalized_affine(jnp.asarray(pose_matrix(tx, ty, 90.0)), (2 * half, 2 * half))
-    out = np.asarray(warp.warp_affine(jnp.asarray(feature), theta))[..., 0]
+    out = np.asarray(warp_fn(jnp.asarray(feature), theta))[..., 0]
     ex, ey = -ay + tx, ax + ty  # R(90) (x, y) = (-y, x), plus translation
     assert out.sum() == pytest.approx(1.0, abs=1e-5)
     assert (out * centres[None, :]).sum() == pytest.approx(ex, abs=1e-4)  # cols = x

@@ -62,3 +62,14 @@ def test_scene_command_reports_missing_frame(tiny_raw, tmp_path, capsys):
   assert code == 2
   assert 'no_such_scenario' in capsys.readouterr().err
   assert not (tmp_path / 'x.png').exists()
+
+
+def test_feature_map_is_drawn_with_x_up_and_y_right():
+  features = np.zeros((4, 8, 2), np.float32)  # rows along y (4 cells), columns along x (8 cells)
+  features[1, 6, 0] = 3.0  # y cell 1, x cell 6
+  fig = visualize.feature_map_figure(features, bev_range=(-8.0, -4.0, 8.0, 4.0), channels=1)
+  shown = np.asarray(fig.axes[0].images[0].get_array())
+  # Displayed array rows run along x (origin='lower': up), columns along y (right).
+  assert shown.shape == (8, 4)
+  assert np.unravel_index(shown.argmax(), shown.shape) == (6, 1)
+  assert fig.axes[0].images[0].get_extent() == [-4.0, 4.0, -8.0, 8.0]

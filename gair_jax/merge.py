@@ -1,0 +1,93 @@
+r"""Stage 3: the deployable ground-air model from a stage-1 and a stage-2 run.
+
+  python -m gair_jax.merge --stage1 runs/stage1 --stage2 runs/stage2 --out runs/merged
+
+The vehicle path (`veh_encoder`) and the fusion (`pyramid`, `shrink`, `head`)
+come from stage 1, the UAV path (`uav_encoder`, `cdsc`) from stage 2; SOPT
+(training only) is dropped. DIR3 gets a model-only orbax checkpoint and its
+config (`use_sopt = False`; data: vehicles as ego with `data.max_uavs` UAVs,
+the paper's V = 3, U = 2 by default), loaded with
+`gair_jax.checkpoint.load_model(DIR3)`; its forward fuses both agent kinds.
+"""
+
+from __future__ import annotations
+
+import copy
+import pathlib
+from typing import Sequence
+
+import ml_collections
+from absl import app
+from absl import flags
+
+from configs import common
+from gair_jax import checkpoint
+
+FROM_STAGE1 = ("veh_encoder", "pyramid", "shrink", "head")
+FROM_STAGE2 = ("uav_encoder", "cdsc")
+# Model-config sections the stage-2 run must share with stage 1 (it trained against them).
+SHARED_MODEL_SECTIONS = ("pyramid", "shrink", "anchor", "targets", "veh_encoder")
+
+_STAGE1 = flags.DEFINE_string("stage1", None, "Stage-1 workdir (vehicle path, fusion, head).")
+_STAGE2 = flags.DEFINE_string("stage2", None, "Stage-2 workdir (UAV encoder, CDSC).")
+_OUT = flags.DEFINE_string("out", None, "Output dir of the merged model.")
+
+
+def merged_config(config1: ml_collections.ConfigDict, config2: ml_collections.ConfigDict,
+                  stage1_dir: str, stage2_dir: str) -> ml_collections.ConfigDict:
+  """The merged model's config: stage 1's model and data, stage 2's UAV path, no SOPT."""
+  for section in SHARED_MODEL_SECTIONS:
+    if checkpoint.config_to_json(config1.model[section]) != checkpoint.config_to_json(config2.model[section]):
+      raise ValueError(f"{stage2_dir}: config.model.{section} differs from the stage-1 run's in {stage1_dir}; "
+                       f"stage 2 must be trained against the same fusion and head")
+  config = copy.deepcopy(config1)
+  config.unlock()
+  config.stage = 3
+  config.merged_from = {"stage1": str(stage1_dir), "stage2": str(stage2_dir)}
+  config.model.uav_encoder = copy.deepcopy(config2.model.uav_encoder)
+  config.model.cdsc = copy.deepcopy(config2.model.cdsc)
+  config.model.use_sopt = False
+  config.model.freeze_fusion = False
+  config.data.ego_kind = "vehicle"
+  config.data.max_uavs = common.base_config(config1.variant).data.max_uavs
+  config.data.uav_final_dim = config2.data.uav_final_dim
+  config.data.uav_label_z_range = config2.data.uav_label_z_range
+  return config
+
+
+def _take(variables: dict, groups: Sequence[str], where) -> dict:
+  """The named groups of `variables` (every collection); raises naming `where` if one is missing."""
+  missing = [g for g in groups if g not in variables["params"]]
+  if missing:
+    raise ValueError(f"{where}: the checkpoint has no parameter group(s) {missing} "
+                     f"(it has {sorted(variables['params'])})")
+  return {c: {g: coll[g] for g in groups if g in coll} for c, coll in variables.items()}
+
+
+def merge(stage1_dir, stage2_dir, out_dir) -> dict:
+  """Writes the merged checkpoint to `out_dir`; returns `{'groups': {name: source}, 'config': ...}`."""
+  variables1, config1, _ = checkpoint.load_variables(stage1_dir)
+  variables2, config2, step2 = checkpoint.load_variables(stage2_dir)
+  part1 = _take(variables1, FROM_STAGE1, stage1_dir)
+  part2 = _take(variables2, FROM_STAGE2, stage2_dir)
+  variables = {c: {**part1.get(c, {}), **part2.get(c, {})} for c in ("params", "batch_stats")}
+  config = merged_config(config1, config2, stage1_dir, stage2_dir)
+  checkpoint.save_variables(out_dir, step2, variables, config)
+  sources = {**{g: str(stage1_dir) for g in FROM_STAGE1}, **{g: str(stage2_dir) for g in FROM_STAGE2}}
+  return {"groups": sources, "config": config}
+
+
+def main(argv):
+  if len(argv) > 1:
+    raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+  for flag in (_STAGE1, _STAGE2, _OUT):
+    if not flag.value:
+      raise app.UsageError(f"--{flag.name} is required")
+  result = merge(_STAGE1.value, _STAGE2.value, _OUT.value)
+  for group, source in result["groups"].items():
+    print(f"{group:<12} from {source}")
+  print(f"merged model written to {pathlib.Path(_OUT.value).absolute()}")
+
+
+if __name__ == "__main__":
+  app.run(main)
