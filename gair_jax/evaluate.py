@@ -37,8 +37,9 @@ from gair_jax.data import augment, pipeline
 
 EVAL_SUBDIR = 'eval'
 MODE_NAMES = {'bev': 'BEV (2D)', '3d': '3D'}
-TRAIN_COMMANDS = ('python -m gair_jax.train --config configs/stage1.py --workdir DIR '
-                  '(then configs/stage2.py and python -m gair_jax.merge for the merged model)')
+TRAIN_COMMANDS = ('python -m gair_jax.train --config configs/stage1.py --workdir DIR (a stage-1 model), or for '
+                  'the merged ground-air model also configs/stage2.py and '
+                  'python -m gair_jax.merge --stage1 S1 --stage2 S2 --out DIR')
 BUILD_COMMAND = 'python -m data_prep.build --raw RAW --data_dir DATA_DIR'
 
 

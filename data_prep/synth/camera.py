@@ -11,6 +11,7 @@ ray hit it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -50,6 +51,18 @@ def uav_camera_cords(uav_pose: np.ndarray) -> np.ndarray:
   return np.array([[x, y, z, 0.0, yaw, -90.0]])
 
 
+@functools.lru_cache(maxsize=8)
+def pixel_directions(width: int, height: int, fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+  """``(H * W, 3)`` OpenCV-frame ray directions ``((u - cx) / fx, (v - cy) / fy, 1)`` through pixel centres.
+
+  Cached and read-only: every camera of a dataset shares one intrinsic.
+  """
+  uu, vv = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+  d = np.stack([(uu - cx) / fx, (vv - cy) / fy, np.ones_like(uu)], axis=-1).reshape(-1, 3)
+  d.flags.writeable = False
+  return d
+
+
 def _wrap_deg(a: float) -> float:
   return float((a + 180.0) % 360.0 - 180.0)
 
@@ -81,13 +94,11 @@ class PinholeCamera:
       over pixels; each direction has unit OpenCV z, so a hit's ray parameter is
       its depth along the optical axis.
     """
-    k = self.intrinsic
-    u = np.arange(self.width) + 0.5
-    v = np.arange(self.height) + 0.5
-    uu, vv = np.meshgrid(u, v)
-    d_cam = np.stack([(uu - k[0, 2]) / k[0, 0], (vv - k[1, 2]) / k[1, 1], np.ones_like(uu)], axis=-1)
+    d_cam = pixel_directions(self.width, self.height, *np.asarray(self.intrinsic).reshape(-1)[[0, 4, 2, 5]])
     m = self.world_from_opencv
-    return m[:3, 3].copy(), d_cam.reshape(-1, 3) @ m[:3, :3].T
+    r = m[:3, :3]
+    dirs = d_cam[:, 0:1] * r[:, 0] + d_cam[:, 1:2] * r[:, 1] + r[:, 2]
+    return m[:3, 3].copy(), dirs
 
   def project_world(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pixel coordinates ``(N, 2)`` and optical-axis depth ``(N,)`` of world points ``(N, 3)``."""

@@ -38,13 +38,14 @@ _DECIMALS = 4  # poses are rounded before use so the stored yaml is exactly what
 
 
 @dataclasses.dataclass(frozen=True)
-class _Agent:
+class Agent:
+  """One agent at one timestamp: world poses (6,), speed and cameras (`camera_lib.PinholeCamera`)."""
   agent_id: int
   kind: str  # 'vehicle' | 'uav'
-  actor_pose: np.ndarray  # (6,) world
-  lidar_pose: np.ndarray  # (6,) world
+  actor_pose: np.ndarray
+  lidar_pose: np.ndarray
   speed_kmh: float
-  cameras: list  # of camera_lib.PinholeCamera
+  cameras: list
 
 
 def scenario_name(seed: int, global_index: int) -> str:
@@ -109,8 +110,64 @@ def _round_pose(pose) -> np.ndarray:
   return np.round(np.asarray(pose, dtype=np.float64), _DECIMALS) + 0.0
 
 
-def _write_scenario(cfg: presets.SynthConfig, preset: str, seed: int, rng: np.random.Generator,
-                    folder: pathlib.Path, bar) -> None:
+@dataclasses.dataclass(frozen=True)
+class World:
+  """One scenario's static content and motion: town, traffic, agents and sun."""
+  cfg: presets.SynthConfig
+  town: town_lib.Town
+  traffic: traffic_lib.Traffic
+  cav_index: np.ndarray
+  uav_plans: list
+  lighting: renderer.Lighting
+  static_shadows: renderer.ShadowMap
+
+  @property
+  def agent_kinds(self) -> dict[int, str]:
+    ids = [int(self.traffic.ids[i]) for i in self.cav_index] + [p.uav_id for p in self.uav_plans]
+    kinds = ["vehicle"] * len(self.cav_index) + ["uav"] * len(self.uav_plans)
+    return dict(zip(ids, kinds))
+
+  def scene(self, t: float) -> renderer.Scene:
+    """Every building and vehicle at time t (s), with their shadows."""
+    boxes = self.traffic.boxes_world(t)
+    return renderer.Scene(
+        town=self.town, solids=renderer.make_solids(self.town.buildings, boxes, self.traffic.colors,
+                                                    self.traffic.ids),
+        lighting=self.lighting, shadows=self.static_shadows.with_boxes(boxes, self.lighting.sun_dir))
+
+  def agents(self, t: float) -> list[Agent]:
+    """Poses and cameras of every agent at time t (s), CAVs first."""
+    cfg, traffic = self.cfg, self.traffic
+    intrinsic = camera_lib.intrinsic_from_fov(cfg.image_width, cfg.image_height, cfg.fov_deg)
+    pos, yaw = traffic.poses(t)
+    agents = []
+    for i in self.cav_index:
+      actor = _round_pose([pos[i, 0], pos[i, 1], 0.0, 0.0, np.rad2deg(yaw[i]), 0.0])
+      lidar_pose = actor + np.array([0, 0, VEHICLE_LIDAR_HEIGHT, 0, 0, 0])
+      cords = camera_lib.vehicle_camera_cords(actor, traffic.sizes[i, 2])
+      agents.append(Agent(int(traffic.ids[i]), "vehicle", actor, lidar_pose, float(traffic.speed[i] * 3.6),
+                          [camera_lib.PinholeCamera(_round_pose(c), intrinsic, cfg.image_width,
+                                                    cfg.image_height) for c in cords]))
+    pos_next, _ = traffic.poses(t + FRAME_PERIOD_S)
+    for plan in self.uav_plans:
+      cav = self.cav_index[plan.cav_index]
+      xy = plan.position_xy(pos[cav, :2], t)
+      xy_next = plan.position_xy(pos_next[cav, :2], t + FRAME_PERIOD_S)
+      pose = _round_pose([xy[0], xy[1], cfg.uav_altitude, 0.0, plan.yaw_deg(t), 0.0])
+      speed = float(np.linalg.norm(xy_next - xy) / FRAME_PERIOD_S * 3.6)
+      agents.append(Agent(plan.uav_id, "uav", pose, pose, speed,
+                          [camera_lib.PinholeCamera(_round_pose(c), intrinsic, cfg.image_width,
+                                                    cfg.image_height) for c in camera_lib.uav_camera_cords(pose)]))
+    return agents
+
+  def scene_for(self, scene: renderer.Scene, agent: Agent) -> renderer.Scene:
+    """`scene` without the agent's own body (its cameras sit on its roof)."""
+    keep = np.concatenate([np.ones(len(self.town.buildings.yaws), bool), self.traffic.ids != agent.agent_id])
+    return dataclasses.replace(scene, solids=renderer.subset(scene.solids, keep))
+
+
+def build_world(cfg: presets.SynthConfig, rng: np.random.Generator) -> World:
+  """Draws a town, its traffic, CAVs, UAV plans and lighting from `rng`."""
   town = town_lib.make_town(rng, cfg.town_blocks)
   traffic = traffic_lib.make_traffic(rng, town, cfg.traffic_density)
   cav_index = traffic_lib.choose_cavs(rng, traffic, town, cfg.num_cavs, cfg.cav_radius)
@@ -118,65 +175,40 @@ def _write_scenario(cfg: presets.SynthConfig, preset: str, seed: int, rng: np.ra
   lighting = renderer.random_lighting(rng)
   b = town.buildings
   building_boxes = np.concatenate([b.centers, 2 * b.half_sizes, b.yaws[:, None]], axis=1)
-  static_shadows = renderer.ShadowMap.empty(-np.full(2, 80.0), town.extent + 80.0,
-                                            cfg.shadow_resolution).with_boxes(building_boxes, lighting.sun_dir)
-  intrinsic = camera_lib.intrinsic_from_fov(cfg.image_width, cfg.image_height, cfg.fov_deg)
-  agent_ids = [int(traffic.ids[i]) for i in cav_index] + [p.uav_id for p in uav_plans]
-  kinds = ["vehicle"] * len(cav_index) + ["uav"] * len(uav_plans)
-  for aid in agent_ids:
-    (folder / str(aid)).mkdir()
+  shadows = renderer.ShadowMap.empty(-np.full(2, 80.0), town.extent + 80.0,
+                                     cfg.shadow_resolution).with_boxes(building_boxes, lighting.sun_dir)
+  return World(cfg, town, traffic, cav_index, uav_plans, lighting, shadows)
 
+
+def _write_scenario(cfg: presets.SynthConfig, preset: str, seed: int, rng: np.random.Generator,
+                    folder: pathlib.Path, bar) -> None:
+  world = build_world(cfg, rng)
+  for aid in world.agent_kinds:
+    (folder / str(aid)).mkdir()
   for k in range(cfg.timestamps):
     t = k * FRAME_PERIOD_S
-    boxes = traffic.boxes_world(t)
-    scene = renderer.Scene(
-        town=town, solids=renderer.make_solids(town.buildings, boxes, traffic.colors, traffic.ids),
-        lighting=lighting, shadows=static_shadows.with_boxes(boxes, lighting.sun_dir))
-    agents = _agents_at(cfg, traffic, cav_index, uav_plans, intrinsic, t)
-    for agent in agents:
-      _write_agent_frame(cfg, scene, traffic, boxes, agent, folder / str(agent.agent_id), timestamp_name(k))
+    scene = world.scene(t)
+    boxes = world.traffic.boxes_world(t)
+    for agent in world.agents(t):
+      _write_agent_frame(cfg, world.scene_for(scene, agent), world.traffic, boxes, agent,
+                         folder / str(agent.agent_id), timestamp_name(k))
     bar.update(1)
-
   protocol = dict(
       town=f"SynthTown_{seed}_{rng.integers(1 << 30)}", seed=int(seed), preset=preset,
-      num_timestamps=int(cfg.timestamps), agents={aid: kind for aid, kind in zip(agent_ids, kinds)},
-      sun_direction=[round(float(v), 6) for v in lighting.sun_dir],
-      town_extent=[round(float(v), 3) for v in town.extent],
+      num_timestamps=int(cfg.timestamps), agents=world.agent_kinds,
+      sun_direction=[round(float(v), 6) for v in world.lighting.sun_dir],
+      town_extent=[round(float(v), 3) for v in world.town.extent],
       settings={f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)})
   writer.write_yaml(folder / "data_protocol.yaml", protocol)
 
 
-def _agents_at(cfg, traffic, cav_index, uav_plans, intrinsic, t) -> list[_Agent]:
-  """Poses and cameras of every agent at time t."""
-  pos, yaw = traffic.poses(t)
-  agents = []
-  for i in cav_index:
-    actor = _round_pose([pos[i, 0], pos[i, 1], 0.0, 0.0, np.rad2deg(yaw[i]), 0.0])
-    lidar_pose = actor + np.array([0, 0, VEHICLE_LIDAR_HEIGHT, 0, 0, 0])
-    cords = camera_lib.vehicle_camera_cords(actor, traffic.sizes[i, 2])
-    agents.append(_Agent(int(traffic.ids[i]), "vehicle", actor, lidar_pose, float(traffic.speed[i] * 3.6),
-                         [camera_lib.PinholeCamera(_round_pose(c), intrinsic, cfg.image_width, cfg.image_height)
-                          for c in cords]))
-  pos_next, _ = traffic.poses(t + FRAME_PERIOD_S)
-  for plan in uav_plans:
-    cav = cav_index[plan.cav_index]
-    xy = plan.position_xy(pos[cav, :2], t)
-    xy_next = plan.position_xy(pos_next[cav, :2], t + FRAME_PERIOD_S)
-    pose = _round_pose([xy[0], xy[1], cfg.uav_altitude, 0.0, plan.yaw_deg(t), 0.0])
-    cords = camera_lib.uav_camera_cords(pose)
-    speed = float(np.linalg.norm(xy_next - xy) / FRAME_PERIOD_S * 3.6)
-    agents.append(_Agent(plan.uav_id, "uav", pose, pose, speed,
-                         [camera_lib.PinholeCamera(_round_pose(c), intrinsic, cfg.image_width, cfg.image_height)
-                          for c in cords]))
-  return agents
-
-
-def _write_agent_frame(cfg, scene: renderer.Scene, traffic, boxes_world: np.ndarray, agent: _Agent,
+def _write_agent_frame(cfg, agent_scene: renderer.Scene, traffic, boxes_world: np.ndarray, agent: Agent,
                        folder: pathlib.Path, ts: str) -> None:
-  """Renders one agent's cameras and writes its images, yaml and maps for one timestamp."""
+  """Renders one agent's cameras and writes its images, yaml and maps for one timestamp.
+
+  `agent_scene` is the scene without the agent itself.
+  """
   others = traffic.ids != agent.agent_id
-  solids = renderer.subset(scene.solids, np.concatenate([np.ones(len(scene.town.buildings.yaws), bool), others]))
-  agent_scene = dataclasses.replace(scene, solids=solids)
   instances = []
   meta = dict(agent_type=agent.kind, lidar_pose=_floats(agent.lidar_pose),
               true_ego_pos=_floats(agent.actor_pose), predicted_ego_pos=_floats(agent.actor_pose),
@@ -206,7 +238,7 @@ def _write_agent_frame(cfg, scene: renderer.Scene, traffic, boxes_world: np.ndar
                     visibility.bev_visibility_map(geometry.transform_boxes(to_agent, boxes_world[visible])))
   if cfg.write_lidar:
     vfov = VEHICLE_LIDAR_VFOV if agent.kind == "vehicle" else UAV_LIDAR_VFOV
-    points = lidar_lib.scan(solids, agent.lidar_pose, cfg.lidar_channels, cfg.lidar_azimuth_steps, vfov,
+    points = lidar_lib.scan(agent_scene.solids, agent.lidar_pose, cfg.lidar_channels, cfg.lidar_azimuth_steps, vfov,
                             cfg.lidar_range)
     writer.write_pcd(folder / f"{ts}.pcd", points)
 
