@@ -104,7 +104,6 @@ class Compiled:
     self.opt_init = jax.jit(self.tx.init, out_shardings=self.replicated)
     self.step = jax.jit(step, in_shardings=(self.replicated, self.batch_sharding),
                         out_shardings=(self.replicated, self.replicated), donate_argnums=0)
-    self.loss_and_grads = jax.jit(jax.grad(loss_fn, has_aux=True))
     self.forward = jax.jit(forward)
 
 

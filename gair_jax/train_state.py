@@ -70,7 +70,7 @@ def apply_updates(params, updates, frozen_modules):
 
 def trainable_grad_norm(grads, frozen_modules) -> jax.Array:
   """Global L2 norm of the gradients of the trainable groups only."""
-  return optax.global_norm({k: v for k, v in grads.items() if k not in frozen_modules})
+  return optax.tree.norm({k: v for k, v in grads.items() if k not in frozen_modules})
 
 
 def parameter_groups(params, frozen_modules) -> list[dict]:

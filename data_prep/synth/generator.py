@@ -174,7 +174,7 @@ def build_world(cfg: presets.SynthConfig, rng: np.random.Generator) -> World:
   uav_plans = traffic_lib.plan_uavs(rng, cfg.num_uavs, cfg.num_cavs, cfg.uav_max_offset)
   lighting = renderer.random_lighting(rng)
   b = town.buildings
-  building_boxes = np.concatenate([b.centers, 2 * b.half_sizes, b.yaws[:, None]], axis=1)
+  building_boxes = _building_boxes(b)
   shadows = renderer.ShadowMap.empty(-np.full(2, 80.0), town.extent + 80.0,
                                      cfg.shadow_resolution).with_boxes(building_boxes, lighting.sun_dir)
   return World(cfg, town, traffic, cav_index, uav_plans, lighting, shadows)
@@ -198,8 +198,14 @@ def _write_scenario(cfg: presets.SynthConfig, preset: str, seed: int, rng: np.ra
       num_timestamps=int(cfg.timestamps), agents=world.agent_kinds,
       sun_direction=[round(float(v), 6) for v in world.lighting.sun_dir],
       town_extent=[round(float(v), 3) for v in world.town.extent],
+      buildings=_building_boxes(world.town.buildings).round(3).tolist(),
       settings={f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)})
   writer.write_yaml(folder / "data_protocol.yaml", protocol)
+
+
+def _building_boxes(buildings) -> np.ndarray:
+  """World boxes ``(N, 7)`` ``[x, y, z, l, w, h, yaw]`` of a town's buildings."""
+  return np.concatenate([buildings.centers, 2 * buildings.half_sizes, buildings.yaws[:, None]], axis=1)
 
 
 def _write_agent_frame(cfg, agent_scene: renderer.Scene, traffic, boxes_world: np.ndarray, agent: Agent,

@@ -24,6 +24,7 @@ from data_prep.synth import town as town_lib
 from gair_jax import geometry
 
 _NEAR = 0.05
+_BATCH_MAX_PIXELS = 4096  # boxes covering at most this many pixels are cast in one batch
 _EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4],
                    [0, 4], [1, 5], [2, 6], [3, 7]])
 _GLASS = np.array([0.09, 0.11, 0.14])
@@ -200,15 +201,21 @@ class Render:
 
 
 def intersect_box(origin: np.ndarray, dirs: np.ndarray, center: np.ndarray, half: np.ndarray,
-                  yaw: float) -> np.ndarray:
-  """Ray parameter of the first hit of rays ``origin + t * dirs`` (``(R, 3)``) with one box.
+                  yaw) -> np.ndarray:
+  """Ray parameter of the first hit of rays ``origin + t * dirs`` with boxes.
+
+  Args:
+    origin: ``(3,)`` or ``(R, 3)`` ray origins.
+    dirs: ``(R, 3)`` ray directions.
+    center, half: ``(3,)`` (one box for all rays) or ``(R, 3)`` (one box per ray).
+    yaw: scalar or ``(R,)`` radians.
 
   Returns:
     ``(R,)`` t > 0 of the entry point, inf where the ray misses.
   """
   c, s = np.cos(yaw), np.sin(yaw)
   o = origin - center
-  o_local = np.array([c * o[0] + s * o[1], -s * o[0] + c * o[1], o[2]])
+  o_local = np.stack([c * o[..., 0] + s * o[..., 1], -s * o[..., 0] + c * o[..., 1], o[..., 2]], -1)
   d_local = np.stack([c * dirs[:, 0] + s * dirs[:, 1], -s * dirs[:, 0] + c * dirs[:, 1], dirs[:, 2]], -1)
   d_local = np.where(np.abs(d_local) < 1e-12, 1e-12, d_local)
   inv = 1.0 / d_local
@@ -260,16 +267,36 @@ def _screen_rects(cam: camera_lib.PinholeCamera, solids: Solids) -> np.ndarray:
 def cast_camera(cam: camera_lib.PinholeCamera, solids: Solids):
   """Nearest hits of a camera's rays.
 
+  Boxes covering few pixels are tested together in one batch of
+  (pixel, box) pairs; large ones one at a time on their screen rectangle.
+
   Returns:
     origin ``(3,)``, dirs ``(H, W, 3)`` world rays, depth ``(H, W)`` (inf = sky),
     and hit ``(H, W)`` int: solid index, -1 ground, -2 sky.
   """
-  origin, dirs = cam.rays()
-  dirs = dirs.reshape(cam.height, cam.width, 3)
-  depth = ground_hits(origin, dirs.reshape(-1, 3)).reshape(cam.height, cam.width)
+  origin, flat_dirs = cam.rays()
+  dirs = flat_dirs.reshape(cam.height, cam.width, 3)
+  depth = ground_hits(origin, flat_dirs).reshape(cam.height, cam.width)
   hit = np.where(np.isfinite(depth), -1, -2)
   rects = _screen_rects(cam, solids)
-  for i in np.flatnonzero((rects[:, 0] <= rects[:, 1]) & (rects[:, 2] <= rects[:, 3])):
+  rows, cols = rects[:, 1] - rects[:, 0] + 1, rects[:, 3] - rects[:, 2] + 1
+  on_screen = (rows > 0) & (cols > 0)
+  area = np.where(on_screen, rows * cols, 0)
+  small = np.flatnonzero(on_screen & (area <= _BATCH_MAX_PIXELS))
+  if len(small):
+    sizes = area[small]
+    obj = np.repeat(small, sizes)
+    offset = np.arange(sizes.sum()) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    pix = ((rects[obj, 0] + offset // cols[obj]) * cam.width + rects[obj, 2] + offset % cols[obj])
+    t = intersect_box(origin, flat_dirs[pix], solids.centers[obj], solids.half_sizes[obj], solids.yaws[obj])
+    found = np.isfinite(t)
+    pix, obj, t = pix[found], obj[found], t[found]
+    flat_depth, flat_hit = depth.reshape(-1), hit.reshape(-1)
+    before = flat_depth.copy()
+    np.minimum.at(flat_depth, pix, t)
+    wins = (t == flat_depth[pix]) & (t < before[pix])
+    flat_hit[pix[wins]] = obj[wins]
+  for i in np.flatnonzero(on_screen & (area > _BATCH_MAX_PIXELS)):
     r0, r1, c0, c1 = rects[i]
     window = dirs[r0:r1 + 1, c0:c1 + 1]
     t = intersect_box(origin, window.reshape(-1, 3), solids.centers[i], solids.half_sizes[i],

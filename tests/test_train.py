@@ -1,0 +1,302 @@
+"""End-to-end tests of the two training stages, resume, data parallelism and the merge.
+
+Every in-process test uses the one `tiny` config of each stage (batch 2), so
+the jitted init / step of each stage compiles once per session
+(`train.compiled_for` caches them). The multi-device check runs in two
+subprocesses (1 and 4 forced CPU devices) started early and collected last.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import optax
+import pytest
+from flax import traverse_util
+
+from configs import stage1 as stage1_config_lib
+from configs import stage2 as stage2_config_lib
+from gair_jax import checkpoint
+from gair_jax import data as data_lib
+from gair_jax import losses
+from gair_jax import merge
+from gair_jax import train
+from gair_jax import train_state
+
+REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
+STAGE1_STEPS = 4
+FROZEN = ("pyramid", "shrink", "head")
+
+# One step from the stage-1 checkpoint on one global batch of 4; writes loss and variables.
+_DEVICE_SCRIPT = r"""
+import sys
+import jax, numpy as np, optax
+from flax import traverse_util
+from configs import stage1
+from gair_jax import checkpoint, train, train_state
+data_dir, stage1_dir, out_path = sys.argv[1:4]
+config = stage1.get_config("tiny")
+config.data.data_dir = data_dir
+config.data.batch_size = 4
+mesh = train.make_mesh()
+dataset, num_samples = train.training_dataset(config)
+steps_per_epoch, _ = train_state.resolve_schedule_steps(config.train, num_samples, 4)
+compiled = train.compiled_for(config, steps_per_epoch, mesh)
+batch = train.global_batch(next(iter(dataset)), compiled.batch_sharding)
+variables = jax.device_put(checkpoint.load_variables(stage1_dir)[0], compiled.replicated)
+state = {**variables, "opt_state": compiled.opt_init(variables["params"]),
+         "step": jax.device_put(np.int32(0), compiled.replicated)}
+state, metrics = compiled.step(state, batch)
+adam, = [s for s in jax.tree.leaves(state["opt_state"], is_leaf=lambda s: isinstance(s, optax.ScaleByAdamState))
+         if isinstance(s, optax.ScaleByAdamState)]
+flat = traverse_util.flatten_dict({"params": state["params"], "batch_stats": state["batch_stats"],
+                                   "grad": jax.tree.map(lambda m: m / 0.1, adam.mu)}, sep="/")
+np.savez(out_path, devices=jax.device_count(), total=np.asarray(metrics["total"]),
+         **{k: np.asarray(v) for k, v in flat.items()})
+"""
+
+
+def _tiny(config_lib, data_dir, **train_fields):
+  config = config_lib.get_config("tiny")
+  config.data.data_dir = str(data_dir)
+  for name, value in train_fields.items():
+    config.train[name] = value
+  return config
+
+
+def _first_batch(config, compiled):
+  dataset, _ = train.training_dataset(config)
+  return train.global_batch(next(data_lib.iterate(dataset)), compiled.batch_sharding)
+
+
+def _flat(tree) -> dict:
+  return traverse_util.flatten_dict(jax.device_get(tree), sep="/")
+
+
+def _bits(x) -> bytes:
+  return np.ascontiguousarray(np.asarray(x)).tobytes()
+
+
+@pytest.fixture(scope="module")
+def stage1_run(tiny_tfds, tmp_path_factory):
+  """An uninterrupted stage-1 run of STAGE1_STEPS steps (checkpoints every 2)."""
+  workdir = tmp_path_factory.mktemp("stage1")
+  config = _tiny(stage1_config_lib, tiny_tfds, steps=STAGE1_STEPS, checkpoint_every=2)
+  return config, workdir, train.train(config, workdir)
+
+
+@pytest.fixture(scope="module")
+def device_runs(tiny_tfds, stage1_run, tmp_path_factory):
+  """Starts the 1- and 4-device subprocesses; yields a function that waits for their outputs."""
+  out = tmp_path_factory.mktemp("devices")
+  procs = {}
+  for n in (1, 4):
+    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n}", JAX_PLATFORMS="cpu",
+               PYTHONPATH=str(REPO_ROOT))
+    procs[n] = subprocess.Popen(
+        [sys.executable, "-c", _DEVICE_SCRIPT, str(tiny_tfds), str(stage1_run[1]), str(out / f"{n}.npz")],
+        env=env, cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+  def results():
+    loaded = {}
+    for n, proc in procs.items():
+      log, _ = proc.communicate(timeout=900)
+      assert proc.returncode == 0, f"{n}-device run failed:\n{log[-3000:]}"
+      loaded[n] = dict(np.load(out / f"{n}.npz"))
+    return loaded
+
+  yield results
+  for proc in procs.values():
+    if proc.poll() is None:
+      proc.kill()
+
+
+@pytest.fixture(scope="module")
+def stage2_run(tiny_tfds, stage1_run, device_runs, tmp_path_factory):
+  """Two stage-2 steps from the stage-1 run (starts after the device subprocesses)."""
+  workdir = tmp_path_factory.mktemp("stage2")
+  config = _tiny(stage2_config_lib, tiny_tfds, steps=2, checkpoint_every=2)
+  config.stage1_workdir = str(stage1_run[1])
+  return config, workdir, train.train(config, workdir)
+
+
+def test_stage1_writes_logs_checkpoints_and_summary(stage1_run):
+  _, workdir, summary = stage1_run
+  saved = json.loads((workdir / "summary.json").read_text())
+  assert saved["steps"] == STAGE1_STEPS and saved["checkpoint_step"] == STAGE1_STEPS
+  assert {r["name"] for r in saved["parameter_groups"]} == {"veh_encoder", "pyramid", "shrink", "head"}
+  assert all(r["status"] == "trainable" and r["count"] > 0 for r in saved["parameter_groups"])
+  final = saved["final_metrics"]
+  assert {"cls", "reg", "dir", "occ_0", "depth_veh", "total", "lr", "grad_norm"} <= set(final)
+  assert "offset" not in final
+  assert np.isclose(final["total"], sum(v for k, v in final.items() if k not in ("total", "lr", "grad_norm")),
+                    rtol=1e-5)
+  assert (workdir / "loss_curves.png").stat().st_size > 0
+  assert list((workdir / "tb").iterdir())
+  assert sorted(p.name for p in (workdir / "checkpoints").iterdir() if p.name.isdigit()) == ["2", "4"]
+  assert summary == saved
+
+
+def test_resumed_run_matches_uninterrupted_run(stage1_run, tmp_path):
+  config, full_dir, _ = stage1_run
+  half = _tiny(stage1_config_lib, config.data.data_dir, steps=STAGE1_STEPS // 2, checkpoint_every=2)
+  train.train(half, tmp_path)  # the "killed" run: its process state is gone after this
+  resumed = train.train(config, tmp_path)
+  assert resumed["steps"] == STAGE1_STEPS
+  full_vars, _, _ = checkpoint.load_variables(full_dir)
+  resumed_vars, _, _ = checkpoint.load_variables(tmp_path)
+  for path, value in _flat(full_vars).items():
+    np.testing.assert_allclose(_flat(resumed_vars)[path], value, rtol=1e-5, atol=1e-7, err_msg=path)
+  full_log = [json.loads(x) for x in (full_dir / "metrics.jsonl").read_text().splitlines()]
+  resumed_log = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+  assert [r["step"] for r in resumed_log] == [1, 2, 3, 4]
+  for want, got in zip(full_log[2:], resumed_log[2:]):
+    for name, value in want.items():
+      np.testing.assert_allclose(got[name], value, rtol=1e-5, atol=1e-7, err_msg=f"step {want['step']} {name}")
+
+
+def test_one_batch_overfits(stage1_run):
+  config, _, summary = stage1_run
+  compiled = train.compiled_for(config, summary["steps_per_epoch"], train.make_mesh())
+  batch = _first_batch(config, compiled)
+  variables, _ = train.initial_variables(compiled, config, batch)
+  state = {**variables, "opt_state": compiled.opt_init(variables["params"]),
+           "step": jax.device_put(np.int32(0), compiled.replicated)}
+  watched = ("total", "reg", "occ_0")
+  first, last = None, None
+  for _ in range(300):
+    state, metrics = compiled.step(state, batch)
+    last = {k: float(metrics[k]) for k in watched}
+    first = first or last
+    if all(last[k] <= 0.2 * first[k] for k in watched):
+      break
+  for name in watched:
+    assert last[name] <= 0.2 * first[name], (name, first, last)
+
+
+def test_non_finite_loss_stops_and_keeps_last_good_checkpoint(stage1_run, tmp_path, monkeypatch):
+  config, _, _ = stage1_run
+  real_global_batch, calls = train.global_batch, []
+
+  def poisoned(local_batch, sharding):
+    calls.append(None)
+    if len(calls) == 4:  # call 1 is train()'s shape probe, so this is step 3's batch
+      local_batch = {**local_batch, "veh_images": np.full_like(local_batch["veh_images"], np.nan)}
+    return real_global_batch(local_batch, sharding)
+
+  monkeypatch.setattr(train, "global_batch", poisoned)
+  with pytest.raises(FloatingPointError, match=r"at step 3 .*last good checkpoint is step 2"):
+    train.train(config, tmp_path)
+  manager = checkpoint.make_manager(tmp_path)
+  assert manager.all_steps() == [2]
+  variables, _, _ = checkpoint.load_variables(tmp_path)
+  assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(variables))
+
+
+def test_stage2_requires_a_stage1_checkpoint(tiny_tfds, tmp_path):
+  config = _tiny(stage2_config_lib, tiny_tfds)
+  config.stage1_workdir = str(tmp_path / "missing_stage1")
+  with pytest.raises(FileNotFoundError, match=r"configs/stage1\.py:tiny"):
+    train.train(config, tmp_path / "stage2")
+
+
+def test_stage2_freezes_fusion_and_trains_uav_path(stage1_run, stage2_run):
+  _, stage1_dir, _ = stage1_run
+  config, stage2_dir, summary = stage2_run
+  v1, _, _ = checkpoint.load_variables(stage1_dir)
+  v2, _, _ = checkpoint.load_variables(stage2_dir)
+  assert set(v2["params"]) == {"uav_encoder", "cdsc", "sopt", *FROZEN}
+  for collection in ("params", "batch_stats"):
+    for group in FROZEN:
+      before, after = _flat(v1[collection].get(group, {})), _flat(v2[collection].get(group, {}))
+      assert before.keys() == after.keys()
+      for path in before:
+        assert _bits(before[path]) == _bits(after[path]), f"{collection}/{group}/{path} moved"
+  assert summary["warm_start"]["copied_from_stage1"] == sorted(FROZEN)
+  assert summary["warm_start"]["fresh"] == ["cdsc", "sopt"]
+  status = {r["name"]: r["status"] for r in summary["parameter_groups"]}
+  assert status == {"uav_encoder": "trainable", "cdsc": "trainable", "sopt": "trainable",
+                    "pyramid": "frozen", "shrink": "frozen", "head": "frozen"}
+  assert {"offset", "z_align", "depth_uav"} <= set(summary["final_metrics"])
+
+  # The UAV encoder moved away from its copy of the vehicle encoder; CDSC and SOPT from their init.
+  veh, uav = _flat(v1["params"]["veh_encoder"]), _flat(v2["params"]["uav_encoder"])
+  assert any(veh[p].shape == uav[p].shape and not np.array_equal(veh[p], uav[p]) for p in uav if p in veh)
+  compiled = train.compiled_for(config, summary["steps_per_epoch"], train.make_mesh())
+  fresh = compiled.init(jax.random.key(config.seed), _first_batch(config, compiled))["params"]
+  for group in ("cdsc", "sopt"):
+    init, trained = _flat(fresh[group]), _flat(v2["params"][group])
+    assert any(not np.array_equal(init[p], trained[p]) for p in init), group
+
+
+def test_offset_loss_gradient_reaches_cdsc_and_uav_encoder(stage2_run):
+  config, workdir, summary = stage2_run
+  compiled = train.compiled_for(config, summary["steps_per_epoch"], train.make_mesh())
+  batch = _first_batch(config, compiled)
+  variables, _, _ = checkpoint.load_variables(workdir)
+  model = compiled.model
+
+  def offset_only(params):
+    out, _ = model.apply({"params": params, "batch_stats": variables["batch_stats"]}, batch, train=True,
+                         mutable=["batch_stats"])
+    return losses.offset_loss(out["offset"], batch["uav_offset_gt"], batch["uav_mask"], config.loss.offset_beta)
+
+  grads = jax.jit(jax.grad(offset_only))(variables["params"])
+  norms = {group: float(optax.tree.norm(g)) for group, g in grads.items()}
+  assert norms["sopt"] > 0 and norms["cdsc"] > 0 and norms["uav_encoder"] > 0, norms
+  assert norms["pyramid"] == 0 and norms["head"] == 0, norms
+
+
+def test_merge_takes_each_path_from_its_stage(stage1_run, stage2_run, tmp_path):
+  _, stage1_dir, _ = stage1_run
+  _, stage2_dir, _ = stage2_run
+  merge.merge(stage1_dir, stage2_dir, tmp_path)
+  model, variables, config = checkpoint.load_model(tmp_path)
+  assert not config.model.use_sopt and config.data.ego_kind == "vehicle"
+  assert config.data.max_vehicles == 3 and config.data.max_uavs == 2
+  v1, _, _ = checkpoint.load_variables(stage1_dir)
+  v2, _, _ = checkpoint.load_variables(stage2_dir)
+  assert set(variables["params"]) == set(merge.FROM_STAGE1) | set(merge.FROM_STAGE2)
+  for groups, source in ((merge.FROM_STAGE1, v1), (merge.FROM_STAGE2, v2)):
+    for collection in ("params", "batch_stats"):
+      for group in groups:
+        want, got = _flat(source[collection].get(group, {})), _flat(variables[collection].get(group, {}))
+        assert want.keys() == got.keys() and all(_bits(want[p]) == _bits(got[p]) for p in want)
+
+  # The merged model, on vehicle-ego batches with UAVs, runs both paths and
+  # takes exactly the merged variables (checked on shapes, without compiling).
+  dataset = data_lib.make_dataset(config.data, config.data.data_dir, "validate", seed=0, train=False,
+                                  lidar_range=config.lidar_range)
+  batch = next(data_lib.iterate(dataset))
+  assert batch["uav_mask"].any(), "the tiny validate split should have a UAV in range of a vehicle ego"
+  shapes = jax.eval_shape(lambda b: model.init({"params": jax.random.key(0)}, b, train=False), batch)
+  assert jax.tree.map(lambda s: s.shape, shapes["params"]) == jax.tree.map(np.shape, variables["params"])
+  out = jax.eval_shape(lambda v, b: model.apply(v, b, train=False), variables, batch)
+  assert set(out["depth_logits"]) == {"veh", "uav"} and "offset" not in out
+  assert out["occupancy"][0].shape[1] == 5
+
+
+def test_data_parallel_step_matches_single_device(device_runs):
+  runs = device_runs()
+  one, four = runs[1], runs[4]
+  assert int(one["devices"]) == 1 and int(four["devices"]) == 4
+  np.testing.assert_allclose(four["total"], one["total"], rtol=1e-5)
+  grads = [k for k in one if k.startswith("grad/")]
+  assert grads
+  for name in grads:  # Adam's first moment after one step is 0.1 x the gradient
+    np.testing.assert_allclose(four[name], one[name], rtol=1e-4, atol=1e-6, err_msg=name)
+  for name in [k for k in one if k.startswith("batch_stats/")]:
+    np.testing.assert_allclose(four[name], one[name], rtol=1e-5, atol=1e-6, err_msg=name)
+  for name in grads:
+    param = "params/" + name[len("grad/"):]
+    # Adam's first step moves each weight by lr x g / (|g| + eps): equal wherever the
+    # gradient is clearly nonzero; where |g| ~ float noise the sign may differ (<= 2 lr).
+    clear = np.abs(one[name]) > 1e-5
+    np.testing.assert_allclose(four[param][clear], one[param][clear], rtol=1e-5, atol=1e-6, err_msg=param)
+    np.testing.assert_allclose(four[param], one[param], atol=2.1e-3, err_msg=param)
