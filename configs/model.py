@@ -18,14 +18,16 @@ import ml_collections
 VARIANTS = ("full", "small", "tiny")
 
 
-def _encoder(half: float, step: float, zbound, ddiscr, image: dict, bev_filters: int):
+def _encoder(half: float, step: float, zbound, ddiscr, image: dict, bev_filters: int,
+             bev_blocks: int, bev_stride: int):
   enc = ml_collections.ConfigDict()
   enc.xbound = [-half, half, step]
   enc.ybound = [-half, half, step]
   enc.zbound = list(zbound)
   enc.ddiscr = list(ddiscr)  # [d_min, d_max, D], LID spacing
   enc.image = ml_collections.ConfigDict(image)
-  enc.bev = ml_collections.ConfigDict(dict(layer_nums=[3], strides=[2], filters=[bev_filters]))
+  enc.bev = ml_collections.ConfigDict(
+      dict(layer_nums=[bev_blocks], strides=[bev_stride], filters=[bev_filters]))
   return enc
 
 
@@ -39,27 +41,29 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
     half, veh_step, num_bins = 51.2, 0.4, 48
     image = dict(stem_channels=32, stage_channels=[32, 64, 128, 256], stage_blocks=[1, 2, 2, 2],
                  up_channels=512, downsample=8, feature_channels=128)
-    bev_filters = 64
+    bev_filters, bev_blocks, bev_stride = 64, 3, 2
     m.pyramid = dict(layer_nums=[3, 5, 8], strides=[1, 2, 2], filters=[64, 128, 256], groups=32,
                      width_per_group=4, upsample_filters=[128, 128, 128])
     m.shrink = dict(channels=[256, 256])
     m.cdsc = dict(dim=64, num_blocks=3)
     m.sopt = dict(dim=128, num_layers=2, num_heads=4, mlp_ratio=4, patch=8, clip=70.0)
   elif variant == "small":
-    half, veh_step, num_bins = 25.6, 0.4, 32
-    image = dict(stem_channels=16, stage_channels=[16, 32, 48, 64], stage_blocks=[1, 1, 1, 1],
-                 up_channels=64, downsample=8, feature_channels=32)
-    bev_filters = 32
-    m.pyramid = dict(layer_nums=[1, 2, 2], strides=[1, 2, 2], filters=[32, 64, 96], groups=8,
+    # 0.8 m splat grid and a stride-1 BEV backbone: the head still sees 0.8 m cells (as HEAL)
+    # at a quarter of the splat cost of a 0.4 m grid.
+    half, veh_step, num_bins = 25.6, 0.8, 24
+    image = dict(stem_channels=8, stage_channels=[8, 16, 32, 64], stage_blocks=[1, 1, 1, 1],
+                 up_channels=64, downsample=8, feature_channels=24)
+    bev_filters, bev_blocks, bev_stride = 32, 2, 1
+    m.pyramid = dict(layer_nums=[1, 1, 1], strides=[1, 2, 2], filters=[32, 48, 64], groups=8,
                      width_per_group=8, upsample_filters=[32, 32, 32])
-    m.shrink = dict(channels=[64, 64])
+    m.shrink = dict(channels=[48, 48])
     m.cdsc = dict(dim=32, num_blocks=3)
     m.sopt = dict(dim=32, num_layers=1, num_heads=4, mlp_ratio=4, patch=4, clip=70.0)
   else:
     half, veh_step, num_bins = 25.6, 0.8, 16
     image = dict(stem_channels=8, stage_channels=[8, 16, 24, 32], stage_blocks=[1, 1, 1, 1],
                  up_channels=32, downsample=8, feature_channels=16)
-    bev_filters = 16
+    bev_filters, bev_blocks, bev_stride = 16, 3, 2
     m.pyramid = dict(layer_nums=[1, 1, 1], strides=[1, 2, 2], filters=[16, 24, 32], groups=4,
                      width_per_group=16, upsample_filters=[16, 16, 16])
     m.shrink = dict(channels=[32, 32])
@@ -67,8 +71,10 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
     m.sopt = dict(dim=16, num_layers=1, num_heads=2, mlp_ratio=2, patch=4, clip=70.0)
   # Vehicles: HEAL's single z bin [-10, 10]; UAVs: z in [-60, 10] of the UAV frame
   # (the ground is ~50 m below), depths around 50 m, a 2x coarser grid.
-  m.veh_encoder = _encoder(half, veh_step, [-10.0, 10.0, 20.0], [2.0, 50.0, num_bins], image, bev_filters)
-  m.uav_encoder = _encoder(half, 2 * veh_step, [-60.0, 10.0, 70.0], [5.0, 80.0, num_bins], image, bev_filters)
+  bev = (bev_filters, bev_blocks, bev_stride)
+  m.veh_encoder = _encoder(half, veh_step, [-10.0, 10.0, 20.0], [2.0, 50.0, num_bins], image, *bev)
+  m.uav_encoder = _encoder(half, 2 * veh_step, [-60.0, 10.0, 70.0], [5.0, 80.0, num_bins], image,
+                           *bev)
   m.anchor = dict(l=3.9, w=1.6, h=1.56, z=-1.0, yaws_deg=[0.0, 90.0])
   m.targets = dict(pos_threshold=0.6, neg_threshold=0.45, dir_offset=0.7853, num_dir_bins=2)
   m.use_sopt = True

@@ -31,7 +31,8 @@ def test_box_coding_round_trip(grid):
   flat = grid.reshape(-1, 7)[:50]
   boxes = np.concatenate([rng.uniform(-20, 20, (50, 2)), rng.uniform(-2, 0, (50, 1)),
                           rng.uniform(3, 5, (50, 1)), rng.uniform(1.5, 2.2, (50, 1)),
-                          rng.uniform(1.3, 2.0, (50, 1)), rng.uniform(-3, 3, (50, 1))], axis=1).astype(np.float32)
+                          rng.uniform(1.3, 2.0, (50, 1)), rng.uniform(-3, 3, (50, 1))],
+                         axis=1).astype(np.float32)
   codes = anchor_lib.encode_boxes(jnp.asarray(boxes), flat)
   np.testing.assert_allclose(anchor_lib.decode_boxes(codes, flat), boxes, atol=1e-4)
   diag = np.hypot(3.9, 1.6)
@@ -45,7 +46,7 @@ def test_decode_with_direction_bins_recovers_yaw(grid):
   boxes = np.tile(np.array([[1.0, 2.0, -1.0, 4.0, 1.8, 1.5, 0.0]], np.float32), (8, 1))
   boxes[:, 6] = yaws
   codes = np.array(anchor_lib.encode_boxes(jnp.asarray(boxes), flat))
-  codes[:, 6] += np.pi * np.array([1, -1, 1, 0, -1, 1, -1, 1])  # the regressor is ambiguous up to pi
+  codes[:, 6] += np.pi * np.array([1, -1, 1, 0, -1, 1, -1, 1])  # yaw regression is mod pi
   bins = anchor_lib.direction_bin(jnp.asarray(yaws))
   decoded = anchor_lib.decode_boxes(jnp.asarray(codes), flat, jax.nn.one_hot(bins, 2))
   wrapped = (decoded[:, 6] - yaws + np.pi) % (2 * np.pi) - np.pi
@@ -55,17 +56,21 @@ def test_decode_with_direction_bins_recovers_yaw(grid):
 
 def test_assignment_gives_positives_at_the_gt_box(grid):
   gt = np.zeros((4, 7), np.float32)
-  gt[0] = [-25.6 + 1.6 * 20.5, -25.6 + 1.6 * 10.5, -0.9, 4.0, 1.7, 1.5, 0.05]  # on the centre of cell (10, 20)
+  # GT 0 sits on the centre of cell (row 10, col 20).
+  gt[0] = [-25.6 + 1.6 * 20.5, -25.6 + 1.6 * 10.5, -0.9, 4.0, 1.7, 1.5, 0.05]
   gt[1] = [5.0, 5.0, -1.0, 4.0, 1.7, 1.5, np.pi / 2 + 0.1]
   mask = np.array([True, True, False, False])
   gt[2] = [-10.0, -10.0, -1.0, 4.0, 1.7, 1.5, 0.0]  # padding: must be ignored
-  t = jax.jit(lambda g, m: anchor_lib.assign_targets(grid, g, m, CFG))(jnp.asarray(gt), jnp.asarray(mask))
+  assign = jax.jit(lambda g, m: anchor_lib.assign_targets(grid, g, m, CFG))
+  t = assign(jnp.asarray(gt), jnp.asarray(mask))
   labels = np.asarray(t["labels"])
   assert labels.shape == (32, 32, 2) and t["reg_targets"].shape == (32, 32, 2, 7)
-  assert labels[10, 20, 0] == 1 and labels[10, 20, 1] != 1  # yaw-0 anchor matches, the 90 deg one does not
+  # The yaw-0 anchor matches, the 90 deg one does not.
+  assert labels[10, 20, 0] == 1 and labels[10, 20, 1] != 1
   pos = np.argwhere(labels == 1)
   centres = np.asarray(grid)[labels == 1][:, :2]
-  near = np.minimum(np.linalg.norm(centres - gt[0, :2], axis=1), np.linalg.norm(centres - gt[1, :2], axis=1))
+  near = np.minimum(np.linalg.norm(centres - gt[0, :2], axis=1),
+                    np.linalg.norm(centres - gt[1, :2], axis=1))
   assert len(pos) >= 2 and np.all(near < 2.0)
   # The yaw-90 anchor nearest GT 1 is positive; nothing near the padded box.
   r1, c1 = int((5.0 + 25.6) / 1.6), int((5.0 + 25.6) / 1.6)
@@ -82,7 +87,8 @@ def test_assignment_vmaps_over_a_batch(grid):
   gt[..., 3:6] = [4.0, 1.7, 1.5]
   gt[0, 0, :2] = [0.8, 0.8]
   mask = np.array([[True, False, False], [False, False, False]])
-  t = jax.jit(jax.vmap(lambda g, m: anchor_lib.assign_targets(grid, g, m, CFG)))(jnp.asarray(gt), jnp.asarray(mask))
+  assign = jax.jit(jax.vmap(lambda g, m: anchor_lib.assign_targets(grid, g, m, CFG)))
+  t = assign(jnp.asarray(gt), jnp.asarray(mask))
   assert t["labels"].shape == (2, 32, 32, 2)
   assert int((t["labels"][0] == 1).sum()) >= 1
   assert int((t["labels"][1] == 1).sum()) == 0 and int((t["labels"][1] == -1).sum()) == 0

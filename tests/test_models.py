@@ -44,10 +44,12 @@ def fake_batch(num_veh, num_uav, veh_mask=None, seed=0, max_boxes=4):
   rng = np.random.default_rng(seed)
   h, w = IMAGE_HW
   intrinsics = np.array([[w / 2, 0, w / 2], [0, w / 2, h / 2], [0, 0, 1]], np.float32)
-  batch = {"gt_boxes": np.zeros((1, max_boxes, 7), np.float32), "gt_mask": np.zeros((1, max_boxes), bool)}
+  batch = {"gt_boxes": np.zeros((1, max_boxes, 7), np.float32),
+           "gt_mask": np.zeros((1, max_boxes), bool)}
   for group, n, k, rot in (("veh", num_veh, 4, FORWARD_CAMERA), ("uav", num_uav, 1, NADIR_CAMERA)):
     cam = np.eye(4, dtype=np.float32)
     cam[:3, :3] = rot
+    poses = [pose_matrix(8.0 * i, -4.0 * i, 30.0 * i) for i in range(n)]
     batch.update({
         f"{group}_images": rng.normal(size=(1, n, k, h, w, 3)).astype(np.float32),
         f"{group}_depth": np.zeros((1, n, k, h, w), np.float32),
@@ -56,8 +58,7 @@ def fake_batch(num_veh, num_uav, veh_mask=None, seed=0, max_boxes=4):
         f"{group}_post_rot": np.broadcast_to(np.eye(3, dtype=np.float32), (1, n, k, 3, 3)).copy(),
         f"{group}_post_trans": np.zeros((1, n, k, 3), np.float32),
         f"{group}_mask": np.ones((1, n), bool),
-        f"{group}_agent_to_ego": np.stack([pose_matrix(8.0 * i, -4.0 * i, 30.0 * i) for i in range(n)])[None]
-                                 if n else np.zeros((1, 0, 4, 4), np.float32),
+        f"{group}_agent_to_ego": np.stack(poses)[None] if n else np.zeros((1, 0, 4, 4), np.float32),
     })
   if veh_mask is not None:
     batch["veh_mask"] = np.asarray(veh_mask, bool)[None]
@@ -86,7 +87,8 @@ def tiny():
   cfg = model_config("tiny")
   model = models.build_model(cfg)
   batch = fake_batch(2, 1)
-  variables = fast_jit(lambda b: model.init({"params": jax.random.key(0)}, b, train=False), batch)(batch)
+  init = lambda b: model.init({"params": jax.random.key(0)}, b, train=False)
+  variables = fast_jit(init, batch)(batch)
   return cfg, model, variables
 
 
@@ -106,7 +108,8 @@ def shapes(tree):
 
 def test_parameter_groups_match_the_contract(tiny):
   _, _, variables = tiny
-  assert set(variables["params"]) == {"veh_encoder", "uav_encoder", "cdsc", "sopt", "pyramid", "shrink", "head"}
+  assert set(variables["params"]) == {"veh_encoder", "uav_encoder", "cdsc", "sopt", "pyramid",
+                                      "shrink", "head"}
   # Stage 2 initialises the UAV encoder from the vehicle encoder: same tree, same shapes.
   assert shapes(variables["params"]["veh_encoder"]) == shapes(variables["params"]["uav_encoder"])
 
@@ -138,8 +141,10 @@ def test_masked_agent_contributes_nothing(tiny):
 
 def test_vehicles_only_stage1_batch(tiny):
   _, model, variables = tiny
-  stage1 = {k: v for k, v in variables["params"].items() if k in ("veh_encoder", "pyramid", "shrink", "head")}
-  out = apply_eval(model, {"params": stage1, "batch_stats": variables["batch_stats"]}, fake_batch(2, 0))
+  stage1 = {k: v for k, v in variables["params"].items()
+            if k in ("veh_encoder", "pyramid", "shrink", "head")}
+  stage1_vars = {"params": stage1, "batch_stats": variables["batch_stats"]}
+  out = apply_eval(model, stage1_vars, fake_batch(2, 0))
   assert out["cls_logits"].shape == (1, 32, 32, 2)
   assert set(out["depth_logits"]) == {"veh"} and "offset" not in out
   assert [o.shape[1] for o in out["occupancy"]] == [2, 2, 2]
@@ -148,7 +153,8 @@ def test_vehicles_only_stage1_batch(tiny):
 def test_uav_only_with_sopt(tiny):
   cfg, model, variables = tiny
   stage2 = {k: v for k, v in variables["params"].items() if k != "veh_encoder"}
-  out = apply_eval(model, {"params": stage2, "batch_stats": variables["batch_stats"]}, fake_batch(0, 1))
+  stage2_vars = {"params": stage2, "batch_stats": variables["batch_stats"]}
+  out = apply_eval(model, stage2_vars, fake_batch(0, 1))
   assert out["reg"].shape == (1, 32, 32, 2, 7)
   assert set(out["depth_logits"]) == {"uav"}
   assert out["offset"].shape == (1, 1, 3)
@@ -158,7 +164,8 @@ def test_uav_only_with_sopt(tiny):
 def test_module_output_shapes(tiny):
   cfg, _, variables = tiny
   batch = fake_batch(2, 1)
-  fields = [batch[f"veh_{f}"] for f in ("images", "intrinsics", "cam_to_agent", "post_rot", "post_trans", "mask")]
+  names = ("images", "intrinsics", "cam_to_agent", "post_rot", "post_trans", "mask")
+  fields = [batch[f"veh_{f}"] for f in names]
   s = cfg.sopt
 
   def run_modules(variables, fields, agent_to_ego):
@@ -166,20 +173,22 @@ def test_module_output_shapes(tiny):
         sub_variables(variables, "veh_encoder"), *fields, train=False)
     backbone = bev_backbone.BEVBackbone(cfg.veh_encoder.bev.layer_nums, cfg.veh_encoder.bev.strides,
                                         cfg.veh_encoder.bev.filters)
-    bev_out = backbone.apply(sub_variables(variables, "veh_encoder", "bev_backbone"), jnp.ones((3, 64, 64, 16)),
-                             jnp.array([True, True, False]), train=False)
+    bev_out = backbone.apply(sub_variables(variables, "veh_encoder", "bev_backbone"),
+                             jnp.ones((3, 64, 64, 16)), jnp.array([True, True, False]),
+                             train=False)
     theta = warp.normalized_affine(agent_to_ego, (51.2, 51.2))
     fused, occ = pyramid_fusion.PyramidFusion(cfg.pyramid).apply(
         sub_variables(variables, "pyramid"), bev, fields[-1], theta, train=False)
     shrunk = head.Shrink(cfg.shrink.channels).apply(sub_variables(variables, "shrink"), fused)
     heads = head.AnchorHead(2).apply(sub_variables(variables, "head"), shrunk)
-    block = convnext.ConvNeXtBlock().apply(sub_variables(variables, "cdsc", "block0"), jnp.ones((2, 32, 32, 16)))
+    block = convnext.ConvNeXtBlock().apply(sub_variables(variables, "cdsc", "block0"),
+                                           jnp.ones((2, 32, 32, 16)))
     converted = cdsc.CDSC(cfg.cdsc.dim, cfg.cdsc.num_blocks, 16, 2.0).apply(
         sub_variables(variables, "cdsc"), jnp.ones((2, 16, 16, 16)))
     offset = sopt.SOPT(s.dim, s.num_layers, s.num_heads, s.mlp_ratio, s.patch, s.clip).apply(
         sub_variables(variables, "sopt"), converted)
-    return dict(encoder=(bev, depth), bev_backbone=bev_out, pyramid=(fused, occ), shrink=shrunk, head=heads,
-                convnext=block, cdsc=converted, sopt=offset)
+    return dict(encoder=(bev, depth), bev_backbone=bev_out, pyramid=(fused, occ), shrink=shrunk,
+                head=heads, convnext=block, cdsc=converted, sopt=offset)
 
   out = shapes(fast_jit(run_modules, variables, fields, batch["veh_agent_to_ego"])(
       variables, fields, batch["veh_agent_to_ego"]))
@@ -187,7 +196,8 @@ def test_module_output_shapes(tiny):
   assert out["bev_backbone"] == (3, 32, 32, 16)
   assert out["pyramid"] == ((1, 32, 32, 48), ((1, 2, 32, 32), (1, 2, 16, 16), (1, 2, 8, 8)))
   assert out["shrink"] == (1, 32, 32, 32)
-  assert out["head"] == {"cls_logits": (1, 32, 32, 2), "reg": (1, 32, 32, 2, 7), "dir_logits": (1, 32, 32, 2, 2)}
+  assert out["head"] == {"cls_logits": (1, 32, 32, 2), "reg": (1, 32, 32, 2, 7),
+                         "dir_logits": (1, 32, 32, 2, 2)}
   assert out["convnext"] == (2, 32, 32, 16)
   assert out["cdsc"] == (2, 32, 32, 16)
   assert out["sopt"] == (2, 3)
@@ -199,7 +209,8 @@ def test_freeze_fusion_keeps_fusion_batch_stats(tiny):
   frozen_cfg.freeze_fusion = True
   frozen = models.build_model(frozen_cfg)
   batch = fake_batch(2, 1)
-  train_apply = fast_jit(lambda v, b: frozen.apply(v, b, train=True, mutable=["batch_stats"]), variables, batch)
+  train_apply = fast_jit(lambda v, b: frozen.apply(v, b, train=True, mutable=["batch_stats"]),
+                         variables, batch)
   _, updates = train_apply(variables, batch)
   for name in ("pyramid", "shrink", "head"):
     jax.tree.map(np.testing.assert_array_equal, updates["batch_stats"].get(name, {}),
@@ -236,7 +247,7 @@ def test_splat_puts_known_depth_into_right_cell():
   cfg = model_config("tiny").veh_encoder
   h, w, s = IMAGE_HW[0], IMAGE_HW[1], cfg.image.downsample
   depths = lift_splat.lid_depth_bins(cfg.ddiscr)
-  raw_k = np.array([[128.0, 0, 128.0], [0, 128.0, 96.0], [0, 0, 1]], np.float32)  # a 192x256 raw image
+  raw_k = np.array([[128.0, 0, 128.0], [0, 128.0, 96.0], [0, 0, 1]], np.float32)  # 192x256 raw
   # Augmentation: resize by 0.5 then shift by (-3, 2) pixels.
   post_rot = np.diag([0.5, 0.5, 1.0]).astype(np.float32)
   post_trans = np.array([-3.0, 2.0, 0.0], np.float32)
@@ -247,9 +258,10 @@ def test_splat_puts_known_depth_into_right_cell():
   c = 3
   lifted = np.zeros((1, 1, 1, h // s, w // s, len(depths), c), np.float32)
   lifted[0, 0, 0, i, j, k] = [1.0, 2.0, 3.0]
-  points = lift_splat.frustum_to_agent(jnp.asarray(lift_splat.frustum((h, w), s, depths)), raw_k[None, None, None],
-                                       cam[None, None, None], post_rot[None, None, None],
-                                       post_trans[None, None, None], jnp.ones((1, 1, 1), bool))
+  one = (None, None, None)
+  points = lift_splat.frustum_to_agent(jnp.asarray(lift_splat.frustum((h, w), s, depths)),
+                                       raw_k[one], cam[one], post_rot[one], post_trans[one],
+                                       jnp.ones((1, 1, 1), bool))
   bev = np.asarray(lift_splat.splat(jnp.asarray(lifted), points, jnp.ones((1, 1, 1), bool),
                                     cfg.xbound, cfg.ybound, cfg.zbound))
   # Expected: augmented pixel -> raw pixel -> camera ray at depth d -> agent frame.
@@ -263,6 +275,6 @@ def test_splat_puts_known_depth_into_right_cell():
   np.testing.assert_allclose(bev[0, 0, row, col], [1.0, 2.0, 3.0], rtol=1e-6)
   assert bev.sum() == pytest.approx(6.0)
   # An invalid camera contributes nothing.
-  empty = lift_splat.splat(jnp.asarray(lifted), points, jnp.zeros((1, 1, 1), bool), cfg.xbound, cfg.ybound,
-                           cfg.zbound)
+  empty = lift_splat.splat(jnp.asarray(lifted), points, jnp.zeros((1, 1, 1), bool), cfg.xbound,
+                           cfg.ybound, cfg.zbound)
   assert float(jnp.abs(empty).sum()) == 0.0

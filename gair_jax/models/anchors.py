@@ -25,8 +25,10 @@ def feature_grid(model_config: ml_collections.ConfigDict):
   stride = int(np.prod(enc.bev.strides)) * int(model_config.pyramid.strides[0])
   nx, ny = lift_splat.grid_shape(enc.xbound), lift_splat.grid_shape(enc.ybound)
   if nx % stride or ny % stride:
-    raise ValueError(f"model config: veh_encoder grid {ny}x{nx} is not divisible by the head stride {stride}")
-  return ny // stride, nx // stride, enc.xbound[2] * stride, enc.ybound[2] * stride, enc.xbound[0], enc.ybound[0]
+    raise ValueError(f"model config: veh_encoder grid {ny}x{nx} is not divisible by the head "
+                     f"stride {stride}")
+  return (ny // stride, nx // stride, enc.xbound[2] * stride, enc.ybound[2] * stride,
+          enc.xbound[0], enc.ybound[0])
 
 
 def make_anchors(model_config: ml_collections.ConfigDict) -> jax.Array:
@@ -63,7 +65,10 @@ def standup_iou(a: jax.Array, b: jax.Array) -> jax.Array:
 
 
 def encode_boxes(boxes: jax.Array, anchors: jax.Array) -> jax.Array:
-  """OpenCOOD residuals ``(..., 7)``: ``(dx/d, dy/d, dz/h_a, log l/l_a, log w/w_a, log h/h_a, dyaw)``."""
+  """OpenCOOD residuals ``(..., 7)``.
+
+  ``(dx/d, dy/d, dz/h_a, log l/l_a, log w/w_a, log h/h_a, dyaw)``, ``d = sqrt(l_a^2 + w_a^2)``.
+  """
   diag = jnp.sqrt(anchors[..., 3] ** 2 + anchors[..., 4] ** 2)
   return jnp.stack([
       (boxes[..., 0] - anchors[..., 0]) / diag,
@@ -154,7 +159,8 @@ def assign_targets(anchors: jax.Array, gt_boxes: jax.Array, gt_mask: jax.Array,
   matched_boxes = safe_gt[matched]
   labels = jnp.where(positive, 1, jnp.where(negative, 0, -1)).astype(jnp.int32)
   reg = jnp.where(positive[:, None], encode_boxes(matched_boxes, flat), 0.0)
-  direction = jnp.where(positive, direction_bin(matched_boxes[:, 6], t.dir_offset, t.num_dir_bins), 0)
+  direction = jnp.where(
+      positive, direction_bin(matched_boxes[:, 6], t.dir_offset, t.num_dir_bins), 0)
   return {
       "labels": labels.reshape(grid_shape),
       "reg_targets": reg.reshape(grid_shape + (7,)),
@@ -162,7 +168,8 @@ def assign_targets(anchors: jax.Array, gt_boxes: jax.Array, gt_mask: jax.Array,
   }
 
 
-def depth_bin_targets(depth_m: jax.Array, model_config: ml_collections.ConfigDict, group: str) -> jax.Array:
+def depth_bin_targets(depth_m: jax.Array, model_config: ml_collections.ConfigDict,
+                      group: str) -> jax.Array:
   """LID bin targets ``(..., Hd, Wd)`` int32 (-1 = no depth) of ``group`` ('veh' or 'uav').
 
   ``depth_m (..., H, W)`` metres (0 = unknown) is sampled at the frustum's

@@ -52,7 +52,8 @@ class ImageTrunk(nn.Module):
     endpoints = []
     for stage, (width, num) in enumerate(zip(cfg.stage_channels, cfg.stage_blocks)):
       for i in range(num):
-        x = blocks.BasicBlock(width, 2 if i == 0 else 1, ura, name=f"stage{stage}_block{i}")(x, valid)
+        x = blocks.BasicBlock(width, 2 if i == 0 else 1, ura,
+                              name=f"stage{stage}_block{i}")(x, valid)
       endpoints.append(x)
     x = UpMerge(cfg.up_channels, ura, name="up1")(endpoints[3], endpoints[2], valid)
     if cfg.downsample == 8:
@@ -79,7 +80,8 @@ class CameraEncoder(nn.Module):
   config: ml_collections.ConfigDict
 
   @nn.compact
-  def __call__(self, images, intrinsics, cam_to_agent, post_rot, post_trans, agent_mask, train: bool):
+  def __call__(self, images, intrinsics, cam_to_agent, post_rot, post_trans, agent_mask,
+               train: bool):
     cfg = self.config
     b, n, k, h, w, _ = images.shape
     cam_valid = jnp.broadcast_to(agent_mask[:, :, None], (b, n, k))
@@ -96,7 +98,8 @@ class CameraEncoder(nn.Module):
         intrinsics, cam_to_agent, post_rot, post_trans, cam_valid)
     bev = lift_splat.splat(lifted, points, cam_valid, cfg.xbound, cfg.ybound, cfg.zbound)
     _, _, ny, nx, cz = bev.shape
-    bev = bev_backbone.BEVBackbone(cfg.bev.layer_nums, cfg.bev.strides, cfg.bev.filters, name="bev_backbone")(
-        bev.reshape(b * n, ny, nx, cz), agent_mask.reshape(-1), train)
+    backbone = bev_backbone.BEVBackbone(cfg.bev.layer_nums, cfg.bev.strides, cfg.bev.filters,
+                                        name="bev_backbone")
+    bev = backbone(bev.reshape(b * n, ny, nx, cz), agent_mask.reshape(-1), train)
     bev = bev.reshape((b, n) + bev.shape[1:]) * agent_mask[:, :, None, None, None]
     return bev, depth_logits

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 
 
 class ConvNeXtBlock(nn.Module):
-  """Depthwise 7x7 -> LayerNorm(1e-6) -> Linear 4x -> GELU(erf) -> Linear -> layer scale -> residual.
+  """Depthwise 7x7 -> LayerNorm(1e-6) -> Linear 4x -> GELU(erf) -> Linear -> layer scale -> add.
 
   ``(N, H, W, C) -> (N, H, W, C)``; layer-scale gamma starts at ``layer_scale_init``.
   """
@@ -22,5 +22,6 @@ class ConvNeXtBlock(nn.Module):
     y = nn.Dense(4 * dim, name="pwconv1")(y)
     y = nn.gelu(y, approximate=False)
     y = nn.Dense(dim, name="pwconv2")(y)
-    gamma = self.param("gamma", nn.initializers.constant(self.layer_scale_init), (dim,), jnp.float32)
+    gamma = self.param("gamma", nn.initializers.constant(self.layer_scale_init), (dim,),
+                       jnp.float32)
     return x + gamma * y

@@ -9,7 +9,7 @@ import jax
 
 
 class Shrink(nn.Module):
-  """HEAL's ``DownsampleConv``: 3x3 convs, each with ReLU. ``(B, H, W, C) -> (B, H, W, channels[-1])``."""
+  """HEAL's ``DownsampleConv``: 3x3 convs with ReLU, ``(B, H, W, C) -> (B, H, W, channels[-1])``."""
   channels: Sequence[int]
 
   @nn.compact
@@ -31,5 +31,6 @@ class AnchorHead(nn.Module):
     return {
         "cls_logits": nn.Conv(a, (1, 1), name="cls")(x),
         "reg": nn.Conv(7 * a, (1, 1), name="reg")(x).reshape(b, h, w, a, 7),
-        "dir_logits": nn.Conv(self.num_dir_bins * a, (1, 1), name="dir")(x).reshape(b, h, w, a, self.num_dir_bins),
+        "dir_logits": nn.Conv(self.num_dir_bins * a, (1, 1), name="dir")(x).reshape(
+            b, h, w, a, self.num_dir_bins),
     }

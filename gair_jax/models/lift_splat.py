@@ -56,7 +56,8 @@ def frustum(image_hw: Sequence[int], stride: int, depths: np.ndarray) -> np.ndar
   """Frustum points ``(Hd, Wd, D, 3)`` of ``(u, v, depth)`` in augmented-image pixels."""
   h, w = image_hw
   if h % stride or w % stride:
-    raise ValueError(f"image size {tuple(image_hw)} is not a multiple of the feature stride {stride}")
+    raise ValueError(f"image size {tuple(image_hw)} is not a multiple of the feature stride "
+                     f"{stride}")
   us = stride * np.arange(w // stride) + stride // 2
   vs = stride * np.arange(h // stride) + stride // 2
   v, u, d = np.meshgrid(vs, us, depths, indexing="ij")

@@ -9,7 +9,6 @@ vehicles first, warped into the ego frame with ``{g}_agent_to_ego`` and fused.
 from __future__ import annotations
 
 import flax.linen as nn
-import jax
 import jax.numpy as jnp
 import ml_collections
 
@@ -49,7 +48,8 @@ def group_size(batch: dict, group: str) -> int:
   if images is None:
     return 0
   if images.ndim != 6:
-    raise ValueError(f"batch field {group}_images: expected (B, N, C, H, W, 3), got shape {images.shape}")
+    raise ValueError(f"batch field {group}_images: expected (B, N, C, H, W, 3), got shape "
+                     f"{images.shape}")
   return images.shape[1]
 
 
@@ -57,7 +57,8 @@ def check_grids(model_config: ml_collections.ConfigDict):
   """Raises unless the UAV grid covers the vehicle grid's extent (one warp for all agents)."""
   veh, uav = grid_extent(model_config.veh_encoder), grid_extent(model_config.uav_encoder)
   if veh != uav:
-    raise ValueError(f"model config: uav_encoder grid extent {uav} m differs from veh_encoder's {veh} m")
+    raise ValueError(f"model config: uav_encoder grid extent {uav} m differs from "
+                     f"veh_encoder's {veh} m")
   for name in ("veh_encoder", "uav_encoder"):
     enc = model_config[name]
     if lift_splat.grid_shape(enc.xbound) != lift_splat.grid_shape(enc.ybound):
@@ -96,12 +97,17 @@ class OpenCOODAir(nn.Module):
                             uav_scale(cfg), name="cdsc")(bev.reshape((b * u,) + bev.shape[2:]))
       if cfg.use_sopt:
         s = cfg.sopt
-        offset = sopt.SOPT(s.dim, s.num_layers, s.num_heads, s.mlp_ratio, s.patch, s.clip, name="sopt")(converted)
+        offset = sopt.SOPT(s.dim, s.num_layers, s.num_heads, s.mlp_ratio, s.patch, s.clip,
+                           name="sopt")(converted)
         out["offset"] = offset.reshape(b, u, 3)
       converted = converted.reshape((b, u) + converted.shape[1:])
       features.append(converted * batch["uav_mask"][:, :, None, None, None])
       masks.append(batch["uav_mask"])
       to_ego.append(batch["uav_agent_to_ego"])
+    if len({f.shape[2:] for f in features}) > 1:
+      raise ValueError(f"model config: vehicle BEV features {features[0].shape[2:]} and CDSC "
+                       f"output {features[-1].shape[2:]} differ; check the encoders' xbound "
+                       "and bev.strides")
     features = jnp.concatenate(features, axis=1)
     mask = jnp.concatenate(masks, axis=1).astype(bool)
     theta = warp.normalized_affine(jnp.concatenate(to_ego, axis=1).astype(jnp.float32),

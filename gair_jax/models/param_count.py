@@ -18,7 +18,8 @@ from configs import model as model_configs
 from gair_jax import models
 
 _GROUPS = {
-    "stage 1 (V2V / HEAL-style: veh_encoder + pyramid + shrink + head)": ("veh_encoder", "pyramid", "shrink", "head"),
+    "stage 1 (V2V / HEAL-style: veh_encoder + pyramid + shrink + head)":
+        ("veh_encoder", "pyramid", "shrink", "head"),
     "stage 2 trainables (uav_encoder + cdsc + sopt)": ("uav_encoder", "cdsc", "sopt"),
     "merged deployable (stage 1 + uav_encoder + cdsc, SOPT dropped)":
         ("veh_encoder", "uav_encoder", "cdsc", "pyramid", "shrink", "head"),
@@ -44,7 +45,8 @@ def batch_spec(data_config, num_veh: int = 1, num_uav: int = 1) -> dict:
 
 def count_by_group(params) -> dict:
   """Number of parameters under each top-level name."""
-  return {name: int(sum(np.prod(x.shape) for x in jax.tree.leaves(sub))) for name, sub in params.items()}
+  return {name: int(sum(np.prod(x.shape) for x in jax.tree.leaves(sub)))
+          for name, sub in params.items()}
 
 
 def main(argv=None):
@@ -54,7 +56,8 @@ def main(argv=None):
   model_cfg = model_configs.model_config(args.config)
   data_cfg = common.base_config(args.config).data
   model = models.build_model(model_cfg)
-  shapes = jax.eval_shape(lambda b: model.init({"params": jax.random.key(0)}, b, train=False), batch_spec(data_cfg))
+  init = lambda b: model.init({"params": jax.random.key(0)}, b, train=False)
+  shapes = jax.eval_shape(init, batch_spec(data_cfg))
   counts = count_by_group(shapes["params"])
   print(f"parameters of the '{args.config}' model, by top-level group:")
   for name, value in counts.items():

@@ -53,7 +53,8 @@ class PyramidFusion(nn.Module):
     fused_levels, occupancy = [], []
     for level, (num, stride, width) in enumerate(zip(cfg.layer_nums, cfg.strides, cfg.filters)):
       for i in range(num):
-        x = blocks.ResNeXtBottleneck(width, stride if i == 0 else 1, cfg.groups, cfg.width_per_group, ura,
+        x = blocks.ResNeXtBottleneck(width, stride if i == 0 else 1, cfg.groups,
+                                     cfg.width_per_group, ura,
                                      name=f"level{level}_block{i}")(x, valid)
       occ = nn.Conv(1, (1, 1), name=f"occ_head{level}")(x)
       hl, wl = occ.shape[1:3]
@@ -64,8 +65,9 @@ class PyramidFusion(nn.Module):
       weights = occupancy_weights(warped[..., -1:])
       fused = jnp.sum(warped[..., :-1] * weights, axis=1)
       up = int(total_strides[level] // total_strides[0])
-      fused = nn.ConvTranspose(cfg.upsample_filters[level], (up, up), strides=(up, up), use_bias=False,
-                               name=f"deconv{level}")(fused)
-      fused = nn.BatchNorm(use_running_average=ura, momentum=0.99, epsilon=1e-3, name=f"deconv_bn{level}")(fused)
+      fused = nn.ConvTranspose(cfg.upsample_filters[level], (up, up), strides=(up, up),
+                               use_bias=False, name=f"deconv{level}")(fused)
+      fused = nn.BatchNorm(use_running_average=ura, momentum=0.99, epsilon=1e-3,
+                           name=f"deconv_bn{level}")(fused)
       fused_levels.append(nn.relu(fused))
     return jnp.concatenate(fused_levels, axis=-1), tuple(occupancy)

@@ -24,7 +24,7 @@ class EncoderLayer(nn.Module):
 
 
 class SOPT(nn.Module):
-  """Linear projection + learned 2D positional embedding -> L pre-LN layers -> GAP -> LN -> MLP -> clamp.
+  """Projection + learned 2D positions -> L pre-LN layers -> GAP -> LN -> MLP -> clamp.
 
   The projection is linear over ``patch x patch`` cells (``patch = 1`` is the
   paper's one token per BEV cell; a larger patch keeps attention affordable
@@ -46,7 +46,8 @@ class SOPT(nn.Module):
     if h % p or w % p:
       raise ValueError(f"model config: sopt.patch={p} does not divide the CDSC output {h}x{w}")
     x = nn.Conv(self.dim, (p, p), strides=(p, p), padding="VALID", name="proj")(x)
-    pos = self.param("pos_embedding", nn.initializers.normal(0.02), (h // p, w // p, self.dim), jnp.float32)
+    pos = self.param("pos_embedding", nn.initializers.normal(0.02), (h // p, w // p, self.dim),
+                     jnp.float32)
     tokens = (x + pos).reshape(n, -1, self.dim)
     for i in range(self.num_layers):
       tokens = EncoderLayer(self.num_heads, self.mlp_ratio, name=f"layer{i}")(tokens)

@@ -18,7 +18,8 @@ def rigid_inverse(matrix: jax.Array) -> jax.Array:
   rot_t = jnp.swapaxes(matrix[..., :3, :3], -1, -2)
   trans = -jnp.einsum("...ij,...j->...i", rot_t, matrix[..., :3, 3])
   top = jnp.concatenate([rot_t, trans[..., None]], axis=-1)
-  bottom = jnp.broadcast_to(jnp.array([0.0, 0.0, 0.0, 1.0], matrix.dtype), matrix.shape[:-2] + (1, 4))
+  bottom = jnp.broadcast_to(jnp.array([0.0, 0.0, 0.0, 1.0], matrix.dtype),
+                            matrix.shape[:-2] + (1, 4))
   return jnp.concatenate([top, bottom], axis=-2)
 
 
@@ -68,5 +69,8 @@ def warp_affine(features: jax.Array, theta: jax.Array) -> jax.Array:
 
 
 def warp_agents(features: jax.Array, theta: jax.Array) -> jax.Array:
-  """`warp_affine` over batch and agents: ``(B, N, H, W, C)``, ``(B, N, 2, 3)`` -> ``(B, N, H, W, C)``."""
+  """`warp_affine` over batch and agents.
+
+  ``features (B, N, H, W, C)``, ``theta (B, N, 2, 3)`` -> ``(B, N, H, W, C)``.
+  """
   return jax.vmap(jax.vmap(warp_affine))(features, theta)
