@@ -108,6 +108,8 @@ def run_one(variant: str, steps: int, full_vehicles: int) -> dict:
   variables = jax.block_until_ready(compiled.init(jax.random.key(0), batch))
   init_s = time.perf_counter() - start
   variables = {"params": variables["params"], "batch_stats": variables.get("batch_stats", {})}
+  forward_exe = compiled.forward.lower(variables, batch).compile()
+  forward_times = _time(lambda: forward_exe(variables, batch)["cls_logits"], steps + 1)[1:]
   state = {**variables, "opt_state": compiled.opt_init(variables["params"]),
            "step": jax.device_put(jnp.zeros((), jnp.int32), compiled.replicated)}
   start = time.perf_counter()
@@ -121,8 +123,6 @@ def run_one(variant: str, steps: int, full_vehicles: int) -> dict:
 
   one_step()  # warm-up
   step_times = _time(one_step, steps)
-  forward_exe = compiled.forward.lower(variables, batch).compile()
-  forward_times = _time(lambda: forward_exe(variables, batch)["cls_logits"], steps + 1)[1:]
   device = jax.devices()[0]
   stats = device.memory_stats() if device.platform == "gpu" else None
   step_s, forward_s = statistics.median(step_times), statistics.median(forward_times)

@@ -26,6 +26,7 @@ from typing import Callable
 
 from absl import app
 from absl import flags
+from absl import logging
 import jax
 import ml_collections
 from ml_collections import config_flags
@@ -36,11 +37,6 @@ from data_prep import synth
 from gair_jax import evaluate as evaluate_lib
 from gair_jax import merge as merge_lib
 from gair_jax import train as train_lib
-
-_CONFIG = config_flags.DEFINE_config_file(
-    "config", os.path.join(os.path.dirname(configs.__file__), "demo.py"),
-    "Demo config file (configs/demo.py[:tiny]).", lock_config=True)
-_WORKDIR = flags.DEFINE_string("workdir", "runs/demo", "Folder for every output of the demo.")
 
 
 class Demo:
@@ -191,8 +187,18 @@ def _write_json(path: pathlib.Path, data) -> None:
 def main(argv) -> None:
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-  Demo(_CONFIG.value, _WORKDIR.value).run()
+  logging.set_verbosity(logging.WARNING)  # orbax logs every file it writes at INFO
+  Demo(flags.FLAGS.config, flags.FLAGS.workdir).run()
+
+
+def _define_flags() -> None:
+  """Command-line flags, defined only when this module is the program."""
+  config_flags.DEFINE_config_file(
+      "config", os.path.join(os.path.dirname(configs.__file__), "demo.py"),
+      "Demo config file (configs/demo.py[:tiny]).", lock_config=True)
+  flags.DEFINE_string("workdir", "runs/demo", "Folder for every output of the demo.")
 
 
 if __name__ == "__main__":
+  _define_flags()
   app.run(main)

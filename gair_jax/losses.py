@@ -53,10 +53,17 @@ def softmax_focal_loss(logits: Array, targets: Array, alpha: float, gamma: float
     `(...)` per-element loss.
   """
   log_prob = jax.nn.log_softmax(logits, axis=-1)
-  safe_targets = jnp.maximum(targets, 0)
-  log_p_t = jnp.take_along_axis(log_prob, safe_targets[..., None], axis=-1)[..., 0]
+  log_p_t = _pick(log_prob, targets)
   loss = -alpha * (1.0 - jnp.exp(log_p_t))**gamma * log_p_t
   return jnp.where(targets >= 0, loss, 0.0)
+
+
+def _pick(values: Array, index: Array) -> Array:
+  """`values[..., index]` per element as a one-hot contraction (0 where `index < 0`).
+
+  Elementwise math instead of a gather, so it partitions trivially under batch sharding.
+  """
+  return jnp.sum(values * jax.nn.one_hot(index, values.shape[-1], dtype=values.dtype), axis=-1)
 
 
 def smooth_l1(diff: Array, beta: float) -> Array:
@@ -146,7 +153,7 @@ def detection_terms(out: dict, targets: dict, loss_config: ml_collections.Config
   reg = jnp.sum(smooth_l1(pred - target, beta).sum(-1) * reg_weights) / batch
 
   log_prob = jax.nn.log_softmax(out["dir_logits"], axis=-1)
-  dir_ce = -jnp.take_along_axis(log_prob, targets["dir_targets"][..., None], axis=-1)[..., 0]
+  dir_ce = -_pick(log_prob, targets["dir_targets"])
   direction = jnp.sum(dir_ce * reg_weights) / batch
   return {"cls": cls, "reg": reg, "dir": direction}
 

@@ -54,10 +54,6 @@ from gair_jax import train_state
 from gair_jax import training_logs
 from gair_jax import warm_start
 
-_CONFIG = config_flags.DEFINE_config_file("config", None, "Training config file (configs/stage1.py or stage2.py).",
-                                          lock_config=True)
-_WORKDIR = flags.DEFINE_string("workdir", None, "Run directory: checkpoints, logs, summary.")
-
 # Compiled init / train-step / forward functions, shared by every run of one
 # process with the same model, loss, optimizer and devices (tests, benchmarks).
 _COMPILED: dict[str, "Compiled"] = {}
@@ -252,11 +248,18 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
 def main(argv):
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-  if _WORKDIR.value is None:
-    raise app.UsageError("--workdir is required")
   logging.set_verbosity(logging.WARNING)  # orbax logs every file it writes at INFO
-  train(_CONFIG.value, _WORKDIR.value)
+  train(flags.FLAGS.config, flags.FLAGS.workdir)
+
+
+def _define_flags() -> None:
+  """Command-line flags, defined only when this module is the program (so others can import it)."""
+  config_flags.DEFINE_config_file("config", None, "Training config file (configs/stage1.py or stage2.py).",
+                                  lock_config=True)
+  flags.DEFINE_string("workdir", None, "Run directory: checkpoints, logs, summary.")
+  flags.mark_flags_as_required(["config", "workdir"])
 
 
 if __name__ == "__main__":
+  _define_flags()
   app.run(main)
