@@ -33,4 +33,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   if variant == "tiny":
     c.train.steps = 40
     c.train.checkpoint_every = 20
+  elif variant == "small":
+    # SOPT has to learn the ~48 m UAV-above-vehicle offset from scratch (Adam moves its
+    # output a few cm per step), hence the higher rate for this short schedule.
+    c.train.learning_rate = 2e-3
+    c.train.steps = 200
+    c.train.checkpoint_every = 100
   return c
