@@ -49,7 +49,7 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
                      width_per_group=4, upsample_filters=[128, 128, 128])
     m.shrink = dict(channels=[256, 256])
     m.cdsc = dict(dim=64, num_blocks=3)
-    m.sopt = dict(dim=128, num_layers=2, num_heads=4, mlp_ratio=4, patch=8, clip=70.0)
+    m.sopt = dict(dim=128, num_layers=2, num_heads=4, mlp_ratio=4, patch=8, clip=70.0, output_scale=10.0)
   elif variant == "small":
     # 0.8 m splat grid and a stride-1 BEV backbone: the head still sees 0.8 m cells (as HEAL)
     # at a quarter of the splat cost of a 0.4 m grid.
@@ -62,7 +62,7 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
                      width_per_group=8, upsample_filters=[32, 32, 32])
     m.shrink = dict(channels=[48, 48])
     m.cdsc = dict(dim=32, num_blocks=3)
-    m.sopt = dict(dim=32, num_layers=1, num_heads=4, mlp_ratio=4, patch=4, clip=70.0)
+    m.sopt = dict(dim=32, num_layers=1, num_heads=4, mlp_ratio=4, patch=4, clip=70.0, output_scale=10.0)
   else:
     half, veh_step, num_bins = 25.6, 0.8, 16
     image = dict(stem_channels=8, stage_channels=[8, 16, 24, 32], stage_blocks=[1, 1, 1, 1],
@@ -72,7 +72,7 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
                      width_per_group=16, upsample_filters=[16, 16, 16])
     m.shrink = dict(channels=[32, 32])
     m.cdsc = dict(dim=16, num_blocks=3)
-    m.sopt = dict(dim=16, num_layers=1, num_heads=2, mlp_ratio=2, patch=4, clip=70.0)
+    m.sopt = dict(dim=16, num_layers=1, num_heads=2, mlp_ratio=2, patch=4, clip=70.0, output_scale=10.0)
   # Vehicles: HEAL's single z bin [-10, 10]; UAVs: z in [-60, 10] of the UAV frame
   # (the ground is ~50 m below), depths around 50 m, a 2x coarser grid.
   bev = (bev_filters, bev_blocks, bev_stride)

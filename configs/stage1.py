@@ -38,6 +38,6 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # 2e-3 roughly halves the steps to a given training loss versus 1e-3.
     c.data.max_vehicles = 1
     c.train.learning_rate = 2e-3
-    c.train.steps = 450
-    c.train.checkpoint_every = 150
+    c.train.steps = 800
+    c.train.checkpoint_every = 200
   return c

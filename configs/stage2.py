@@ -37,6 +37,6 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # SOPT has to learn the ~48 m UAV-above-vehicle offset from scratch (Adam moves its
     # output a few cm per step), hence the higher rate for this short schedule.
     c.train.learning_rate = 2e-3
-    c.train.steps = 200
+    c.train.steps = 300
     c.train.checkpoint_every = 100
   return c

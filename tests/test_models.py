@@ -185,7 +185,7 @@ def test_module_output_shapes(tiny):
                                            jnp.ones((2, 32, 32, 16)))
     converted = cdsc.CDSC(cfg.cdsc.dim, cfg.cdsc.num_blocks, 16, 2.0).apply(
         sub_variables(variables, "cdsc"), jnp.ones((2, 16, 16, 16)))
-    offset = sopt.SOPT(s.dim, s.num_layers, s.num_heads, s.mlp_ratio, s.patch, s.clip).apply(
+    offset = sopt.SOPT(s.dim, s.num_layers, s.num_heads, s.mlp_ratio, s.patch, s.clip, s.output_scale).apply(
         sub_variables(variables, "sopt"), converted)
     return dict(encoder=(bev, depth), bev_backbone=bev_out, pyramid=(fused, occ), shrink=shrunk,
                 head=heads, convnext=block, cdsc=converted, sopt=offset)

@@ -98,7 +98,7 @@ class OpenCOODAir(nn.Module):
       if cfg.use_sopt:
         s = cfg.sopt
         offset = sopt.SOPT(s.dim, s.num_layers, s.num_heads, s.mlp_ratio, s.patch, s.clip,
-                           name="sopt")(converted)
+                           s.output_scale, name="sopt")(converted)
         out["offset"] = offset.reshape(b, u, 3)
       converted = converted.reshape((b, u) + converted.shape[1:])
       features.append(converted * batch["uav_mask"][:, :, None, None, None])

@@ -30,7 +30,9 @@ class SOPT(nn.Module):
   paper's one token per BEV cell; a larger patch keeps attention affordable
   on 128x128 maps). Input ``(N, H, W, C)`` CDSC output, ``H, W`` divisible by
   ``patch``; output ``(N, 3)`` offset ``(dx, dy, dz)`` in metres, clamped to
-  ``[-clip, clip]``.
+  ``[-clip, clip]``. The MLP regresses the offset in units of ``output_scale``
+  metres, so that Adam's per-step parameter moves reach a ~50 m UAV altitude in
+  tens of steps instead of thousands.
   """
   dim: int
   num_layers: int
@@ -38,6 +40,7 @@ class SOPT(nn.Module):
   mlp_ratio: int
   patch: int
   clip: float
+  output_scale: float
 
   @nn.compact
   def __call__(self, x: jax.Array) -> jax.Array:
@@ -53,4 +56,4 @@ class SOPT(nn.Module):
       tokens = EncoderLayer(self.num_heads, self.mlp_ratio, name=f"layer{i}")(tokens)
     g = nn.LayerNorm(name="norm")(tokens.mean(axis=1))
     g = nn.gelu(nn.Dense(self.dim, name="mlp1")(g), approximate=False)
-    return jnp.clip(nn.Dense(3, name="mlp2")(g), -self.clip, self.clip)
+    return jnp.clip(self.output_scale * nn.Dense(3, name="mlp2")(g), -self.clip, self.clip)
