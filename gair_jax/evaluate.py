@@ -40,7 +40,6 @@ MODE_NAMES = {'bev': 'BEV (2D)', '3d': '3D'}
 TRAIN_COMMANDS = ('python -m gair_jax.train --config configs/stage1.py --workdir DIR (a stage-1 model), or for '
                   'the merged ground-air model also configs/stage2.py and '
                   'python -m gair_jax.merge --stage1 S1 --stage2 S2 --out DIR')
-BUILD_COMMAND = 'python -m data_prep.build --raw RAW --data_dir DATA_DIR'
 
 
 def _load_checkpoint(checkpoint_dir):
@@ -78,19 +77,6 @@ def _detector(model_config_json: str, settings: postprocess.PostprocessSettings)
     return postprocess.postprocess(model.apply(variables, batch, train=False), anchors, settings)
 
   return detect
-
-
-def _open_split(data_dir, split: str):
-  """The split's data source; FileNotFoundError naming the build command when it is missing."""
-  dataset_dir = pathlib.Path(data_dir) / pipeline.DATASET_NAME
-  if not any(dataset_dir.glob('*/dataset_info.json')):
-    raise FileNotFoundError(f'no {pipeline.DATASET_NAME} dataset under {pathlib.Path(data_dir).absolute()} '
-                            f'(config field data.data_dir); build it with {BUILD_COMMAND}')
-  try:
-    return pipeline.open_split(data_dir, split)
-  except (ValueError, KeyError) as e:
-    raise FileNotFoundError(f'{dataset_dir}: split {split!r} (config field eval.split) is not in the dataset: '
-                            f'{e}') from e
 
 
 def _pad_batch(batch: dict[str, np.ndarray], batch_size: int) -> tuple[dict[str, np.ndarray], int]:
@@ -191,7 +177,7 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
   checkpoint_dir = pathlib.Path(config.eval.checkpoint_dir or workdir)
   run_config, variables, step = _load_checkpoint(checkpoint_dir)
   _check_matches_training(config, run_config, checkpoint_dir)
-  source = _open_split(config.data.data_dir, config.eval.split)
+  source = pipeline.open_split(config.data.data_dir, config.eval.split)
   eval_dir = workdir / EVAL_SUBDIR
   eval_dir.mkdir(parents=True, exist_ok=True)
   settings = postprocess.settings_from_config(config)

@@ -17,6 +17,7 @@ batches.
 
 from __future__ import annotations
 
+import pathlib
 from typing import Any, Sequence
 
 import grain
@@ -45,10 +46,25 @@ class _KeepEncoded(tfds.decode.Decoder):
     return list(serialized_examples)
 
 
+BUILD_COMMAND = "python -m data_prep.build --raw RAW --data_dir DATA_DIR"
+
+
 def open_split(data_dir, split: str):
-  """Random-access `opv2v_air` split of `data_dir` with camera images and depths as PNG bytes."""
-  return tfds.data_source(DATASET_NAME, split=split, data_dir=str(data_dir), download=False,
-                          decoders={name: _KeepEncoded() for name in ENCODED_FEATURES})
+  """Random-access `opv2v_air` split of `data_dir` with camera images and depths as PNG bytes.
+
+  Raises:
+    FileNotFoundError: no built dataset under `data_dir` (the message names the
+      build command), or `split` is not one of its splits.
+  """
+  dataset_dir = pathlib.Path(data_dir) / DATASET_NAME
+  if not any(dataset_dir.glob("*/dataset_info.json")):
+    raise FileNotFoundError(f"no {DATASET_NAME} dataset under {pathlib.Path(data_dir).absolute()} "
+                            f"(config field data.data_dir); build it with {BUILD_COMMAND}")
+  try:
+    return tfds.data_source(DATASET_NAME, split=split, data_dir=str(data_dir), download=False,
+                            decoders={name: _KeepEncoded() for name in ENCODED_FEATURES})
+  except (ValueError, KeyError) as e:
+    raise FileNotFoundError(f"{dataset_dir}: split {split!r} is not in the dataset: {e}") from e
 
 
 def build_index(source: Sequence[Any], ego_kind: str, all_egos: bool) -> np.ndarray:
