@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import json
 import pathlib
+import sys
 import time
 
 import jax
@@ -249,7 +250,11 @@ def main(argv):
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
   logging.set_verbosity(logging.WARNING)  # orbax logs every file it writes at INFO
-  train(flags.FLAGS.config, flags.FLAGS.workdir)
+  try:
+    train(flags.FLAGS.config, flags.FLAGS.workdir)
+  except FileNotFoundError as error:  # missing dataset or stage-1 checkpoint: the message says what to run
+    print(f"error: {error}", file=sys.stderr)
+    sys.exit(2)
 
 
 def _define_flags() -> None:
