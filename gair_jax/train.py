@@ -134,12 +134,13 @@ def global_batch(local_batch: dict, sharding: NamedSharding) -> dict:
 def training_dataset(config: ml_collections.ConfigDict):
   """`(grain dataset, number of training samples)` of this process's shard, repeating forever."""
   source = data_lib.open_split(config.data.data_dir, "train")
-  num_samples = len(data_lib.pipeline.build_index(source, config.data.ego_kind, config.data.all_egos_train))
+  index = data_lib.pipeline.build_index(source, config.data.ego_kind, config.data.all_egos_train)
+  num_samples = len(index)
   if num_samples == 0:
     raise ValueError(f"{config.data.data_dir}: the train split has no sample with a "
                      f"{config.data.ego_kind!r} ego (config.data.ego_kind)")
   dataset = data_lib.dataset_from_source(source, config.data, seed=config.seed, train=True,
-                                         lidar_range=config.lidar_range, num_epochs=None)
+                                         lidar_range=config.lidar_range, num_epochs=None, index=index)
   return dataset, num_samples
 
 

@@ -101,7 +101,7 @@ def _process(process_index, process_count) -> tuple[int, int]:
 
 def dataset_from_source(source: Sequence[Any], data_config, *, seed: int, train: bool, lidar_range,
                         process_index: int | None = None, process_count: int | None = None,
-                        num_epochs: int | None = 1) -> grain.IterDataset:
+                        num_epochs: int | None = 1, index: np.ndarray | None = None) -> grain.IterDataset:
   """Batched samples from any random-access sequence of §2 examples.
 
   Args:
@@ -115,6 +115,8 @@ def dataset_from_source(source: Sequence[Any], data_config, *, seed: int, train:
     lidar_range: `(6,)` detection range of a vehicle frame.
     process_index, process_count: this process's input shard; default JAX's.
     num_epochs: passes over the shard; None repeats forever.
+    index: the `build_index` pairs of `source` for this `train` setting, when
+      the caller already has them (building them reads every record).
 
   Returns:
     A grain IterDataset of dicts of `(B, ...)` NumPy arrays (§3); `B` is
@@ -124,7 +126,8 @@ def dataset_from_source(source: Sequence[Any], data_config, *, seed: int, train:
   if data_config.batch_size % process_count:
     raise ValueError(f"data.batch_size={data_config.batch_size} is not divisible by "
                      f"process_count={process_count}")
-  index = build_index(source, data_config.ego_kind, train and data_config.all_egos_train)
+  if index is None:
+    index = build_index(source, data_config.ego_kind, train and data_config.all_egos_train)
   if train:
     index = index[:len(index) // process_count * process_count]
   ds = grain.MapDataset.source(index[process_index::process_count])
