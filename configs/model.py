@@ -58,8 +58,10 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
     image = dict(stem_channels=8, stage_channels=[8, 16, 32, 64], stage_blocks=[1, 1, 1, 1],
                  up_channels=64, downsample=8, feature_channels=24)
     bev_filters, bev_blocks, bev_stride = 32, 2, 1
-    m.pyramid = dict(layer_nums=[1, 1, 1], strides=[1, 2, 2], filters=[32, 48, 64], groups=8,
-                     width_per_group=8, upsample_filters=[32, 32, 32])
+    # Dense (groups=1) bottlenecks of the same inner width as HEAL's grouped ones: XLA's
+    # CPU backward of grouped convolutions is slow (small step 1.12 s -> 0.50 s, B=4, 1 vehicle).
+    m.pyramid = dict(layer_nums=[1, 1, 1], strides=[1, 2, 2], filters=[32, 48, 64], groups=1,
+                     width_per_group=64, upsample_filters=[32, 32, 32])
     m.shrink = dict(channels=[48, 48])
     m.cdsc = dict(dim=32, num_blocks=3)
     m.sopt = dict(dim=32, num_layers=1, num_heads=4, mlp_ratio=4, patch=4, clip=70.0, output_scale=10.0)

@@ -31,13 +31,14 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c.train.steps = 40
     c.train.checkpoint_every = 20
   elif variant == "small":
-    # The 40-minute CPU demo: the per-agent BEV path dominates the step (3 vehicles
-    # ~7 s, 1 vehicle ~2.6 s per step of 4 on a loaded 2-core CPU), so stage 1 trains
-    # ego-only samples (every vehicle of a frame is an ego) and fusion of the 3
-    # vehicles relies on the occupancy weights, as stage 2 does for UAVs; Adam at
-    # 2e-3 roughly halves the steps to a given training loss versus 1e-3.
+    # The 40-minute CPU demo: each collaborator multiplies the step time (B=4: 1 vehicle
+    # 0.5 s, 3 vehicles 1.4 s on the 2-core CPU), so stage 1 trains ego-only samples
+    # (every vehicle of a frame is an ego) and fusion of the 3 vehicles relies on the
+    # occupancy weights, as stage 2 does for UAVs. Adam at 2e-3 (HEAL's rate) with
+    # x0.1 at 70 % and 90 % of the run.
     c.data.max_vehicles = 1
     c.train.learning_rate = 2e-3
-    c.train.steps = 800
-    c.train.checkpoint_every = 200
+    c.train.lr_decay_fractions = (0.7, 0.9)
+    c.train.steps = 2500
+    c.train.checkpoint_every = 250
   return c

@@ -37,6 +37,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # SOPT has to learn the ~48 m UAV-above-vehicle offset from scratch (Adam moves its
     # output a few cm per step), hence the higher rate for this short schedule.
     c.train.learning_rate = 2e-3
-    c.train.steps = 300
+    c.train.lr_decay_fractions = (0.7, 0.9)
+    c.train.steps = 500
     c.train.checkpoint_every = 100
   return c

@@ -109,8 +109,8 @@ def compiled_for(config: ml_collections.ConfigDict, steps_per_epoch: int, mesh: 
   train = config.train
   key = json.dumps({
       "model": checkpoint.config_to_json(config.model), "loss": checkpoint.config_to_json(config.loss),
-      "optimizer": [train.learning_rate, list(train.lr_decay_epochs), train.lr_decay_factor, steps_per_epoch,
-                    list(train.frozen_modules)],
+      "optimizer": [train.learning_rate, train_state.lr_decay_steps(train, steps_per_epoch), train.lr_decay_factor,
+                    steps_per_epoch, list(train.frozen_modules)],
       "devices": [d.id for d in mesh.devices.flat]}, sort_keys=True)
   if key not in _COMPILED:
     _COMPILED[key] = Compiled(config, steps_per_epoch, mesh)

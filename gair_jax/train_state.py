@@ -34,9 +34,26 @@ def resolve_schedule_steps(train_config: ml_collections.ConfigDict, num_train_ex
   return int(steps_per_epoch), int(total)
 
 
+def lr_decay_steps(train_config: ml_collections.ConfigDict, steps_per_epoch: int) -> list[int]:
+  """Steps at which the rate is multiplied by `lr_decay_factor`.
+
+  `lr_decay_fractions` (fractions of the run's total steps), when set, replaces
+  `lr_decay_epochs`, so a short schedule keeps its decays when its length changes.
+  """
+  fractions = tuple(train_config.get("lr_decay_fractions", ()))
+  if fractions:
+    total = train_config.steps or train_config.epochs * steps_per_epoch
+    if not all(0.0 < f < 1.0 for f in fractions):
+      raise ValueError(f"config.train.lr_decay_fractions must lie in (0, 1), got {fractions}")
+    return [max(int(round(f * total)), 1) for f in fractions]
+  return [int(e) * steps_per_epoch for e in train_config.lr_decay_epochs]
+
+
 def learning_rate_schedule(train_config: ml_collections.ConfigDict, steps_per_epoch: int) -> optax.Schedule:
-  """MultiStep schedule: `learning_rate` x `lr_decay_factor` at each of `lr_decay_epochs`."""
-  boundaries = {int(e) * steps_per_epoch: train_config.lr_decay_factor for e in train_config.lr_decay_epochs}
+  """MultiStep schedule: `learning_rate` x `lr_decay_factor` at each of `lr_decay_steps`."""
+  boundaries = {}
+  for step in lr_decay_steps(train_config, steps_per_epoch):
+    boundaries[step] = boundaries.get(step, 1.0) * train_config.lr_decay_factor
   return optax.piecewise_constant_schedule(train_config.learning_rate, boundaries)
 
 

@@ -320,3 +320,18 @@ def test_data_parallel_step_matches_single_device_gradients_and_params(device_ru
     assert clear.any(), name
     np.testing.assert_allclose(four[param][clear], one[param][clear], rtol=0,
                                atol=1e-5 * np.abs(one[param]).max() + 1e-7, err_msg=param)
+
+
+def test_lr_decay_fractions_place_the_decays_at_fractions_of_the_run():
+  config = stage1_config_lib.get_config("tiny").train
+  config.learning_rate, config.lr_decay_factor, config.steps = 1e-3, 0.1, 200
+  config.lr_decay_epochs = (1,)
+  assert train_state.lr_decay_steps(config, steps_per_epoch=50) == [50]
+  config.lr_decay_fractions = (0.7, 0.9)
+  assert train_state.lr_decay_steps(config, steps_per_epoch=50) == [140, 180]
+  schedule = train_state.learning_rate_schedule(config, steps_per_epoch=50)
+  np.testing.assert_allclose([schedule(s) for s in (0, 139, 140, 179, 180, 199)],
+                             [1e-3, 1e-3, 1e-4, 1e-4, 1e-5, 1e-5], rtol=1e-6)
+  config.lr_decay_fractions = (0.7, 1.0)
+  with pytest.raises(ValueError, match="lr_decay_fractions"):
+    train_state.lr_decay_steps(config, steps_per_epoch=50)

@@ -61,8 +61,8 @@ PRESETS = {
         timestamps=5, num_cavs=3, num_uavs=2, town_blocks=3, label_radius=80.0, visible_min_pixels=3,
         write_instance=True, write_lidar=False, lidar_azimuth_steps=512, lidar_range=100.0, **_COMMON),
     "small": SynthConfig(
-        image_width=320, image_height=240, train_scenarios=10, validate_scenarios=2, test_scenarios=3,
-        timestamps=12, num_cavs=3, num_uavs=2, town_blocks=4, label_radius=80.0, visible_min_pixels=6,
+        image_width=320, image_height=240, train_scenarios=72, validate_scenarios=8, test_scenarios=12,
+        timestamps=3, num_cavs=3, num_uavs=2, town_blocks=4, label_radius=80.0, visible_min_pixels=6,
         write_instance=True, write_lidar=False, lidar_azimuth_steps=512, lidar_range=100.0, **_COMMON),
     "full": SynthConfig(
         image_width=800, image_height=600, train_scenarios=20, validate_scenarios=4, test_scenarios=6,
