@@ -147,7 +147,8 @@ def test_layout_and_agent_keys(tiny_raw):
   assert _png(agent / f"{ts}_instance0.png").dtype == np.uint16
   assert _png(agent / f"{ts}_bev_visibility.png").shape == (256, 256)
   k = np.array(meta["camera0"]["intrinsic"])
-  np.testing.assert_allclose(k[0, 0], cfg.image_width / (2 * np.tan(np.deg2rad(cfg.fov_deg) / 2)), rtol=1e-4)
+  fov = cfg.fov_deg if meta["agent_type"] == "vehicle" else cfg.uav_fov_deg
+  np.testing.assert_allclose(k[0, 0], cfg.image_width / (2 * np.tan(np.deg2rad(fov) / 2)), rtol=1e-4)
   np.testing.assert_allclose(k[:2, 2], [cfg.image_width / 2, cfg.image_height / 2])
 
 

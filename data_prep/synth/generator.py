@@ -139,6 +139,7 @@ class World:
     """Poses and cameras of every agent at time t (s), CAVs first."""
     cfg, traffic = self.cfg, self.traffic
     intrinsic = camera_lib.intrinsic_from_fov(cfg.image_width, cfg.image_height, cfg.fov_deg)
+    uav_intrinsic = camera_lib.intrinsic_from_fov(cfg.image_width, cfg.image_height, cfg.uav_fov_deg)
     pos, yaw = traffic.poses(t)
     agents = []
     for i in self.cav_index:
@@ -156,7 +157,7 @@ class World:
       pose = _round_pose([xy[0], xy[1], cfg.uav_altitude, 0.0, plan.yaw_deg(t), 0.0])
       speed = float(np.linalg.norm(xy_next - xy) / FRAME_PERIOD_S * 3.6)
       agents.append(Agent(plan.uav_id, "uav", pose, pose, speed,
-                          [camera_lib.PinholeCamera(_round_pose(c), intrinsic, cfg.image_width,
+                          [camera_lib.PinholeCamera(_round_pose(c), uav_intrinsic, cfg.image_width,
                                                     cfg.image_height) for c in camera_lib.uav_camera_cords(pose)]))
     return agents
 

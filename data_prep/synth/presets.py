@@ -10,7 +10,8 @@ class SynthConfig:
   """Everything that shapes a generated dataset.
 
   Attributes:
-    image_width, image_height, fov_deg: every camera (vehicle and UAV).
+    image_width, image_height: every camera (vehicle and UAV).
+    fov_deg, uav_fov_deg: horizontal field of view of the vehicle cameras / the UAV's nadir camera.
     train_scenarios, validate_scenarios, test_scenarios: scenarios per split.
     timestamps: frames per scenario (10 Hz).
     num_cavs, num_uavs: agents per scenario.
@@ -28,6 +29,7 @@ class SynthConfig:
   image_width: int
   image_height: int
   fov_deg: float
+  uav_fov_deg: float
   train_scenarios: int
   validate_scenarios: int
   test_scenarios: int
@@ -52,7 +54,7 @@ class SynthConfig:
     return {"train": self.train_scenarios, "validate": self.validate_scenarios, "test": self.test_scenarios}
 
 
-_COMMON = dict(fov_deg=100.0, uav_altitude=50.0, cav_radius=25.0, uav_max_offset=25.0, traffic_density=1.0,
+_COMMON = dict(fov_deg=100.0, uav_fov_deg=100.0, uav_altitude=50.0, cav_radius=25.0, uav_max_offset=25.0, traffic_density=1.0,
                lidar_channels=64, shadow_resolution=0.25)
 
 PRESETS = {
@@ -63,7 +65,10 @@ PRESETS = {
     "small": SynthConfig(
         image_width=320, image_height=240, train_scenarios=72, validate_scenarios=8, test_scenarios=12,
         timestamps=3, num_cavs=3, num_uavs=2, town_blocks=4, label_radius=80.0, visible_min_pixels=6,
-        write_instance=True, write_lidar=False, lidar_azimuth_steps=512, lidar_range=100.0, **_COMMON),
+        write_instance=True, write_lidar=False, lidar_azimuth_steps=512, lidar_range=100.0,
+        # A 60 deg nadir view spans ~58 x 43 m from 50 m, the +-25.6 m grid of the small model
+        # (100 deg would spend most of its 320 pixels outside it, 3.7 m per stride-8 feature).
+        **{**_COMMON, "uav_fov_deg": 60.0}),
     "full": SynthConfig(
         image_width=800, image_height=600, train_scenarios=20, validate_scenarios=4, test_scenarios=6,
         timestamps=40, num_cavs=7, num_uavs=7, town_blocks=6, label_radius=120.0, visible_min_pixels=20,
