@@ -154,7 +154,7 @@ class World:
       cav = self.cav_index[plan.cav_index]
       xy = plan.position_xy(pos[cav, :2], t)
       xy_next = plan.position_xy(pos_next[cav, :2], t + FRAME_PERIOD_S)
-      pose = _round_pose([xy[0], xy[1], cfg.uav_altitude, 0.0, plan.yaw_deg(t), 0.0])
+      pose = _round_pose([xy[0], xy[1], cfg.uav_altitude, 0.0, plan.yaw_deg(np.rad2deg(yaw[cav]), t), 0.0])
       speed = float(np.linalg.norm(xy_next - xy) / FRAME_PERIOD_S * 3.6)
       agents.append(Agent(plan.uav_id, "uav", pose, pose, speed,
                           [camera_lib.PinholeCamera(_round_pose(c), uav_intrinsic, cfg.image_width,
@@ -172,7 +172,7 @@ def build_world(cfg: presets.SynthConfig, rng: np.random.Generator) -> World:
   town = town_lib.make_town(rng, cfg.town_blocks)
   traffic = traffic_lib.make_traffic(rng, town, cfg.traffic_density)
   cav_index = traffic_lib.choose_cavs(rng, traffic, town, cfg.num_cavs, cfg.cav_radius)
-  uav_plans = traffic_lib.plan_uavs(rng, cfg.num_uavs, cfg.num_cavs, cfg.uav_max_offset)
+  uav_plans = traffic_lib.plan_uavs(rng, cfg.num_uavs, cfg.num_cavs, cfg.uav_max_offset, cfg.uav_yaw_spread_deg)
   lighting = renderer.random_lighting(rng)
   b = town.buildings
   building_boxes = _building_boxes(b)

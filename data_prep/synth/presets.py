@@ -18,6 +18,7 @@ class SynthConfig:
     uav_altitude: UAV height above the ground (m).
     cav_radius: every CAV starts within this distance of the first CAV (m).
     uav_max_offset: a UAV hovers at most this far (plus drift) from its CAV (m).
+    uav_yaw_spread_deg: a UAV's heading is its CAV's heading plus U(-spread, spread) and a slow drift.
     town_blocks: the town is a town_blocks x town_blocks street grid.
     traffic_density: scales how many vehicles are spawned.
     label_radius: a yaml's `vehicles` lists vehicles within this ground distance of the agent (m).
@@ -39,6 +40,7 @@ class SynthConfig:
   uav_altitude: float
   cav_radius: float
   uav_max_offset: float
+  uav_yaw_spread_deg: float
   town_blocks: int
   traffic_density: float
   label_radius: float
@@ -54,7 +56,7 @@ class SynthConfig:
     return {"train": self.train_scenarios, "validate": self.validate_scenarios, "test": self.test_scenarios}
 
 
-_COMMON = dict(fov_deg=100.0, uav_fov_deg=100.0, uav_altitude=50.0, cav_radius=25.0, uav_max_offset=25.0, traffic_density=1.0,
+_COMMON = dict(fov_deg=100.0, uav_fov_deg=100.0, uav_altitude=50.0, cav_radius=25.0, uav_max_offset=25.0, uav_yaw_spread_deg=180.0, traffic_density=1.0,
                lidar_channels=64, shadow_resolution=0.25)
 
 PRESETS = {
@@ -68,7 +70,10 @@ PRESETS = {
         write_instance=True, write_lidar=False, lidar_azimuth_steps=512, lidar_range=100.0,
         # A 60 deg nadir view spans ~58 x 43 m from 50 m, the +-25.6 m grid of the small model
         # (100 deg would spend most of its 320 pixels outside it, 3.7 m per stride-8 feature).
-        **{**_COMMON, "uav_fov_deg": 60.0}),
+        # Synthetic cars drive only along the street grid, so a stage-1 head sees yaws of
+        # multiples of 90 deg only; UAVs heading with their CAV (+-10 deg) keep the stage-2
+        # UAV-as-ego frames within what that frozen head can regress.
+        **{**_COMMON, "uav_fov_deg": 60.0, "uav_yaw_spread_deg": 10.0}),
     "full": SynthConfig(
         image_width=800, image_height=600, train_scenarios=20, validate_scenarios=4, test_scenarios=6,
         timestamps=40, num_cavs=7, num_uavs=7, town_blocks=6, label_radius=120.0, visible_min_pixels=20,

@@ -159,7 +159,8 @@ class UavPlan:
     cav_index: index into the scenario's CAV list that it follows.
     offset: ``(2,)`` world xy offset from that CAV (m).
     drift_amp, drift_freq, drift_phase: ``(2,)`` sinusoidal drift per axis.
-    yaw0, yaw_rate: degrees, degrees per second.
+    yaw0, yaw_rate: heading relative to the followed CAV's heading (degrees) and its
+      drift (degrees per second).
   """
   uav_id: int
   cav_index: int
@@ -175,8 +176,9 @@ class UavPlan:
     drift = self.drift_amp * np.sin(2 * np.pi * self.drift_freq * t + self.drift_phase)
     return cav_xy + self.offset + drift
 
-  def yaw_deg(self, t: float) -> float:
-    return float((self.yaw0 + self.yaw_rate * t + 180.0) % 360.0 - 180.0)
+  def yaw_deg(self, cav_yaw_deg: float, t: float) -> float:
+    """World heading (degrees, in [-180, 180)) at time t given the followed CAV's heading."""
+    return float((cav_yaw_deg + self.yaw0 + self.yaw_rate * t + 180.0) % 360.0 - 180.0)
 
 
 def choose_cavs(rng, traffic: Traffic, town: town_lib.Town, count: int, radius: float) -> np.ndarray:
@@ -201,8 +203,8 @@ def choose_cavs(rng, traffic: Traffic, town: town_lib.Town, count: int, radius: 
   return np.concatenate([[anchor], others]).astype(np.int64)
 
 
-def plan_uavs(rng, count: int, num_cavs: int, max_offset: float) -> list[UavPlan]:
-  """Hover plans for `count` UAVs spread over the CAVs."""
+def plan_uavs(rng, count: int, num_cavs: int, max_offset: float, yaw_spread: float = 180.0) -> list[UavPlan]:
+  """Hover plans for `count` UAVs spread over the CAVs; headings within `yaw_spread` degrees of the CAV's."""
   plans = []
   for k in range(count):
     radius = rng.uniform(3.0, max_offset)
@@ -211,6 +213,6 @@ def plan_uavs(rng, count: int, num_cavs: int, max_offset: float) -> list[UavPlan
         uav_id=FIRST_UAV_ID + k, cav_index=k % num_cavs,
         offset=radius * np.array([np.cos(angle), np.sin(angle)]),
         drift_amp=rng.uniform(0.3, 1.5, 2), drift_freq=rng.uniform(0.05, 0.2, 2),
-        drift_phase=rng.uniform(0, 2 * np.pi, 2), yaw0=float(rng.uniform(-180, 180)),
+        drift_phase=rng.uniform(0, 2 * np.pi, 2), yaw0=float(rng.uniform(-yaw_spread, yaw_spread)),
         yaw_rate=float(rng.uniform(-5, 5))))
   return plans
