@@ -38,6 +38,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # output a few cm per step), hence the higher rate for this short schedule.
     c.train.learning_rate = 2e-3
     c.train.lr_decay_fractions = (0.7, 0.9)
-    c.train.steps = 500
-    c.train.checkpoint_every = 100
+    c.train.steps = 800
+    c.train.checkpoint_every = 200
+    # The x, y part of L_offset (the UAV's offset from the ego vehicle, up to ~25 m here)
+    # cannot be read from a nadir view and stays ~7 m, the largest term of the total at
+    # weight 1; at 0.1 it no longer swamps the detection gradients (Δz is learned either way).
+    c.loss.offset_weight = 0.1
   return c
