@@ -82,7 +82,7 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
     m.cdsc = dict(dim=16, num_blocks=3)
     m.sopt = dict(dim=16, num_layers=1, num_heads=2, mlp_ratio=2, patch=4, clip=70.0, output_scale=10.0)
   # Vehicles: HEAL's single z bin [-10, 10]; UAVs: z in [-60, 10] of the UAV frame
-  # (the ground is ~50 m below), depths around 50 m, a 2x coarser grid.
+  # (the ground is ~50 m below), depths around 50 m, a `uav_grid_factor` x coarser grid.
   bev = (bev_filters, bev_blocks, bev_stride)
   m.veh_encoder = _encoder(half, veh_step, [-10.0, 10.0, 20.0], [2.0, 50.0, num_bins], image, *bev)
   m.uav_encoder = _encoder(half, uav_grid_factor * veh_step, [-60.0, 10.0, 70.0],

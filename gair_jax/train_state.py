@@ -30,8 +30,12 @@ def resolve_schedule_steps(train_config: ml_collections.ConfigDict, num_train_ex
     global_batch_size: examples per optimizer step over all devices/hosts.
   """
   steps_per_epoch = train_config.steps_per_epoch or max(num_train_examples // global_batch_size, 1)
-  total = train_config.steps or train_config.epochs * steps_per_epoch
-  return int(steps_per_epoch), int(total)
+  return int(steps_per_epoch), _total_steps(train_config, steps_per_epoch)
+
+
+def _total_steps(train_config: ml_collections.ConfigDict, steps_per_epoch: int) -> int:
+  """`train.steps`, or `epochs * steps_per_epoch` when it is 0."""
+  return int(train_config.steps or train_config.epochs * steps_per_epoch)
 
 
 def lr_decay_steps(train_config: ml_collections.ConfigDict, steps_per_epoch: int) -> list[int]:
@@ -42,7 +46,7 @@ def lr_decay_steps(train_config: ml_collections.ConfigDict, steps_per_epoch: int
   """
   fractions = tuple(train_config.get("lr_decay_fractions", ()))
   if fractions:
-    total = train_config.steps or train_config.epochs * steps_per_epoch
+    total = _total_steps(train_config, steps_per_epoch)
     if not all(0.0 < f < 1.0 for f in fractions):
       raise ValueError(f"config.train.lr_decay_fractions must lie in (0, 1), got {fractions}")
     return [max(int(round(f * total)), 1) for f in fractions]

@@ -56,8 +56,8 @@ class SynthConfig:
     return {"train": self.train_scenarios, "validate": self.validate_scenarios, "test": self.test_scenarios}
 
 
-_COMMON = dict(fov_deg=100.0, uav_fov_deg=100.0, uav_altitude=50.0, cav_radius=25.0, uav_max_offset=25.0, uav_yaw_spread_deg=180.0, traffic_density=1.0,
-               lidar_channels=64, shadow_resolution=0.25)
+_COMMON = dict(fov_deg=100.0, uav_fov_deg=100.0, uav_altitude=50.0, cav_radius=25.0, uav_max_offset=25.0,
+               uav_yaw_spread_deg=180.0, traffic_density=1.0, lidar_channels=64, shadow_resolution=0.25)
 
 PRESETS = {
     "tiny": SynthConfig(

@@ -13,8 +13,8 @@ class DepthwiseConv(nn.Module):
   The same function and parameters (``kernel (k, k, 1, C)``, ``bias (C,)``, the
   same initialisers) as ``nn.Conv(C, (k, k), padding=k // 2,
   feature_group_count=C)``, computed as a sum of ``k * k`` shifted per-channel
-  products: XLA's CPU backward of a grouped convolution is several times slower
-  than the whole rest of the stage-2 step, the shifted sum is not, and on an
+  products: on the 2-core CPU, forward + backward of a (4, 64, 64, 32) map took
+  0.05 s this way against 0.10 s for XLA's grouped convolution; on an
   accelerator it fuses into a few elementwise kernels.
 
   ``(N, H, W, C) -> (N, H, W, C)``.
