@@ -67,7 +67,8 @@ class Demo:
     ]
 
   def generate(self) -> None:
-    stats = synth.generate(preset=self.config.preset, out_dir=self.raw, seed=self.config.seed, progress=True)
+    stats = synth.generate(preset=self.config.preset, out_dir=self.raw, seed=self.config.seed, progress=True,
+                           workers=os.cpu_count() or 1)
     _write_json(self.raw / "generate_stats.json", stats)
 
   def build(self) -> None:

@@ -263,8 +263,9 @@ def test_buildings_occlude_objects_that_another_agent_sees(tiny_raw):
 @pytest.fixture(scope="module")
 def mini_runs(tmp_path_factory):
   root = tmp_path_factory.mktemp("synth_mini")
-  stats = {name: synth.generate("tiny", root / name, seed=seed, **_MINI)
-           for name, seed in (("a", 1), ("b", 1), ("c", 2))}
+  # "b" repeats "a" in two worker processes.
+  stats = {name: synth.generate("tiny", root / name, seed=seed, workers=workers, **_MINI)
+           for name, seed, workers in (("a", 1, 1), ("b", 1, 2), ("c", 2, 1))}
   return root, stats
 
 
@@ -272,7 +273,7 @@ def _tree_bytes(root: pathlib.Path) -> dict:
   return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
-def test_generation_is_deterministic_per_seed(mini_runs):
+def test_generation_is_deterministic_per_seed_and_worker_count(mini_runs):
   root, stats = mini_runs
   a, b, c = (_tree_bytes(root / n) for n in "abc")
   assert a == b

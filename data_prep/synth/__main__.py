@@ -14,8 +14,9 @@ def main(argv=None) -> None:
   parser.add_argument("--preset", choices=sorted(presets.PRESETS), default="tiny")
   parser.add_argument("--out", required=True, help="output root (gets train/ validate/ test/)")
   parser.add_argument("--seed", type=int, default=0)
+  parser.add_argument("--workers", type=int, default=1, help="processes rendering scenarios side by side")
   args = parser.parse_args(argv)
-  stats = generator.generate(args.preset, args.out, seed=args.seed, progress=True)
+  stats = generator.generate(args.preset, args.out, seed=args.seed, progress=True, workers=args.workers)
   print(json.dumps(stats, indent=2))
 
 

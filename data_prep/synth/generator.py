@@ -8,8 +8,10 @@ byte-identical. See docs/synthetic_scenes.md.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import datetime
+import multiprocessing
 import pathlib
 import time
 
@@ -58,52 +60,81 @@ def timestamp_name(k: int) -> str:
   return f"{FIRST_TIMESTAMP + TIMESTAMP_STEP * k:06d}"
 
 
-def generate(preset: str, out_dir, seed: int = 0, *, progress: bool = False, **overrides) -> dict:
+def generate(preset: str, out_dir, seed: int = 0, *, progress: bool = False, workers: int = 1,
+             **overrides) -> dict:
   """Generates a dataset into ``out_dir/{train,validate,test}/<scenario>/``.
 
   Complete scenarios already present are kept; ``*.partial`` ones are redone.
+  Each scenario draws only from its own seeded stream, so the bytes written do
+  not depend on ``workers``.
 
   Args:
     preset: 'tiny', 'small' or 'full' (`presets.PRESETS`).
     out_dir: output root.
     seed: dataset seed; the same seed gives the same bytes.
     progress: show a tqdm bar over frames.
+    workers: processes rendering scenarios side by side (1 = in this process).
     **overrides: `presets.SynthConfig` fields to change.
 
   Returns:
-    ``{split: {'scenarios', 'frames', 'agent_frames', 'bytes', 'seconds'}, 'total': {...}}``.
+    ``{split: {'scenarios', 'frames', 'agent_frames', 'bytes', 'seconds'}, 'total': {...}}``;
+    ``seconds`` is the rendering time of the split's scenarios, summed over workers.
   """
   cfg = presets.get_config(preset, **overrides)
   out = pathlib.Path(out_dir)
   jobs = []
   for split_index, split in enumerate(SPLITS):
     for k in range(cfg.scenarios_per_split()[split]):
-      jobs.append((split_index, split, k, scenario_name(seed, len(jobs))))
-  stats = {s: dict(scenarios=0, frames=0, agent_frames=0, bytes=0, seconds=0.0) for s in SPLITS}
+      jobs.append(_Job(split_index, split, k, out / split / scenario_name(seed, len(jobs))))
   bar = tqdm.tqdm(total=len(jobs) * cfg.timestamps, unit="frame", disable=not progress)
-  for split_index, split, k, name in jobs:
-    start = time.perf_counter()
-    split_dir = out / split
-    split_dir.mkdir(parents=True, exist_ok=True)
-    partial = writer.begin_scenario(split_dir, name)
-    if partial is not None:
-      rng = np.random.default_rng(np.random.SeedSequence([seed, split_index, k]))
-      _write_scenario(cfg, preset, seed, rng, partial, bar)
-      final = writer.finish_scenario(partial)
-    else:
-      final = split_dir / name
-      bar.update(cfg.timestamps)
-    with open(final / "data_protocol.yaml") as f:
+  seconds = {job.final: 0.0 for job in jobs}
+  todo = [job for job in jobs if not job.final.is_dir()]
+  bar.update((len(jobs) - len(todo)) * cfg.timestamps)
+  if workers <= 1 or len(todo) <= 1:
+    for job in todo:
+      seconds[job.final] = _render_job(cfg, preset, seed, job, bar)
+  else:
+    # spawn, not fork: the caller may hold JAX's threads, which a forked child would inherit broken.
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(min(workers, len(todo)), mp_context=context) as pool:
+      futures = {pool.submit(_render_job, cfg, preset, seed, job, None): job for job in todo}
+      for future in concurrent.futures.as_completed(futures):
+        seconds[futures[future].final] = future.result()
+        bar.update(cfg.timestamps)
+  bar.close()
+  stats = {s: dict(scenarios=0, frames=0, agent_frames=0, bytes=0, seconds=0.0) for s in SPLITS}
+  for job in jobs:
+    with open(job.final / "data_protocol.yaml") as f:
       protocol = yaml.safe_load(f)
-    s = stats[split]
+    s = stats[job.split]
     s["scenarios"] += 1
     s["frames"] += protocol["num_timestamps"]
     s["agent_frames"] += protocol["num_timestamps"] * len(protocol["agents"])
-    s["bytes"] += writer.folder_bytes(final)
-    s["seconds"] += time.perf_counter() - start
-  bar.close()
+    s["bytes"] += writer.folder_bytes(job.final)
+    s["seconds"] += seconds[job.final]
   stats["total"] = {key: sum(stats[s][key] for s in SPLITS) for key in stats["train"]}
   return stats
+
+
+@dataclasses.dataclass(frozen=True)
+class _Job:
+  """One scenario to write: its split, its index within the split and its final folder."""
+  split_index: int
+  split: str
+  index: int
+  final: pathlib.Path
+
+
+def _render_job(cfg: presets.SynthConfig, preset: str, seed: int, job: _Job, bar) -> float:
+  """Writes `job`'s scenario into ``<name>.partial``, renames it to ``<name>``; returns the seconds taken."""
+  start = time.perf_counter()
+  job.final.parent.mkdir(parents=True, exist_ok=True)
+  partial = writer.begin_scenario(job.final.parent, job.final.name)
+  if partial is not None:
+    rng = np.random.default_rng(np.random.SeedSequence([seed, job.split_index, job.index]))
+    _write_scenario(cfg, preset, seed, rng, partial, bar)
+    writer.finish_scenario(partial)
+  return time.perf_counter() - start
 
 
 def _round_pose(pose) -> np.ndarray:
@@ -193,7 +224,8 @@ def _write_scenario(cfg: presets.SynthConfig, preset: str, seed: int, rng: np.ra
     for agent in world.agents(t):
       _write_agent_frame(cfg, world.scene_for(scene, agent), world.traffic, boxes, agent,
                          folder / str(agent.agent_id), timestamp_name(k))
-    bar.update(1)
+    if bar is not None:
+      bar.update(1)
   protocol = dict(
       town=f"SynthTown_{seed}_{rng.integers(1 << 30)}", seed=int(seed), preset=preset,
       num_timestamps=int(cfg.timestamps), agents=world.agent_kinds,
