@@ -35,10 +35,11 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # 0.5 s, 3 vehicles 1.4 s on the 2-core CPU), so stage 1 trains ego-only samples
     # (every vehicle of a frame is an ego) and fusion of the 3 vehicles relies on the
     # occupancy weights, as stage 2 does for UAVs. Adam at 2e-3 (HEAL's rate) with
-    # x0.1 at 70 % and 90 % of the run; 2,000 steps keep the whole demo within 40 minutes.
+    # x0.1 at 70 % and 90 % of the run; 1,700 steps keep the whole demo within 40 minutes
+    # on a slow day of this machine (2,000 took 42 min on one).
     c.data.max_vehicles = 1
     c.train.learning_rate = 2e-3
     c.train.lr_decay_fractions = (0.7, 0.9)
-    c.train.steps = 2000
+    c.train.steps = 1700
     c.train.checkpoint_every = 250
   return c
