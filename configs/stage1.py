@@ -36,7 +36,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # (every vehicle of a frame is an ego) and fusion of the 3 vehicles relies on the
     # occupancy weights, as stage 2 does for UAVs. Adam at 2e-3 (HEAL's rate) with
     # x0.1 at 70 % and 90 % of the run; 1,700 steps keep the whole demo within 40 minutes
-    # on a slow day of this machine (2,000 took 42 min on one).
+    # on a slow day of this machine (2,000 took 42 min on one, with other jobs beside it).
     c.data.max_vehicles = 1
     c.train.learning_rate = 2e-3
     c.train.lr_decay_fractions = (0.7, 0.9)
