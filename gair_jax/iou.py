@@ -5,14 +5,29 @@ centre, ``l`` along the box's own x axis, yaw in radians. Both boxes of a pair
 must be in the same frame (any frame: ego, world, ...); the functions never
 move boxes between frames.
 
-The BEV overlap of two rotated rectangles is computed exactly by
-Sutherland-Hodgman clipping of rectangle A by the four half-planes of
-rectangle B, with fixed-size vertex buffers and a vertex count (each step adds
-at most one vertex, so the buffer grows 4, 5, 6, 7, 8), then the shoelace
-formula. Every pair is first centred at the midpoint of its two box centres so
-that large world coordinates (hundreds of metres) lose no float32 precision.
-Boxes with a non-positive length or width (or height, for 3D) have IoU 0
-against everything, and no operation divides by zero, so no NaN appears.
+The BEV overlap of two rotated rectangles A and B is computed exactly, without
+clipping polygons. In A's frame (origin at A's centre, x along A's length) A
+is ``[-a1, a1] x [-a2, a2]``, and by Fubini (or Green's theorem for the field
+``(clip(x, -a1, a1), 0)``)
+
+    Area(A ∩ B) = ∮_∂B clip(x, -a1, a1) dy,   y limited to [-a2, a2],
+
+the boundary of B taken counter-clockwise: at each height the integral adds
+the length of A's row between B's left and right edges. Along one edge of B,
+``x`` is linear in ``y``, so the integrand is piecewise linear with kinks where
+the edge crosses ``x = ±a1``; the trapezoid rule on the three pieces between
+the kinks is exact. The four edges cost a few dozen flops and two divisions
+per pair, with no vertex buffer, no sorting and no branching. The integrand is
+continuous in ``x`` and the ``y`` limits are clipped continuously, so edges of B
+lying on edges of A (identical boxes, shared or collinear edges, touching
+corners) need no tie rule: a float32 rounding on either side changes the area
+by a rounding only. Edge parameters with a near-zero denominator (edges
+parallel to A's axes) only enter multiplied by the edge's tiny height, so they
+cannot blow up. Pairs whose bounding circles do not meet get exactly 0. The
+pair is expressed relative to A's centre, so large world coordinates (hundreds
+of metres) lose no float32 precision beyond the rounding of the inputs. Boxes
+with a non-positive length or width (or height, for 3D) have IoU 0 against
+everything, and no operation divides by zero, so no NaN appears.
 
 All functions work on float32, are jittable, and the elementwise forms
 broadcast over any leading axes and can be ``jax.vmap``-ed.
@@ -25,123 +40,94 @@ import functools
 import jax
 import jax.numpy as jnp
 
-# Clipping tolerance in float32 ulps of the pair's coordinate scale (see
-# _clip_by_half_plane); rounding of the signed distances is about 4 ulps.
-_TOLERANCE_ULPS = 8.0
-
-# Counter-clockwise corner signs (+l/2, +w/2) first, as geometry.box_corners.
-_CORNER_SIGNS = ((1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0))
+# Sines and cosines smaller than this in magnitude count as zero (see _safe_quotient).
+_TINY = 1e-30
 
 
-def _corners(center, half_l, half_w, cos, sin):
-  """Counter-clockwise corners ``(..., 4, 2)`` of rectangles centred at ``center (..., 2)``."""
-  signs = jnp.asarray(_CORNER_SIGNS, dtype=jnp.float32)
-  local_x = signs[:, 0] * half_l[..., None]  # (..., 4)
-  local_y = signs[:, 1] * half_w[..., None]
-  x = center[..., 0:1] + cos[..., None] * local_x - sin[..., None] * local_y
-  y = center[..., 1:2] + sin[..., None] * local_x + cos[..., None] * local_y
-  return jnp.stack([x, y], axis=-1)
+def _safe_quotient(numerator, denominator):
+  """``numerator / denominator``, and 0 where ``|denominator| <= _TINY``."""
+  ok = jnp.abs(denominator) > _TINY
+  return jnp.where(ok, numerator / jnp.where(ok, denominator, 1.0), 0.0)
 
 
-def _compact(candidates, keep, size):
-  """Packs the kept candidates into a fixed buffer, in their original order.
+def _edge_integral(x_start, y_start, y_from, y_to, slope, inverse_slope, half_l_a):
+  """Twice ``∫ clip(x, -a1, a1) dy`` from ``y_from`` to ``y_to`` along one edge of B.
+
+  All quantities are in A's frame and broadcast against each other.
 
   Args:
-    candidates: ``(..., C, 2)`` candidate vertices.
-    keep: ``(..., C)`` bool, which candidates are vertices of the polygon.
-    size: static buffer size V (at most ``size`` candidates are kept).
+    x_start: edge start point x (m).
+    y_start: edge start point y (m).
+    y_from: ``y_start`` clipped to ``[-a2, a2]``.
+    y_to: edge end point y clipped to ``[-a2, a2]``.
+    slope: ``dx/dy`` along the edge (0 for a horizontal edge, where
+      ``y_from == y_to``).
+    inverse_slope: ``dy/dx`` along the edge (0 for a vertical edge, where x
+      is constant).
+    half_l_a: ``a1``, half the length of A (m).
 
   Returns:
-    ``(points (..., V, 2), count (...,))``: the kept vertices first, the
-    remaining slots filled with the last kept vertex (zeros if none).
+    Twice the integral (m^2): the sum of the trapezoids between the kinks.
   """
-  kept_so_far = jnp.cumsum(keep, axis=-1)  # (..., C)
-  count = jnp.minimum(kept_so_far[..., -1], size)
-  # Slot v takes kept vertex k = min(v, count - 1), which is candidate number
-  # #{c : kept_so_far[c] <= k} (the candidates before it keep at most k).
-  target = jnp.minimum(jnp.arange(size), jnp.maximum(count - 1, 0)[..., None])  # (..., V)
-  source = jnp.sum(kept_so_far[..., None, :] <= target[..., :, None], axis=-1)
-  source = jnp.minimum(source, candidates.shape[-2] - 1)
-  points = jnp.take_along_axis(candidates, source[..., None], axis=-2)
-  points = jnp.where((count > 0)[..., None, None], points, 0.0)
-  return points, count
+  low, high = jnp.minimum(y_from, y_to), jnp.maximum(y_from, y_to)
+  kink_left = jnp.clip(y_start + (-half_l_a - x_start) * inverse_slope, low, high)
+  kink_right = jnp.clip(y_start + (half_l_a - x_start) * inverse_slope, low, high)
+  kink_low, kink_high = jnp.minimum(kink_left, kink_right), jnp.maximum(kink_left, kink_right)
+  upward = y_to >= y_from
+  kink_first = jnp.where(upward, kink_low, kink_high)
+  kink_second = jnp.where(upward, kink_high, kink_low)
 
+  def clipped_x(y):  # clip(x, -a1, a1) at height y on the edge's line
+    return jnp.clip(x_start + (y - y_start) * slope, -half_l_a, half_l_a)
 
-def _clip_by_half_plane(points, count, normal, offset, center, tolerance):
-  """One Sutherland-Hodgman step: keeps the part with ``normal . (p - center) <= offset``.
-
-  Vertices less than ``tolerance`` outside the edge count as inside. Without
-  that, float32 rounding scatters the vertices that lie on the edge (shared
-  edges, identical boxes) to both sides, which creates near-duplicate
-  crossings and overflows the vertex buffer; with it, the outside vertices of
-  the convex polygon form one run, so a step adds at most one vertex. A
-  crossing is placed on the true edge, clamped to its polygon edge, so only
-  polygon parts within ``tolerance`` of the edge can be kept wrongly.
-
-  Args:
-    points: ``(..., V, 2)`` convex polygon, counter-clockwise, padded as ``_compact``.
-    count: ``(...,)`` number of valid vertices.
-    normal: ``(..., 2)`` outward unit normal of the clipping edge.
-    offset: ``(...,)`` distance of the edge from ``center``.
-    center: ``(..., 2)`` centre of the clipping rectangle.
-    tolerance: ``(...,)`` distance (m) outside the edge still counted as inside.
-
-  Returns:
-    The clipped polygon in a buffer one vertex longer, same layout.
-  """
-  signed = offset[..., None] - jnp.einsum('...vd,...d->...v', points - center[..., None, :], normal)
-  prev_points = jnp.roll(points, 1, axis=-2)
-  prev_signed = jnp.roll(signed, 1, axis=-1)
-  valid = jnp.arange(points.shape[-2]) < count[..., None]
-  inside = signed >= -tolerance[..., None]
-  prev_inside = jnp.roll(inside, 1, axis=-1)
-  crossing = valid & (inside != prev_inside)
-  denom = jnp.where(crossing, prev_signed - signed, 1.0)
-  t = jnp.where(crossing, jnp.clip(prev_signed / denom, 0.0, 1.0), 0.0)
-  crossing_points = prev_points + t[..., None] * (points - prev_points)
-  # Per input vertex: the crossing of the edge into it (if any), then itself (if inside).
-  candidates = jnp.stack([crossing_points, points], axis=-2).reshape(
-      points.shape[:-2] + (2 * points.shape[-2], 2))
-  keep = jnp.stack([crossing, valid & inside], axis=-1).reshape(candidates.shape[:-1])
-  return _compact(candidates, keep, points.shape[-2] + 1)
-
-
-def _shoelace(points):
-  """Signed area of ``(..., V, 2)`` polygons padded as ``_compact``."""
-  nxt = jnp.roll(points, -1, axis=-2)
-  cross = points[..., 0] * nxt[..., 1] - points[..., 1] * nxt[..., 0]
-  return 0.5 * jnp.sum(cross, axis=-1)
+  value_from, value_first = clipped_x(y_from), clipped_x(kink_first)
+  value_second, value_to = clipped_x(kink_second), clipped_x(y_to)
+  return ((kink_first - y_from) * (value_from + value_first)
+          + (kink_second - kink_first) * (value_first + value_second)
+          + (y_to - kink_second) * (value_second + value_to))
 
 
 def _intersection_area(boxes_a, boxes_b):
-  """Exact BEV overlap area ``(...)`` of broadcastable ``(..., 7)`` boxes (m^2)."""
-  midpoint = 0.5 * (boxes_a[..., 0:2] + boxes_b[..., 0:2])
-  center_a = boxes_a[..., 0:2] - midpoint
-  center_b = boxes_b[..., 0:2] - midpoint
-  half_l_a, half_w_a = 0.5 * boxes_a[..., 3], 0.5 * boxes_a[..., 4]
-  half_l_b, half_w_b = 0.5 * boxes_b[..., 3], 0.5 * boxes_b[..., 4]
+  """Exact BEV overlap area ``(...)`` of broadcastable ``(..., 7)`` boxes (m^2).
+
+  Per-box quantities (sines, half sizes) are computed before the pair
+  broadcast, so the pairwise form takes N + M sines and cosines, not N * M.
+  """
   cos_a, sin_a = jnp.cos(boxes_a[..., 6]), jnp.sin(boxes_a[..., 6])
   cos_b, sin_b = jnp.cos(boxes_b[..., 6]), jnp.sin(boxes_b[..., 6])
+  half_l_a, half_w_a = 0.5 * boxes_a[..., 3], 0.5 * boxes_a[..., 4]
+  half_l_b, half_w_b = 0.5 * boxes_b[..., 3], 0.5 * boxes_b[..., 4]
 
-  # Each clipping step adds at most one vertex, so the buffer grows 4, 5, 6, 7, 8.
-  points = _corners(center_a, half_l_a, half_w_a, cos_a, sin_a)  # (..., 4, 2)
-  batch_shape = points.shape[:-2]
-  count = jnp.full(batch_shape, 4, dtype=jnp.int32)
+  # B's centre and axes in A's frame.
+  offset_x = boxes_b[..., 0] - boxes_a[..., 0]
+  offset_y = boxes_b[..., 1] - boxes_a[..., 1]
+  center_x = cos_a * offset_x + sin_a * offset_y
+  center_y = cos_a * offset_y - sin_a * offset_x
+  cos_rel = cos_a * cos_b + sin_a * sin_b  # cos(yaw_b - yaw_a)
+  sin_rel = cos_a * sin_b - sin_a * cos_b
+  length_x, length_y = half_l_b * cos_rel, half_l_b * sin_rel  # half of B's length axis
+  width_x, width_y = -half_w_b * sin_rel, half_w_b * cos_rel  # half of B's width axis
+  # Counter-clockwise corners, (+l, +w) first as geometry.box_corners.
+  corners = [(center_x + sign_l * length_x + sign_w * width_x,
+              center_y + sign_l * length_y + sign_w * width_y)
+             for sign_l, sign_w in ((1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0))]
+  clipped_y = [jnp.clip(y, -half_w_a, half_w_a) for _, y in corners]
+  # Edges 0 and 2 run along B's length axis, 1 and 3 along its width axis.
+  cot_rel, tan_rel = _safe_quotient(cos_rel, sin_rel), _safe_quotient(sin_rel, cos_rel)
+  slopes = ((cot_rel, tan_rel), (-tan_rel, -cot_rel))
+  twice_area = 0.0
+  for edge in range(4):
+    x_start, y_start = corners[edge]
+    slope, inverse_slope = slopes[edge % 2]
+    twice_area = twice_area + _edge_integral(
+        x_start, y_start, clipped_y[edge], clipped_y[(edge + 1) % 4], slope, inverse_slope,
+        half_l_a)
 
-  axis_u = jnp.stack([cos_b, sin_b], axis=-1)
-  axis_v = jnp.stack([-sin_b, cos_b], axis=-1)
-  center_b = jnp.broadcast_to(center_b, batch_shape + (2,))
-  # A few float32 ulps of the largest coordinate of the centred pair.
-  tolerance = _TOLERANCE_ULPS * jnp.finfo(jnp.float32).eps * jnp.maximum(
-      jnp.sum(jnp.abs(center_a), axis=-1) + half_l_a + half_w_a,
-      jnp.sum(jnp.abs(center_b), axis=-1) + half_l_b + half_w_b)
-  tolerance = jnp.broadcast_to(tolerance, batch_shape)
-  edges = ((axis_u, half_l_b), (axis_v, half_w_b), (-axis_u, half_l_b), (-axis_v, half_w_b))
-  for normal, offset in edges:
-    points, count = _clip_by_half_plane(
-        points, count, jnp.broadcast_to(normal, batch_shape + (2,)),
-        jnp.broadcast_to(offset, batch_shape), center_b, tolerance)
-  return jnp.maximum(_shoelace(points), 0.0)
+  radius_a = jnp.sqrt(half_l_a * half_l_a + half_w_a * half_w_a)
+  radius_b = jnp.sqrt(half_l_b * half_l_b + half_w_b * half_w_b)
+  apart = center_x * center_x + center_y * center_y > (radius_a + radius_b) ** 2
+  smaller_area = 4.0 * jnp.minimum(half_l_a * half_w_a, half_l_b * half_w_b)
+  return jnp.where(apart, 0.0, jnp.clip(0.5 * twice_area, 0.0, jnp.maximum(smaller_area, 0.0)))
 
 
 def _as_boxes(boxes):

@@ -111,6 +111,36 @@ def _same_footprint_pairs(rng, count):
   return a, b.astype(np.float32)
 
 
+def _touching_pairs(rng, count):
+  """Boxes sharing a line with the first one: collinear edges, contact from outside, corners.
+
+  In a's frame, b is a slid along its length (collinear long edges), put
+  against a's long side from outside, moved corner to corner, or shrunk
+  inside a against one long edge; half of them are also turned by an angle
+  of 1e-7 to 1e-1 rad, so edges are near-parallel and cross at a shallow
+  angle. Many of them are hundreds of metres from the origin.
+  """
+  a, _ = _random_pairs(rng, count, spread=300.0)
+  length, width = a[:, 3].astype(np.float64), a[:, 4].astype(np.float64)
+  b = a.astype(np.float64)
+  kind = rng.integers(0, 4, count)
+  side = rng.choice([-1.0, 1.0], (count, 2))
+  slide = rng.uniform(-1.0, 1.0, count)
+  shrink = rng.uniform(0.2, 1.0, (count, 2))
+  b[:, 3:5] = np.where((kind == 3)[:, None], shrink * a[:, 3:5], b[:, 3:5])
+  kinds = [kind == 0, kind == 1, kind == 2]
+  along = np.select(kinds, [slide * length, slide * length, side[:, 0] * length],
+                    slide * (length - b[:, 3]) / 2)
+  across = np.select(kinds, [0.0, side[:, 1] * width, side[:, 1] * width],
+                     side[:, 1] * (width - b[:, 4]) / 2)
+  cos, sin = np.cos(b[:, 6]), np.sin(b[:, 6])
+  b[:, 0] += cos * along - sin * across
+  b[:, 1] += sin * along + cos * across
+  turned = rng.random(count) < 0.5
+  b[:, 6] += turned * rng.choice([-1.0, 1.0], count) * 10.0 ** rng.uniform(-7, -1, count)
+  return a, b.astype(np.float32)
+
+
 @pytest.fixture(scope="module")
 def box_pairs():
   rng = np.random.default_rng(0)
@@ -120,8 +150,9 @@ def box_pairs():
   far_a[:, :2] += 300.0
   far_b[:, :2] += 300.0
   same_a, same_b = _same_footprint_pairs(rng, 1000)
-  boxes_a = np.concatenate([hard_a, near_a, far_a, same_a])
-  boxes_b = np.concatenate([hard_b, near_b, far_b, same_b])
+  touch_a, touch_b = _touching_pairs(rng, 1000)
+  boxes_a = np.concatenate([hard_a, near_a, far_a, same_a, touch_a])
+  boxes_b = np.concatenate([hard_b, near_b, far_b, same_b, touch_b])
   return boxes_a, boxes_b, len(hard_a)
 
 
@@ -134,6 +165,9 @@ def test_bev_and_3d_iou_match_shapely(box_pairs):
   assert np.all(np.isfinite(bev)) and np.all(np.isfinite(iou_3d))
   assert np.max(np.abs(bev - ref_bev)) <= TOLERANCE
   assert np.max(np.abs(iou_3d - ref_3d)) <= TOLERANCE
+  # Swapping the boxes of each pair integrates over the other box's edges.
+  swapped = np.asarray(iou.bev_iou_elementwise(boxes_b, boxes_a))
+  assert np.max(np.abs(swapped - ref_bev)) <= TOLERANCE
   # The random set really exercises partial overlaps, not just zeros.
   assert np.sum((ref_bev > 0.05) & (ref_bev < 0.95)) > 2000
 
@@ -150,6 +184,21 @@ def test_hard_cases_have_the_expected_values(box_pairs):
   assert np.all(bev[zero_size] == 0.0) and np.all(iou_3d[zero_size] == 0.0)
   flat = boxes_a[:, 5] == 0
   assert np.all(iou_3d[flat] == 0.0) and np.all(bev[flat] > 0.99)
+  radius_a = np.hypot(boxes_a[:, 3], boxes_a[:, 4]) / 2
+  radius_b = np.hypot(boxes_b[:, 3], boxes_b[:, 4]) / 2
+  apart = np.hypot(*(boxes_a[:, :2] - boxes_b[:, :2]).T) > radius_a + radius_b
+  assert np.any(apart) and np.all(bev[apart] == 0.0) and np.all(iou_3d[apart] == 0.0)
+
+
+def test_pairwise_on_hard_cases_matches_shapely(box_pairs):
+  boxes_a, boxes_b, num_hard = box_pairs
+  boxes_a, boxes_b = boxes_a[:num_hard], boxes_b[:num_hard]
+  ref_bev, ref_3d = _shapely_ious(
+      np.repeat(boxes_a, num_hard, axis=0), np.tile(boxes_b, (num_hard, 1)))
+  for pairwise, reference in ((iou.bev_iou, ref_bev), (iou.iou3d, ref_3d)):
+    matrix = np.asarray(pairwise(boxes_a, boxes_b))
+    assert matrix.dtype == np.float32 and np.all(np.isfinite(matrix))
+    np.testing.assert_allclose(matrix, reference.reshape(num_hard, num_hard), atol=TOLERANCE)
 
 
 def test_iou_examples_by_hand():
