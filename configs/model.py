@@ -90,5 +90,8 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
   m.anchor = dict(l=3.9, w=1.6, h=1.56, z=-1.0, yaws_deg=[0.0, 90.0])
   m.targets = dict(pos_threshold=0.6, neg_threshold=0.45, dir_offset=0.7853, num_dir_bins=2)
   m.use_sopt = True
+  # Convolutions (gair_jax.models.conv): "gemm" = GEMM-gradient forms for XLA:CPU, "xla" =
+  # plain lax convolutions (cuDNN / TPU), "auto" = "gemm" on the CPU backend, else "xla".
+  m.conv_impl = "auto"
   m.freeze_fusion = False
   return m

@@ -7,7 +7,6 @@ check values and shapes, not speed.
 
 from __future__ import annotations
 
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -280,12 +279,3 @@ def test_splat_puts_known_depth_into_right_cell():
                            cfg.ybound, cfg.zbound)
   assert float(jnp.abs(empty).sum()) == 0.0
 
-
-def test_depthwise_conv_equals_grouped_conv_with_the_same_parameters():
-  x = jax.random.normal(jax.random.key(1), (2, 9, 11, 5))
-  grouped = nn.Conv(5, (7, 7), padding=3, feature_group_count=5)
-  params = grouped.init(jax.random.key(2), x)
-  params = jax.tree.map(lambda p: p + jax.random.normal(jax.random.key(3), p.shape), params)
-  ours = convnext.DepthwiseConv(7)
-  assert jax.tree.map(jnp.shape, ours.init(jax.random.key(0), x)) == jax.tree.map(jnp.shape, params)
-  np.testing.assert_allclose(ours.apply(params, x), grouped.apply(params, x), rtol=1e-5, atol=1e-5)

@@ -13,6 +13,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from gair_jax.models import conv
+
 
 def sample_mask(valid: jax.Array, ndim: int) -> jax.Array:
   """Turns a ``(N,)`` validity vector into a BatchNorm mask of rank ``ndim``.
@@ -47,7 +49,7 @@ class ConvBNReLU(nn.Module):
 
   @nn.compact
   def __call__(self, x, valid=None):
-    x = nn.Conv(self.features, (self.kernel, self.kernel), strides=(self.stride, self.stride),
+    x = conv.Conv(self.features, (self.kernel, self.kernel), strides=(self.stride, self.stride),
                 padding=self.kernel // 2, use_bias=False, name="conv")(x)
     x = MaskedBatchNorm(self.use_running_average, name="norm")(x, valid)
     return nn.relu(x)
@@ -62,12 +64,12 @@ class BasicBlock(nn.Module):
   @nn.compact
   def __call__(self, x, valid=None):
     s = (self.stride, self.stride)
-    y = nn.Conv(self.features, (3, 3), strides=s, padding=1, use_bias=False, name="conv1")(x)
+    y = conv.Conv(self.features, (3, 3), strides=s, padding=1, use_bias=False, name="conv1")(x)
     y = nn.relu(MaskedBatchNorm(self.use_running_average, name="bn1")(y, valid))
-    y = nn.Conv(self.features, (3, 3), padding=1, use_bias=False, name="conv2")(y)
+    y = conv.Conv(self.features, (3, 3), padding=1, use_bias=False, name="conv2")(y)
     y = MaskedBatchNorm(self.use_running_average, name="bn2")(y, valid)
     if self.stride != 1 or x.shape[-1] != self.features:
-      x = nn.Conv(self.features, (1, 1), strides=s, use_bias=False, name="down_conv")(x)
+      x = conv.Conv(self.features, (1, 1), strides=s, use_bias=False, name="down_conv")(x)
       x = MaskedBatchNorm(self.use_running_average, name="down_bn")(x, valid)
     return nn.relu(x + y)
 
@@ -88,14 +90,14 @@ class ResNeXtBottleneck(nn.Module):
   def __call__(self, x, valid=None):
     width = int(self.features * self.width_per_group / 64) * self.groups
     s = (self.stride, self.stride)
-    y = nn.Conv(width, (1, 1), use_bias=False, name="conv1")(x)
+    y = conv.Conv(width, (1, 1), use_bias=False, name="conv1")(x)
     y = nn.relu(MaskedBatchNorm(self.use_running_average, name="bn1")(y, valid))
-    y = nn.Conv(width, (3, 3), strides=s, padding=1, feature_group_count=self.groups,
+    y = conv.Conv(width, (3, 3), strides=s, padding=1, feature_group_count=self.groups,
                 use_bias=False, name="conv2")(y)
     y = nn.relu(MaskedBatchNorm(self.use_running_average, name="bn2")(y, valid))
-    y = nn.Conv(self.features, (1, 1), use_bias=False, name="conv3")(y)
+    y = conv.Conv(self.features, (1, 1), use_bias=False, name="conv3")(y)
     y = MaskedBatchNorm(self.use_running_average, name="bn3")(y, valid)
     if self.stride != 1 or x.shape[-1] != self.features:
-      x = nn.Conv(self.features, (1, 1), strides=s, use_bias=False, name="down_conv")(x)
+      x = conv.Conv(self.features, (1, 1), strides=s, use_bias=False, name="down_conv")(x)
       x = MaskedBatchNorm(self.use_running_average, name="down_bn")(x, valid)
     return nn.relu(x + y)

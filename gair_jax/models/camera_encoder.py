@@ -17,6 +17,7 @@ import ml_collections
 
 from gair_jax.models import bev_backbone
 from gair_jax.models import blocks
+from gair_jax.models import conv
 from gair_jax.models import lift_splat
 
 
@@ -60,8 +61,8 @@ class ImageTrunk(nn.Module):
       x = UpMerge(cfg.up_channels, ura, name="up2")(x, endpoints[1], valid)
     elif cfg.downsample != 16:
       raise ValueError(f"model config: image.downsample must be 8 or 16, got {cfg.downsample}")
-    depth_logits = nn.Conv(cfg.num_depth_bins, (1, 1), name="depth_head")(x)
-    features = nn.Conv(cfg.feature_channels, (1, 1), name="image_head")(x)
+    depth_logits = conv.Conv(cfg.num_depth_bins, (1, 1), name="depth_head")(x)
+    features = conv.Conv(cfg.feature_channels, (1, 1), name="image_head")(x)
     return depth_logits, features
 
 

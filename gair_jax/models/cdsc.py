@@ -5,6 +5,7 @@ from __future__ import annotations
 import flax.linen as nn
 import jax
 
+from gair_jax.models import conv
 from gair_jax.models import convnext
 
 
@@ -26,7 +27,7 @@ class CDSC(nn.Module):
     size = (n, int(round(h * self.scale)), int(round(w * self.scale)), c)
     if size != x.shape:
       x = jax.image.resize(x, size, method="bilinear")
-    x = nn.Conv(self.dim, (1, 1), name="proj_in")(x)
+    x = conv.Conv(self.dim, (1, 1), name="proj_in")(x)
     for i in range(self.num_blocks):
       x = convnext.ConvNeXtBlock(name=f"block{i}")(x)
-    return nn.Conv(self.out_channels, (1, 1), name="proj_out")(x)
+    return conv.Conv(self.out_channels, (1, 1), name="proj_out")(x)

@@ -7,6 +7,8 @@ from typing import Sequence
 import flax.linen as nn
 import jax
 
+from gair_jax.models import conv
+
 
 class Shrink(nn.Module):
   """HEAL's ``DownsampleConv``: 3x3 convs with ReLU, ``(B, H, W, C) -> (B, H, W, channels[-1])``."""
@@ -15,7 +17,7 @@ class Shrink(nn.Module):
   @nn.compact
   def __call__(self, x: jax.Array) -> jax.Array:
     for i, width in enumerate(self.channels):
-      x = nn.relu(nn.Conv(width, (3, 3), padding=1, name=f"conv{i}")(x))
+      x = nn.relu(conv.Conv(width, (3, 3), padding=1, name=f"conv{i}")(x))
     return x
 
 
@@ -29,8 +31,8 @@ class AnchorHead(nn.Module):
     b, h, w, _ = x.shape
     a = self.num_anchors
     return {
-        "cls_logits": nn.Conv(a, (1, 1), name="cls")(x),
-        "reg": nn.Conv(7 * a, (1, 1), name="reg")(x).reshape(b, h, w, a, 7),
-        "dir_logits": nn.Conv(self.num_dir_bins * a, (1, 1), name="dir")(x).reshape(
+        "cls_logits": conv.Conv(a, (1, 1), name="cls")(x),
+        "reg": conv.Conv(7 * a, (1, 1), name="reg")(x).reshape(b, h, w, a, 7),
+        "dir_logits": conv.Conv(self.num_dir_bins * a, (1, 1), name="dir")(x).reshape(
             b, h, w, a, self.num_dir_bins),
     }

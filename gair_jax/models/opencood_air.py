@@ -14,6 +14,7 @@ import ml_collections
 
 from gair_jax.models import camera_encoder
 from gair_jax.models import cdsc
+from gair_jax.models import conv
 from gair_jax.models import head
 from gair_jax.models import lift_splat
 from gair_jax.models import pyramid_fusion
@@ -76,6 +77,10 @@ class OpenCOODAir(nn.Module):
 
   @nn.compact
   def __call__(self, batch: dict, train: bool) -> dict:
+    with conv.implementation(self.config.conv_impl):
+      return self._forward(batch, train)
+
+  def _forward(self, batch: dict, train: bool) -> dict:
     cfg = self.config
     check_grids(cfg)
     num_veh, num_uav = group_size(batch, "veh"), group_size(batch, "uav")

@@ -15,6 +15,7 @@ import ml_collections
 import numpy as np
 
 from gair_jax.models import blocks
+from gair_jax.models import conv
 from gair_jax.models import warp
 
 
@@ -56,7 +57,7 @@ class PyramidFusion(nn.Module):
         x = blocks.ResNeXtBottleneck(width, stride if i == 0 else 1, cfg.groups,
                                      cfg.width_per_group, ura,
                                      name=f"level{level}_block{i}")(x, valid)
-      occ = nn.Conv(1, (1, 1), name=f"occ_head{level}")(x)
+      occ = conv.Conv(1, (1, 1), name=f"occ_head{level}")(x)
       hl, wl = occ.shape[1:3]
       occupancy.append(occ.reshape(b, n, hl, wl))
       score = (jax.nn.sigmoid(occ) + 1e-4) * valid[:, None, None, None]
@@ -65,7 +66,7 @@ class PyramidFusion(nn.Module):
       weights = occupancy_weights(warped[..., -1:])
       fused = jnp.sum(warped[..., :-1] * weights, axis=1)
       up = int(total_strides[level] // total_strides[0])
-      fused = nn.ConvTranspose(cfg.upsample_filters[level], (up, up), strides=(up, up),
+      fused = conv.ConvTranspose(cfg.upsample_filters[level], (up, up), strides=(up, up),
                                use_bias=False, name=f"deconv{level}")(fused)
       fused = nn.BatchNorm(use_running_average=ura, momentum=0.99, epsilon=1e-3,
                            name=f"deconv_bn{level}")(fused)

@@ -6,6 +6,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from gair_jax.models import conv
+
 
 class EncoderLayer(nn.Module):
   """Pre-LN transformer layer: ``x + MSA(LN(x))`` then ``x + FFN(LN(x))``; ``(N, T, D)``."""
@@ -48,7 +50,7 @@ class SOPT(nn.Module):
     p = self.patch
     if h % p or w % p:
       raise ValueError(f"model config: sopt.patch={p} does not divide the CDSC output {h}x{w}")
-    x = nn.Conv(self.dim, (p, p), strides=(p, p), padding="VALID", name="proj")(x)
+    x = conv.Conv(self.dim, (p, p), strides=(p, p), padding="VALID", name="proj")(x)
     pos = self.param("pos_embedding", nn.initializers.normal(0.02), (h // p, w // p, self.dim),
                      jnp.float32)
     tokens = (x + pos).reshape(n, -1, self.dim)
