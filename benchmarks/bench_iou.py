@@ -21,7 +21,7 @@ import numpy as np
 import shapely
 
 from gair_jax import geometry
-from gair_jax import iou
+from gair_jax.evaluate import iou
 
 _WIDTHS = (4, 12, 8, 9, 11, 12, 11)  # columns of the printed table
 

@@ -94,7 +94,7 @@ def run_one(variant: str, steps: int, full_vehicles: int) -> dict:
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
   from configs import stage1  # pylint: disable=g-import-not-at-top
-  from gair_jax import train  # pylint: disable=g-import-not-at-top
+  from gair_jax.train import train  # pylint: disable=g-import-not-at-top
 
   config = stage1.get_config(variant)
   if variant == "full":

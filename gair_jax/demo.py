@@ -34,9 +34,9 @@ from ml_collections import config_flags
 import configs
 from data_prep import build as build_lib
 from data_prep import synth
-from gair_jax import evaluate as evaluate_lib
-from gair_jax import merge as merge_lib
-from gair_jax import train as train_lib
+from gair_jax.evaluate import evaluate as evaluate_lib
+from gair_jax.train import merge as merge_lib
+from gair_jax.train import train as train_lib
 
 
 class Demo:

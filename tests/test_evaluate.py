@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gair_jax import postprocess
+from gair_jax.evaluate import postprocess
 from gair_jax.models import anchors as anchors_lib
 
 # A 16 x 16 cell grid of 1.6 m over [-12.8, 12.8]^2, anchors at yaw 0 and 90 deg.
@@ -93,7 +93,7 @@ def test_postprocess_drops_large_low_and_out_of_range_boxes():
 
 
 def test_perfect_detections_give_ap_one(perfect_detections):
-  from gair_jax import metrics
+  from gair_jax.evaluate import metrics
   frames = [{'pred_boxes': perfect_detections['boxes'][perfect_detections['mask']],
              'pred_scores': perfect_detections['scores'][perfect_detections['mask']],
              'gt_boxes': GT_BOXES}]
@@ -120,7 +120,8 @@ def tiny_checkpoint(tiny_tfds, tmp_path_factory):
   """
   import jax
   from flax import traverse_util
-  from gair_jax import checkpoint, models
+  from gair_jax import models
+  from gair_jax.train import checkpoint
   from gair_jax.data import pipeline
   config = _eval_config(tiny_tfds)
   dataset = pipeline.make_dataset(config.data, tiny_tfds, 'test', seed=0, train=False,
@@ -146,7 +147,7 @@ def tiny_checkpoint(tiny_tfds, tmp_path_factory):
 def test_evaluate_end_to_end(tiny_checkpoint, tiny_tfds, tmp_path):
   import json
   import PIL.Image
-  from gair_jax import evaluate
+  from gair_jax.evaluate import evaluate
   from gair_jax.data import pipeline
   config = _eval_config(tiny_tfds)
   config.eval.checkpoint_dir = str(tiny_checkpoint)
@@ -187,14 +188,14 @@ def test_evaluate_end_to_end(tiny_checkpoint, tiny_tfds, tmp_path):
 
 
 def test_evaluate_reports_missing_checkpoint_and_data(tiny_tfds, tmp_path):
-  from gair_jax import evaluate
+  from gair_jax.evaluate import evaluate
   config = _eval_config(tiny_tfds)
   with pytest.raises(FileNotFoundError, match='gair_jax.train'):
     evaluate.evaluate(config, tmp_path / 'empty')
 
 
 def test_evaluate_reports_missing_dataset(tiny_checkpoint, tmp_path):
-  from gair_jax import evaluate
+  from gair_jax.evaluate import evaluate
   config = _eval_config(tmp_path / 'no_data')
   config.eval.checkpoint_dir = str(tiny_checkpoint)
   with pytest.raises(FileNotFoundError, match='data_prep.build'):

@@ -9,7 +9,7 @@ import pytest
 import shapely
 
 from gair_jax import geometry
-from gair_jax import iou
+from gair_jax.evaluate import iou
 
 TOLERANCE = 1e-4
 PI = np.pi

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from configs import common
-from gair_jax import losses
+from gair_jax.train import losses
 
 
 @pytest.fixture(scope="module")

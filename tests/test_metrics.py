@@ -7,7 +7,7 @@ import pytest
 import shapely
 
 from gair_jax import geometry
-from gair_jax import metrics
+from gair_jax.evaluate import metrics
 
 
 def _box(x=0.0, y=0.0, z=0.0, l=4.0, w=2.0, h=2.0, yaw=0.0):

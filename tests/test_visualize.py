@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import PIL.Image
 
-from gair_jax import geometry, visualize
+from gair_jax import geometry
+from gair_jax.evaluate import plots as visualize
 
 FOCAL, CX, CY = 200.0, 160.0, 120.0
 INTRINSIC = np.array([[FOCAL, 0, CX], [0, FOCAL, CY], [0, 0, 1]])

@@ -32,8 +32,11 @@ import ml_collections
 import numpy as np
 import tqdm
 
-from gair_jax import checkpoint, geometry, metrics, models, postprocess, visualize
+from gair_jax import geometry, models
 from gair_jax.data import augment, pipeline
+from gair_jax.evaluate import metrics, postprocess
+from gair_jax.evaluate import plots as visualize
+from gair_jax.train import checkpoint
 
 EVAL_SUBDIR = 'eval'
 MODE_NAMES = {'bev': 'BEV (2D)', '3d': '3D'}

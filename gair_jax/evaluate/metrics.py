@@ -31,7 +31,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from gair_jax import iou
+from gair_jax.evaluate import iou
 
 IOU_MODES = ('bev', '3d')
 SORT_MODES = ('global', 'per_frame')

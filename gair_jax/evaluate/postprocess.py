@@ -25,7 +25,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from gair_jax import iou
+from gair_jax.evaluate import iou
 from gair_jax.models import anchors as anchors_lib
 
 

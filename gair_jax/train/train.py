@@ -47,13 +47,13 @@ from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 from ml_collections import config_flags
 
-from gair_jax import checkpoint
 from gair_jax import data as data_lib
-from gair_jax import losses
 from gair_jax import models
-from gair_jax import train_state
-from gair_jax import training_logs
-from gair_jax import warm_start
+from gair_jax.train import checkpoint
+from gair_jax.train import losses
+from gair_jax.train import train_state
+from gair_jax.train import training_logs
+from gair_jax.train import warm_start
 
 # Compiled init / train-step / forward functions, shared by every run of one
 # process with the same model, loss, optimizer and devices (tests, benchmarks).

@@ -21,7 +21,7 @@ from absl import app
 from absl import flags
 
 from configs import common
-from gair_jax import checkpoint
+from gair_jax.train import checkpoint
 
 FROM_STAGE1 = ("veh_encoder", "pyramid", "shrink", "head")
 FROM_STAGE2 = ("uav_encoder", "cdsc")
