@@ -1,4 +1,4 @@
-"""Speed of gair_jax.iou (jitted jnp) against Shapely's vectorised API, same boxes, same run.
+"""Speed of gair_jax.evaluate.iou (jitted jnp) against Shapely's vectorised API, same boxes, same run.
 
 Run: python benchmarks/bench_iou.py [--pairs 10000] [--side 500] [--repeats 5]
 

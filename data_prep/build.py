@@ -1,6 +1,6 @@
 """Builds the `opv2v_air` TFDS dataset from an OPV2V(-Air) folder, and reads it back.
 
-    python -m data_prep.build --raw RAW --data_dir TFDS_DIR [--splits train validate]
+    python -m data_prep.build --raw RAW --data_dir TFDS_DIR [--splits=train,validate]
         [--strict] [--allow-missing-depth]
 
 Writes array_record shards to `TFDS_DIR/opv2v_air/1.0.0/` (no TensorFlow
@@ -17,13 +17,14 @@ finished build, use a fresh `--data_dir`.
 
 from __future__ import annotations
 
-import argparse
 import json
 import pathlib
 import sys
 from typing import Any, Sequence
 
 import tensorflow_datasets as tfds
+from absl import app
+from absl import flags
 
 from data_prep import reader
 from data_prep.opv2v_air import Opv2vAir
@@ -101,18 +102,14 @@ def format_report(report: dict[str, Any]) -> str:
   return "\n".join(lines)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-  parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-  parser.add_argument("--raw", required=True, help="OPV2V(-Air) folder with train/validate/test")
-  parser.add_argument("--data_dir", required=True, help="TFDS data_dir to write")
-  parser.add_argument("--splits", nargs="+", choices=reader.SPLITS, help="default: all present")
-  parser.add_argument("--strict", action="store_true", help="fail on the first bad frame")
-  parser.add_argument("--allow-missing-depth", action="store_true",
-                      help="zero depth (unknown) for cameras without _depth{i}.png (plain OPV2V)")
-  args = parser.parse_args(argv)
+def main(argv: Sequence[str]) -> int:
+  """Builds with the command's flags; returns the exit status (1: bad input)."""
+  if len(argv) > 1:
+    raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+  f = flags.FLAGS
   try:
-    report = build_dataset(args.raw, args.data_dir, args.splits, strict=args.strict,
-                           allow_missing_depth=args.allow_missing_depth)
+    report = build_dataset(f.raw, f.data_dir, f.splits, strict=f.strict,
+                           allow_missing_depth=f["allow-missing-depth"].value)
   except reader.DataError as e:
     print(f"error: {e}", file=sys.stderr)
     return 1
@@ -120,5 +117,17 @@ def main(argv: Sequence[str] | None = None) -> int:
   return 0
 
 
+def define_flags() -> None:
+  """The command's flags, defined only when this module is the program."""
+  flags.DEFINE_string("raw", None, "OPV2V(-Air) folder with train/validate/test.")
+  flags.DEFINE_string("data_dir", None, "TFDS data_dir to write.")
+  flags.DEFINE_list("splits", None, f"Comma-separated splits of {reader.SPLITS} to build (default: all present).")
+  flags.DEFINE_boolean("strict", False, "Fail on the first bad frame.")
+  flags.DEFINE_boolean("allow-missing-depth", False,
+                       "Zero depth (unknown) for cameras without _depth{i}.png (plain OPV2V).")
+  flags.mark_flags_as_required(["raw", "data_dir"])
+
+
 if __name__ == "__main__":
-  sys.exit(main())
+  define_flags()
+  app.run(main)

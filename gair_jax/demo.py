@@ -2,17 +2,21 @@ r"""The main job, end to end, resumable: `python -m gair_jax.demo --workdir runs
 
 Steps, each skipped when its output already exists and is complete:
 
-  generate  synthetic ground-air scenes (`data_prep.synth`)      -> WORKDIR/raw
-  build     the `opv2v_air` TFDS shards (`data_prep.build`)       -> WORKDIR/tfds
-  stage1    vehicle-only detector (`configs/stage1.py`)           -> WORKDIR/stage1
-  stage2    UAV encoder + CDSC + SOPT, fusion frozen              -> WORKDIR/stage2
-  merge     deployable V2V2U model (`gair_jax.merge`)             -> WORKDIR/merged
+  generate  synthetic ground-air scenes (`python -m data_prep.synth`)  -> WORKDIR/raw
+  build     the `opv2v_air` TFDS shards (`python -m data_prep.build`)  -> WORKDIR/tfds
+  stage1    vehicle-only detector (`configs/stage1.py`)                 -> WORKDIR/stage1
+  stage2    UAV encoder + CDSC + SOPT, fusion frozen                    -> WORKDIR/stage2
+  merge     deployable V2V2U model (`gair_jax.train.merge`)             -> WORKDIR/merged
   eval_v2v  merged model, 3 vehicles, no UAV                      -> WORKDIR/eval_vehicles
   eval_v2v2u merged model, 3 vehicles + 2 UAVs                    -> WORKDIR/eval_v2v2u
   report    WORKDIR/report.md with the AP table, curves and pictures
 
 An interrupted run continues where it stopped: generation keeps finished
 scenarios, TFDS builds are atomic, training resumes from its last checkpoint.
+
+The two data steps run `data_prep`'s commands in child processes (the
+generator's statistics come back as the JSON it prints), because `gair_jax`
+imports nothing of `data_prep`; the other steps run in this process.
 """
 
 from __future__ import annotations
@@ -21,6 +25,8 @@ import json
 import os
 import pathlib
 import platform
+import subprocess
+import sys
 import time
 from typing import Callable
 
@@ -32,8 +38,6 @@ import ml_collections
 from ml_collections import config_flags
 
 import configs
-from data_prep import build as build_lib
-from data_prep import synth
 from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.train import merge as merge_lib
 from gair_jax.train import train as train_lib
@@ -67,13 +71,15 @@ class Demo:
     ]
 
   def generate(self) -> None:
-    stats = synth.generate(preset=self.config.preset, out_dir=self.raw, seed=self.config.seed, progress=True,
-                           workers=os.cpu_count() or 1)
+    stats = json.loads(_run_command(
+        "data_prep.synth", f"--preset={self.config.preset}", f"--out={self.raw}", f"--seed={self.config.seed}",
+        f"--workers={os.cpu_count() or 1}"))
     _write_json(self.raw / "generate_stats.json", stats)
 
   def build(self) -> None:
-    report = build_lib.build_dataset(raw_dir=self.raw, data_dir=self.tfds)
-    _write_json(self.tfds / "build_done.json", report)
+    report = _run_command("data_prep.build", f"--raw={self.raw}", f"--data_dir={self.tfds}")
+    print(report, end="")
+    _write_json(self.tfds / "build_done.json", {"report": report.splitlines()})
 
   def _stage_config(self, stage_config: ml_collections.ConfigDict, steps: int) -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict(stage_config.to_dict())
@@ -175,6 +181,19 @@ class Demo:
     report = self.workdir / "report.md"
     report.write_text("\n".join(lines))
     return report
+
+
+def _run_command(module: str, *args: str) -> str:
+  """Runs `python -m module *args` (its stderr, e.g. progress bars, to ours); returns its stdout.
+
+  Raises:
+    RuntimeError: naming the command and its exit status, when it fails.
+  """
+  command = [sys.executable, "-m", module, *args]
+  result = subprocess.run(command, stdout=subprocess.PIPE, text=True, check=False)
+  if result.returncode:
+    raise RuntimeError(f"`{' '.join(command)}` exited with status {result.returncode}:\n{result.stdout}")
+  return result.stdout
 
 
 def _write_json(path: pathlib.Path, data) -> None:

@@ -136,8 +136,11 @@ def test_crash_mid_build_then_rebuild_without_tensorflow(tmp_path):
     build.load_split(data_dir, "train")
   rebuilt = _run_python(f"""
       import json, sys
+      from absl import flags
       from data_prep import build
-      assert build.main(["--raw", {str(raw)!r}, "--data_dir", {str(data_dir)!r}]) == 0
+      build.define_flags()
+      flags.FLAGS(["build", "--raw", {str(raw)!r}, "--data_dir", {str(data_dir)!r}])
+      assert build.main(["build"]) == 0
       source = build.load_split({str(data_dir)!r}, "train")
       examples = [source[i] for i in range(len(source))]
       print(json.dumps({{"n": len(examples), "tensorflow": "tensorflow" in sys.modules}}))

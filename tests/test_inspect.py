@@ -1,4 +1,4 @@
-"""data_prep.inspect: JSON lines with boxes in the ego frame, OpenCOOD's default ego."""
+"""data_prep.inspect: JSON lines with boxes in the ego frame, the default ego (tests/test_agents.py pins the rule)."""
 
 from __future__ import annotations
 
@@ -24,8 +24,8 @@ def raw(tmp_path_factory):
   return root
 
 
-def _lines(capsys, argv):
-  assert inspect.main(argv) == 0
+def _lines(capsys, raw, **kwargs):
+  assert inspect.print_frames(raw, **kwargs) == 0
   return [json.loads(line) for line in capsys.readouterr().out.splitlines()]
 
 
@@ -35,7 +35,7 @@ def _close_box(got, want):
 
 
 def test_boxes_in_ego_frame(raw, capsys):
-  lines = _lines(capsys, [str(raw), "--ego", "650", "--split", "train"])
+  lines = _lines(capsys, raw, ego=650, split="train")
   assert [l["timestamp"] for l in lines] == list(hm.TIMESTAMPS)
   first = lines[0]
   assert first["ego"] == 650 and first["scenario"] == hm.SCENARIO
@@ -52,15 +52,10 @@ def test_boxes_in_ego_frame(raw, capsys):
 
 
 def test_default_ego_is_first_vehicle_in_opencood_order(raw, capsys):
-  [first, _] = _lines(capsys, [str(raw), "--scenario", hm.SCENARIO])
+  [first, _] = _lines(capsys, raw, scenario=hm.SCENARIO)
   assert first["ego"] == 641
   boxes = {b["id"]: b["box"] for b in first["boxes"]}
   _close_box(boxes[650], [20.0, 0.0, -1.05, 4.8, 2.0, 1.5, math.radians(90)])
-  # String order, not numeric: '1043' < '986'; a leading RSU (negative id) goes last; UAVs are skipped.
-  assert inspect.opencood_ego([-1, 986, 1043], [0, 0, 0]) == 1043
-  assert inspect.opencood_ego([7, 12], [1, 0]) == 12
-  assert inspect.opencood_ego([-3, -1], [0, 0]) == -3  # "-1" < "-3", then "-1" moves last
-  assert inspect.opencood_ego([5], [1]) is None
 
 
 def test_cli_reports_bad_frame_and_prints_the_rest(raw, tmp_path):

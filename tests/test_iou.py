@@ -1,4 +1,4 @@
-"""Rotated BEV / 3D IoU and rotated NMS of gair_jax.iou, checked against Shapely."""
+"""Rotated BEV / 3D IoU and rotated NMS of gair_jax.evaluate.iou, checked against Shapely."""
 
 from __future__ import annotations
 

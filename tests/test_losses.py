@@ -1,4 +1,4 @@
-"""Unit tests of gair_jax.losses on small synthetic tensors of the contract's shapes."""
+"""Unit tests of gair_jax.train.losses on small synthetic tensors of the contract's shapes."""
 
 from __future__ import annotations
 

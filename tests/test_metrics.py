@@ -1,4 +1,4 @@
-"""AP of gair_jax.metrics on hand-made frames whose AP is worked out by hand."""
+"""AP of gair_jax.evaluate.metrics on hand-made frames whose AP is worked out by hand."""
 
 from __future__ import annotations
 

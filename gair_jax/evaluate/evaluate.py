@@ -7,8 +7,8 @@ Runs the model of `eval.checkpoint_dir` (default DIR; a merged model or any
 stage's checkpoint) on `eval.split` with the config's agent combination (ego =
 the first vehicle of each frame, as OpenCOOD; collaborators within
 `data.comm_range`, at most `data.max_vehicles` / `data.max_uavs`) and pose
-noise, post-processes (`gair_jax.postprocess`) and computes AP at
-`eval.iou_thresholds` with `gair_jax.metrics` for BEV (2D) and 3D IoU.
+noise, post-processes (`gair_jax.evaluate.postprocess`) and computes AP at
+`eval.iou_thresholds` with `gair_jax.evaluate.metrics` for BEV (2D) and 3D IoU.
 
 Writes into DIR/eval/: `results.json` (all numbers as fractions in [0, 1],
 plus the agent combination, noise, split, frame count and checkpoint step),
@@ -31,11 +31,15 @@ import jax
 import ml_collections
 import numpy as np
 import tqdm
+from absl import app
+from absl import flags
+from absl import logging
+from ml_collections import config_flags
 
 from gair_jax import geometry, models
 from gair_jax.data import augment, pipeline
 from gair_jax.evaluate import metrics, postprocess
-from gair_jax.evaluate import plots as visualize
+from gair_jax.evaluate import plots
 from gair_jax.train import checkpoint
 
 EVAL_SUBDIR = 'eval'
@@ -124,14 +128,14 @@ def _agents(batch, index: int):
 def _plot_frame(eval_dir, number, frame, view, agents, bev_range) -> list[str]:
   """Writes the BEV and camera plots of one frame; returns their file names."""
   title = f"frame {number}: {len(frame['pred_boxes'])} predictions, {len(frame['gt_boxes'])} GT"
-  bev = visualize.bev_detections_figure(frame['pred_boxes'], frame['pred_scores'], frame['gt_boxes'], bev_range,
+  bev = plots.bev_detections_figure(frame['pred_boxes'], frame['pred_scores'], frame['gt_boxes'], bev_range,
                                         *agents, title=title)
-  names = [visualize.save_figure(bev, eval_dir / f'frame_{number}_bev.png').name]
+  names = [plots.save_figure(bev, eval_dir / f'frame_{number}_bev.png').name]
   if view is not None:
     image, intrinsic, cam_to_ego = view
-    camera = visualize.camera_detections_figure(image, frame['pred_boxes'], frame['pred_scores'], frame['gt_boxes'],
+    camera = plots.camera_detections_figure(image, frame['pred_boxes'], frame['pred_scores'], frame['gt_boxes'],
                                                 cam_to_ego, intrinsic, title=f'frame {number}: ego front camera')
-    names.append(visualize.save_figure(camera, eval_dir / f'frame_{number}_camera.png').name)
+    names.append(plots.save_figure(camera, eval_dir / f'frame_{number}_camera.png').name)
   return names
 
 
@@ -193,7 +197,7 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
                                          lidar_range=config.lidar_range, process_index=0, process_count=1)
   max_frames = int(config.eval.max_frames) or len(source)
   variables = jax.device_put(variables)
-  frames, plots = [], []
+  frames, plot_files = [], []
   progress = tqdm.tqdm(total=min(max_frames, len(source)), desc=f'eval {config.eval.split}', unit='frame',
                        file=sys.stdout)
   for batch in dataset:
@@ -204,7 +208,7 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
       frame = {'pred_boxes': detections['boxes'][i][keep], 'pred_scores': detections['scores'][i][keep],
                'gt_boxes': batch['gt_boxes'][i][batch['gt_mask'][i]]}
       if len(frames) < config.eval.num_plot_frames:
-        plots += _plot_frame(eval_dir, len(frames), frame, _camera_view(batch, i), _agents(batch, i),
+        plot_files += _plot_frame(eval_dir, len(frames), frame, _camera_view(batch, i), _agents(batch, i),
                              config.lidar_range)
       frames.append(frame)
     progress.update(min(count, progress.total - progress.n))
@@ -235,20 +239,20 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
                       'max_extent_m': settings.max_extent, 'range': list(settings.detection_range),
                       'pre_nms_top_k': settings.top_k, 'max_detections': settings.max_detections},
   }
-  pr_figure = visualize.pr_curves_figure(
+  pr_figure = plots.pr_curves_figure(
       {MODE_NAMES[mode]: {t: (c.recall, c.precision, c.ap) for t, c in per_mode.items()}
        for mode, per_mode in curves.items()},
       title=f"{config.eval.split}: {len(frames)} frames, {results['num_gt']} GT boxes")
-  plots.append(visualize.save_figure(pr_figure, eval_dir / 'pr_curves.png').name)
-  results['plots'] = plots
+  plot_files.append(plots.save_figure(pr_figure, eval_dir / 'pr_curves.png').name)
+  results['plots'] = plot_files
   (eval_dir / 'results.json').write_text(json.dumps(results, indent=1))
   (eval_dir / 'results.md').write_text(format_table(results))
   return results
 
 
 def main(argv) -> None:
-  del argv
-  from absl import flags, logging  # pylint: disable=g-import-not-at-top
+  if len(argv) > 1:
+    raise app.UsageError(f'unexpected arguments: {argv[1:]}')
   logging.set_verbosity(logging.WARNING)  # orbax / TFDS info lines would bury the table
   try:
     results = evaluate(flags.FLAGS.config, flags.FLAGS.workdir)
@@ -260,15 +264,9 @@ def main(argv) -> None:
         f"{len(results['plots'])} plots")
 
 
-def _define_flags():
-  from absl import flags  # pylint: disable=g-import-not-at-top
-  from ml_collections import config_flags  # pylint: disable=g-import-not-at-top
+def define_flags() -> None:
+  """The command's flags; only `python -m gair_jax.evaluate` defines them, so importing this module defines none."""
   config_flags.DEFINE_config_file('config', None, 'eval config file, e.g. configs/eval.py:tiny', lock_config=True)
   flags.DEFINE_string('workdir', None, 'output folder (and default checkpoint folder)')
   flags.mark_flags_as_required(['config', 'workdir'])
 
-
-if __name__ == '__main__':
-  from absl import app  # pylint: disable=g-import-not-at-top
-  _define_flags()
-  app.run(main)

@@ -147,7 +147,7 @@ def _intersection_area(boxes_a, boxes_b):
 def _as_boxes(boxes):
   boxes = jnp.asarray(boxes, dtype=jnp.float32)
   if boxes.shape[-1:] != (7,):
-    raise ValueError('gair_jax/iou.py: boxes must have shape (..., 7) (x, y, z, l, w, h, yaw); '
+    raise ValueError('gair_jax/evaluate/iou.py: boxes must have shape (..., 7) (x, y, z, l, w, h, yaw); '
                      f'got {boxes.shape}')
   return boxes
 
@@ -205,7 +205,7 @@ def iou3d_elementwise(boxes_a, boxes_b):
 def _pairwise(elementwise, boxes_a, boxes_b):
   boxes_a, boxes_b = _as_boxes(boxes_a), _as_boxes(boxes_b)
   if boxes_a.ndim != 2 or boxes_b.ndim != 2:
-    raise ValueError('gair_jax/iou.py: pairwise IoU needs (N, 7) and (M, 7) boxes; '
+    raise ValueError('gair_jax/evaluate/iou.py: pairwise IoU needs (N, 7) and (M, 7) boxes; '
                      f'got {boxes_a.shape}, {boxes_b.shape}')
   return elementwise(boxes_a[:, None, :], boxes_b[None, :, :])
 
@@ -248,7 +248,7 @@ def rotated_nms(boxes, scores, iou_threshold, max_output, score_threshold=-jnp.i
   boxes = _as_boxes(boxes)
   scores = jnp.asarray(scores, dtype=jnp.float32)
   if boxes.ndim != 2 or scores.shape != boxes.shape[:1]:
-    raise ValueError('gair_jax/iou.py: rotated_nms needs boxes (N, 7) and scores (N,); '
+    raise ValueError('gair_jax/evaluate/iou.py: rotated_nms needs boxes (N, 7) and scores (N,); '
                      f'got {boxes.shape}, {scores.shape}')
   num = boxes.shape[0]
   k = num if top_k is None else min(top_k, num)

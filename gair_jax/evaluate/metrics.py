@@ -2,7 +2,7 @@
 
 For each frame, predictions are visited in descending score order and each one
 greedily takes the still unmatched ground-truth box of highest IoU (BEV or 3D,
-from ``gair_jax.iou``); it is a true positive if that IoU is at least the
+from ``gair_jax.evaluate.iou``); it is a true positive if that IoU is at least the
 threshold, and the ground truth is then used up. Precision and recall follow
 over the ranked list of all frames' detections, and AP is the VOC2010
 all-point interpolated area under the precision/recall curve (``voc_ap``).
@@ -113,7 +113,7 @@ def _as_boxes(value, index: int, field: str) -> np.ndarray:
   if boxes.size == 0:
     return boxes.reshape(0, 7)
   if boxes.ndim != 2 or boxes.shape[1] != 7:
-    raise ValueError(f"gair_jax/metrics.py: frames[{index}]['{field}'] has shape {boxes.shape}; "
+    raise ValueError(f"gair_jax/evaluate/metrics.py: frames[{index}]['{field}'] has shape {boxes.shape}; "
                      'expected (N, 7)')
   return boxes
 
@@ -125,13 +125,13 @@ def _checked_frame(frame: Mapping, index: int):
   """
   for field in ('pred_boxes', 'pred_scores', 'gt_boxes'):
     if field not in frame:
-      raise ValueError(f"gair_jax/metrics.py: frames[{index}] has no '{field}' "
+      raise ValueError(f"gair_jax/evaluate/metrics.py: frames[{index}] has no '{field}' "
                        f'(keys: {sorted(frame)})')
   pred_boxes = _as_boxes(frame['pred_boxes'], index, 'pred_boxes')
   gt_boxes = _as_boxes(frame['gt_boxes'], index, 'gt_boxes')
   scores = np.asarray(frame['pred_scores'], dtype=np.float64).reshape(-1)
   if scores.shape[0] != pred_boxes.shape[0]:
-    raise ValueError(f"gair_jax/metrics.py: frames[{index}]['pred_scores'] has {scores.shape[0]} "
+    raise ValueError(f"gair_jax/evaluate/metrics.py: frames[{index}]['pred_scores'] has {scores.shape[0]} "
                      f"entries but 'pred_boxes' has {pred_boxes.shape[0]} boxes")
   keep = ~np.isnan(scores)
   order = np.argsort(-scores[keep], kind='stable')
@@ -182,9 +182,9 @@ def precision_recall(frames: Sequence[Mapping], iou_thresholds: Sequence[float] 
     ``{threshold: PrecisionRecall}``.
   """
   if mode not in IOU_MODES:
-    raise ValueError(f'gair_jax/metrics.py: mode must be one of {IOU_MODES}; got {mode!r}')
+    raise ValueError(f'gair_jax/evaluate/metrics.py: mode must be one of {IOU_MODES}; got {mode!r}')
   if sort not in SORT_MODES:
-    raise ValueError(f'gair_jax/metrics.py: sort must be one of {SORT_MODES}; got {sort!r}')
+    raise ValueError(f'gair_jax/evaluate/metrics.py: sort must be one of {SORT_MODES}; got {sort!r}')
   checked = [_checked_frame(frame, index) for index, frame in enumerate(frames)]
   ious = _frame_ious(checked, mode)
   scores = np.concatenate([s for _, s, _ in checked] + [np.zeros(0)])

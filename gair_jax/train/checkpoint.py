@@ -10,7 +10,7 @@ Items of one step:
 - `config`: the run's config as JSON.
 
 `load_model(workdir)` rebuilds the model of any of them (stage 1, stage 2 or
-`gair_jax.merge`'s output) for evaluation.
+`gair_jax.train.merge`'s output) for evaluation.
 """
 
 from __future__ import annotations

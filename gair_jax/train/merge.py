@@ -7,7 +7,7 @@ come from stage 1, the UAV path (`uav_encoder`, `cdsc`) from stage 2; SOPT
 (training only) is dropped. DIR3 gets a model-only orbax checkpoint and its
 config (`use_sopt = False`; data: vehicles as ego with `data.max_uavs` UAVs,
 the paper's V = 3, U = 2 by default), loaded with
-`gair_jax.checkpoint.load_model(DIR3)`; its forward fuses both agent kinds.
+`gair_jax.train.checkpoint.load_model(DIR3)`; its forward fuses both agent kinds.
 """
 
 from __future__ import annotations
@@ -27,10 +27,6 @@ FROM_STAGE1 = ("veh_encoder", "pyramid", "shrink", "head")
 FROM_STAGE2 = ("uav_encoder", "cdsc")
 # Model-config sections the stage-2 run must share with stage 1 (it trained against them).
 SHARED_MODEL_SECTIONS = ("pyramid", "shrink", "anchor", "targets", "veh_encoder")
-
-_STAGE1 = flags.DEFINE_string("stage1", None, "Stage-1 workdir (vehicle path, fusion, head).")
-_STAGE2 = flags.DEFINE_string("stage2", None, "Stage-2 workdir (UAV encoder, CDSC).")
-_OUT = flags.DEFINE_string("out", None, "Output dir of the merged model.")
 
 
 def merged_config(config1: ml_collections.ConfigDict, config2: ml_collections.ConfigDict,
@@ -80,14 +76,15 @@ def merge(stage1_dir, stage2_dir, out_dir) -> dict:
 def main(argv):
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-  for flag in (_STAGE1, _STAGE2, _OUT):
-    if not flag.value:
-      raise app.UsageError(f"--{flag.name} is required")
-  result = merge(_STAGE1.value, _STAGE2.value, _OUT.value)
+  result = merge(flags.FLAGS.stage1, flags.FLAGS.stage2, flags.FLAGS.out)
   for group, source in result["groups"].items():
     print(f"{group:<12} from {source}")
-  print(f"merged model written to {pathlib.Path(_OUT.value).absolute()}")
+  print(f"merged model written to {pathlib.Path(flags.FLAGS.out).absolute()}")
 
 
-if __name__ == "__main__":
-  app.run(main)
+def define_flags() -> None:
+  """The command's flags; only `python -m gair_jax.merge` defines them, so importing this module defines none."""
+  flags.DEFINE_string("stage1", None, "Stage-1 workdir (vehicle path, fusion, head).")
+  flags.DEFINE_string("stage2", None, "Stage-2 workdir (UAV encoder, CDSC).")
+  flags.DEFINE_string("out", None, "Output dir of the merged model.")
+  flags.mark_flags_as_required(["stage1", "stage2", "out"])

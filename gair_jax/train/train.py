@@ -2,7 +2,7 @@ r"""Training of both stages: `python -m gair_jax.train --config configs/stage{1,
 
 Stage 1 (`configs/stage1.py`) trains the vehicle-only detector from scratch.
 Stage 2 (`configs/stage2.py`) starts from the checkpoint in
-`config.stage1_workdir` (`gair_jax.warm_start.stage2_from_stage1`), freezes
+`config.stage1_workdir` (`gair_jax.train.warm_start.stage2_from_stage1`), freezes
 `config.train.frozen_modules` and trains the UAV path. A run resumes from
 `DIR/checkpoints` first, so re-running the same command after a crash goes on
 where the last checkpoint left off (model, optimizer, step and data position).
@@ -258,14 +258,10 @@ def main(argv):
     sys.exit(2)
 
 
-def _define_flags() -> None:
-  """Command-line flags, defined only when this module is the program (so others can import it)."""
+def define_flags() -> None:
+  """The command's flags; only `python -m gair_jax.train` defines them, so importing this module defines none."""
   config_flags.DEFINE_config_file("config", None, "Training config file (configs/stage1.py or stage2.py).",
                                   lock_config=True)
   flags.DEFINE_string("workdir", None, "Run directory: checkpoints, logs, summary.")
   flags.mark_flags_as_required(["config", "workdir"])
 
-
-if __name__ == "__main__":
-  _define_flags()
-  app.run(main)

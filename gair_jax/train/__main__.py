@@ -1,0 +1,9 @@
+"""`python -m gair_jax.train --config configs/stage{1,2}.py[:tiny] --workdir DIR`: see `gair_jax.train.train`."""
+
+from absl import app
+
+from gair_jax.train import train
+
+if __name__ == "__main__":
+  train.define_flags()
+  app.run(train.main)
