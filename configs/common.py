@@ -49,7 +49,7 @@ def base_config(variant: str = "full") -> ml_collections.ConfigDict:
   c.data.pose_noise_yaw_std = 0.0  # degrees
   c.data.num_workers = 0
   # Training samples every vehicle (or UAV, stage 2) of a frame as ego; False, and
-  # always in evaluation: only the first (lowest id) agent of `ego_kind`.
+  # always in evaluation: only the frame's default ego (`gair_jax.agents.default_ego`).
   c.data.all_egos_train = True
   # z range (m) of labels in a UAV's own frame (x, y come from lidar_range).
   c.data.uav_label_z_range = (-60.0, 10.0)

@@ -34,10 +34,10 @@ import numpy as np
 import PIL.Image
 import yaml
 
+from gair_jax import agents
 from gair_jax import geometry
 
 SPLITS = ("train", "validate", "test")
-AGENT_KINDS = {"vehicle": 0, "uav": 1}
 VISIBILITY_SIZE = 256  # px, docs/data_format.md §1
 VISIBILITY_RESOLUTION = 0.39  # m/px
 _CARLA_DEPTH_SCALE = 1000.0 / (256**3 - 1)  # metres per unit of R + 256 G + 65536 B
@@ -232,9 +232,9 @@ def read_visibility(path) -> np.ndarray | None:
 
 def _agent_kind(data: dict, path) -> int:
   kind = data.get("agent_type", "vehicle")
-  if kind not in AGENT_KINDS:
-    raise DataError(path, "agent_type", f"expected one of {sorted(AGENT_KINDS)}, got {kind!r}")
-  return AGENT_KINDS[kind]
+  if kind not in agents.KINDS:
+    raise DataError(path, "agent_type", f"expected one of {sorted(agents.KINDS)}, got {kind!r}")
+  return agents.KINDS[kind]
 
 
 def _cameras(data: dict, path) -> list[tuple[int, np.ndarray, np.ndarray]]:

@@ -1,7 +1,7 @@
 """One TFDS example (a scenario timestamp) as validated NumPy arrays, and agent selection.
 
 The example layout is docs/data_format.md §2. Agents are sorted by integer id,
-vehicles and UAVs mixed; `agent_kinds` is 0 for vehicles and 1 for UAVs.
+vehicles and UAVs mixed; `agent_kinds` holds `gair_jax.agents.VEHICLE` or `UAV`.
 """
 
 from __future__ import annotations
@@ -11,9 +11,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-VEHICLE = 0
-UAV = 1
-EGO_KINDS = {"vehicle": VEHICLE, "uav": UAV}
+from gair_jax import agents
 
 
 @dataclasses.dataclass(frozen=True)
@@ -25,7 +23,7 @@ class Frame:
   """
   name: str                      # "<scenario>/<timestamp>", used in error messages
   agent_ids: np.ndarray          # (A,) int64
-  agent_kinds: np.ndarray        # (A,) int32, VEHICLE or UAV
+  agent_kinds: np.ndarray        # (A,) int32, agents.VEHICLE or agents.UAV
   lidar_poses: np.ndarray        # (A, 6) float64, world pose of each agent frame
   camera_agent: np.ndarray       # (K,) int32, index into the agent axis
   camera_slot: np.ndarray        # (K,) int32
@@ -74,8 +72,9 @@ def parse_example(example: Mapping[str, Any]) -> Frame:
   agent_ids = _array(example, name, "agent_ids", np.int64, (None,))
   a = agent_ids.shape[0]
   agent_kinds = _array(example, name, "agent_kinds", np.int32, (a,))
-  if not np.isin(agent_kinds, (VEHICLE, UAV)).all():
-    raise ValueError(f"{name}: field 'agent_kinds' has values {np.unique(agent_kinds)}, expected 0 or 1")
+  if not np.isin(agent_kinds, list(agents.NAMES)).all():
+    raise ValueError(f"{name}: field 'agent_kinds' has values {np.unique(agent_kinds)}, expected one of "
+                     f"{agents.NAMES} (kind: name)")
   camera_agent = _array(example, name, "camera_agent", np.int32, (None,))
   k = camera_agent.shape[0]
   if k and (camera_agent.min() < 0 or camera_agent.max() >= a):
@@ -104,24 +103,25 @@ def parse_example(example: Mapping[str, Any]) -> Frame:
   )
 
 
-def ego_candidates(agent_kinds, ego_kind: str, all_egos: bool) -> np.ndarray:
+def ego_candidates(agent_ids, agent_kinds, ego_kind: str, all_egos: bool) -> np.ndarray:
   """Agent indices that serve as ego in this frame.
 
   Args:
-    agent_kinds: `(A,)` kinds of the frame's agents.
-    ego_kind: 'vehicle' or 'uav'.
-    all_egos: every agent of that kind, else only the first (lowest id).
+    agent_ids: `(A,)` ids of the frame's agents.
+    agent_kinds: `(A,)` their kinds.
+    ego_kind: 'vehicle' or 'uav' (`data.ego_kind`).
+    all_egos: every agent of that kind, else only the frame's default ego
+      (`agents.default_ego`, OpenCOOD's).
 
   Returns:
-    `(E,)` int64 agent indices. Empty when the frame has no agent of the kind,
-    or, for UAV egos, no vehicle to measure the UAV's offset from.
+    `(E,)` int64 agent indices in OpenCOOD's order. Empty when the frame has
+    no agent of the kind, or, for UAV egos, no vehicle to measure the UAV's
+    offset from.
   """
-  if ego_kind not in EGO_KINDS:
-    raise ValueError(f"data.ego_kind is {ego_kind!r}; expected one of {sorted(EGO_KINDS)}")
-  kinds = np.asarray(agent_kinds)
-  if not (kinds == VEHICLE).any():
+  kind = agents.kind_of(ego_kind, "data.ego_kind")
+  if agents.default_ego(agent_ids, agent_kinds) is None:
     return np.zeros((0,), np.int64)
-  egos = np.flatnonzero(kinds == EGO_KINDS[ego_kind]).astype(np.int64)
+  egos = agents.agents_of_kind(agent_ids, agent_kinds, kind)
   return egos if all_egos else egos[:1]
 
 
@@ -138,14 +138,14 @@ def select_agents(frame: Frame, ego_index: int, *, comm_range: float, max_vehicl
     `max_vehicles` and `max_uavs` long.
   """
   ego_kind = frame.agent_kinds[ego_index]
-  if (max_vehicles, max_uavs)[ego_kind] < 1:
-    raise ValueError(f"{frame.name}: an ego of kind {ego_kind} needs data.max_"
-                     f"{('vehicles', 'uavs')[ego_kind]} >= 1")
+  limits = {agents.VEHICLE: max_vehicles, agents.UAV: max_uavs}
+  if limits[ego_kind] < 1:
+    raise ValueError(f"{frame.name}: a {agents.NAMES[ego_kind]} ego needs data.max_{agents.NAMES[ego_kind]}s >= 1")
   distance = np.linalg.norm(frame.lidar_poses[:, :2] - frame.lidar_poses[ego_index, :2], axis=-1)
   order = np.lexsort((frame.agent_ids, distance))
   nearby = [i for i in order if i != ego_index and distance[i] <= comm_range]
   groups = []
-  for kind, limit in ((VEHICLE, max_vehicles), (UAV, max_uavs)):
+  for kind, limit in limits.items():
     members = [ego_index] if kind == ego_kind else []
     members += [i for i in nearby if frame.agent_kinds[i] == kind]
     groups.append(np.asarray(members[:limit], np.int64))

@@ -13,8 +13,9 @@ import warnings
 
 import numpy as np
 
+from gair_jax import agents
 from gair_jax import geometry
-from gair_jax.data.frame import UAV, Frame
+from gair_jax.data.frame import Frame
 
 
 def range_limits(lidar_range, agent_kind: int, uav_z_range) -> np.ndarray:
@@ -22,7 +23,7 @@ def range_limits(lidar_range, agent_kind: int, uav_z_range) -> np.ndarray:
   limits = np.asarray(lidar_range, np.float64).copy()
   if limits.shape != (6,):
     raise ValueError(f"lidar_range has shape {limits.shape}, expected (6,)")
-  if agent_kind == UAV:
+  if agent_kind == agents.UAV:
     limits[2], limits[5] = uav_z_range
   return limits
 

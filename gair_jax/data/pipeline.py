@@ -70,7 +70,7 @@ def open_split(data_dir, split: str):
 def build_index(source: Sequence[Any], ego_kind: str, all_egos: bool) -> np.ndarray:
   """`(P, 2)` int64 `(example index, ego agent index)` pairs; frames without a valid ego are skipped."""
   pairs = [(i, ego) for i in range(len(source))
-           for ego in ego_candidates(np.asarray(source[i]["agent_kinds"]), ego_kind, all_egos)]
+           for ego in ego_candidates(source[i]["agent_ids"], source[i]["agent_kinds"], ego_kind, all_egos)]
   return np.asarray(pairs, np.int64).reshape(-1, 2)
 
 

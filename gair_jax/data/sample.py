@@ -10,15 +10,16 @@ from typing import Any
 
 import numpy as np
 
+from gair_jax import agents
 from gair_jax import geometry
 from gair_jax.data import augment, labels
-from gair_jax.data.frame import UAV, VEHICLE, Frame, select_agents
+from gair_jax.data.frame import Frame, select_agents
 
 VEHICLE_CAMERAS = 4
 UAV_CAMERAS = 1
 # (prefix, agent kind, cameras per agent, data-config field of the final image size)
-GROUPS = (("veh", VEHICLE, VEHICLE_CAMERAS, "veh_final_dim"),
-          ("uav", UAV, UAV_CAMERAS, "uav_final_dim"))
+GROUPS = ((agents.GROUPS[agents.VEHICLE], agents.VEHICLE, VEHICLE_CAMERAS, "veh_final_dim"),
+          (agents.GROUPS[agents.UAV], agents.UAV, UAV_CAMERAS, "uav_final_dim"))
 
 
 def _noisy_poses(poses, pos_std: float, yaw_std: float, rng: np.random.Generator) -> np.ndarray:
@@ -128,7 +129,7 @@ def make_sample(frame: Frame, ego_index: int, config, *, lidar_range, augment_im
     sample.update(_group(frame, prefix, kind, num_cams, config[dim_field], indices, max_agents,
                          ego_index, sample_agents, config, lidar_range,
                          aug_rng if augment_images else None, noise_rng))
-  reference = ego_index if ego_kind == VEHICLE else int(np.flatnonzero(frame.agent_kinds == VEHICLE)[0])
+  reference = ego_index if ego_kind == agents.VEHICLE else agents.default_ego(frame.agent_ids, frame.agent_kinds)
   offsets = np.zeros((config.max_uavs, 3), np.float32)
   for slot, agent in enumerate(uavs):
     offsets[slot] = geometry.relative_transform(frame.lidar_poses[agent], frame.lidar_poses[reference])[:3, 3]

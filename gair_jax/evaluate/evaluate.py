@@ -5,7 +5,8 @@ r"""Evaluates a checkpoint on a split: BEV and 3D AP tables, PR curves and BEV p
 
 Runs the model of `eval.checkpoint_dir` (default DIR; a merged model or any
 stage's checkpoint) on `eval.split` with the config's agent combination (ego =
-the first vehicle of each frame, as OpenCOOD; collaborators within
+each frame's default ego, the first vehicle in OpenCOOD's order as
+`gair_jax.agents.default_ego` picks it; collaborators within
 `data.comm_range`, at most `data.max_vehicles` / `data.max_uavs`) and pose
 noise, post-processes (`gair_jax.evaluate.postprocess`) and computes AP at
 `eval.iou_thresholds` with `gair_jax.evaluate.metrics` for BEV (2D) and 3D IoU.
@@ -36,7 +37,7 @@ from absl import flags
 from absl import logging
 from ml_collections import config_flags
 
-from gair_jax import geometry, models
+from gair_jax import agents, geometry, models
 from gair_jax.data import augment, pipeline
 from gair_jax.evaluate import metrics, postprocess
 from gair_jax.evaluate import plots
@@ -101,7 +102,7 @@ def _camera_view(batch, index: int):
   The batch image is the eval-transformed one, so its camera matrix is the raw
   intrinsic followed by the pixel map ``post_rot, post_trans``.
   """
-  group = 'uav' if int(batch['ego_kind'][index]) == 1 else 'veh'
+  group = agents.GROUPS[int(batch['ego_kind'][index])]
   if batch[f'{group}_images'].shape[1] == 0 or not batch[f'{group}_mask'][index, 0]:
     return None
   image = batch[f'{group}_images'][index, 0, 0] * augment.IMAGENET_STD + augment.IMAGENET_MEAN
@@ -117,7 +118,7 @@ def _agents(batch, index: int):
   """Clean positions ``(N, 3)`` in the ego frame, kinds ``(N,)`` and ids ``(N,)`` of a sample's agents."""
   ego_pose = batch['ego_pose'][index]
   positions, kinds, ids = [], [], []
-  for kind, group in enumerate(('veh', 'uav')):
+  for kind, group in agents.GROUPS.items():
     for slot in np.flatnonzero(batch[f'{group}_mask'][index]):
       positions.append(geometry.relative_transform(batch[f'{group}_pose'][index, slot], ego_pose)[:3, 3])
       kinds.append(kind)
@@ -146,11 +147,11 @@ def _percent(value: float) -> str:
 def format_table(results: dict[str, Any]) -> str:
   """The AP table of ``results`` as markdown (percent)."""
   thresholds = results['iou_thresholds']
-  agents, noise = results['agents'], results['pose_noise']
+  team, noise = results['agents'], results['pose_noise']
   lines = [
       f"Split `{results['split']}`, {results['num_frames']} frames, {results['num_gt']} GT boxes, "
       f"{results['num_detections']} detections; checkpoint step {results['checkpoint']['step']}; "
-      f"agents: up to {agents['max_vehicles']} vehicles + {agents['max_uavs']} UAVs (ego: first vehicle); "
+      f"agents: up to {team['max_vehicles']} vehicles + {team['max_uavs']} UAVs (ego: first vehicle); "
       f"pose noise σp = {noise['pos_std_m']} m, σr = {noise['yaw_std_deg']}°; "
       f"{results['sort']} sort.",
       '',

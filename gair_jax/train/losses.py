@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import ml_collections
 
+from gair_jax import agents
 from gair_jax.models import anchors as anchor_lib
 
 Array = jax.Array
@@ -272,7 +273,7 @@ def _assign(anchors: Array, boxes: Array, mask: Array, model_config) -> dict[str
 
 def _agent_groups(batch: dict) -> list[str]:
   """The agent groups present in `batch` (a group of size 0 is absent), vehicles first."""
-  return [g for g in ("veh", "uav") if batch[f"{g}_mask"].shape[1] > 0]
+  return [g for g in agents.GROUPS.values() if batch[f"{g}_mask"].shape[1] > 0]
 
 
 def compute_losses(out: dict, batch: dict, model_config: ml_collections.ConfigDict,
@@ -296,7 +297,7 @@ def compute_losses(out: dict, batch: dict, model_config: ml_collections.ConfigDi
   with_sopt = "offset" in out
   reg = out["reg"]
   if with_sopt:
-    ego_is_uav = batch["ego_kind"] == 1
+    ego_is_uav = batch["ego_kind"] == agents.UAV
     delta_z = jnp.where(ego_is_uav, out["offset"][:, 0, 2], 0.0)
     reg = calibrate_tz(reg, delta_z, anchors)
   det = detection_terms({**out, "reg": reg}, targets, loss_config)
