@@ -3,8 +3,8 @@ r"""Training-step time and peak memory of the stage-1 model, tiny and full.
   python benchmarks/bench_train_step.py [--variants tiny,full] [--steps 3] [--full_vehicles 1]
 
 Each variant runs in its own subprocess (so its peak memory is its own) on a
-synthetic batch with the shapes of `docs/data_format.md` §3 (random images
-and depths, plausible camera geometry, a few boxes): compile time, median
+`gair_jax.data.synthetic` batch with the shapes of `docs/data_format.md` §3
+(random images and depths, OPV2V camera geometry, a few boxes): compile time, median
 jitted train-step time (forward + backward + Adam), median forward-only time
 (`train=False`) as the reference measured in the same process, their ratio,
 and peak memory (max RSS on CPU; the device's peak bytes in use on GPU).
@@ -27,58 +27,6 @@ import time
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
-def _camera_to_agent_vehicle(yaw_deg: float):
-  import numpy as np  # pylint: disable=g-import-not-at-top
-  # OpenCV axes (x right, y down, z forward) of a camera looking along agent +x, then yawed.
-  base = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-  c, s = np.cos(np.deg2rad(yaw_deg)), np.sin(np.deg2rad(yaw_deg))
-  m = np.eye(4)
-  m[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ base
-  m[:3, 3] = [0.0, 0.0, 1.6]
-  return m
-
-
-def synthetic_batch(config, batch_size: int, seed: int = 0) -> dict:
-  """A §3 batch of `config.data`'s shapes: random content, valid geometry (ego frame = agent frames)."""
-  import numpy as np  # pylint: disable=g-import-not-at-top
-  rng = np.random.default_rng(seed)
-  d = config.data
-  b, m = batch_size, d.max_boxes
-  batch = {"ego_kind": np.zeros((b,), np.int32), "ego_pose": np.zeros((b, 6), np.float32)}
-  half = config.lidar_range[3] * 0.8
-  boxes = np.zeros((b, m, 7), np.float32)
-  boxes[:, :, :2] = rng.uniform(-half, half, (b, m, 2))
-  boxes[:, :, 2:6] = [-1.0, 4.2, 1.8, 1.5]
-  boxes[:, :, 6] = rng.uniform(-np.pi, np.pi, (b, m))
-  mask = np.zeros((b, m), bool)
-  mask[:, :8] = True
-  batch.update(gt_boxes=boxes, gt_mask=mask, gt_ids=np.where(mask, np.arange(m), -1).astype(np.int32))
-  uav_nadir = np.eye(4)
-  uav_nadir[:3, :3] = [[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]
-  groups = (("veh", d.max_vehicles, 4, d.veh_final_dim, 30.0),
-            ("uav", d.max_uavs, 1, d.uav_final_dim, 50.0))
-  for g, n, cams, (h, w), depth_scale in groups:
-    k = np.array([[w / 2.0, 0.0, w / 2.0], [0.0, w / 2.0, h / 2.0], [0.0, 0.0, 1.0]], np.float32)
-    cam_to_agent = (np.stack([_camera_to_agent_vehicle(90.0 * i) for i in range(cams)]) if g == "veh"
-                    else uav_nadir[None])
-    batch.update({
-        f"{g}_mask": np.ones((b, n), bool),
-        f"{g}_ids": np.broadcast_to(np.arange(n, dtype=np.int32), (b, n)).copy(),
-        f"{g}_images": rng.normal(size=(b, n, cams, h, w, 3)).astype(np.float32),
-        f"{g}_depth": rng.uniform(0.5, 1.5, (b, n, cams, h, w)).astype(np.float32) * depth_scale,
-        f"{g}_intrinsics": np.broadcast_to(k, (b, n, cams, 3, 3)).copy(),
-        f"{g}_cam_to_agent": np.broadcast_to(cam_to_agent, (b, n, cams, 4, 4)).astype(np.float32),
-        f"{g}_post_rot": np.broadcast_to(np.eye(3, dtype=np.float32), (b, n, cams, 3, 3)).copy(),
-        f"{g}_post_trans": np.zeros((b, n, cams, 3), np.float32),
-        f"{g}_agent_to_ego": np.broadcast_to(np.eye(4, dtype=np.float32), (b, n, 4, 4)).copy(),
-        f"{g}_pose": np.zeros((b, n, 6), np.float32),
-        f"{g}_gt_boxes": np.broadcast_to(boxes[:, None], (b, n, m, 7)).copy(),
-        f"{g}_gt_mask": np.broadcast_to(mask[:, None], (b, n, m)).copy(),
-    })
-  batch["uav_offset_gt"] = np.zeros((b, d.max_uavs, 3), np.float32)
-  return batch
-
-
 def _time(fn, repeats: int) -> list[float]:
   import jax  # pylint: disable=g-import-not-at-top
   times = []
@@ -94,6 +42,7 @@ def run_one(variant: str, steps: int, full_vehicles: int) -> dict:
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
   from configs import stage1  # pylint: disable=g-import-not-at-top
+  from gair_jax.data import synthetic  # pylint: disable=g-import-not-at-top
   from gair_jax.train import train  # pylint: disable=g-import-not-at-top
 
   config = stage1.get_config(variant)
@@ -102,7 +51,7 @@ def run_one(variant: str, steps: int, full_vehicles: int) -> dict:
     config.data.max_vehicles = full_vehicles
   mesh = train.make_mesh()
   compiled = train.compiled_for(config, steps_per_epoch=1000, mesh=mesh)
-  batch = train.global_batch(synthetic_batch(config, config.data.batch_size), compiled.batch_sharding)
+  batch = train.global_batch(synthetic.synthetic_batch(config, config.data.batch_size), compiled.batch_sharding)
 
   start = time.perf_counter()
   variables = jax.block_until_ready(compiled.init(jax.random.key(0), batch))

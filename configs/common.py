@@ -30,6 +30,9 @@ def base_config(variant: str = "full") -> ml_collections.ConfigDict:
 
   # ---------------------------------------------------------------- data
   c.data = ml_collections.ConfigDict()
+  # 'tfds': the opv2v_air build under data_dir; 'synthetic': one random batch of these shapes,
+  # repeated (gair_jax.data.synthetic; training only, a smoke run without any dataset).
+  c.data.source = "tfds"
   c.data.data_dir = "data/tiny/tfds" if tiny else ("data/small/tfds" if small else "data/full/tfds")
   c.data.comm_range = 70.0
   c.data.max_vehicles = 3

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from configs.common import base_config
+from gair_jax import agents
 from gair_jax import geometry
-from gair_jax.data import augment, dataset_from_source, iterate, make_dataset
+from gair_jax.data import augment, dataset_from_source, iterate, make_dataset, synthetic
 from gair_jax.data.frame import parse_example
 
 RAW_HW = (60, 80)
@@ -299,3 +300,30 @@ def test_tiny_tfds_batches(tiny_tfds):
     assert batch[key].shape == shape and batch[key].dtype == dtype, key
   assert batch["veh_mask"][:, 0].all() and (batch["veh_depth"] >= 0).all()
   assert batch["veh_depth"].max() > 0 and np.isfinite(batch["veh_images"]).all()
+
+
+def test_synthetic_batch_has_the_pipeline_fields_and_consistent_frames():
+  cfg = base_config("tiny")
+  batch = synthetic.synthetic_batch(cfg, 2, num_uavs=1)
+  fields = expected_fields(2, cfg.data.max_vehicles, 1, cfg.data.max_boxes, cfg.data.veh_final_dim,
+                           cfg.data.uav_final_dim)
+  assert set(batch) == set(fields)
+  for key, (shape, dtype) in fields.items():
+    assert batch[key].shape == shape and batch[key].dtype == dtype, key
+  np.testing.assert_allclose(batch["veh_agent_to_ego"][:, 0], np.broadcast_to(np.eye(4), (2, 4, 4)), atol=1e-6)
+  # Every agent's boxes are the ego's boxes seen from that agent; the UAV's offset is its position.
+  ego_boxes = batch["gt_boxes"][0][batch["gt_mask"][0]]
+  for g in ("veh", "uav"):
+    for slot in range(batch[f"{g}_mask"].shape[1]):
+      back = geometry.transform_boxes(batch[f"{g}_agent_to_ego"][0, slot], batch[f"{g}_gt_boxes"][0, slot])
+      np.testing.assert_allclose(back[batch["gt_mask"][0], :6], ego_boxes[:, :6], atol=1e-3)
+  np.testing.assert_allclose(batch["uav_offset_gt"][0, 0], batch["uav_agent_to_ego"][0, 0, :3, 3], atol=1e-5)
+
+  # Stage 2's samples: a UAV ego and no vehicle slot.
+  cfg.data.ego_kind, cfg.data.max_vehicles, cfg.data.max_uavs = "uav", 0, 1
+  stage2 = synthetic.synthetic_batch(cfg)
+  assert stage2["veh_images"].shape[1] == 0 and (stage2["ego_kind"] == agents.UAV).all()
+  np.testing.assert_allclose(stage2["uav_agent_to_ego"][:, 0], np.broadcast_to(np.eye(4), (2, 4, 4)), atol=1e-6)
+  assert 45.0 < stage2["uav_offset_gt"][0, 0, 2] < 50.0  # above its reference vehicle
+  with pytest.raises(ValueError, match="data.ego_kind"):
+    synthetic.synthetic_batch(cfg, num_uavs=0)

@@ -112,21 +112,20 @@ def _eval_config(data_dir):
 
 
 @pytest.fixture(scope='module')
-def tiny_checkpoint(tiny_tfds, tmp_path_factory):
+def tiny_checkpoint(tmp_path_factory):
   """A workdir holding a freshly initialised tiny model, saved with ``checkpoint.save_variables``.
 
-  The variables have the shapes ``model.init`` gives (from ``jax.eval_shape``,
-  no compile), params drawn from N(0, 0.05^2), BatchNorm statistics (0, 1).
+  The variables have the shapes ``model.init`` gives on a synthetic batch (from
+  ``jax.eval_shape``, no compile), params drawn from N(0, 0.05^2), BatchNorm
+  statistics (0, 1). No dataset is needed.
   """
   import jax
   from flax import traverse_util
   from gair_jax import models
+  from gair_jax.data import synthetic
   from gair_jax.train import checkpoint
-  from gair_jax.data import pipeline
-  config = _eval_config(tiny_tfds)
-  dataset = pipeline.make_dataset(config.data, tiny_tfds, 'test', seed=0, train=False,
-                                  lidar_range=config.lidar_range, process_index=0, process_count=1)
-  batch = next(iter(dataset))
+  config = _eval_config(tmp_path_factory.mktemp('no_data'))
+  batch = synthetic.synthetic_batch(config, 1)
   model = models.build_model(config.model)
   shapes = jax.eval_shape(lambda b: model.init({'params': jax.random.key(0)}, b, train=False), batch)
   rng = np.random.default_rng(0)

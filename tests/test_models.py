@@ -13,8 +13,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from configs.common import base_config
 from configs.model import model_config
 from gair_jax import models
+from gair_jax.data import synthetic
 from gair_jax.models import bev_backbone
 from gair_jax.models import camera_encoder
 from gair_jax.models import cdsc
@@ -29,7 +31,6 @@ IMAGE_HW = (96, 128)
 FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
 # Camera looking along the agent's +x axis: OpenCV x -> agent -y, y -> -z, z -> +x.
 FORWARD_CAMERA = np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], np.float32)
-NADIR_CAMERA = np.array([[0, -1, 0], [-1, 0, 0], [0, 0, -1]], np.float32)
 
 
 def pose_matrix(x, y, yaw_deg):
@@ -40,27 +41,11 @@ def pose_matrix(x, y, yaw_deg):
   return m
 
 
-def fake_batch(num_veh, num_uav, veh_mask=None, seed=0, max_boxes=4):
-  """One-sample batch with the docs/data_format.md §3 fields the model reads."""
-  rng = np.random.default_rng(seed)
-  h, w = IMAGE_HW
-  intrinsics = np.array([[w / 2, 0, w / 2], [0, w / 2, h / 2], [0, 0, 1]], np.float32)
-  batch = {"gt_boxes": np.zeros((1, max_boxes, 7), np.float32),
-           "gt_mask": np.zeros((1, max_boxes), bool)}
-  for group, n, k, rot in (("veh", num_veh, 4, FORWARD_CAMERA), ("uav", num_uav, 1, NADIR_CAMERA)):
-    cam = np.eye(4, dtype=np.float32)
-    cam[:3, :3] = rot
-    poses = [pose_matrix(8.0 * i, -4.0 * i, 30.0 * i) for i in range(n)]
-    batch.update({
-        f"{group}_images": rng.normal(size=(1, n, k, h, w, 3)).astype(np.float32),
-        f"{group}_depth": np.zeros((1, n, k, h, w), np.float32),
-        f"{group}_intrinsics": np.broadcast_to(intrinsics, (1, n, k, 3, 3)).copy(),
-        f"{group}_cam_to_agent": np.broadcast_to(cam, (1, n, k, 4, 4)).copy(),
-        f"{group}_post_rot": np.broadcast_to(np.eye(3, dtype=np.float32), (1, n, k, 3, 3)).copy(),
-        f"{group}_post_trans": np.zeros((1, n, k, 3), np.float32),
-        f"{group}_mask": np.ones((1, n), bool),
-        f"{group}_agent_to_ego": np.stack(poses)[None] if n else np.zeros((1, 0, 4, 4), np.float32),
-    })
+def fake_batch(num_veh, num_uav, veh_mask=None):
+  """One-sample `tiny` batch with `num_veh` vehicles and `num_uav` UAVs (a UAV ego without vehicles)."""
+  config = base_config("tiny")
+  config.data.ego_kind = "vehicle" if num_veh else "uav"
+  batch = synthetic.synthetic_batch(config, 1, num_vehicles=num_veh, num_uavs=num_uav)
   if veh_mask is not None:
     batch["veh_mask"] = np.asarray(veh_mask, bool)[None]
   return batch

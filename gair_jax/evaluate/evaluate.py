@@ -181,6 +181,9 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
     FileNotFoundError: no checkpoint or no dataset, naming the command that
       makes it.
   """
+  if config.data.source != 'tfds':
+    raise ValueError(f"config.data.source is {config.data.source!r}; evaluation reads the TFDS split of "
+                     "data.data_dir ('tfds')")
   workdir = pathlib.Path(workdir)
   checkpoint_dir = pathlib.Path(config.eval.checkpoint_dir or workdir)
   run_config, variables, step = _load_checkpoint(checkpoint_dir)

@@ -1,21 +1,21 @@
 """Parameter counts of the model per top-level group, stage-1 / stage-2 / merged.
 
 Usage: ``python -m gair_jax.models.param_count --config full`` (or small / tiny).
-Shapes come from ``jax.eval_shape`` of ``init`` (nothing is computed), for a
-batch of one sample with one vehicle and one UAV at the variant's image sizes.
+Shapes come from ``jax.eval_shape`` of ``init`` (nothing is computed), on a
+``gair_jax.data.synthetic`` batch of one sample with one vehicle and one UAV at
+the variant's image sizes.
 """
 
 from __future__ import annotations
 
-import argparse
-
 import jax
-import jax.numpy as jnp
 import numpy as np
+from absl import app
+from absl import flags
 
 from configs import common
-from configs import model as model_configs
 from gair_jax import models
+from gair_jax.data import synthetic
 
 _GROUPS = {
     "stage 1 (V2V / HEAL-style: veh_encoder + pyramid + shrink + head)":
@@ -28,38 +28,22 @@ _GROUPS = {
 }
 
 
-def batch_spec(data_config, num_veh: int = 1, num_uav: int = 1) -> dict:
-  """``jax.ShapeDtypeStruct`` batch (B = 1) with the docs/data_format.md §3 camera fields."""
-  spec = {}
-  for group, n, k, (h, w) in (("veh", num_veh, 4, data_config.veh_final_dim),
-                              ("uav", num_uav, 1, data_config.uav_final_dim)):
-    f32 = lambda *s: jax.ShapeDtypeStruct((1, n) + s, jnp.float32)
-    spec.update({
-        f"{group}_images": f32(k, h, w, 3), f"{group}_intrinsics": f32(k, 3, 3),
-        f"{group}_cam_to_agent": f32(k, 4, 4), f"{group}_post_rot": f32(k, 3, 3),
-        f"{group}_post_trans": f32(k, 3), f"{group}_agent_to_ego": f32(4, 4),
-        f"{group}_mask": jax.ShapeDtypeStruct((1, n), jnp.bool_),
-    })
-  return spec
-
-
 def count_by_group(params) -> dict:
   """Number of parameters under each top-level name."""
   return {name: int(sum(np.prod(x.shape) for x in jax.tree.leaves(sub)))
           for name, sub in params.items()}
 
 
-def main(argv=None):
-  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument("--config", default="full", choices=model_configs.VARIANTS)
-  args = parser.parse_args(argv)
-  model_cfg = model_configs.model_config(args.config)
-  data_cfg = common.base_config(args.config).data
-  model = models.build_model(model_cfg)
+def main(argv) -> None:
+  if len(argv) > 1:
+    raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+  variant = flags.FLAGS.config
+  config = common.base_config(variant)
+  model = models.build_model(config.model)
   init = lambda b: model.init({"params": jax.random.key(0)}, b, train=False)
-  shapes = jax.eval_shape(init, batch_spec(data_cfg))
+  shapes = jax.eval_shape(init, synthetic.synthetic_batch(config, 1, num_vehicles=1, num_uavs=1))
   counts = count_by_group(shapes["params"])
-  print(f"parameters of the '{args.config}' model, by top-level group:")
+  print(f"parameters of the '{variant}' model, by top-level group:")
   for name, value in counts.items():
     print(f"  {name:12s} {value:>12,d}  ({value / 1e6:.2f} M)")
   for title, names in _GROUPS.items():
@@ -68,5 +52,11 @@ def main(argv=None):
   print("paper: OpenCOOD-Air 20.33 M trainable, HEAL 15.02 M")
 
 
+def define_flags() -> None:
+  """The command's flags, defined only when this module is the program."""
+  flags.DEFINE_enum("config", "full", common.VARIANTS, "Config variant whose model is counted.")
+
+
 if __name__ == "__main__":
-  main()
+  define_flags()
+  app.run(main)

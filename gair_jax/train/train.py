@@ -49,6 +49,7 @@ from ml_collections import config_flags
 
 from gair_jax import data as data_lib
 from gair_jax import models
+from gair_jax.data import synthetic
 from gair_jax.train import checkpoint
 from gair_jax.train import losses
 from gair_jax.train import train_state
@@ -132,7 +133,16 @@ def global_batch(local_batch: dict, sharding: NamedSharding) -> dict:
 
 
 def training_dataset(config: ml_collections.ConfigDict):
-  """`(grain dataset, number of training samples)` of this process's shard, repeating forever."""
+  """`(grain dataset, number of training samples)` of this process's shard, repeating forever.
+
+  `config.data.source` picks the data: `'tfds'`, the train split under
+  `data.data_dir`; `'synthetic'`, one random batch of the config's shapes
+  (`gair_jax.data.synthetic`, one batch an epoch), with no dataset on disk.
+  """
+  if config.data.source == "synthetic":
+    return synthetic.synthetic_dataset(config, jax.process_count()), config.data.batch_size
+  if config.data.source != "tfds":
+    raise ValueError(f"config.data.source is {config.data.source!r}; expected 'tfds' or 'synthetic'")
   source = data_lib.open_split(config.data.data_dir, "train")
   index = data_lib.pipeline.build_index(source, config.data.ego_kind, config.data.all_egos_train)
   num_samples = len(index)

@@ -1,0 +1,51 @@
+"""Smoke run: two steps of each training stage on synthetic batches, with no dataset on disk.
+
+`data.source = 'synthetic'` trains on one `gair_jax.data.synthetic` batch of
+the config's shapes (maxtext's `dataset_type=synthetic`), so the model, the
+losses, the optimizer, checkpoints and the stage-2 warm start run without the
+generated TFDS fixture.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+from configs import stage1 as stage1_config_lib
+from configs import stage2 as stage2_config_lib
+from gair_jax.train import checkpoint
+from gair_jax.train import train
+
+FROZEN = ("head", "pyramid", "shrink")
+
+
+def _synthetic(config_lib, missing_data_dir):
+  config = config_lib.get_config("tiny")
+  config.data.source = "synthetic"
+  config.data.data_dir = str(missing_data_dir)
+  config.train.steps = 2
+  config.train.checkpoint_every = 2
+  return config
+
+
+def test_two_steps_of_each_stage_without_a_dataset(tmp_path):
+  missing = tmp_path / "no_dataset"
+  stage1 = train.train(_synthetic(stage1_config_lib, missing), tmp_path / "stage1")
+  assert stage1["steps"] == stage1["checkpoint_step"] == 2
+  assert {"cls", "reg", "dir", "occ_0", "depth_veh"} <= set(stage1["final_metrics"])
+  assert all(np.isfinite(v) for v in stage1["final_metrics"].values())
+
+  config = _synthetic(stage2_config_lib, missing)
+  config.stage1_workdir = str(tmp_path / "stage1")
+  stage2 = train.train(config, tmp_path / "stage2")
+  assert stage2["steps"] == 2
+  assert {"offset", "z_align", "depth_uav"} <= set(stage2["final_metrics"])
+  assert all(np.isfinite(v) for v in stage2["final_metrics"].values())
+  assert stage2["warm_start"]["copied_from_stage1"] == list(FROZEN)
+  v1, _, _ = checkpoint.load_variables(tmp_path / "stage1")
+  v2, _, _ = checkpoint.load_variables(tmp_path / "stage2")
+  for group in FROZEN:  # stage 2 left the frozen groups as stage 1 wrote them
+    for a, b in zip(jax.tree.leaves(v1["params"][group]), jax.tree.leaves(v2["params"][group])):
+      np.testing.assert_array_equal(a, b)
+  assert not missing.exists()
+
