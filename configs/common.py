@@ -1,8 +1,18 @@
-"""Fields shared by every config (data, model, loss, train, eval).
+"""Fields shared by every config: data, model (`configs/model.py`), loss, train.
 
-Not a runnable config itself: `configs/stage1.py`, `configs/stage2.py` and
-`configs/eval.py` start from `base_config(variant)` and override fields.
-Variants: `full` (the paper's / HEAL's setup) and `tiny` (CPU tests, CI).
+Not a runnable config itself: `configs/stage1.py`, `configs/stage2.py`,
+`configs/eval.py` and `configs/demo.py` start from `base_config(variant)` and
+override fields. Every file has the same variants (`demo.py`: `small`, `tiny`):
+
+  full   the paper's / HEAL's setup: +-51.2 m, 384x512 images, batch 4,
+         50 epochs; needs an accelerator.
+  small  the CPU demo (`python -m gair_jax.demo`, about 40 minutes on 2 cores):
+         +-25.6 m, 192x256 images, batch 4.
+  tiny   tests and CI on a CPU in minutes: +-25.6 m, 96x128 images, batch 2,
+         2 epochs.
+
+Each file states the `full` values first and then, in one block per variant,
+what that variant changes.
 """
 
 from __future__ import annotations
@@ -11,46 +21,42 @@ import ml_collections
 
 from configs import model
 
-VARIANTS = ("full", "small", "tiny")
+VARIANTS = model.VARIANTS
 
 
 def base_config(variant: str = "full") -> ml_collections.ConfigDict:
   """Returns the shared config for `variant` (one of VARIANTS)."""
   if variant not in VARIANTS:
     raise ValueError(f"unknown config variant {variant!r}; expected one of {VARIANTS}")
-  tiny = variant == "tiny"
-  small = variant == "small"
   c = ml_collections.ConfigDict()
   c.variant = variant
   c.seed = 0
 
   # Ego-frame detection range [x_min, y_min, z_min, x_max, y_max, z_max] (m).
-  half = 25.6 if (tiny or small) else 51.2
-  c.lidar_range = [-half, -half, -3.0, half, half, 1.0]
+  c.lidar_range = [-51.2, -51.2, -3.0, 51.2, 51.2, 1.0]
 
   # ---------------------------------------------------------------- data
   c.data = ml_collections.ConfigDict()
   # 'tfds': the opv2v_air build under data_dir; 'synthetic': one random batch of these shapes,
   # repeated (gair_jax.data.synthetic; training only, a smoke run without any dataset).
   c.data.source = "tfds"
-  c.data.data_dir = "data/tiny/tfds" if tiny else ("data/small/tfds" if small else "data/full/tfds")
+  c.data.data_dir = "data/full/tfds"
   c.data.comm_range = 70.0
   c.data.max_vehicles = 3
   c.data.max_uavs = 2
-  c.data.max_boxes = 64 if (tiny or small) else 150
-  c.data.batch_size = 2 if tiny else 4
+  c.data.max_boxes = 150
+  c.data.batch_size = 4
   c.data.ego_kind = "vehicle"  # 'vehicle' | 'uav' (stage 2)
   # Image augmentation (HEAL's data_aug_conf), per agent group.
-  c.data.veh_final_dim = (96, 128) if tiny else ((192, 256) if small else (384, 512))
-  c.data.uav_final_dim = (96, 128) if tiny else ((192, 256) if small else (384, 512))
-  c.data.resize_lim = (0.8, 0.9) if (tiny or small) else (0.65, 0.7)
+  c.data.veh_final_dim = (384, 512)
+  c.data.uav_final_dim = (384, 512)
+  c.data.resize_lim = (0.65, 0.7)
   c.data.rot_lim = (-3.6, 3.6)
   c.data.bot_pct_lim = (0.0, 0.05)
   c.data.augment = True
   # Gaussian pose noise applied to the poses the model sees (never labels).
   c.data.pose_noise_pos_std = 0.0  # metres, on x and y
   c.data.pose_noise_yaw_std = 0.0  # degrees
-  c.data.num_workers = 0
   # Training samples every vehicle (or UAV, stage 2) of a frame as ego; False, and
   # always in evaluation: only the frame's default ego (`gair_jax.agents.default_ego`).
   c.data.all_egos_train = True
@@ -87,7 +93,7 @@ def base_config(variant: str = "full") -> ml_collections.ConfigDict:
   # The paper's schedule: Adam 1e-3, x0.1 at epochs 20 and 40 of 50.
   c.train = ml_collections.ConfigDict()
   c.train.learning_rate = 1e-3
-  c.train.epochs = 2 if tiny else 50
+  c.train.epochs = 50
   c.train.lr_decay_epochs = (20, 40)
   # Fractions of the total steps at which to decay instead (e.g. (0.7, 0.9)); () = use the epochs.
   c.train.lr_decay_fractions = ()
@@ -96,11 +102,31 @@ def base_config(variant: str = "full") -> ml_collections.ConfigDict:
   c.train.steps_per_epoch = 0
   # Total steps; 0 = epochs * steps_per_epoch.
   c.train.steps = 0
-  c.train.log_every = 1 if tiny else 20
-  c.train.checkpoint_every = 10 if tiny else 1000
+  c.train.log_every = 20
+  c.train.checkpoint_every = 1000
   c.train.max_to_keep = 2
   # Top-level parameter groups whose params get zero updates (stage 2).
   c.train.frozen_modules = ()
   # Call jax.distributed.initialize() first (multi-host runs).
   c.train.multihost = False
+
+  # ------------------------------------------------------------- variants
+  if variant == "small":
+    c.lidar_range = [-25.6, -25.6, -3.0, 25.6, 25.6, 1.0]
+    c.data.data_dir = "data/small/tfds"
+    c.data.max_boxes = 64
+    c.data.veh_final_dim = (192, 256)
+    c.data.uav_final_dim = (192, 256)
+    c.data.resize_lim = (0.8, 0.9)
+  elif variant == "tiny":
+    c.lidar_range = [-25.6, -25.6, -3.0, 25.6, 25.6, 1.0]
+    c.data.data_dir = "data/tiny/tfds"
+    c.data.max_boxes = 64
+    c.data.batch_size = 2
+    c.data.veh_final_dim = (96, 128)
+    c.data.uav_final_dim = (96, 128)
+    c.data.resize_lim = (0.8, 0.9)
+    c.train.epochs = 2
+    c.train.log_every = 1
+    c.train.checkpoint_every = 10
   return c

@@ -6,8 +6,8 @@ r"""Evaluation of a trained (merged, or any stage's) model: AP tables and plots.
 
 The model and its anchors come from the checkpoint (`eval.checkpoint_dir`,
 default DIR); this config chooses the data, the agent combination
-(`data.max_vehicles`, `data.max_uavs`; the ego is the first vehicle, as
-OpenCOOD), the pose noise and the post-processing (HEAL's values). Results go
+(`data.max_vehicles`, `data.max_uavs`; the ego is each frame's default ego,
+the first vehicle in OpenCOOD's order), the pose noise and the post-processing (HEAL's values). Results go
 to DIR/eval/.
 """
 
@@ -22,7 +22,6 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   """`arg` is the variant (`full`, `small` or `tiny`); default `full`."""
   variant = arg or "full"
   c = common.base_config(variant)
-  tiny = variant == "tiny"
   c.data.augment = False  # HEAL's test-time image transform (resize + centre crop)
   c.data.ego_kind = "vehicle"
 
@@ -38,12 +37,16 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   c.eval.score_threshold = 0.2
   c.eval.max_extent = 6.0
   c.eval.nms_threshold = 0.15
-  c.eval.pre_nms_top_k = 256 if tiny else 1000
-  c.eval.max_detections = 64 if tiny else 150
+  c.eval.pre_nms_top_k = 1000
+  c.eval.max_detections = 150
   # AP (OpenCOOD eval_utils): VOC all-point AP at these IoUs, BEV and 3D.
   c.eval.iou_thresholds = (0.3, 0.5, 0.7)
   # True = one score ranking over the whole split (HEAL); False = per frame (OpenCOOD's default).
   c.eval.global_sort = True
   # BEV / camera plots of the first frames.
   c.eval.num_plot_frames = 3
+
+  if variant == "tiny":
+    c.eval.pre_nms_top_k = 256
+    c.eval.max_detections = 64
   return c

@@ -38,13 +38,12 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
     raise ValueError(f"configs/model.py: unknown variant {variant!r}; expected one of {VARIANTS}")
   m = ml_collections.ConfigDict()
   m.name = "opencood_air"
-  # UAV depth bins [d_min, d_max] (m); `small` concentrates its 24 LID bins on the
-  # nadir camera's ground / roof depths (~48.5-50 m at 50 m altitude).
-  uav_depths = (5.0, 80.0)
-  # UAV splat cell over the vehicle one (CDSC's lambda).
-  uav_grid_factor = 2
+  # Per variant: the grid (half extent, vehicle splat step in m, depth bins), the UAV depth
+  # range [d_min, d_max] (m) and UAV splat cell over the vehicle one (CDSC's lambda), the
+  # image trunk, the per-agent BEV backbone and the fusion, shrink, CDSC and SOPT sizes.
   if variant == "full":
     half, veh_step, num_bins = 51.2, 0.4, 48
+    uav_depths, uav_grid_factor = (5.0, 80.0), 2
     image = dict(stem_channels=32, stage_channels=[32, 64, 128, 256], stage_blocks=[1, 2, 2, 2],
                  up_channels=512, downsample=8, feature_channels=128)
     bev_filters, bev_blocks, bev_stride = 64, 3, 2
@@ -57,10 +56,10 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
     # 0.8 m splat grid and a stride-1 BEV backbone: the head still sees 0.8 m cells (as HEAL)
     # at a quarter of the splat cost of a 0.4 m grid.
     half, veh_step, num_bins = 25.6, 0.8, 24
-    uav_depths = (40.0, 56.0)
-    # The UAV path on the vehicle grid (lambda = 1): with 1.6 m UAV cells V2V2U stayed below
-    # vehicles-only at AP@0.7 (BEV 8.6 vs 9.2); with 0.8 m it is 12.7 (test split, demo run).
-    uav_grid_factor = 1
+    # 24 LID bins concentrated on the nadir camera's ground / roof depths (~48.5-50 m at 50 m
+    # altitude), and the UAV path on the vehicle grid (lambda = 1): with 1.6 m UAV cells V2V2U
+    # stayed below vehicles-only at AP@0.7 (BEV 8.6 vs 9.2); with 0.8 m it is 12.7 (test split, demo run).
+    uav_depths, uav_grid_factor = (40.0, 56.0), 1
     image = dict(stem_channels=8, stage_channels=[8, 16, 32, 64], stage_blocks=[1, 1, 1, 1],
                  up_channels=64, downsample=8, feature_channels=24)
     bev_filters, bev_blocks, bev_stride = 32, 2, 1
@@ -73,6 +72,7 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
     m.sopt = dict(dim=32, num_layers=1, num_heads=4, mlp_ratio=4, patch=4, clip=70.0, output_scale=10.0)
   else:
     half, veh_step, num_bins = 25.6, 0.8, 16
+    uav_depths, uav_grid_factor = (5.0, 80.0), 2
     image = dict(stem_channels=8, stage_channels=[8, 16, 24, 32], stage_blocks=[1, 1, 1, 1],
                  up_channels=32, downsample=8, feature_channels=16)
     bev_filters, bev_blocks, bev_stride = 16, 3, 2
@@ -90,5 +90,4 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
   m.anchor = dict(l=3.9, w=1.6, h=1.56, z=-1.0, yaws_deg=[0.0, 90.0])
   m.targets = dict(pos_threshold=0.6, neg_threshold=0.45, dir_offset=0.7853, num_dir_bins=2)
   m.use_sopt = True
-  m.freeze_fusion = False
   return m

@@ -25,8 +25,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   c.data.ego_kind = "vehicle"
   c.data.max_uavs = 0
   c.model.use_sopt = False
-  c.model.freeze_fusion = False
-  c.train.frozen_modules = ()
+  c.train.frozen_modules = ()  # everything trains
   if variant == "tiny":
     c.train.steps = 40
     c.train.checkpoint_every = 20

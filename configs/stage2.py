@@ -23,17 +23,20 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   variant = arg or "full"
   c = common.base_config(variant)
   c.stage = 2
-  c.stage1_workdir = {"full": "runs/stage1", "small": "runs/small_stage1", "tiny": "runs/tiny_stage1"}[variant]
+  c.stage1_workdir = "runs/stage1"
   c.data.ego_kind = "uav"
   c.data.max_vehicles = 0
   c.data.max_uavs = 1
   c.model.use_sopt = True
-  c.model.freeze_fusion = True
+  # Zero updates for these groups, and their BatchNorms on running averages (the model is
+  # built with them as `frozen_modules`).
   c.train.frozen_modules = ("pyramid", "shrink", "head")
   if variant == "tiny":
+    c.stage1_workdir = "runs/tiny_stage1"
     c.train.steps = 40
     c.train.checkpoint_every = 20
   elif variant == "small":
+    c.stage1_workdir = "runs/small_stage1"
     # SOPT has to learn the ~48 m UAV-above-vehicle offset from scratch (Adam moves its
     # output a few cm per step), hence the higher rate for this short schedule. 1,200 steps:
     # on the 1,700-step stage 1, V2V2U's AP@0.7 (BEV and 3D) rose with the stage-2 length

@@ -189,20 +189,17 @@ def test_module_output_shapes(tiny):
   assert out["sopt"] == (2, 3)
 
 
-def test_freeze_fusion_keeps_fusion_batch_stats(tiny):
+def test_frozen_modules_keep_their_batch_stats_in_training(tiny):
   cfg, _, variables = tiny
-  frozen_cfg = model_config("tiny")
-  frozen_cfg.freeze_fusion = True
-  frozen = models.build_model(frozen_cfg)
+  frozen = ("pyramid", "shrink", "head")  # stage 2's train.frozen_modules
+  # Of the frozen groups only the pyramid has BatchNorms (shrink and head are plain convs).
+  assert set(variables["batch_stats"]) & set(frozen) == {"pyramid"}
+  model = models.build_model(cfg, frozen)
   batch = fake_batch(2, 1)
-  train_apply = fast_jit(lambda v, b: frozen.apply(v, b, train=True, mutable=["batch_stats"]),
-                         variables, batch)
+  train_apply = fast_jit(lambda v, b: model.apply(v, b, train=True, mutable=["batch_stats"]), variables, batch)
   _, updates = train_apply(variables, batch)
-  for name in ("pyramid", "shrink", "head"):
-    jax.tree.map(np.testing.assert_array_equal, updates["batch_stats"].get(name, {}),
-                 variables["batch_stats"].get(name, {}))
-  assert jax.tree.leaves(updates["batch_stats"]["pyramid"])  # the pyramid does have BN statistics
-  # In the same call the encoders did train their statistics.
+  jax.tree.map(np.testing.assert_array_equal, updates["batch_stats"]["pyramid"], variables["batch_stats"]["pyramid"])
+  # In the same call the (trainable) encoder did update its statistics.
   before = jax.tree.leaves(variables["batch_stats"]["veh_encoder"])
   after = jax.tree.leaves(updates["batch_stats"]["veh_encoder"])
   assert any(not np.array_equal(a, b) for a, b in zip(before, after))

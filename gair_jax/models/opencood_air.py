@@ -66,8 +66,14 @@ def check_grids(model_config: ml_collections.ConfigDict):
 
 
 class OpenCOODAir(nn.Module):
-  """``apply(variables, batch, train)`` -> the output dict of docs/model_interface.md."""
+  """``apply(variables, batch, train)`` -> the output dict of docs/model_interface.md.
+
+  ``frozen_modules`` names the top-level groups that training keeps fixed; the
+  BatchNorms among them (those of ``pyramid``; ``shrink`` and ``head`` have
+  none) run on running averages even with ``train=True`` (HEAL's ``fix_bn``).
+  """
   config: ml_collections.ConfigDict
+  frozen_modules: tuple[str, ...] = ()
 
   def _encode(self, batch, group, train):
     fields = [batch[f"{group}_{f}"] for f in _CAMERA_FIELDS]
@@ -112,7 +118,7 @@ class OpenCOODAir(nn.Module):
     mask = jnp.concatenate(masks, axis=1).astype(bool)
     theta = warp.normalized_affine(jnp.concatenate(to_ego, axis=1).astype(jnp.float32),
                                    grid_extent(cfg.veh_encoder))
-    fused, occupancy = pyramid_fusion.PyramidFusion(cfg.pyramid, cfg.freeze_fusion, name="pyramid")(
+    fused, occupancy = pyramid_fusion.PyramidFusion(cfg.pyramid, "pyramid" in self.frozen_modules, name="pyramid")(
         features, mask, theta, train)
     x = head.Shrink(cfg.shrink.channels, name="shrink")(fused)
     out.update(head.AnchorHead(len(cfg.anchor.yaws_deg), cfg.targets.num_dir_bins, name="head")(x))

@@ -43,7 +43,6 @@ def merged_config(config1: ml_collections.ConfigDict, config2: ml_collections.Co
   config.model.uav_encoder = copy.deepcopy(config2.model.uav_encoder)
   config.model.cdsc = copy.deepcopy(config2.model.cdsc)
   config.model.use_sopt = False
-  config.model.freeze_fusion = False
   config.data.ego_kind = "vehicle"
   config.data.max_uavs = common.base_config(config1.variant).data.max_uavs
   config.data.uav_final_dim = config2.data.uav_final_dim

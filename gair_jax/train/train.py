@@ -65,7 +65,7 @@ class Compiled:
   """The jitted functions of one (model, loss, optimizer, mesh)."""
 
   def __init__(self, config: ml_collections.ConfigDict, steps_per_epoch: int, mesh: jax.sharding.Mesh):
-    self.model = models.build_model(config.model)
+    self.model = models.build_model(config.model, config.train.frozen_modules)
     self.schedule = train_state.learning_rate_schedule(config.train, steps_per_epoch)
     self.tx = train_state.make_optimizer(config.train, steps_per_epoch)
     self.frozen = tuple(config.train.frozen_modules)
