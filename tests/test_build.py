@@ -150,11 +150,8 @@ def test_crash_mid_build_then_rebuild_without_tensorflow(tmp_path):
   assert json.loads(rebuilt.stdout.strip().splitlines()[-1]) == {"n": 2, "tensorflow": False}
 
 
-def test_generated_dataset_reads_back(request):
-  synth = pytest.importorskip("data_prep.synth")
-  if not hasattr(synth, "generate"):
-    pytest.skip("data_prep.synth.generate is not written yet")
-  raw, data_dir = request.getfixturevalue("tiny_raw"), request.getfixturevalue("tiny_tfds")
+def test_generated_dataset_reads_back(tiny_raw, tiny_tfds):
+  raw, data_dir = tiny_raw, tiny_tfds
   split = reader.list_splits(raw)[0]
   source = build.load_split(data_dir, split)
   frames = reader.list_frames(raw, split)

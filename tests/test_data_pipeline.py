@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 import pytest
 
@@ -286,9 +284,6 @@ def test_bad_example_names_the_field():
     first_batch(data_config(batch_size=1), source=[example])
 
 
-@pytest.mark.skipif(importlib.util.find_spec("data_prep.build") is None
-                    or importlib.util.find_spec("data_prep.synth") is None,
-                    reason="the TFDS builder or the synthetic generator is not written yet")
 def test_tiny_tfds_batches(tiny_tfds):
   cfg = base_config("tiny")
   ds = make_dataset(cfg.data, tiny_tfds, "train", seed=0, train=True, lidar_range=cfg.lidar_range,

@@ -186,10 +186,10 @@ def test_evaluate_end_to_end(tiny_checkpoint, tiny_tfds, tmp_path):
   assert noisy['plots'] == ['pr_curves.png']
 
 
-def test_evaluate_reports_missing_checkpoint_and_data(tiny_tfds, tmp_path):
+def test_evaluate_reports_missing_checkpoint(tmp_path):
   from gair_jax.evaluate import evaluate
-  config = _eval_config(tiny_tfds)
-  with pytest.raises(FileNotFoundError, match='gair_jax.train'):
+  config = _eval_config(tmp_path / 'no_data')
+  with pytest.raises(FileNotFoundError, match=rf"no model to evaluate in {tmp_path / 'empty'}.*gair_jax\.train"):
     evaluate.evaluate(config, tmp_path / 'empty')
 
 

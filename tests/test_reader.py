@@ -147,11 +147,8 @@ def test_bad_input_names_file_and_field(opv2v_carla24, tmp_path, case, file, fie
   assert file in str(info.value) and field in str(info.value)
 
 
-def test_reads_generated_folder(request):
-  synth = pytest.importorskip("data_prep.synth")
-  if not hasattr(synth, "generate"):
-    pytest.skip("data_prep.synth.generate is not written yet")
-  raw = request.getfixturevalue("tiny_raw")
+def test_reads_generated_folder(tiny_raw):
+  raw = tiny_raw
   splits = reader.list_splits(raw)
   assert splits
   frames = reader.list_frames(raw, splits[0])

@@ -24,6 +24,7 @@ import subprocess
 import sys
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
@@ -192,16 +193,16 @@ def test_one_batch_overfits(stage1_run):
 
 
 def test_non_finite_loss_stops_and_keeps_last_good_checkpoint(stage1_run, tmp_path, monkeypatch):
-  config, _, _ = stage1_run
-  real_global_batch, calls = train.global_batch, []
+  config, _, summary = stage1_run
+  compiled = train.compiled_for(config, summary["steps_per_epoch"], train.make_mesh())  # the one train() uses
+  real_step = compiled.step
 
-  def poisoned(local_batch, sharding):
-    calls.append(None)
-    if len(calls) == 4:  # call 1 is train()'s shape probe, so this is step 3's batch
-      local_batch = {**local_batch, "veh_images": np.full_like(local_batch["veh_images"], np.nan)}
-    return real_global_batch(local_batch, sharding)
+  def nan_images_at_step_3(state, batch):
+    if int(state["step"]) == 2:  # the state after step 2 goes into step 3
+      batch = {**batch, "veh_images": jnp.full_like(batch["veh_images"], jnp.nan)}
+    return real_step(state, batch)
 
-  monkeypatch.setattr(train, "global_batch", poisoned)
+  monkeypatch.setattr(compiled, "step", nan_images_at_step_3)
   with pytest.raises(FloatingPointError, match=r"at step 3 .*last good checkpoint is step 2"):
     train.train(config, tmp_path)
   manager = checkpoint.make_manager(tmp_path)
