@@ -166,33 +166,36 @@ def scene_figure(frame, ego_index=None, buildings_world=None, ground_z_world=Non
     image_size = np.asarray(images[k]).shape[:2] if len(images) else (2 * intrinsics[k, 1, 2], 2 * intrinsics[k, 0, 2])
     if kinds[a] == agents.VEHICLE:
       wedge = camera_ground_wedge(cam_to_ego, intrinsics[k], image_size[1], wedge_radius)
-      ax.add_patch(patches.Polygon(np.stack(plots.plot_coordinates(wedge), -1), closed=True, facecolor=(0.17, 0.51, 0.73, 0.08),
-                                   edgecolor=(0.17, 0.51, 0.73, 0.45), linewidth=0.6, zorder=1,
-                                   label='vehicle camera FOV' if wedge_label else None))
+      ax.add_patch(patches.Polygon(np.stack(plots.plot_coordinates(wedge), -1), closed=True,
+                                   facecolor=(0.17, 0.51, 0.73, 0.08), edgecolor=(0.17, 0.51, 0.73, 0.45),
+                                   linewidth=0.6, zorder=1, label='vehicle camera FOV' if wedge_label else None))
       wedge_label = False
     elif ground_z_world is not None and np.isfinite(ground_z_world[a]):
       ground_z_ego = ground_z_world[a] - poses[ego_index, 2]
       footprint = camera_ground_footprint(cam_to_ego, intrinsics[k], image_size, ground_z_ego)
       if footprint is not None:
-        ax.add_patch(patches.Polygon(np.stack(plots.plot_coordinates(footprint), -1), closed=True, facecolor=plots.AGENT_COLORS[agents.UAV],
-                                     alpha=0.07, edgecolor=plots.AGENT_COLORS[agents.UAV], linewidth=0.8, linestyle=':',
-                                     zorder=1, label='UAV camera footprint' if footprint_label else None))
+        uav_color = plots.AGENT_COLORS[agents.UAV]
+        ax.add_patch(patches.Polygon(np.stack(plots.plot_coordinates(footprint), -1), closed=True,
+                                     facecolor=uav_color, alpha=0.07, edgecolor=uav_color, linewidth=0.8,
+                                     linestyle=':', zorder=1,
+                                     label='UAV camera footprint' if footprint_label else None))
         footprint_label = False
 
   seen_by_ego = visible[:, ego_index]
   seen_by_other = visible.any(axis=1) & ~seen_by_ego
   plots.draw_bev_boxes(ax, boxes_ego[seen_by_ego], plots.GT_COLOR, label=f'GT visible to ego ({seen_by_ego.sum()})')
   plots.draw_bev_boxes(ax, boxes_ego[seen_by_other], OTHER_VISIBLE_COLOR,
-                 label=f'GT visible to others only ({seen_by_other.sum()})')
+                       label=f'GT visible to others only ({seen_by_other.sum()})')
   hidden = ~visible.any(axis=1)
   plots.draw_bev_boxes(ax, boxes_ego[hidden], HIDDEN_COLOR, label=f'GT visible to none ({hidden.sum()})',
-                 linestyle='--', linewidth=0.8)
+                       linestyle='--', linewidth=0.8)
   headings = np.arctan2(to_ego[:, 1, 0], to_ego[:, 0, 0])
   plots.draw_agents(ax, to_ego[:, :3, 3], kinds, ids, headings)
   ax.scatter([0.0], [0.0], s=220, facecolors='none', edgecolors='k', linewidths=1.2, zorder=6, label='ego')
-  plots.setup_bev_axes(ax, (-bev_half_range, -bev_half_range, bev_half_range, bev_half_range),
-                 f"{frame['scenario']} @ {frame['timestamp']}  ego {ids[ego_index]} ({plots.AGENT_LABELS[int(kinds[ego_index])]})"
-                 + ('' if buildings_world is not None else '  [buildings unknown]'))
+  title = (f"{frame['scenario']} @ {frame['timestamp']}  ego {ids[ego_index]} "
+           f"({plots.AGENT_LABELS[int(kinds[ego_index])]})"
+           + ('' if buildings_world is not None else '  [buildings unknown]'))
+  plots.setup_bev_axes(ax, (-bev_half_range, -bev_half_range, bev_half_range, bev_half_range), title)
   ax.legend(loc='lower left', fontsize=6, framealpha=0.85)
 
   shown = _scene_cameras(frame, ego_index, camera_rows * camera_columns) if len(images) else []
