@@ -1,4 +1,4 @@
-"""Speed of gair_jax.iou (jitted jnp) against Shapely's vectorised API, same boxes, same run.
+"""Speed of gair_jax.evaluate.iou (jitted jnp) against Shapely's vectorised API, same boxes, same run.
 
 Run: python benchmarks/bench_iou.py [--pairs 10000] [--side 500] [--repeats 5]
 
@@ -21,7 +21,7 @@ import numpy as np
 import shapely
 
 from gair_jax import geometry
-from gair_jax import iou
+from gair_jax.evaluate import iou
 
 _WIDTHS = (4, 12, 8, 9, 11, 12, 11)  # columns of the printed table
 

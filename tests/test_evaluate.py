@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gair_jax import postprocess
+from gair_jax.evaluate import postprocess
 from gair_jax.models import anchors as anchors_lib
 
 # A 16 x 16 cell grid of 1.6 m over [-12.8, 12.8]^2, anchors at yaw 0 and 90 deg.
@@ -93,7 +93,7 @@ def test_postprocess_drops_large_low_and_out_of_range_boxes():
 
 
 def test_perfect_detections_give_ap_one(perfect_detections):
-  from gair_jax import metrics
+  from gair_jax.evaluate import metrics
   frames = [{'pred_boxes': perfect_detections['boxes'][perfect_detections['mask']],
              'pred_scores': perfect_detections['scores'][perfect_detections['mask']],
              'gt_boxes': GT_BOXES}]
@@ -112,20 +112,20 @@ def _eval_config(data_dir):
 
 
 @pytest.fixture(scope='module')
-def tiny_checkpoint(tiny_tfds, tmp_path_factory):
+def tiny_checkpoint(tmp_path_factory):
   """A workdir holding a freshly initialised tiny model, saved with ``checkpoint.save_variables``.
 
-  The variables have the shapes ``model.init`` gives (from ``jax.eval_shape``,
-  no compile), params drawn from N(0, 0.05^2), BatchNorm statistics (0, 1).
+  The variables have the shapes ``model.init`` gives on a synthetic batch (from
+  ``jax.eval_shape``, no compile), params drawn from N(0, 0.05^2), BatchNorm
+  statistics (0, 1). No dataset is needed.
   """
   import jax
   from flax import traverse_util
-  from gair_jax import checkpoint, models
-  from gair_jax.data import pipeline
-  config = _eval_config(tiny_tfds)
-  dataset = pipeline.make_dataset(config.data, tiny_tfds, 'test', seed=0, train=False,
-                                  lidar_range=config.lidar_range, process_index=0, process_count=1)
-  batch = next(iter(dataset))
+  from gair_jax import models
+  from gair_jax.data import synthetic
+  from gair_jax.train import checkpoint
+  config = _eval_config(tmp_path_factory.mktemp('no_data'))
+  batch = synthetic.synthetic_batch(config, 1)
   model = models.build_model(config.model)
   shapes = jax.eval_shape(lambda b: model.init({'params': jax.random.key(0)}, b, train=False), batch)
   rng = np.random.default_rng(0)
@@ -146,7 +146,7 @@ def tiny_checkpoint(tiny_tfds, tmp_path_factory):
 def test_evaluate_end_to_end(tiny_checkpoint, tiny_tfds, tmp_path):
   import json
   import PIL.Image
-  from gair_jax import evaluate
+  from gair_jax.evaluate import evaluate
   from gair_jax.data import pipeline
   config = _eval_config(tiny_tfds)
   config.eval.checkpoint_dir = str(tiny_checkpoint)
@@ -186,15 +186,15 @@ def test_evaluate_end_to_end(tiny_checkpoint, tiny_tfds, tmp_path):
   assert noisy['plots'] == ['pr_curves.png']
 
 
-def test_evaluate_reports_missing_checkpoint_and_data(tiny_tfds, tmp_path):
-  from gair_jax import evaluate
-  config = _eval_config(tiny_tfds)
-  with pytest.raises(FileNotFoundError, match='gair_jax.train'):
+def test_evaluate_reports_missing_checkpoint(tmp_path):
+  from gair_jax.evaluate import evaluate
+  config = _eval_config(tmp_path / 'no_data')
+  with pytest.raises(FileNotFoundError, match=rf"no model to evaluate in {tmp_path / 'empty'}.*gair_jax\.train"):
     evaluate.evaluate(config, tmp_path / 'empty')
 
 
 def test_evaluate_reports_missing_dataset(tiny_checkpoint, tmp_path):
-  from gair_jax import evaluate
+  from gair_jax.evaluate import evaluate
   config = _eval_config(tmp_path / 'no_data')
   config.eval.checkpoint_dir = str(tiny_checkpoint)
   with pytest.raises(FileNotFoundError, match='data_prep.build'):

@@ -1,4 +1,4 @@
-"""Rotated BEV / 3D IoU and rotated NMS of gair_jax.iou, checked against Shapely."""
+"""Rotated BEV / 3D IoU and rotated NMS of gair_jax.evaluate.iou, checked against Shapely."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 import shapely
 
 from gair_jax import geometry
-from gair_jax import iou
+from gair_jax.evaluate import iou
 
 TOLERANCE = 1e-4
 PI = np.pi

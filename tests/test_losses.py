@@ -1,4 +1,4 @@
-"""Unit tests of gair_jax.losses on small synthetic tensors of the contract's shapes."""
+"""Unit tests of gair_jax.train.losses on small synthetic tensors of the contract's shapes."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from configs import common
-from gair_jax import losses
+from gair_jax.train import losses
 
 
 @pytest.fixture(scope="module")

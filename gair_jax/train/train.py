@@ -2,7 +2,7 @@ r"""Training of both stages: `python -m gair_jax.train --config configs/stage{1,
 
 Stage 1 (`configs/stage1.py`) trains the vehicle-only detector from scratch.
 Stage 2 (`configs/stage2.py`) starts from the checkpoint in
-`config.stage1_workdir` (`gair_jax.warm_start.stage2_from_stage1`), freezes
+`config.stage1_workdir` (`gair_jax.train.warm_start.stage2_from_stage1`), freezes
 `config.train.frozen_modules` and trains the UAV path. A run resumes from
 `DIR/checkpoints` first, so re-running the same command after a crash goes on
 where the last checkpoint left off (model, optimizer, step and data position).
@@ -47,13 +47,14 @@ from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 from ml_collections import config_flags
 
-from gair_jax import checkpoint
 from gair_jax import data as data_lib
-from gair_jax import losses
 from gair_jax import models
-from gair_jax import train_state
-from gair_jax import training_logs
-from gair_jax import warm_start
+from gair_jax.data import synthetic
+from gair_jax.train import checkpoint
+from gair_jax.train import losses
+from gair_jax.train import train_state
+from gair_jax.train import training_logs
+from gair_jax.train import warm_start
 
 # Compiled init / train-step / forward functions, shared by every run of one
 # process with the same model, loss, optimizer and devices (tests, benchmarks).
@@ -64,7 +65,7 @@ class Compiled:
   """The jitted functions of one (model, loss, optimizer, mesh)."""
 
   def __init__(self, config: ml_collections.ConfigDict, steps_per_epoch: int, mesh: jax.sharding.Mesh):
-    self.model = models.build_model(config.model)
+    self.model = models.build_model(config.model, config.train.frozen_modules)
     self.schedule = train_state.learning_rate_schedule(config.train, steps_per_epoch)
     self.tx = train_state.make_optimizer(config.train, steps_per_epoch)
     self.frozen = tuple(config.train.frozen_modules)
@@ -132,7 +133,16 @@ def global_batch(local_batch: dict, sharding: NamedSharding) -> dict:
 
 
 def training_dataset(config: ml_collections.ConfigDict):
-  """`(grain dataset, number of training samples)` of this process's shard, repeating forever."""
+  """`(grain dataset, number of training samples)` of this process's shard, repeating forever.
+
+  `config.data.source` picks the data: `'tfds'`, the train split under
+  `data.data_dir`; `'synthetic'`, one random batch of the config's shapes
+  (`gair_jax.data.synthetic`, one batch an epoch), with no dataset on disk.
+  """
+  if config.data.source == "synthetic":
+    return synthetic.synthetic_dataset(config, jax.process_count()), config.data.batch_size
+  if config.data.source != "tfds":
+    raise ValueError(f"config.data.source is {config.data.source!r}; expected 'tfds' or 'synthetic'")
   source = data_lib.open_split(config.data.data_dir, "train")
   index = data_lib.pipeline.build_index(source, config.data.ego_kind, config.data.all_egos_train)
   num_samples = len(index)
@@ -258,14 +268,10 @@ def main(argv):
     sys.exit(2)
 
 
-def _define_flags() -> None:
-  """Command-line flags, defined only when this module is the program (so others can import it)."""
+def define_flags() -> None:
+  """The command's flags; only `python -m gair_jax.train` defines them, so importing this module defines none."""
   config_flags.DEFINE_config_file("config", None, "Training config file (configs/stage1.py or stage2.py).",
                                   lock_config=True)
   flags.DEFINE_string("workdir", None, "Run directory: checkpoints, logs, summary.")
   flags.mark_flags_as_required(["config", "workdir"])
 
-
-if __name__ == "__main__":
-  _define_flags()
-  app.run(main)

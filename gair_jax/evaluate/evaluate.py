@@ -5,10 +5,11 @@ r"""Evaluates a checkpoint on a split: BEV and 3D AP tables, PR curves and BEV p
 
 Runs the model of `eval.checkpoint_dir` (default DIR; a merged model or any
 stage's checkpoint) on `eval.split` with the config's agent combination (ego =
-the first vehicle of each frame, as OpenCOOD; collaborators within
+each frame's default ego, the first vehicle in OpenCOOD's order as
+`gair_jax.agents.default_ego` picks it; collaborators within
 `data.comm_range`, at most `data.max_vehicles` / `data.max_uavs`) and pose
-noise, post-processes (`gair_jax.postprocess`) and computes AP at
-`eval.iou_thresholds` with `gair_jax.metrics` for BEV (2D) and 3D IoU.
+noise, post-processes (`gair_jax.evaluate.postprocess`) and computes AP at
+`eval.iou_thresholds` with `gair_jax.evaluate.metrics` for BEV (2D) and 3D IoU.
 
 Writes into DIR/eval/: `results.json` (all numbers as fractions in [0, 1],
 plus the agent combination, noise, split, frame count and checkpoint step),
@@ -31,9 +32,16 @@ import jax
 import ml_collections
 import numpy as np
 import tqdm
+from absl import app
+from absl import flags
+from absl import logging
+from ml_collections import config_flags
 
-from gair_jax import checkpoint, geometry, metrics, models, postprocess, visualize
+from gair_jax import agents, geometry, models
 from gair_jax.data import augment, pipeline
+from gair_jax.evaluate import metrics, postprocess
+from gair_jax.evaluate import plots
+from gair_jax.train import checkpoint
 
 EVAL_SUBDIR = 'eval'
 MODE_NAMES = {'bev': 'BEV (2D)', '3d': '3D'}
@@ -94,7 +102,7 @@ def _camera_view(batch, index: int):
   The batch image is the eval-transformed one, so its camera matrix is the raw
   intrinsic followed by the pixel map ``post_rot, post_trans``.
   """
-  group = 'uav' if int(batch['ego_kind'][index]) == 1 else 'veh'
+  group = agents.GROUPS[int(batch['ego_kind'][index])]
   if batch[f'{group}_images'].shape[1] == 0 or not batch[f'{group}_mask'][index, 0]:
     return None
   image = batch[f'{group}_images'][index, 0, 0] * augment.IMAGENET_STD + augment.IMAGENET_MEAN
@@ -110,7 +118,7 @@ def _agents(batch, index: int):
   """Clean positions ``(N, 3)`` in the ego frame, kinds ``(N,)`` and ids ``(N,)`` of a sample's agents."""
   ego_pose = batch['ego_pose'][index]
   positions, kinds, ids = [], [], []
-  for kind, group in enumerate(('veh', 'uav')):
+  for kind, group in agents.GROUPS.items():
     for slot in np.flatnonzero(batch[f'{group}_mask'][index]):
       positions.append(geometry.relative_transform(batch[f'{group}_pose'][index, slot], ego_pose)[:3, 3])
       kinds.append(kind)
@@ -121,14 +129,14 @@ def _agents(batch, index: int):
 def _plot_frame(eval_dir, number, frame, view, agents, bev_range) -> list[str]:
   """Writes the BEV and camera plots of one frame; returns their file names."""
   title = f"frame {number}: {len(frame['pred_boxes'])} predictions, {len(frame['gt_boxes'])} GT"
-  bev = visualize.bev_detections_figure(frame['pred_boxes'], frame['pred_scores'], frame['gt_boxes'], bev_range,
+  bev = plots.bev_detections_figure(frame['pred_boxes'], frame['pred_scores'], frame['gt_boxes'], bev_range,
                                         *agents, title=title)
-  names = [visualize.save_figure(bev, eval_dir / f'frame_{number}_bev.png').name]
+  names = [plots.save_figure(bev, eval_dir / f'frame_{number}_bev.png').name]
   if view is not None:
     image, intrinsic, cam_to_ego = view
-    camera = visualize.camera_detections_figure(image, frame['pred_boxes'], frame['pred_scores'], frame['gt_boxes'],
+    camera = plots.camera_detections_figure(image, frame['pred_boxes'], frame['pred_scores'], frame['gt_boxes'],
                                                 cam_to_ego, intrinsic, title=f'frame {number}: ego front camera')
-    names.append(visualize.save_figure(camera, eval_dir / f'frame_{number}_camera.png').name)
+    names.append(plots.save_figure(camera, eval_dir / f'frame_{number}_camera.png').name)
   return names
 
 
@@ -139,11 +147,11 @@ def _percent(value: float) -> str:
 def format_table(results: dict[str, Any]) -> str:
   """The AP table of ``results`` as markdown (percent)."""
   thresholds = results['iou_thresholds']
-  agents, noise = results['agents'], results['pose_noise']
+  team, noise = results['agents'], results['pose_noise']
   lines = [
       f"Split `{results['split']}`, {results['num_frames']} frames, {results['num_gt']} GT boxes, "
       f"{results['num_detections']} detections; checkpoint step {results['checkpoint']['step']}; "
-      f"agents: up to {agents['max_vehicles']} vehicles + {agents['max_uavs']} UAVs (ego: first vehicle); "
+      f"agents: up to {team['max_vehicles']} vehicles + {team['max_uavs']} UAVs (ego: first vehicle); "
       f"pose noise σp = {noise['pos_std_m']} m, σr = {noise['yaw_std_deg']}°; "
       f"{results['sort']} sort.",
       '',
@@ -173,6 +181,9 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
     FileNotFoundError: no checkpoint or no dataset, naming the command that
       makes it.
   """
+  if config.data.source != 'tfds':
+    raise ValueError(f"config.data.source is {config.data.source!r}; evaluation reads the TFDS split of "
+                     "data.data_dir ('tfds')")
   workdir = pathlib.Path(workdir)
   checkpoint_dir = pathlib.Path(config.eval.checkpoint_dir or workdir)
   run_config, variables, step = _load_checkpoint(checkpoint_dir)
@@ -190,7 +201,7 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
                                          lidar_range=config.lidar_range, process_index=0, process_count=1)
   max_frames = int(config.eval.max_frames) or len(source)
   variables = jax.device_put(variables)
-  frames, plots = [], []
+  frames, plot_files = [], []
   progress = tqdm.tqdm(total=min(max_frames, len(source)), desc=f'eval {config.eval.split}', unit='frame',
                        file=sys.stdout)
   for batch in dataset:
@@ -201,7 +212,7 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
       frame = {'pred_boxes': detections['boxes'][i][keep], 'pred_scores': detections['scores'][i][keep],
                'gt_boxes': batch['gt_boxes'][i][batch['gt_mask'][i]]}
       if len(frames) < config.eval.num_plot_frames:
-        plots += _plot_frame(eval_dir, len(frames), frame, _camera_view(batch, i), _agents(batch, i),
+        plot_files += _plot_frame(eval_dir, len(frames), frame, _camera_view(batch, i), _agents(batch, i),
                              config.lidar_range)
       frames.append(frame)
     progress.update(min(count, progress.total - progress.n))
@@ -232,20 +243,20 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
                       'max_extent_m': settings.max_extent, 'range': list(settings.detection_range),
                       'pre_nms_top_k': settings.top_k, 'max_detections': settings.max_detections},
   }
-  pr_figure = visualize.pr_curves_figure(
+  pr_figure = plots.pr_curves_figure(
       {MODE_NAMES[mode]: {t: (c.recall, c.precision, c.ap) for t, c in per_mode.items()}
        for mode, per_mode in curves.items()},
       title=f"{config.eval.split}: {len(frames)} frames, {results['num_gt']} GT boxes")
-  plots.append(visualize.save_figure(pr_figure, eval_dir / 'pr_curves.png').name)
-  results['plots'] = plots
+  plot_files.append(plots.save_figure(pr_figure, eval_dir / 'pr_curves.png').name)
+  results['plots'] = plot_files
   (eval_dir / 'results.json').write_text(json.dumps(results, indent=1))
   (eval_dir / 'results.md').write_text(format_table(results))
   return results
 
 
 def main(argv) -> None:
-  del argv
-  from absl import flags, logging  # pylint: disable=g-import-not-at-top
+  if len(argv) > 1:
+    raise app.UsageError(f'unexpected arguments: {argv[1:]}')
   logging.set_verbosity(logging.WARNING)  # orbax / TFDS info lines would bury the table
   try:
     results = evaluate(flags.FLAGS.config, flags.FLAGS.workdir)
@@ -257,15 +268,9 @@ def main(argv) -> None:
         f"{len(results['plots'])} plots")
 
 
-def _define_flags():
-  from absl import flags  # pylint: disable=g-import-not-at-top
-  from ml_collections import config_flags  # pylint: disable=g-import-not-at-top
+def define_flags() -> None:
+  """The command's flags; only `python -m gair_jax.evaluate` defines them, so importing this module defines none."""
   config_flags.DEFINE_config_file('config', None, 'eval config file, e.g. configs/eval.py:tiny', lock_config=True)
   flags.DEFINE_string('workdir', None, 'output folder (and default checkpoint folder)')
   flags.mark_flags_as_required(['config', 'workdir'])
 
-
-if __name__ == '__main__':
-  from absl import app  # pylint: disable=g-import-not-at-top
-  _define_flags()
-  app.run(main)
