@@ -40,8 +40,9 @@ def conv_calls(config) -> collections.Counter:
       kind = "transpose" if isinstance(module, conv.ConvTranspose) else "conv"
       padding = (module.padding if isinstance(module.padding, (int, str))
                  else tuple(tuple(p) for p in module.padding))
+      strides = module.strides or 1
       calls[(kind, tuple(args[0].shape), module.features, tuple(module.kernel_size),
-             tuple(module.strides or (1, 1)), padding,
+             (strides, strides) if isinstance(strides, int) else tuple(strides), padding,
              getattr(module, "feature_group_count", 1))] += 1
     return next_fun(*args, **kwargs)
 

@@ -11,7 +11,11 @@ import optax
 import pytest
 from jax import lax
 
+from configs import stage2
+from gair_jax import models
+from gair_jax.data import synthetic
 from gair_jax.models import conv
+from gair_jax.train import losses
 
 # XLA's backend optimisations off: compiles ~3x faster; these tests check values, not speed.
 FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
@@ -150,18 +154,8 @@ def test_auto_is_gemm_on_cpu_and_unknown_names_are_refused():
 
 def test_whole_model_loss_and_gradients_do_not_depend_on_the_implementation():
   """Tiny stage-2 model (UAV encoder, CDSC, pyramid, head: every conv kind), loss + gradient."""
-  import importlib.util  # pylint: disable=g-import-not-at-top
-  import pathlib  # pylint: disable=g-import-not-at-top
-  from configs import stage2  # pylint: disable=g-import-not-at-top
-  from gair_jax import losses  # pylint: disable=g-import-not-at-top
-  from gair_jax import models  # pylint: disable=g-import-not-at-top
-
-  spec = importlib.util.spec_from_file_location(
-      "bench_train_step", pathlib.Path(__file__).parents[1] / "benchmarks" / "bench_train_step.py")
-  bench = importlib.util.module_from_spec(spec)
-  spec.loader.exec_module(bench)
   config = stage2.get_config("tiny")
-  batch = jax.tree.map(jnp.asarray, bench.synthetic_batch(config, 2))
+  batch = jax.tree.map(jnp.asarray, synthetic.synthetic_batch(config, 2))
   results = {}
   for impl in ("xla", "gemm"):
     config.model.conv_impl = impl
