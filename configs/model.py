@@ -47,7 +47,7 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
     image = dict(stem_channels=32, stage_channels=[32, 64, 128, 256], stage_blocks=[1, 2, 2, 2],
                  up_channels=512, downsample=8, feature_channels=128)
     bev_filters, bev_blocks, bev_stride = 64, 3, 2
-    m.pyramid = dict(layer_nums=[3, 5, 8], strides=[1, 2, 2], filters=[64, 128, 256], groups=32,
+    m.fusion = dict(name="pyramid", layer_nums=[3, 5, 8], strides=[1, 2, 2], filters=[64, 128, 256], groups=32,
                      width_per_group=4, upsample_filters=[128, 128, 128])
     m.shrink = dict(channels=[256, 256])
     m.cdsc = dict(dim=64, num_blocks=3)
@@ -65,7 +65,7 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
     bev_filters, bev_blocks, bev_stride = 32, 2, 1
     # Dense (groups=1) bottlenecks of the same inner width as HEAL's grouped ones: XLA's
     # CPU backward of grouped convolutions is slow (small step 1.12 s -> 0.50 s, B=4, 1 vehicle).
-    m.pyramid = dict(layer_nums=[1, 1, 1], strides=[1, 2, 2], filters=[32, 48, 64], groups=1,
+    m.fusion = dict(name="pyramid", layer_nums=[1, 1, 1], strides=[1, 2, 2], filters=[32, 48, 64], groups=1,
                      width_per_group=64, upsample_filters=[32, 32, 32])
     m.shrink = dict(channels=[48, 48])
     m.cdsc = dict(dim=32, num_blocks=3)
@@ -76,7 +76,7 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
     image = dict(stem_channels=8, stage_channels=[8, 16, 24, 32], stage_blocks=[1, 1, 1, 1],
                  up_channels=32, downsample=8, feature_channels=16)
     bev_filters, bev_blocks, bev_stride = 16, 3, 2
-    m.pyramid = dict(layer_nums=[1, 1, 1], strides=[1, 2, 2], filters=[16, 24, 32], groups=4,
+    m.fusion = dict(name="pyramid", layer_nums=[1, 1, 1], strides=[1, 2, 2], filters=[16, 24, 32], groups=4,
                      width_per_group=16, upsample_filters=[16, 16, 16])
     m.shrink = dict(channels=[32, 32])
     m.cdsc = dict(dim=16, num_blocks=3)
@@ -90,6 +90,10 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
   m.anchor = dict(l=3.9, w=1.6, h=1.56, z=-1.0, yaws_deg=[0.0, 90.0])
   m.targets = dict(pos_threshold=0.6, neg_threshold=0.45, dir_offset=0.7853, num_dir_bins=2)
   m.use_sopt = True
+  # How UAV agents enter the fusion: "cdsc" (OpenCOOD-Air: their own `uav_encoder`, then CDSC;
+  # trained in stage 2) or "pseudo_vehicle" (the baselines: the vehicle encoder's weights on the
+  # UAV's images, with the UAV grid, depth and z range of `uav_encoder`; no CDSC, no SOPT).
+  m.uav_path = "cdsc"
   # Convolutions (gair_jax.models.conv): "gemm" = GEMM-gradient forms for XLA:CPU, "xla" =
   # plain lax convolutions (cuDNN / TPU), "auto" = "gemm" on the CPU backend, else "xla".
   m.conv_impl = "auto"

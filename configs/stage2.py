@@ -4,7 +4,7 @@ r"""Stage 2: UAV encoder + CDSC + SOPT on UAV-as-ego samples, fusion backbone an
       --config.stage1_workdir=runs/stage1 [--config.data.data_dir=...] [--config.train.steps=N]
 
 Needs a finished stage-1 run (`configs/stage1.py`) in `stage1_workdir`:
-`pyramid`, `shrink` and `head` are copied from it and frozen (zero updates,
+`fusion`, `shrink` and `head` are copied from it and frozen (zero updates,
 BatchNorm on running averages), `uav_encoder` starts as a copy of its
 `veh_encoder` (every leaf whose shape matches), `cdsc` and `sopt` start fresh.
 Samples have a UAV as ego and no vehicles (`max_vehicles = 0`, `max_uavs = 1`);
@@ -30,7 +30,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   c.model.use_sopt = True
   # Zero updates for these groups, and their BatchNorms on running averages (the model is
   # built with them as `frozen_modules`).
-  c.train.frozen_modules = ("pyramid", "shrink", "head")
+  c.train.frozen_modules = ("fusion", "shrink", "head")
   if variant == "tiny":
     c.stage1_workdir = "runs/tiny_stage1"
     c.train.steps = 40

@@ -22,7 +22,7 @@ from gair_jax.models import cdsc
 from gair_jax.models import convnext
 from gair_jax.models import head
 from gair_jax.models import lift_splat
-from gair_jax.models import pyramid_fusion
+from gair_jax.models import fusion
 from gair_jax.models import sopt
 from gair_jax.models import warp
 
@@ -93,7 +93,7 @@ def shapes(tree):
 
 def test_parameter_groups_match_the_contract(tiny):
   _, _, variables = tiny
-  assert set(variables["params"]) == {"veh_encoder", "uav_encoder", "cdsc", "sopt", "pyramid",
+  assert set(variables["params"]) == {"veh_encoder", "uav_encoder", "cdsc", "sopt", "fusion",
                                       "shrink", "head"}
   # Stage 2 initialises the UAV encoder from the vehicle encoder: same tree, same shapes.
   assert shapes(variables["params"]["veh_encoder"]) == shapes(variables["params"]["uav_encoder"])
@@ -127,7 +127,7 @@ def test_masked_agent_contributes_nothing(tiny):
 def test_vehicles_only_stage1_batch(tiny):
   _, model, variables = tiny
   stage1 = {k: v for k, v in variables["params"].items()
-            if k in ("veh_encoder", "pyramid", "shrink", "head")}
+            if k in ("veh_encoder", "fusion", "shrink", "head")}
   stage1_vars = {"params": stage1, "batch_stats": variables["batch_stats"]}
   out = apply_eval(model, stage1_vars, fake_batch(2, 0))
   assert out["cls_logits"].shape == (1, 32, 32, 2)
@@ -161,9 +161,10 @@ def test_module_output_shapes(tiny):
     bev_out = backbone.apply(sub_variables(variables, "veh_encoder", "bev_backbone"),
                              jnp.ones((3, 64, 64, 16)), jnp.array([True, True, False]),
                              train=False)
-    theta = warp.normalized_affine(agent_to_ego, (51.2, 51.2))
-    fused, occ = pyramid_fusion.PyramidFusion(cfg.pyramid).apply(
-        sub_variables(variables, "pyramid"), bev, fields[-1], theta, train=False)
+    theta = warp.pairwise_affine(agent_to_ego, (51.2, 51.2))
+    kinds = jnp.zeros(fields[-1].shape, jnp.int32)
+    fused, aux = fusion.get("pyramid")(cfg.fusion).apply(
+        sub_variables(variables, "fusion"), bev, fields[-1], theta, kinds, train=False)
     shrunk = head.Shrink(cfg.shrink.channels).apply(sub_variables(variables, "shrink"), fused)
     heads = head.AnchorHead(2).apply(sub_variables(variables, "head"), shrunk)
     block = convnext.ConvNeXtBlock().apply(sub_variables(variables, "cdsc", "block0"),
@@ -172,14 +173,14 @@ def test_module_output_shapes(tiny):
         sub_variables(variables, "cdsc"), jnp.ones((2, 16, 16, 16)))
     offset = sopt.SOPT(s.dim, s.num_layers, s.num_heads, s.mlp_ratio, s.patch, s.clip, s.output_scale).apply(
         sub_variables(variables, "sopt"), converted)
-    return dict(encoder=(bev, depth), bev_backbone=bev_out, pyramid=(fused, occ), shrink=shrunk,
+    return dict(encoder=(bev, depth), bev_backbone=bev_out, fusion=(fused, aux["occupancy"]), shrink=shrunk,
                 head=heads, convnext=block, cdsc=converted, sopt=offset)
 
   out = shapes(fast_jit(run_modules, variables, fields, batch["veh_agent_to_ego"])(
       variables, fields, batch["veh_agent_to_ego"]))
   assert out["encoder"] == ((1, 2, 32, 32, 16), (1, 2, 4, 12, 16, 16))
   assert out["bev_backbone"] == (3, 32, 32, 16)
-  assert out["pyramid"] == ((1, 32, 32, 48), ((1, 2, 32, 32), (1, 2, 16, 16), (1, 2, 8, 8)))
+  assert out["fusion"] == ((1, 32, 32, 48), ((1, 2, 32, 32), (1, 2, 16, 16), (1, 2, 8, 8)))
   assert out["shrink"] == (1, 32, 32, 32)
   assert out["head"] == {"cls_logits": (1, 32, 32, 2), "reg": (1, 32, 32, 2, 7),
                          "dir_logits": (1, 32, 32, 2, 2)}
@@ -190,14 +191,14 @@ def test_module_output_shapes(tiny):
 
 def test_frozen_modules_keep_their_batch_stats_in_training(tiny):
   cfg, _, variables = tiny
-  frozen = ("pyramid", "shrink", "head")  # stage 2's train.frozen_modules
-  # Of the frozen groups only the pyramid has BatchNorms (shrink and head are plain convs).
-  assert set(variables["batch_stats"]) & set(frozen) == {"pyramid"}
+  frozen = ("fusion", "shrink", "head")  # stage 2's train.frozen_modules
+  # Of the frozen groups only the fusion has BatchNorms (shrink and head are plain convs).
+  assert set(variables["batch_stats"]) & set(frozen) == {"fusion"}
   model = models.build_model(cfg, frozen)
   batch = fake_batch(2, 1)
   train_apply = fast_jit(lambda v, b: model.apply(v, b, train=True, mutable=["batch_stats"]), variables, batch)
   _, updates = train_apply(variables, batch)
-  jax.tree.map(np.testing.assert_array_equal, updates["batch_stats"]["pyramid"], variables["batch_stats"]["pyramid"])
+  jax.tree.map(np.testing.assert_array_equal, updates["batch_stats"]["fusion"], variables["batch_stats"]["fusion"])
   # In the same call the (trainable) encoder did update its statistics.
   before = jax.tree.leaves(variables["batch_stats"]["veh_encoder"])
   after = jax.tree.leaves(updates["batch_stats"]["veh_encoder"])

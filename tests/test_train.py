@@ -41,7 +41,7 @@ from gair_jax.train import train_state
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 STAGE1_STEPS = 4
-FROZEN = ("pyramid", "shrink", "head")
+FROZEN = ("fusion", "shrink", "head")
 
 # One step from the stage-1 checkpoint on one global batch of 4; writes loss and variables.
 _DEVICE_SCRIPT = r"""
@@ -142,7 +142,7 @@ def test_stage1_writes_logs_checkpoints_and_summary(stage1_run):
   _, workdir, summary = stage1_run
   saved = json.loads((workdir / "summary.json").read_text())
   assert saved["steps"] == STAGE1_STEPS and saved["checkpoint_step"] == STAGE1_STEPS
-  assert {r["name"] for r in saved["parameter_groups"]} == {"veh_encoder", "pyramid", "shrink", "head"}
+  assert {r["name"] for r in saved["parameter_groups"]} == {"veh_encoder", "fusion", "shrink", "head"}
   assert all(r["status"] == "trainable" and r["count"] > 0 for r in saved["parameter_groups"])
   final = saved["final_metrics"]
   assert {"cls", "reg", "dir", "occ_0", "depth_veh", "total", "lr", "grad_norm"} <= set(final)
@@ -234,7 +234,7 @@ def test_stage2_freezes_fusion_and_trains_uav_path(stage1_run, stage2_run):
   assert summary["warm_start"]["fresh"] == ["cdsc", "sopt"]
   status = {r["name"]: r["status"] for r in summary["parameter_groups"]}
   assert status == {"uav_encoder": "trainable", "cdsc": "trainable", "sopt": "trainable",
-                    "pyramid": "frozen", "shrink": "frozen", "head": "frozen"}
+                    "fusion": "frozen", "shrink": "frozen", "head": "frozen"}
   assert {"offset", "z_align", "depth_uav"} <= set(summary["final_metrics"])
 
   # The UAV encoder moved away from its copy of the vehicle encoder; CDSC and SOPT from their init.
@@ -262,7 +262,7 @@ def test_offset_loss_gradient_reaches_cdsc_and_uav_encoder(stage2_run):
   grads = jax.jit(jax.grad(offset_only))(variables["params"])
   norms = {group: float(optax.tree.norm(g)) for group, g in grads.items()}
   assert norms["sopt"] > 0 and norms["cdsc"] > 0 and norms["uav_encoder"] > 0, norms
-  assert norms["pyramid"] == 0 and norms["head"] == 0, norms
+  assert norms["fusion"] == 0 and norms["head"] == 0, norms
 
 
 def test_merge_takes_each_path_from_its_stage(stage1_run, stage2_run, tmp_path):

@@ -12,17 +12,20 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
+from gair_jax.models import fusion
 from gair_jax.models import lift_splat
 
 
 def feature_grid(model_config: ml_collections.ConfigDict):
   """Head feature grid of the vehicle BEV grid: ``(Hf, Wf, cell_x, cell_y, x_min, y_min)``.
 
-  The head sees the vehicle BEV grid downsampled by the BEV backbone and the
-  first pyramid level (HEAL: 256 cells / 2 = 128 at 0.8 m).
+  The head sees the vehicle BEV grid downsampled by the BEV backbone and by
+  the fusion (`output_stride`; Pyramid Fusion's first level, HEAL: 256 cells /
+  2 = 128 at 0.8 m).
   """
   enc = model_config.veh_encoder
-  stride = int(np.prod(enc.bev.strides)) * int(model_config.pyramid.strides[0])
+  fusion_stride = fusion.get(model_config.fusion.name).output_stride(model_config.fusion)
+  stride = int(np.prod(enc.bev.strides)) * int(fusion_stride)
   nx, ny = lift_splat.grid_shape(enc.xbound), lift_splat.grid_shape(enc.ybound)
   if nx % stride or ny % stride:
     raise ValueError(f"model config: veh_encoder grid {ny}x{nx} is not divisible by the head "

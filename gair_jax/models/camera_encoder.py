@@ -82,8 +82,14 @@ class CameraEncoder(nn.Module):
 
   @nn.compact
   def __call__(self, images, intrinsics, cam_to_agent, post_rot, post_trans, agent_mask,
-               train: bool):
+               train: bool, geometry: ml_collections.ConfigDict | None = None):
     cfg = self.config
+    # The grid, depth range and z range may come from another encoder section (a UAV seen
+    # through the vehicle encoder's weights); the widths, and so the parameters, stay cfg's.
+    geometry = geometry or cfg
+    if int(geometry.ddiscr[2]) != int(cfg.ddiscr[2]):
+      raise ValueError(f"model config: {int(geometry.ddiscr[2])} depth bins cannot share an "
+                       f"encoder with {int(cfg.ddiscr[2])}")
     b, n, k, h, w, _ = images.shape
     cam_valid = jnp.broadcast_to(agent_mask[:, :, None], (b, n, k))
     trunk_cfg = ml_collections.ConfigDict(dict(cfg.image, num_depth_bins=int(cfg.ddiscr[2])))
@@ -93,11 +99,12 @@ class CameraEncoder(nn.Module):
     depth_logits = depth_logits.reshape(b, n, k, hd, wd, -1)
     features = features.reshape(b, n, k, hd, wd, -1)
     lifted = jax.nn.softmax(depth_logits, axis=-1)[..., None] * features[..., None, :]
-    depths = lift_splat.lid_depth_bins(cfg.ddiscr)
+    depths = lift_splat.lid_depth_bins(geometry.ddiscr)
     points = lift_splat.frustum_to_agent(
         jnp.asarray(lift_splat.frustum((h, w), cfg.image.downsample, depths)),
         intrinsics, cam_to_agent, post_rot, post_trans, cam_valid)
-    bev = lift_splat.splat(lifted, points, cam_valid, cfg.xbound, cfg.ybound, cfg.zbound)
+    bev = lift_splat.splat(lifted, points, cam_valid, geometry.xbound, geometry.ybound,
+                           geometry.zbound)
     _, _, ny, nx, cz = bev.shape
     backbone = bev_backbone.BEVBackbone(cfg.bev.layer_nums, cfg.bev.strides, cfg.bev.filters,
                                         name="bev_backbone")

@@ -12,12 +12,13 @@ import flax.linen as nn
 import jax.numpy as jnp
 import ml_collections
 
+from gair_jax import agents
 from gair_jax.models import camera_encoder
 from gair_jax.models import cdsc
 from gair_jax.models import conv
+from gair_jax.models import fusion
 from gair_jax.models import head
 from gair_jax.models import lift_splat
-from gair_jax.models import pyramid_fusion
 from gair_jax.models import sopt
 from gair_jax.models import warp
 
@@ -70,21 +71,48 @@ class OpenCOODAir(nn.Module):
   """``apply(variables, batch, train)`` -> the output dict of docs/model_interface.md.
 
   ``frozen_modules`` names the top-level groups that training keeps fixed; the
-  BatchNorms among them (those of ``pyramid``; ``shrink`` and ``head`` have
+  BatchNorms among them (those of ``fusion``; ``shrink`` and ``head`` have
   none) run on running averages even with ``train=True`` (HEAL's ``fix_bn``).
   """
   config: ml_collections.ConfigDict
   frozen_modules: tuple[str, ...] = ()
 
-  def _encode(self, batch, group, train):
+  def _encode(self, batch, group, train, encoder=None):
+    """BEV features and depth logits of ``group``'s agents, by ``encoder`` (default its own)."""
     fields = [batch[f"{group}_{f}"] for f in _CAMERA_FIELDS]
-    enc_cfg = self.config[f"{group}_encoder"]
-    return camera_encoder.CameraEncoder(enc_cfg, name=f"{group}_encoder")(*fields, train=train)
+    if encoder is None:
+      encoder = camera_encoder.CameraEncoder(self.config[f"{group}_encoder"], name=f"{group}_encoder")
+      return encoder(*fields, train=train)
+    return encoder(*fields, train=train, geometry=self.config[f"{group}_encoder"])
 
   @nn.compact
   def __call__(self, batch: dict, train: bool) -> dict:
     with conv.implementation(self.config.conv_impl):
       return self._forward(batch, train)
+
+  def _uav_features(self, batch, train, out, veh_encoder):
+    """UAV BEV features on the fusion's grid: through CDSC (ours) or as pseudo-vehicles."""
+    cfg = self.config
+    if cfg.uav_path == "pseudo_vehicle":
+      if veh_encoder is None:
+        veh_encoder = camera_encoder.CameraEncoder(cfg.veh_encoder, name="veh_encoder")
+      bev, depth = self._encode(batch, "uav", train, encoder=veh_encoder)
+      out["depth_logits"]["uav"] = depth
+      return bev
+    if cfg.uav_path != "cdsc":
+      raise ValueError(f"model config: uav_path must be 'cdsc' or 'pseudo_vehicle', got {cfg.uav_path!r}")
+    bev, depth = self._encode(batch, "uav", train)
+    out["depth_logits"]["uav"] = depth
+    b, u = bev.shape[:2]
+    converted = cdsc.CDSC(cfg.cdsc.dim, cfg.cdsc.num_blocks, cfg.veh_encoder.bev.filters[-1],
+                          uav_scale(cfg), name="cdsc")(bev.reshape((b * u,) + bev.shape[2:]))
+    if cfg.use_sopt:
+      s = cfg.sopt
+      offset = sopt.SOPT(s.dim, s.num_layers, s.num_heads, s.mlp_ratio, s.patch, s.clip,
+                         s.output_scale, name="sopt")(converted)
+      out["offset"] = offset.reshape(b, u, 3)
+    converted = converted.reshape((b, u) + converted.shape[1:])
+    return converted * batch["uav_mask"][:, :, None, None, None]
 
   def _forward(self, batch: dict, train: bool) -> dict:
     cfg = self.config
@@ -93,39 +121,33 @@ class OpenCOODAir(nn.Module):
     if num_veh + num_uav == 0:
       raise ValueError("batch: neither veh_images nor uav_images has any agent slot")
     out = {"depth_logits": {}}
-    features, masks, to_ego = [], [], []
+    features, masks, to_ego, kinds = [], [], [], []
+    veh_encoder = None
     if num_veh:
-      bev, depth = self._encode(batch, "veh", train)
+      veh_encoder = camera_encoder.CameraEncoder(cfg.veh_encoder, name="veh_encoder")
+      bev, depth = veh_encoder(*[batch[f"veh_{f}"] for f in _CAMERA_FIELDS], train=train)
       out["depth_logits"]["veh"] = depth
       features.append(bev)
-      masks.append(batch["veh_mask"])
-      to_ego.append(batch["veh_agent_to_ego"])
+      kinds.append(agents.VEHICLE)
     if num_uav:
-      bev, depth = self._encode(batch, "uav", train)
-      out["depth_logits"]["uav"] = depth
-      b, u = bev.shape[:2]
-      converted = cdsc.CDSC(cfg.cdsc.dim, cfg.cdsc.num_blocks, cfg.veh_encoder.bev.filters[-1],
-                            uav_scale(cfg), name="cdsc")(bev.reshape((b * u,) + bev.shape[2:]))
-      if cfg.use_sopt:
-        s = cfg.sopt
-        offset = sopt.SOPT(s.dim, s.num_layers, s.num_heads, s.mlp_ratio, s.patch, s.clip,
-                           s.output_scale, name="sopt")(converted)
-        out["offset"] = offset.reshape(b, u, 3)
-      converted = converted.reshape((b, u) + converted.shape[1:])
-      features.append(converted * batch["uav_mask"][:, :, None, None, None])
-      masks.append(batch["uav_mask"])
-      to_ego.append(batch["uav_agent_to_ego"])
+      features.append(self._uav_features(batch, train, out, veh_encoder))
+      kinds.append(agents.UAV)
     if len({f.shape[2:] for f in features}) > 1:
-      raise ValueError(f"model config: vehicle BEV features {features[0].shape[2:]} and CDSC "
-                       f"output {features[-1].shape[2:]} differ; check the encoders' xbound "
+      raise ValueError(f"model config: vehicle BEV features {features[0].shape[2:]} and UAV "
+                       f"features {features[-1].shape[2:]} differ; check the encoders' xbound "
                        "and bev.strides")
+    groups = [g for g, n in (("veh", num_veh), ("uav", num_uav)) if n]
+    b = features[0].shape[0]
+    agent_kind = jnp.concatenate([jnp.full((b, f.shape[1]), k, jnp.int32)
+                                  for f, k in zip(features, kinds)], axis=1)
     features = jnp.concatenate(features, axis=1)
-    mask = jnp.concatenate(masks, axis=1).astype(bool)
-    theta = warp.normalized_affine(jnp.concatenate(to_ego, axis=1).astype(jnp.float32),
-                                   grid_extent(cfg.veh_encoder))
-    fused, occupancy = pyramid_fusion.PyramidFusion(cfg.pyramid, "pyramid" in self.frozen_modules, name="pyramid")(
-        features, mask, theta, train)
+    mask = jnp.concatenate([batch[f"{g}_mask"] for g in groups], axis=1).astype(bool)
+    agent_to_ego = jnp.concatenate([batch[f"{g}_agent_to_ego"] for g in groups], axis=1)
+    pairwise_theta = warp.pairwise_affine(agent_to_ego.astype(jnp.float32), grid_extent(cfg.veh_encoder))
+    fusion_cls = fusion.get(cfg.fusion.name)
+    fused, aux = fusion_cls(cfg.fusion, "fusion" in self.frozen_modules, name="fusion")(
+        features, mask, pairwise_theta, agent_kind, train)
     x = head.Shrink(cfg.shrink.channels, name="shrink")(fused)
     out.update(head.AnchorHead(len(cfg.anchor.yaws_deg), cfg.targets.num_dir_bins, name="head")(x))
-    out["occupancy"] = occupancy
+    out.update(aux)
     return out

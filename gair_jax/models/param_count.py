@@ -18,13 +18,13 @@ from gair_jax import models
 from gair_jax.data import synthetic
 
 _GROUPS = {
-    "stage 1 (V2V / HEAL-style: veh_encoder + pyramid + shrink + head)":
-        ("veh_encoder", "pyramid", "shrink", "head"),
+    "stage 1 (V2V / HEAL-style: veh_encoder + fusion + shrink + head)":
+        ("veh_encoder", "fusion", "shrink", "head"),
     "stage 2 trainables (uav_encoder + cdsc + sopt)": ("uav_encoder", "cdsc", "sopt"),
     "merged deployable (stage 1 + uav_encoder + cdsc, SOPT dropped)":
-        ("veh_encoder", "uav_encoder", "cdsc", "pyramid", "shrink", "head"),
+        ("veh_encoder", "uav_encoder", "cdsc", "fusion", "shrink", "head"),
     "all trained across both stages (stage 1 + stage 2)":
-        ("veh_encoder", "uav_encoder", "cdsc", "sopt", "pyramid", "shrink", "head"),
+        ("veh_encoder", "uav_encoder", "cdsc", "sopt", "fusion", "shrink", "head"),
 }
 
 

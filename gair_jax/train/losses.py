@@ -308,13 +308,14 @@ def compute_losses(out: dict, batch: dict, model_config: ml_collections.ConfigDi
   }
 
   groups = _agent_groups(batch)
-  agent_labels = jnp.concatenate(
-      [_assign(anchors, batch[f"{g}_gt_boxes"], batch[f"{g}_gt_mask"], model_config)["labels"]
-       for g in groups], axis=1)
-  agent_mask = jnp.concatenate([batch[f"{g}_mask"] for g in groups], axis=1)
-  occ = occupancy_loss(out["occupancy"], agent_labels, agent_mask, loss_config)
-  for level, term in enumerate(occ):
-    terms[f"occ_{level}"] = loss_config.occ_weight * term
+  if "occupancy" in out:  # fusions with per-level occupancy heads (Pyramid Fusion)
+    agent_labels = jnp.concatenate(
+        [_assign(anchors, batch[f"{g}_gt_boxes"], batch[f"{g}_gt_mask"], model_config)["labels"]
+         for g in groups], axis=1)
+    agent_mask = jnp.concatenate([batch[f"{g}_mask"] for g in groups], axis=1)
+    occ = occupancy_loss(out["occupancy"], agent_labels, agent_mask, loss_config)
+    for level, term in enumerate(occ):
+      terms[f"occ_{level}"] = loss_config.occ_weight * term
 
   for g in groups:
     depth_targets = anchor_lib.depth_bin_targets(batch[f"{g}_depth"], model_config, g)

@@ -2,7 +2,7 @@ r"""Stage 3: the deployable ground-air model from a stage-1 and a stage-2 run.
 
   python -m gair_jax.merge --stage1 runs/stage1 --stage2 runs/stage2 --out runs/merged
 
-The vehicle path (`veh_encoder`) and the fusion (`pyramid`, `shrink`, `head`)
+The vehicle path (`veh_encoder`) and the fusion (`fusion`, `shrink`, `head`)
 come from stage 1, the UAV path (`uav_encoder`, `cdsc`) from stage 2; SOPT
 (training only) is dropped. DIR3 gets a model-only orbax checkpoint and its
 config (`use_sopt = False`; data: vehicles as ego with `data.max_uavs` UAVs,
@@ -23,10 +23,10 @@ from absl import flags
 from configs import common
 from gair_jax.train import checkpoint
 
-FROM_STAGE1 = ("veh_encoder", "pyramid", "shrink", "head")
+FROM_STAGE1 = ("veh_encoder", "fusion", "shrink", "head")
 FROM_STAGE2 = ("uav_encoder", "cdsc")
 # Model-config sections the stage-2 run must share with stage 1 (it trained against them).
-SHARED_MODEL_SECTIONS = ("pyramid", "shrink", "anchor", "targets", "veh_encoder")
+SHARED_MODEL_SECTIONS = ("fusion", "shrink", "anchor", "targets", "veh_encoder")
 
 
 def merged_config(config1: ml_collections.ConfigDict, config2: ml_collections.ConfigDict,

@@ -51,7 +51,7 @@ def copy_group(target: dict, source: dict, target_name: str, source_name: str, *
 def stage2_from_stage1(variables: dict, stage1_variables: dict, where: str) -> tuple[dict, dict]:
   """Stage 2's initial variables from a freshly initialised stage-2 model and stage 1.
 
-  Every group the two share by name (`pyramid`, `shrink`, `head`) is copied
+  Every group the two share by name (`fusion`, `shrink`, `head`) is copied
   exactly; `uav_encoder` is initialised from `veh_encoder` wherever a leaf's
   shape matches; the rest (`cdsc`, `sopt`) keeps its fresh initialisation.
 

@@ -34,18 +34,28 @@ def occupancy_weights(warped_score: jax.Array) -> jax.Array:
 
 
 class PyramidFusion(nn.Module):
-  """Args of ``__call__``: features ``(B, N, H, W, C)``, agent_mask ``(B, N)``,
-  theta ``(B, N, 2, 3)`` (`warp.normalized_affine`), train.
+  """The fusion interface of `gair_jax.models.fusion`; only ``pairwise_theta[:, 0]`` (to the ego) is used.
 
-  Returns ``(fused (B, H / s0, W / s0, sum(upsample_filters)), occupancy)``,
+  Args of ``__call__``: features ``(B, N, H, W, C)``, agent_mask ``(B, N)``,
+  pairwise_theta ``(B, N, N, 2, 3)`` (`warp.pairwise_affine`), agent_kind
+  ``(B, N)`` (unused: every agent is fused alike), train.
+
+  Returns ``(fused (B, H / s0, W / s0, sum(upsample_filters)), {"occupancy": ...})``,
   occupancy a tuple of ``(B, N, H_l, W_l)`` logits per level in agent frames.
   """
   config: ml_collections.ConfigDict
   frozen_bn: bool = False
 
+  @staticmethod
+  def output_stride(config: ml_collections.ConfigDict) -> int:
+    """Input cells per fused cell: the first level's stride."""
+    return int(config.strides[0])
+
   @nn.compact
-  def __call__(self, features, agent_mask, theta, train: bool):
+  def __call__(self, features, agent_mask, pairwise_theta, agent_kind, train: bool):
+    del agent_kind
     cfg = self.config
+    theta = pairwise_theta[:, 0]
     ura = (not train) or self.frozen_bn
     b, n = features.shape[:2]
     x = features.reshape((b * n,) + features.shape[2:])
@@ -71,4 +81,4 @@ class PyramidFusion(nn.Module):
       fused = nn.BatchNorm(use_running_average=ura, momentum=0.99, epsilon=1e-3,
                            name=f"deconv_bn{level}")(fused)
       fused_levels.append(nn.relu(fused))
-    return jnp.concatenate(fused_levels, axis=-1), tuple(occupancy)
+    return jnp.concatenate(fused_levels, axis=-1), {"occupancy": tuple(occupancy)}
