@@ -74,12 +74,12 @@ class Demo:
     stats = json.loads(_run_command(
         "data_prep.synth", f"--preset={self.config.preset}", f"--out={self.raw}", f"--seed={self.config.seed}",
         f"--workers={os.cpu_count() or 1}"))
-    _write_json(self.raw / "generate_stats.json", stats)
+    write_json(self.raw / "generate_stats.json", stats)
 
   def build(self) -> None:
     report = _run_command("data_prep.build", f"--raw={self.raw}", f"--data_dir={self.tfds}")
     print(report, end="")
-    _write_json(self.tfds / "build_done.json", {"report": report.splitlines()})
+    write_json(self.tfds / "build_done.json", {"report": report.splitlines()})
 
   def _stage_config(self, stage_config: ml_collections.ConfigDict, steps: int) -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict(stage_config.to_dict())
@@ -97,9 +97,9 @@ class Demo:
 
   def merge(self) -> None:
     merge_lib.merge(self.stage1_dir, self.stage2_dir, self.merged_dir)
-    _write_json(self.merged_dir / "merge_done.json", {"stage1": str(self.stage1_dir), "stage2": str(self.stage2_dir)})
+    write_json(self.merged_dir / "merge_done.json", {"stage1": str(self.stage1_dir), "stage2": str(self.stage2_dir)})
 
-  def _eval_config(self, combination: str) -> ml_collections.ConfigDict:
+  def eval_config(self, combination: str) -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict(self.config.eval.to_dict())
     c.data.data_dir = str(self.tfds)
     vehicles, uavs = self.config.vehicles_only if combination == "vehicles" else self.config.vehicles_and_uavs
@@ -108,7 +108,7 @@ class Demo:
     return c
 
   def evaluate(self, combination: str) -> None:
-    evaluate_lib.evaluate(self._eval_config(combination), self.eval_dirs[combination])
+    evaluate_lib.evaluate(self.eval_config(combination), self.eval_dirs[combination])
 
   def _trained(self, workdir: pathlib.Path, steps: int) -> bool:
     summary = workdir / "summary.json"
@@ -131,9 +131,9 @@ class Demo:
       start = time.perf_counter()
       run_step()
       timings[name] = {"seconds": round(time.perf_counter() - start, 1), "skipped_last_run": False}
-      _write_json(self.timings_path, timings)
+      write_json(self.timings_path, timings)
       print(f"[demo] {name}: {timings[name]['seconds']} s", flush=True)
-    _write_json(self.timings_path, timings)
+    write_json(self.timings_path, timings)
     report = self.write_report(timings)
     print(f"[demo] report: {report}")
     return timings
@@ -196,7 +196,7 @@ def _run_command(module: str, *args: str) -> str:
   return result.stdout
 
 
-def _write_json(path: pathlib.Path, data) -> None:
+def write_json(path: pathlib.Path, data) -> None:
   """Writes JSON atomically (temporary file + rename)."""
   path.parent.mkdir(parents=True, exist_ok=True)
   tmp = path.with_suffix(path.suffix + ".tmp")

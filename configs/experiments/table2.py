@@ -1,0 +1,66 @@
+r"""Table II: OpenCOOD-Air against five V2V methods with UAVs as pseudo-vehicles.
+
+  python -m gair_jax.experiments table2 --workdir runs/table2 [--config configs/experiments/table2.py[:tiny]]
+
+One synthetic dataset (`ours.preset`) for every method. OpenCOOD-Air runs the
+main job's two stages and merge (`configs/demo.py`); each baseline trains in
+one stage on 3 V + 2 U samples (the paper: "each UAV is treated as a
+collaborative pseudo-vehicle"), its UAV images through the vehicle encoder's
+weights (`model.uav_path = 'pseudo_vehicle'`). Every method gets the same
+training budget: `baseline_steps` = ours' stage-1 + stage-2 steps, the same
+batch and the same schedule (Adam, x0.1 decays at the same fractions).
+Every method is evaluated on the same test frames with 3 V + 2 U and with 3 V.
+"""
+
+from __future__ import annotations
+
+import ml_collections
+
+from configs import demo
+from configs import fusion as fusion_configs
+from configs import stage1
+
+# The paper's Table II (3 V + 2 U): 2D / 3D AP@0.7 (%) and parameters (M).
+PAPER = {
+    "v2xvit": dict(label="V2X-ViT", bev=15, iou3d=7, params_m=36.53),
+    "cobevt": dict(label="CoBEVT", bev=33, iou3d=16, params_m=33.61),
+    "where2comm": dict(label="Where2comm", bev=41, iou3d=23, params_m=31.53),
+    "v2vnet": dict(label="V2VNet", bev=66, iou3d=50, params_m=37.69),
+    "heal": dict(label="HEAL", bev=67, iou3d=44, params_m=15.02),
+    "opencood_air": dict(label="OpenCOOD-Air (ours)", bev=71, iou3d=57, params_m=20.33),
+}
+BASELINES = ("heal", "v2vnet", "v2xvit", "cobevt", "where2comm")
+
+
+def baseline_config(variant: str, name: str, steps: int) -> ml_collections.ConfigDict:
+  """The one-stage training config of baseline ``name`` (one of BASELINES)."""
+  if name not in BASELINES:
+    raise ValueError(f"configs/experiments/table2.py: unknown baseline {name!r}; expected one of {BASELINES}")
+  c = stage1.get_config(variant)
+  c.data.max_uavs = 2
+  c.model.uav_path = "pseudo_vehicle"
+  c.model.use_sopt = False
+  # Pseudo-vehicles share the vehicle encoder, so the UAV path uses the vehicle BEV grid
+  # (its own depth range and z range, which reach the ground from 50 m, stay).
+  c.model.uav_encoder.xbound = list(c.model.veh_encoder.xbound)
+  c.model.uav_encoder.ybound = list(c.model.veh_encoder.ybound)
+  if name != "heal":  # HEAL is Pyramid Fusion, ours, trained in one stage
+    c.model.fusion = fusion_configs.fusion_config(name, variant)
+  c.train.steps = steps
+  return c
+
+
+def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
+  """`arg` is the variant: `small` (default) or `tiny` (CI: a few steps per method)."""
+  variant = arg or "small"
+  c = ml_collections.ConfigDict()
+  c.variant = variant
+  c.ours = demo.get_config(variant)
+  c.methods = ("opencood_air",) + BASELINES
+  if variant == "tiny":
+    c.ours.stage1_steps = 4
+    c.ours.stage2_steps = 2
+    c.ours.eval.eval.max_frames = 4
+    c.ours.eval.eval.num_plot_frames = 0
+  c.baseline_steps = c.ours.stage1_steps + c.ours.stage2_steps
+  return c

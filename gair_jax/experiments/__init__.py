@@ -1,0 +1,9 @@
+"""The paper's comparisons, one resumable command each: `python -m gair_jax.experiments NAME --workdir DIR`.
+
+`table2` (`gair_jax.experiments.table2`): OpenCOOD-Air against the five V2V
+baselines with UAVs as pseudo-vehicles. Every experiment skips the runs whose
+outputs already exist, writes `NAME.md` (our numbers beside the paper's) and
+a PNG, and takes its config from `configs/experiments/NAME.py[:tiny]`.
+"""
+
+EXPERIMENTS = ("table2",)

@@ -1,0 +1,194 @@
+"""Table II: every method trained on one dataset with one budget, evaluated on the same test frames.
+
+Layout of the workdir: the main job's steps for OpenCOOD-Air (`raw/`, `tfds/`,
+`stage1/`, `stage2/`, `merged/`, `eval_vehicles/`, `eval_v2v2u/`, as
+`gair_jax.demo` writes them), then `baselines/NAME/{train,eval_v2v2u,eval_vehicles}/`
+for each baseline, and `table2.md`, `table2.json`, `table2.png`. Every run
+whose output exists is skipped, so the command resumes.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import time
+
+import jax
+import ml_collections
+import numpy as np
+from matplotlib.figure import Figure
+
+from configs.experiments import table2 as table2_config
+from gair_jax import demo as demo_lib
+from gair_jax.evaluate import evaluate as evaluate_lib
+from gair_jax.evaluate import plots
+from gair_jax.models import fusion as fusion_lib
+from gair_jax.train import checkpoint
+from gair_jax.train import train as train_lib
+
+COMBINATIONS = ("v2v2u", "vehicles")
+THRESHOLDS = ("0.3", "0.5", "0.7")
+
+
+def _trained_steps(workdir: pathlib.Path):
+  summary = workdir / "summary.json"
+  return json.loads(summary.read_text()).get("steps") if summary.exists() else None
+
+
+def _parameters(checkpoint_dir: pathlib.Path) -> tuple[int, int]:
+  """``(deployed parameters, of which the fusion's)`` of a checkpoint (SOPT, training-only, left out)."""
+  variables, _, _ = checkpoint.load_variables(checkpoint_dir)
+  params = {k: v for k, v in variables["params"].items() if k != "sopt"}
+  count = lambda tree: int(sum(np.size(x) for x in jax.tree.leaves(tree)))
+  return count(params), count(params.get("fusion", {}))
+
+
+def bytes_per_agent(model_config: ml_collections.ConfigDict) -> int:
+  """Bytes one collaborator sends per frame (float32): its whole BEV feature map, ``H x W x C``.
+
+  Where2comm sends only its selected cells; its count is this full map's upper bound.
+  """
+  enc = model_config.veh_encoder
+  cells = 1
+  for bound in (enc.xbound, enc.ybound):
+    size = int(round((bound[1] - bound[0]) / bound[2]))
+    cells *= size // int(np.prod(enc.bev.strides))
+  return 4 * cells * int(enc.bev.filters[-1])
+
+
+class Table2:
+  """The runs of Table II over one workdir; `run()` does those not yet done and writes the table."""
+
+  def __init__(self, config: ml_collections.ConfigDict, workdir):
+    self.config = config
+    self.workdir = pathlib.Path(workdir)
+    self.ours = demo_lib.Demo(config.ours, self.workdir)
+    self.timings_path = self.workdir / "table2_timings.json"
+
+  def _baseline_dir(self, name: str) -> pathlib.Path:
+    return self.workdir / "baselines" / name
+
+  def _eval_dir(self, name: str, combination: str) -> pathlib.Path:
+    if name == "opencood_air":
+      return self.ours.eval_dirs[combination]
+    return self._baseline_dir(name) / f"eval_{combination}"
+
+  def _checkpoint_dir(self, name: str) -> pathlib.Path:
+    return self.ours.merged_dir if name == "opencood_air" else self._baseline_dir(name) / "train"
+
+  def train_baseline(self, name: str) -> None:
+    c = table2_config.baseline_config(self.config.variant, name, self.config.baseline_steps)
+    c.data.data_dir = str(self.ours.tfds)
+    train_lib.train(c, self._baseline_dir(name) / "train")
+
+  def evaluate_baseline(self, name: str, combination: str) -> None:
+    c = self.ours.eval_config(combination)
+    c.eval.checkpoint_dir = str(self._checkpoint_dir(name))
+    evaluate_lib.evaluate(c, self._eval_dir(name, combination))
+
+  def run(self) -> pathlib.Path:
+    """Runs what is missing (ours through the main job's steps), then writes the table; returns its path."""
+    self.workdir.mkdir(parents=True, exist_ok=True)
+    timings = json.loads(self.timings_path.read_text()) if self.timings_path.exists() else {}
+    self.ours.run()
+    if "opencood_air" not in timings or timings["opencood_air"] is None:
+      demo_timings = json.loads(self.ours.timings_path.read_text())
+      timings["opencood_air"] = sum(demo_timings.get(k, {}).get("seconds") or 0.0
+                                    for k in ("stage1", "stage2", "merge"))
+    for name in self.config.methods:
+      if name == "opencood_air":
+        continue
+      train_dir = self._baseline_dir(name) / "train"
+      if _trained_steps(train_dir) != self.config.baseline_steps:
+        print(f"[table2] {name}: training {self.config.baseline_steps} steps", flush=True)
+        begin = time.perf_counter()
+        self.train_baseline(name)
+        timings[name] = round(time.perf_counter() - begin, 1)
+        demo_lib.write_json(self.timings_path, timings)
+      for combination in COMBINATIONS:
+        if not (self._eval_dir(name, combination) / "eval" / "results.json").exists():
+          print(f"[table2] {name}: evaluating {combination}", flush=True)
+          self.evaluate_baseline(name, combination)
+    demo_lib.write_json(self.timings_path, timings)
+    return self.write_table(timings)
+
+  def rows(self, timings: dict) -> list[dict]:
+    """One dict per method: parameters, bytes sent, steps, seconds, AP per combination."""
+    rows = []
+    for name in self.config.methods:
+      ckpt = self._checkpoint_dir(name)
+      _, run_config, _ = checkpoint.load_variables(ckpt)
+      params, fusion_params = _parameters(ckpt)
+      steps = (self.config.ours.stage1_steps + self.config.ours.stage2_steps if name == "opencood_air"
+               else self.config.baseline_steps)
+      results = {c: json.loads((self._eval_dir(name, c) / "eval" / "results.json").read_text())
+                 for c in COMBINATIONS}
+      rows.append({
+          "method": name, "label": table2_config.PAPER[name]["label"], "params": params,
+          "fusion_params": fusion_params, "fusion": run_config.model.fusion.name,
+          "bytes_per_agent": bytes_per_agent(run_config.model), "steps": steps,
+          "train_seconds": timings.get(name), "ap": {c: results[c]["ap"] for c in COMBINATIONS},
+          "num_frames": results["v2v2u"]["num_frames"], "num_gt": results["v2v2u"]["num_gt"],
+      })
+    return rows
+
+  def write_table(self, timings: dict) -> pathlib.Path:
+    """Writes table2.md, table2.json and table2.png; returns the .md path."""
+    rows = self.rows(timings)
+    frames = {(r["num_frames"], r["num_gt"]) for r in rows}
+    lines = [
+        "# Table II: collaborative detection, 3 vehicles + 2 UAVs (gair_jax)", "",
+        f"Config `configs/experiments/table2.py:{self.config.variant}`; synthetic preset "
+        f"`{self.config.ours.preset}`; test frames / GT boxes: {sorted(frames)} (the same for every method). "
+        "Baselines: one stage on 3 V + 2 U samples, UAVs as pseudo-vehicles; OpenCOOD-Air: stage 1 + "
+        "stage 2 + merge. AP in %, VOC all-point, global sort.", "",
+        "| method | fusion | params (M) | fusion params (M) | bytes / agent / frame | steps | train s | "
+        "BEV AP@0.3 | BEV AP@0.5 | BEV AP@0.7 | 3D AP@0.3 | 3D AP@0.5 | 3D AP@0.7 | 3 V only: BEV / 3D AP@0.7 | "
+        "paper BEV / 3D AP@0.7 | paper params (M) |",
+        "|" + "---|" * 16,
+    ]
+    for r in rows:
+      ap, paper = r["ap"]["v2v2u"], table2_config.PAPER[r["method"]]
+      cells = [f"{100 * ap[m][t]:.1f}" for m in ("bev", "3d") for t in THRESHOLDS]
+      veh = r["ap"]["vehicles"]
+      seconds = "?" if r["train_seconds"] is None else f"{r['train_seconds']:.0f}"
+      lines.append(
+          f"| {r['label']} | {r['fusion']} | {r['params'] / 1e6:.2f} | {r['fusion_params'] / 1e6:.2f} | "
+          f"{r['bytes_per_agent']:,} | {r['steps']} | {seconds} | " + " | ".join(cells)
+          + f" | {100 * veh['bev']['0.7']:.1f} / {100 * veh['3d']['0.7']:.1f} | {paper['bev']} / {paper['iou3d']}"
+          f" | {paper['params_m']} |")
+    lines += ["", "![AP@0.7 per method](table2.png)", ""]
+    md = self.workdir / "table2.md"
+    md.write_text("\n".join(lines))
+    demo_lib.write_json(self.workdir / "table2.json", rows)
+    plots.save_figure(bar_chart(rows), self.workdir / "table2.png")
+    return md
+
+
+def bar_chart(rows: list[dict]) -> Figure:
+  """BEV and 3D AP@0.5 / @0.7 (3 V + 2 U) per method, ours beside the paper's AP@0.7."""
+  fig = Figure(figsize=(9, 4), dpi=plots.DPI)
+  ax = fig.add_subplot(1, 1, 1)
+  x = np.arange(len(rows))
+  series = [("BEV AP@0.5", lambda r: r["ap"]["v2v2u"]["bev"]["0.5"]),
+            ("BEV AP@0.7", lambda r: r["ap"]["v2v2u"]["bev"]["0.7"]),
+            ("3D AP@0.7", lambda r: r["ap"]["v2v2u"]["3d"]["0.7"]),
+            ("paper BEV AP@0.7", lambda r: table2_config.PAPER[r["method"]]["bev"] / 100)]
+  width = 0.8 / len(series)
+  for i, (label, value) in enumerate(series):
+    ax.bar(x + (i - (len(series) - 1) / 2) * width, [100 * value(r) for r in rows], width, label=label,
+           hatch="//" if label.startswith("paper") else None, alpha=0.6 if label.startswith("paper") else 1.0)
+  ax.set_xticks(x, [r["label"] for r in rows], rotation=15)
+  ax.set_ylabel("AP (%)")
+  ax.set_title("Table II: 3 vehicles + 2 UAVs (ours: synthetic data; paper: OPV2V-Air)")
+  ax.legend(fontsize=8)
+  fig.tight_layout()
+  return fig
+
+
+def run(config: ml_collections.ConfigDict, workdir) -> pathlib.Path:
+  """Entry point of `python -m gair_jax.experiments table2`."""
+  if any(name not in fusion_lib.NAMES and name not in ("heal", "opencood_air") for name in config.methods):
+    raise ValueError(f"configs/experiments/table2.py: methods {config.methods} must be among "
+                     f"{('opencood_air',) + table2_config.BASELINES}")
+  return Table2(config, workdir).run()
