@@ -74,3 +74,37 @@ def warp_agents(features: jax.Array, theta: jax.Array) -> jax.Array:
   ``features (B, N, H, W, C)``, ``theta (B, N, 2, 3)`` -> ``(B, N, H, W, C)``.
   """
   return jax.vmap(jax.vmap(warp_affine))(features, theta)
+
+
+def pairwise_affine(agent_to_ego: jax.Array, extent_xy) -> jax.Array:
+  """Sampling matrices between every pair of agents (HEAL's pairwise ``normalize_pairwise_tfm``).
+
+  Args:
+    agent_to_ego: ``(B, N, 4, 4)`` agent -> ego rigid transforms, agent 0 the ego
+      (all-zero padding for absent agents stays finite).
+    extent_xy: physical ``(extent_x, extent_y)`` metres of every agent's grid.
+
+  Returns:
+    ``(B, N, N, 2, 3)``: entry ``[b, i, j]`` samples agent ``j``'s map onto agent
+    ``i``'s grid (`warp_affine` of agent ``j``'s features with it gives them in
+    frame ``i``). It is `normalized_affine` of ``T_{i<-j} = inv(T_{i->ego}) T_{j->ego}``,
+    so ``[:, 0]`` equals ``normalized_affine(agent_to_ego)`` when the ego's own
+    transform is the identity.
+  """
+  j_to_i = jnp.einsum("bikl,bjlm->bijkm", rigid_inverse(agent_to_ego), agent_to_ego)
+  return normalized_affine(j_to_i, extent_xy)
+
+
+def warp_pairwise(features: jax.Array, theta: jax.Array) -> jax.Array:
+  """Every agent's features in every agent's frame.
+
+  Args:
+    features: ``(B, N, H, W, C)``, agent ``j`` in its own frame.
+    theta: ``(B, N, N, 2, 3)`` from `pairwise_affine`.
+
+  Returns:
+    ``(B, N, N, H, W, C)``: ``[b, i, j]`` is agent ``j``'s map in agent ``i``'s frame.
+  """
+  over_sources = jax.vmap(warp_affine, in_axes=(0, 0))
+  over_targets = jax.vmap(over_sources, in_axes=(None, 0))
+  return jax.vmap(over_targets)(features, theta)
