@@ -85,6 +85,7 @@ def base_config(variant: str = "full") -> ml_collections.ConfigDict:
   c.loss.depth_gamma = 2.0
   c.loss.occ_weight = 1.0  # HEAL's single_weight
   c.loss.occ_level_weights = (0.4, 0.2, 0.1)
+  c.loss.confidence_weight = 1.0  # Where2comm's per-agent confidence heads (focal, like cls)
   c.loss.offset_weight = 1.0
   c.loss.offset_beta = 1.0  # metres
   c.loss.z_align_weight = 1.0

@@ -262,6 +262,28 @@ def occupancy_loss(occupancy: tuple, agent_labels: Array, agent_mask: Array,
   return tuple(terms)
 
 
+def confidence_loss(confidence_logits: Array, agent_labels: Array, agent_mask: Array,
+                    loss_config: ml_collections.ConfigDict) -> Array:
+  """Where2comm's confidence maps as detection heads: focal loss on each agent's own anchor labels.
+
+  Args:
+    confidence_logits: `(B, N, Hf, Wf, A)` logits, each agent in its own frame.
+    agent_labels: `(B, N, Hf, Wf, A)` anchor labels of each agent's own boxes.
+    agent_mask: `(B, N)` bool.
+    loss_config: the focal fields.
+
+  Returns:
+    Scalar: summed over agents / max(#valid agents, 1), like the occupancy terms.
+  """
+  if confidence_logits.shape != agent_labels.shape:
+    raise ValueError(f"confidence maps {confidence_logits.shape} are not on the anchor grid "
+                     f"{agent_labels.shape}")
+  labels = jnp.where(agent_mask[:, :, None, None, None], agent_labels, -1)
+  flat = lambda x: x.reshape((-1,) + x.shape[2:])
+  num_agents = jnp.maximum(jnp.sum(agent_mask), 1.0)
+  return weighted_focal_cls(flat(confidence_logits), flat(labels), loss_config) / num_agents
+
+
 # ------------------------------------------------------------------ the total
 def _assign(anchors: Array, boxes: Array, mask: Array, model_config) -> dict[str, Array]:
   """Target assignment of `(..., M, 7)` boxes, vmapped over every leading axis."""
@@ -287,7 +309,8 @@ def compute_losses(out: dict, batch: dict, model_config: ml_collections.ConfigDi
     loss_config: `config.loss`.
 
   Returns:
-    `cls`, `reg`, `dir`, `occ_{l}` per level, `depth_{g}` per present group,
+    `cls`, `reg`, `dir`, `occ_{l}` per level (fusions with occupancy heads),
+    `confidence` (Where2comm), `depth_{g}` per present group,
     and, when SOPT ran, `offset` and `z_align`; plus `total`, their sum. All
     scalars already multiplied by their weights.
   """
@@ -308,14 +331,19 @@ def compute_losses(out: dict, batch: dict, model_config: ml_collections.ConfigDi
   }
 
   groups = _agent_groups(batch)
-  if "occupancy" in out:  # fusions with per-level occupancy heads (Pyramid Fusion)
+  if "occupancy" in out or "confidence_logits" in out:
+    # Each agent's anchor labels of its own boxes, in its own frame.
     agent_labels = jnp.concatenate(
         [_assign(anchors, batch[f"{g}_gt_boxes"], batch[f"{g}_gt_mask"], model_config)["labels"]
          for g in groups], axis=1)
     agent_mask = jnp.concatenate([batch[f"{g}_mask"] for g in groups], axis=1)
+  if "occupancy" in out:  # fusions with per-level occupancy heads (Pyramid Fusion)
     occ = occupancy_loss(out["occupancy"], agent_labels, agent_mask, loss_config)
     for level, term in enumerate(occ):
       terms[f"occ_{level}"] = loss_config.occ_weight * term
+  if "confidence_logits" in out:  # Where2comm's per-agent detection heads
+    terms["confidence"] = loss_config.confidence_weight * confidence_loss(
+        out["confidence_logits"], agent_labels, agent_mask, loss_config)
 
   for g in groups:
     depth_targets = anchor_lib.depth_bin_targets(batch[f"{g}_depth"], model_config, g)
