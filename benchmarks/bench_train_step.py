@@ -1,20 +1,40 @@
-r"""Training-step time and peak memory of the stage-1 model, tiny and full.
+r"""Training-step time, throughput, memory and MFU of the stage-1 model; a PyTorch twin of Pyramid Fusion.
 
   python benchmarks/bench_train_step.py [--variants tiny,full] [--steps 3] [--full_vehicles 1]
+      [--dtype float32|bfloat16] [--conv_impl xla,gemm] [--peak_flops F]
+  python benchmarks/bench_train_step.py --twin [--twin_hw 128] [--twin_agents 1,3] [--conv_impl xla,gemm]
 
-Each variant runs in its own subprocess (so its peak memory is its own) on a
-synthetic batch with the shapes of `docs/data_format.md` §3 (random images
-and depths, plausible camera geometry, a few boxes): compile time, median
-jitted train-step time (forward + backward + Adam), median forward-only time
-(`train=False`) as the reference measured in the same process, their ratio,
-and peak memory (max RSS on CPU; the device's peak bytes in use on GPU).
-`tiny` uses its config's batch; `full` uses batch 1 and `--full_vehicles`
-vehicles (the paper's V = 3 needs tens of GB on a CPU).
+Variants: each runs in its own subprocess (so its peak memory is its own) on
+a synthetic batch with the shapes of `docs/data_format.md` §3 (random images
+and depths, plausible camera geometry, a few boxes) on the default JAX device
+(CPU or GPU, no change needed): compile time, median jitted train-step time
+(forward + backward + Adam), camera images per second (batch x agents x
+cameras / step time), median forward-only time (`train=False`) measured in the
+same process and the ratio, peak memory (the device's peak bytes in use on
+GPU, max RSS on CPU), the step's FLOPs from XLA's cost analysis and MFU =
+FLOPs / (step time x the device's peak FLOP/s, `PEAK_FLOPS` or --peak_flops;
+n/a on CPU unless given). `--dtype bfloat16` sets `model.dtype` (float32
+params, bfloat16 compute; `gair_jax/mixed_precision.py`). `tiny` uses its
+config's batch; `full` uses batch 1 and `--full_vehicles` vehicles (the
+paper's V = 3 needs tens of GB on a CPU).
+
+`--twin`: one train step (forward, backward, Adam 1e-3) and one forward of
+`gair_jax.models.pyramid_fusion.PyramidFusion` with HEAL's full config
+(`configs/model.py` full `model.pyramid`) against its PyTorch twin
+(`benchmarks/pyramid_twin_torch.py`, CPU, needs the `bench` extra:
+`pip install -e .[bench]`) on 2 samples x N agents of 64 x H x W BEV features,
+2 CPU threads each (JAX in a subprocess with `JAX_PLATFORMS=cpu`), loss =
+mean square of the fused map + of each occupancy level. Parameter counts and
+output shapes must agree or the run fails. `--conv_impl` runs the JAX side once
+per named `gair_jax.models.conv` implementation (ignored, with a note, when
+that module is absent).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import importlib.util
 import json
 import os
 import pathlib
@@ -25,6 +45,24 @@ import sys
 import time
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
+TWIN_THREADS = 2
+TWIN_BATCH = 2
+TWIN_CHANNELS = 64
+# Extent (m) of the twin's BEV grid: HEAL's full +-51.2 m.
+TWIN_EXTENT = 102.4
+
+# Dense peak FLOP/s of one device (public datasheet figures, no sparsity), keyed by a substring of
+# `device.device_kind`, checked in order: (bfloat16 on tensor cores, float32 on the non-tensor units).
+# H100 SXM5 (kind "NVIDIA H100 80GB HBM3"): 989.4 TFLOP/s BF16, 66.9 TFLOP/s FP32; H100 PCIe: 756 / 51.2;
+# H200: the H100 SXM's compute; A100 (SXM4 and PCIe): 312 / 19.5. XLA's default float32 precision on
+# these GPUs may run convolutions and matmuls on TF32 tensor cores, so float32 MFU against the
+# non-tensor peak can exceed 1. Other GPUs: pass --peak_flops.
+PEAK_FLOPS = (
+    ("H100 PCIe", {"bfloat16": 756e12, "float32": 51.2e12}),
+    ("H100 80GB HBM3", {"bfloat16": 989.4e12, "float32": 66.9e12}),
+    ("H200", {"bfloat16": 989.4e12, "float32": 66.9e12}),
+    ("A100", {"bfloat16": 312e12, "float32": 19.5e12}),
+)
 
 
 def _camera_to_agent_vehicle(yaw_deg: float):
@@ -89,7 +127,50 @@ def _time(fn, repeats: int) -> list[float]:
   return times
 
 
-def run_one(variant: str, steps: int, full_vehicles: int) -> dict:
+def has_conv_module() -> bool:
+  """Whether this checkout has `gair_jax.models.conv` (the selectable conv formulations)."""
+  return importlib.util.find_spec("gair_jax.models.conv") is not None
+
+
+def conv_implementation(name: str | None):
+  """`gair_jax.models.conv.implementation(name)`, or no context when `name` is None."""
+  if name is None:
+    return contextlib.nullcontext()
+  from gair_jax.models import conv  # pylint: disable=g-import-not-at-top
+  return conv.implementation(name)
+
+
+def step_flops(compiled) -> float | None:
+  """FLOPs of one call of a compiled executable from XLA's cost analysis (None when unavailable)."""
+  try:
+    analysis = compiled.cost_analysis()
+  except NotImplementedError:
+    return None
+  if isinstance(analysis, (list, tuple)):  # older JAX: one dict per computation
+    analysis = analysis[0] if analysis else None
+  if not analysis or "flops" not in analysis:
+    return None
+  return float(analysis["flops"])
+
+
+def peak_flops_of(device_kind: str, dtype: str) -> float | None:
+  """`PEAK_FLOPS` of the first key found in `device_kind`, or None (CPU, unknown GPU)."""
+  for key, peaks in PEAK_FLOPS:
+    if key in device_kind:
+      return peaks[dtype]
+  return None
+
+
+def peak_memory_gb(device) -> tuple[float, str]:
+  """`(GB, source)`: the device's peak bytes in use when it reports them (GPU), else this process's max RSS."""
+  stats = device.memory_stats() if device.platform != "cpu" else None
+  if stats and "peak_bytes_in_use" in stats:
+    return round(stats["peak_bytes_in_use"] / 2**30, 2), "device"
+  return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, 2), "max_rss"
+
+
+def run_one(variant: str, steps: int, full_vehicles: int, dtype: str, conv_impl: str | None,
+            peak_flops: float | None) -> dict:
   """Measures one variant in this process; returns the figures."""
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
@@ -100,9 +181,14 @@ def run_one(variant: str, steps: int, full_vehicles: int) -> dict:
   if variant == "full":
     config.data.batch_size = 1
     config.data.max_vehicles = full_vehicles
+  config.model.dtype = dtype
+  if conv_impl is not None:
+    config.model.conv_impl = conv_impl
   mesh = train.make_mesh()
   compiled = train.compiled_for(config, steps_per_epoch=1000, mesh=mesh)
-  batch = train.global_batch(synthetic_batch(config, config.data.batch_size), compiled.batch_sharding)
+  local_batch = synthetic_batch(config, config.data.batch_size)
+  images_per_step = sum(int(local_batch[f"{g}_images"][..., 0, 0, 0].size) for g in ("veh", "uav"))
+  batch = train.global_batch(local_batch, compiled.batch_sharding)
 
   start = time.perf_counter()
   variables = jax.block_until_ready(compiled.init(jax.random.key(0), batch))
@@ -115,6 +201,7 @@ def run_one(variant: str, steps: int, full_vehicles: int) -> dict:
   start = time.perf_counter()
   step_exe = compiled.step.lower(state, batch).compile()
   compile_s = time.perf_counter() - start
+  flops = step_flops(step_exe)
   holder = {"state": state}
 
   def one_step():
@@ -124,19 +211,177 @@ def run_one(variant: str, steps: int, full_vehicles: int) -> dict:
   one_step()  # warm-up
   step_times = _time(one_step, steps)
   device = jax.devices()[0]
-  stats = device.memory_stats() if device.platform == "gpu" else None
   step_s, forward_s = statistics.median(step_times), statistics.median(forward_times)
+  peak = peak_flops or peak_flops_of(device.device_kind, dtype)
+  memory_gb, memory_source = peak_memory_gb(device)
   return {
-      "variant": variant, "device": f"{device.platform}:{device.device_kind}",
-      "batch": config.data.batch_size, "vehicles": config.data.max_vehicles,
-      "image_hw": list(config.data.veh_final_dim),
+      "variant": variant, "device": f"{device.platform}:{device.device_kind}", "dtype": dtype,
+      "conv_impl": conv_impl, "batch": config.data.batch_size, "vehicles": config.data.max_vehicles,
+      "image_hw": list(config.data.veh_final_dim), "images_per_step": images_per_step,
       "params": int(sum(x.size for x in jax.tree.leaves(variables["params"]))),
       "init_compile_and_run_s": round(init_s, 2), "step_compile_s": round(compile_s, 2),
-      "train_step_s": round(step_s, 4), "forward_s": round(forward_s, 4),
-      "train_over_forward": round(step_s / forward_s, 2),
-      "peak_rss_gb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, 2),
-      "peak_device_gb": round(stats["peak_bytes_in_use"] / 2**30, 2) if stats else None,
+      "train_step_s": round(step_s, 4), "images_per_s": round(images_per_step / step_s, 2),
+      "forward_s": round(forward_s, 4), "train_over_forward": round(step_s / forward_s, 2),
+      "peak_memory_gb": memory_gb, "memory_source": memory_source,
+      "gflops_per_step": round(flops / 1e9, 1) if flops else None,
+      "peak_flops": peak, "mfu": round(flops / (step_s * peak), 4) if flops and peak else "n/a",
   }
+
+
+def twin_inputs(num_agents: int, hw: int, seed: int = 0):
+  """The twin's inputs: ``(features (B, N, C, H, W) float32, agent_mask (B, N) bool, theta (B, N, 2, 3))``.
+
+  Agent 0 is the ego (identity); agent ``i`` sits ``8 i`` m ahead and ``5 i`` m
+  left of it, yawed ``20 i`` degrees (plus a per-sample offset), and theta is
+  `gair_jax.models.warp.normalized_affine` of that pose on a square
+  `TWIN_EXTENT` grid.
+  """
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  rng = np.random.default_rng(seed)
+  features = rng.normal(size=(TWIN_BATCH, num_agents, TWIN_CHANNELS, hw, hw)).astype(np.float32)
+  theta = np.zeros((TWIN_BATCH, num_agents, 2, 3), np.float32)
+  for b in range(TWIN_BATCH):
+    for i in range(num_agents):
+      yaw = np.deg2rad(20.0 * i + 7.0 * b * (i > 0))
+      rot = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+      to_agent_trans = -rot.T @ np.array([8.0 * i, 5.0 * i])
+      theta[b, i, :, :2] = rot.T
+      theta[b, i, :, 2] = to_agent_trans * 2.0 / TWIN_EXTENT
+  return features, np.ones((TWIN_BATCH, num_agents), bool), theta
+
+
+def twin_pyramid_config() -> dict:
+  """HEAL's Pyramid Fusion config: `model.pyramid` of configs/model.py's full variant."""
+  from configs import model as model_configs  # pylint: disable=g-import-not-at-top
+  return model_configs.model_config("full").pyramid.to_dict()
+
+
+def run_twin_jax(num_agents: int, hw: int, steps: int, conv_impl: str | None) -> dict:
+  """Times PyramidFusion's train step (Adam 1e-3) and forward in this process; returns the figures."""
+  import jax  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  import ml_collections  # pylint: disable=g-import-not-at-top
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  import optax  # pylint: disable=g-import-not-at-top
+  from gair_jax.models import pyramid_fusion  # pylint: disable=g-import-not-at-top
+
+  features, agent_mask, theta = twin_inputs(num_agents, hw)
+  inputs = (jnp.asarray(np.moveaxis(features, 2, -1)), jnp.asarray(agent_mask), jnp.asarray(theta))
+  module = pyramid_fusion.PyramidFusion(ml_collections.ConfigDict(twin_pyramid_config()))
+  tx = optax.adam(1e-3)
+
+  def init(rng, inputs):
+    with conv_implementation(conv_impl):
+      return module.init(rng, *inputs, train=False)
+
+  def loss_fn(params, batch_stats, inputs):
+    with conv_implementation(conv_impl):
+      (fused, occupancy), updates = module.apply({"params": params, "batch_stats": batch_stats}, *inputs,
+                                                 train=True, mutable=["batch_stats"])
+    loss = jnp.mean(fused ** 2) + sum(jnp.mean(o ** 2) for o in occupancy)
+    return loss, updates["batch_stats"]
+
+  def step(state, inputs):
+    (loss, batch_stats), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+        state["params"], state["batch_stats"], inputs)
+    updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
+    return {"params": optax.apply_updates(state["params"], updates), "batch_stats": batch_stats,
+            "opt_state": opt_state}, loss
+
+  def forward(variables, inputs):
+    with conv_implementation(conv_impl):
+      return module.apply(variables, *inputs, train=False)
+
+  variables = jax.jit(init)(jax.random.key(0), inputs)
+  forward_exe = jax.jit(forward).lower(variables, inputs).compile()
+  fused, occupancy = forward_exe(variables, inputs)  # warm-up
+  forward_s = statistics.median(_time(lambda: forward_exe(variables, inputs), steps))
+  # The step donates its state, so `variables` is not used after this point.
+  state = {**variables, "opt_state": tx.init(variables["params"])}
+  start = time.perf_counter()
+  step_exe = jax.jit(step, donate_argnums=0).lower(state, inputs).compile()
+  compile_s = time.perf_counter() - start
+  holder = {"state": state}
+
+  def one_step():
+    holder["state"], loss = step_exe(holder["state"], inputs)
+    return loss
+
+  one_step()  # warm-up
+  step_s = statistics.median(_time(one_step, steps))
+  return {
+      "params": int(sum(x.size for x in jax.tree.leaves(variables["params"]))),
+      "fused_shape": list(fused.shape), "occupancy_shapes": [list(o.shape) for o in occupancy],
+      "train_step_s": step_s, "forward_s": forward_s, "compile_s": compile_s,
+      "device": f"{jax.devices()[0].platform}", "version": jax.__version__,
+  }
+
+
+def _subprocess_json(argv: list[str], extra_env: dict | None = None) -> dict | None:
+  """Runs this script with `argv`; returns the JSON of its last stdout line, or None after printing stderr."""
+  proc = subprocess.run([sys.executable, __file__, *argv], cwd=REPO_ROOT, capture_output=True, text=True,
+                        check=False, env={**os.environ, "PYTHONPATH": str(REPO_ROOT), **(extra_env or {})})
+  if proc.returncode:
+    print(f"{' '.join(argv)}: failed\n{proc.stderr[-2000:]}")
+    return None
+  return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _print_table(cols, rows) -> None:
+  print(" | ".join(cols))
+  for row in rows:
+    print(" | ".join(str(row[c]) for c in cols))
+
+
+def twin(args, conv_impls) -> int:
+  """`--twin`: PyramidFusion in JAX against its PyTorch twin; returns the exit status."""
+  if importlib.util.find_spec("torch") is None:
+    print("--twin needs PyTorch, which is not installed: `pip install -e .[bench]` (CPU wheels: "
+          "`pip install torch --index-url https://download.pytorch.org/whl/cpu`).", file=sys.stderr)
+    return 2
+  # Both frameworks on the same first TWIN_THREADS CPUs (the JAX subprocess inherits the affinity;
+  # XLA:CPU sizes its thread pool by it).
+  os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:TWIN_THREADS])
+  sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+  import pyramid_twin_torch  # pylint: disable=g-import-not-at-top
+  pyramid = twin_pyramid_config()
+  torch_params = pyramid_twin_torch.parameter_count(pyramid_twin_torch.PyramidFusion(TWIN_CHANNELS, **pyramid))
+  print(f"PyramidFusion {pyramid}; inputs {TWIN_BATCH} x N x {TWIN_CHANNELS} x {args.twin_hw} x {args.twin_hw}, "
+        f"{TWIN_THREADS} threads each")
+  rows = []
+  for num_agents in (int(n) for n in args.twin_agents.split(",")):
+    jax_rows = []
+    for impl in conv_impls:
+      argv = ["--twin_one", str(num_agents), "--twin_hw", str(args.twin_hw), "--steps", str(args.steps)]
+      result = _subprocess_json(argv + (["--conv_impl", impl] if impl else []), {"JAX_PLATFORMS": "cpu"})
+      if result is None:
+        return 1
+      print(f"parameters: JAX {result['params']:,} | PyTorch {torch_params:,}")
+      if result["params"] != torch_params:
+        print(f"FAIL: the PyTorch twin has {torch_params:,} parameters, PyramidFusion {result['params']:,}; "
+              "benchmarks/pyramid_twin_torch.py no longer matches gair_jax/models/pyramid_fusion.py",
+              file=sys.stderr)
+        return 1
+      jax_rows.append({**result, "framework": f"jax {result['version']}", "conv_impl": impl or "-"})
+    features, agent_mask, theta = twin_inputs(num_agents, args.twin_hw)
+    torch_row = pyramid_twin_torch.run(pyramid, features, agent_mask, theta, args.steps, TWIN_THREADS)
+    for row in jax_rows:
+      for key in ("fused_shape", "occupancy_shapes"):
+        if row[key] != torch_row[key]:
+          print(f"FAIL: {key} JAX {row[key]} vs PyTorch {torch_row[key]}", file=sys.stderr)
+          return 1
+    for row in [*jax_rows, {**torch_row, "framework": f"torch {torch_row['version']}", "conv_impl": "-"}]:
+      rows.append({
+          "agents": num_agents, "framework": row["framework"], "conv_impl": row["conv_impl"],
+          "params": row["params"], "fused_shape": "x".join(map(str, row["fused_shape"])),
+          "compile_s": round(row["compile_s"], 1) if "compile_s" in row else "-",
+          "train_step_s": round(row["train_step_s"], 3), "forward_s": round(row["forward_s"], 3),
+          "step_jax_over_torch": round(row["train_step_s"] / torch_row["train_step_s"], 2),
+          "forward_jax_over_torch": round(row["forward_s"] / torch_row["forward_s"], 2),
+      })
+  _print_table(("agents", "framework", "conv_impl", "params", "fused_shape", "compile_s", "train_step_s",
+                "forward_s", "step_jax_over_torch", "forward_jax_over_torch"), rows)
+  return 0
 
 
 def main() -> None:
@@ -144,29 +389,48 @@ def main() -> None:
   parser.add_argument("--variants", default="tiny,full")
   parser.add_argument("--steps", type=int, default=3, help="timed steps per variant (after a warm-up)")
   parser.add_argument("--full_vehicles", type=int, default=1)
+  parser.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"),
+                      help="model.dtype: compute dtype (params stay float32)")
+  parser.add_argument("--conv_impl", help="comma-separated gair_jax.models.conv implementations (e.g. xla,gemm); "
+                      "each one is a row; ignored when that module is absent")
+  parser.add_argument("--peak_flops", type=float, help="device peak FLOP/s for MFU (default: PEAK_FLOPS by GPU)")
+  parser.add_argument("--twin", action="store_true", help="PyramidFusion (JAX) against its PyTorch twin")
+  parser.add_argument("--twin_hw", type=int, default=128, help="BEV height = width of the twin's inputs")
+  parser.add_argument("--twin_agents", default="1,3", help="comma-separated agent counts N of the twin")
   parser.add_argument("--one", help=argparse.SUPPRESS)
+  parser.add_argument("--twin_one", type=int, help=argparse.SUPPRESS)
   args = parser.parse_args()
   if args.one:
-    print(json.dumps(run_one(args.one, args.steps, args.full_vehicles)))
+    print(json.dumps(run_one(args.one, args.steps, args.full_vehicles, args.dtype, args.conv_impl,
+                             args.peak_flops)))
     return
+  if args.twin_one:
+    print(json.dumps(run_twin_jax(args.twin_one, args.twin_hw, args.steps, args.conv_impl)))
+    return
+  conv_impls = [None]
+  if args.conv_impl:
+    if has_conv_module():
+      conv_impls = args.conv_impl.split(",")
+    else:
+      print(f"note: --conv_impl {args.conv_impl} ignored: this checkout has no gair_jax/models/conv.py, so "
+            "the model runs its one conv formulation")
+  if args.twin:
+    sys.exit(twin(args, conv_impls))
   rows = []
   for variant in args.variants.split(","):
-    proc = subprocess.run([sys.executable, __file__, "--one", variant, "--steps", str(args.steps),
-                           "--full_vehicles", str(args.full_vehicles)],
-                          cwd=REPO_ROOT, capture_output=True, text=True, check=False,
-                          env={**os.environ, "PYTHONPATH": str(REPO_ROOT)})
-    if proc.returncode:
-      print(f"{variant}: failed\n{proc.stderr[-2000:]}")
-      continue
-    rows.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+    for impl in conv_impls:
+      argv = ["--one", variant, "--steps", str(args.steps), "--full_vehicles", str(args.full_vehicles),
+              "--dtype", args.dtype] + (["--conv_impl", impl] if impl else [])
+      argv += ["--peak_flops", str(args.peak_flops)] if args.peak_flops else []
+      row = _subprocess_json(argv)
+      if row is not None:
+        rows.append(row)
   for row in rows:
     print(json.dumps(row))
   if rows:
-    cols = ("variant", "device", "batch", "vehicles", "params", "step_compile_s", "train_step_s", "forward_s",
-            "train_over_forward", "peak_rss_gb", "peak_device_gb")
-    print(" | ".join(cols))
-    for row in rows:
-      print(" | ".join(str(row[c]) for c in cols))
+    _print_table(("variant", "device", "dtype", "conv_impl", "batch", "vehicles", "images_per_step", "params",
+                  "step_compile_s", "train_step_s", "images_per_s", "forward_s", "train_over_forward",
+                  "peak_memory_gb", "memory_source", "gflops_per_step", "mfu"), rows)
 
 
 if __name__ == "__main__":

@@ -91,4 +91,5 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
   m.targets = dict(pos_threshold=0.6, neg_threshold=0.45, dir_offset=0.7853, num_dir_bins=2)
   m.use_sopt = True
   m.freeze_fusion = False
+  m.dtype = "float32"  # compute dtype: 'float32' | 'bfloat16' (params stay float32; gair_jax/mixed_precision.py)
   return m

@@ -50,6 +50,7 @@ from ml_collections import config_flags
 from gair_jax import checkpoint
 from gair_jax import data as data_lib
 from gair_jax import losses
+from gair_jax import mixed_precision
 from gair_jax import models
 from gair_jax import train_state
 from gair_jax import training_logs
@@ -71,15 +72,19 @@ class Compiled:
     self.replicated = NamedSharding(mesh, P())
     self.batch_sharding = NamedSharding(mesh, P("data"))
     model_config, loss_config = config.model, config.loss
+    dtype = mixed_precision.compute_dtype(model_config)
 
     def init(rng, batch):
       return self.model.init({"params": rng}, batch, train=False)
 
     def loss_fn(params, batch_stats, batch):
-      out, updates = self.model.apply({"params": params, "batch_stats": batch_stats}, batch, train=True,
-                                      mutable=["batch_stats"])
+      # Mixed precision (model.dtype): float32 params and stats in, compute in `dtype`, float32 out.
+      compute_params, compute_batch = mixed_precision.cast_inputs(params, batch, dtype)
+      out, updates = self.model.apply({"params": compute_params, "batch_stats": batch_stats}, compute_batch,
+                                      train=True, mutable=["batch_stats"])
+      out, new_stats = mixed_precision.outputs_to_float32((out, updates["batch_stats"]))
       terms = losses.compute_losses(out, batch, model_config, loss_config)
-      return terms["total"], (terms, updates["batch_stats"])
+      return terms["total"], (terms, new_stats)
 
     def step(state, batch):
       grads, (terms, new_stats) = jax.grad(loss_fn, has_aux=True)(state["params"], state["batch_stats"], batch)
@@ -95,7 +100,8 @@ class Compiled:
       return new_state, {**terms, "grad_norm": grad_norm, "finite": finite}
 
     def forward(variables, batch):
-      return self.model.apply(variables, batch, train=False)
+      params, batch = mixed_precision.cast_inputs(variables["params"], batch, dtype)
+      return mixed_precision.outputs_to_float32(self.model.apply({**variables, "params": params}, batch, train=False))
 
     self.init = jax.jit(init, out_shardings=self.replicated)
     self.opt_init = jax.jit(self.tx.init, out_shardings=self.replicated)
