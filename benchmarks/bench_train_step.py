@@ -56,7 +56,8 @@ TWIN_EXTENT = 102.4
 # H100 SXM5 (kind "NVIDIA H100 80GB HBM3"): 989.4 TFLOP/s BF16, 66.9 TFLOP/s FP32; H100 PCIe: 756 / 51.2;
 # H200: the H100 SXM's compute; A100 (SXM4 and PCIe): 312 / 19.5. XLA's default float32 precision on
 # these GPUs may run convolutions and matmuls on TF32 tensor cores, so float32 MFU against the
-# non-tensor peak can exceed 1. Other GPUs: pass --peak_flops.
+# non-tensor peak can exceed 1. Other GPUs: pass --peak_flops. With several devices the cost analysis
+# is taken to be that of one device's partitioned program, so MFU is per device.
 PEAK_FLOPS = (
     ("H100 PCIe", {"bfloat16": 756e12, "float32": 51.2e12}),
     ("H100 80GB HBM3", {"bfloat16": 989.4e12, "float32": 66.9e12}),
@@ -330,7 +331,7 @@ def _subprocess_json(argv: list[str], extra_env: dict | None = None) -> dict | N
 def _print_table(cols, rows) -> None:
   print(" | ".join(cols))
   for row in rows:
-    print(" | ".join(str(row[c]) for c in cols))
+    print(" | ".join("-" if row[c] is None else str(row[c]) for c in cols))
 
 
 def twin(args, conv_impls) -> int:

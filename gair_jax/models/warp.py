@@ -62,7 +62,8 @@ def warp_affine(features: jax.Array, theta: jax.Array) -> jax.Array:
   def corner(xi, yi, weight):
     inside = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
     value = features[jnp.clip(yi, 0, h - 1), jnp.clip(xi, 0, w - 1)]
-    return value * jnp.where(inside, weight, 0.0)[..., None]
+    # Weights in the features' dtype, so bfloat16 features (model.dtype) stay bfloat16.
+    return value * jnp.where(inside, weight, 0.0).astype(features.dtype)[..., None]
 
   return (corner(x0, y0, (1 - fx) * (1 - fy)) + corner(x0 + 1, y0, fx * (1 - fy))
           + corner(x0, y0 + 1, (1 - fx) * fy) + corner(x0 + 1, y0 + 1, fx * fy))
