@@ -97,4 +97,6 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
   # Convolutions (gair_jax.models.conv): "gemm" = GEMM-gradient forms for XLA:CPU, "xla" =
   # plain lax convolutions (cuDNN / TPU), "auto" = "gemm" on the CPU backend, else "xla".
   m.conv_impl = "auto"
+  m.dtype = "float32"  # compute dtype: 'float32' | 'bfloat16' (params stay float32;
+  # gair_jax/train/mixed_precision.py)
   return m
