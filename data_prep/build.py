@@ -25,6 +25,7 @@ from typing import Any, Sequence
 import tensorflow_datasets as tfds
 from absl import app
 from absl import flags
+from absl import logging
 
 from data_prep import reader
 from data_prep.opv2v_air import Opv2vAir
@@ -106,6 +107,7 @@ def main(argv: Sequence[str]) -> int:
   """Builds with the command's flags; returns the exit status (1: bad input)."""
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+  logging.set_verbosity(logging.WARNING)  # TFDS logs every step of the build at INFO
   f = flags.FLAGS
   try:
     report = build_dataset(f.raw, f.data_dir, f.splits, strict=f.strict,

@@ -211,7 +211,7 @@ def main(argv) -> None:
   Demo(flags.FLAGS.config, flags.FLAGS.workdir).run()
 
 
-def _define_flags() -> None:
+def define_flags() -> None:
   """Command-line flags, defined only when this module is the program."""
   config_flags.DEFINE_config_file(
       "config", os.path.join(os.path.dirname(configs.__file__), "demo.py"),
@@ -220,5 +220,5 @@ def _define_flags() -> None:
 
 
 if __name__ == "__main__":
-  _define_flags()
+  define_flags()
   app.run(main)

@@ -12,6 +12,7 @@ import jax
 import numpy as np
 from absl import app
 from absl import flags
+from absl import logging
 
 from configs import common
 from gair_jax import models
@@ -37,6 +38,7 @@ def count_by_group(params) -> dict:
 def main(argv) -> None:
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+  logging.set_verbosity(logging.WARNING)  # JAX logs its backend search at INFO
   variant = flags.FLAGS.config
   config = common.base_config(variant)
   model = models.build_model(config.model)

@@ -19,6 +19,7 @@ from typing import Sequence
 import ml_collections
 from absl import app
 from absl import flags
+from absl import logging
 
 from configs import common
 from gair_jax.train import checkpoint
@@ -75,6 +76,7 @@ def merge(stage1_dir, stage2_dir, out_dir) -> dict:
 def main(argv):
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+  logging.set_verbosity(logging.WARNING)  # orbax logs every file it writes at INFO
   result = merge(flags.FLAGS.stage1, flags.FLAGS.stage2, flags.FLAGS.out)
   for group, source in result["groups"].items():
     print(f"{group:<12} from {source}")
