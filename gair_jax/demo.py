@@ -50,7 +50,8 @@ class Demo:
     self.config = config
     self.workdir = pathlib.Path(workdir)
     self.raw = self.workdir / "raw"
-    self.tfds = self.workdir / "tfds"
+    # A TFDS build given in the config (e.g. of real OPV2V-Air folders) replaces the generated data.
+    self.tfds = pathlib.Path(config.data_dir) if config.data_dir else self.workdir / "tfds"
     self.stage1_dir = self.workdir / "stage1"
     self.stage2_dir = self.workdir / "stage2"
     self.merged_dir = self.workdir / "merged"
@@ -60,9 +61,11 @@ class Demo:
   # ------------------------------------------------------------------ steps
   def steps(self) -> list[tuple[str, Callable[[], bool], Callable[[], None]]]:
     """`(name, is_done, run)` for every step, in order."""
-    return [
+    data_steps = [] if self.config.data_dir else [
         ("generate", lambda: (self.raw / "generate_stats.json").exists(), self.generate),
         ("build", lambda: (self.tfds / "build_done.json").exists(), self.build),
+    ]
+    return data_steps + [
         ("stage1", lambda: self._trained(self.stage1_dir, self.config.stage1_steps), self.train_stage1),
         ("stage2", lambda: self._trained(self.stage2_dir, self.config.stage2_steps), self.train_stage2),
         ("merge", lambda: (self.merged_dir / "merge_done.json").exists(), self.merge),
@@ -142,12 +145,14 @@ class Demo:
   def write_report(self, timings: dict) -> pathlib.Path:
     """Writes WORKDIR/report.md (tables + links to the PNGs the steps wrote)."""
     results = {k: json.loads((d / "eval" / "results.json").read_text()) for k, d in self.eval_dirs.items()}
-    gen = json.loads((self.raw / "generate_stats.json").read_text())
+    gen_path = self.raw / "generate_stats.json"
+    gen = json.loads(gen_path.read_text()) if gen_path.exists() else {}
     lines = [
         "# OpenCOOD-Air (gair_jax) demo report", "",
         f"Command: `python -m gair_jax.demo --workdir {self.workdir}"
         + ("" if self.config.variant == "small" else f" --config configs/demo.py:{self.config.variant}") + "`", "",
-        f"Synthetic preset `{self.config.preset}`, seed {self.config.seed}; stage 1: {self.config.stage1_steps} steps, "
+        (f"Data: the TFDS build in `{self.tfds}`" if self.config.data_dir else
+         f"Synthetic preset `{self.config.preset}`, seed {self.config.seed}") + f"; stage 1: {self.config.stage1_steps} steps, "
         f"stage 2: {self.config.stage2_steps} steps; evaluated on the `{self.config.eval.eval.split}` split.", "",
         "## Detection AP (%)", "",
         "| agents | frames | BEV AP@0.3 | BEV AP@0.5 | BEV AP@0.7 | 3D AP@0.3 | 3D AP@0.5 | 3D AP@0.7 |",

@@ -57,10 +57,13 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   c.variant = variant
   c.ours = demo.get_config(variant)
   c.methods = ("opencood_air",) + BASELINES
-  if variant == "tiny":
-    c.ours.stage1_steps = 4
+  # Agent combinations every method is evaluated with ('v2v2u': 3 V + 2 U, 'vehicles': 3 V).
+  c.combinations = ("v2v2u", "vehicles")
+  if variant == "tiny":  # CI: the plumbing of every method, a few steps each, 3 V + 2 U only
+    c.ours.stage1_steps = 2
     c.ours.stage2_steps = 2
-    c.ours.eval.eval.max_frames = 4
+    c.ours.eval.eval.max_frames = 2
     c.ours.eval.eval.num_plot_frames = 0
+    c.combinations = ("v2v2u",)
   c.baseline_steps = c.ours.stage1_steps + c.ours.stage2_steps
   return c

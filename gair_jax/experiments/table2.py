@@ -26,7 +26,6 @@ from gair_jax.models import fusion as fusion_lib
 from gair_jax.train import checkpoint
 from gair_jax.train import train as train_lib
 
-COMBINATIONS = ("v2v2u", "vehicles")
 THRESHOLDS = ("0.3", "0.5", "0.7")
 
 
@@ -105,7 +104,7 @@ class Table2:
         self.train_baseline(name)
         timings[name] = round(time.perf_counter() - begin, 1)
         demo_lib.write_json(self.timings_path, timings)
-      for combination in COMBINATIONS:
+      for combination in self.config.combinations:
         if not (self._eval_dir(name, combination) / "eval" / "results.json").exists():
           print(f"[table2] {name}: evaluating {combination}", flush=True)
           self.evaluate_baseline(name, combination)
@@ -122,12 +121,12 @@ class Table2:
       steps = (self.config.ours.stage1_steps + self.config.ours.stage2_steps if name == "opencood_air"
                else self.config.baseline_steps)
       results = {c: json.loads((self._eval_dir(name, c) / "eval" / "results.json").read_text())
-                 for c in COMBINATIONS}
+                 for c in self.config.combinations}
       rows.append({
           "method": name, "label": table2_config.PAPER[name]["label"], "params": params,
           "fusion_params": fusion_params, "fusion": run_config.model.fusion.name,
           "bytes_per_agent": bytes_per_agent(run_config.model), "steps": steps,
-          "train_seconds": timings.get(name), "ap": {c: results[c]["ap"] for c in COMBINATIONS},
+          "train_seconds": timings.get(name), "ap": {c: results[c]["ap"] for c in results},
           "num_frames": results["v2v2u"]["num_frames"], "num_gt": results["v2v2u"]["num_gt"],
       })
     return rows
@@ -150,12 +149,13 @@ class Table2:
     for r in rows:
       ap, paper = r["ap"]["v2v2u"], table2_config.PAPER[r["method"]]
       cells = [f"{100 * ap[m][t]:.1f}" for m in ("bev", "3d") for t in THRESHOLDS]
-      veh = r["ap"]["vehicles"]
+      veh = r["ap"].get("vehicles")
+      vehicles_only = (f"{100 * veh['bev']['0.7']:.1f} / {100 * veh['3d']['0.7']:.1f}" if veh else "not run")
       seconds = "?" if r["train_seconds"] is None else f"{r['train_seconds']:.0f}"
       lines.append(
           f"| {r['label']} | {r['fusion']} | {r['params'] / 1e6:.2f} | {r['fusion_params'] / 1e6:.2f} | "
           f"{r['bytes_per_agent']:,} | {r['steps']} | {seconds} | " + " | ".join(cells)
-          + f" | {100 * veh['bev']['0.7']:.1f} / {100 * veh['3d']['0.7']:.1f} | {paper['bev']} / {paper['iou3d']}"
+          + f" | {vehicles_only} | {paper['bev']} / {paper['iou3d']}"
           f" | {paper['params_m']} |")
     lines += ["", "![AP@0.7 per method](table2.png)", ""]
     md = self.workdir / "table2.md"

@@ -1,0 +1,33 @@
+"""`python -m gair_jax.experiments table2` on `tiny`: every method trains, evaluates and gets a row."""
+
+from __future__ import annotations
+
+import json
+
+from configs.experiments import table2 as table2_config
+from gair_jax.experiments import table2
+
+
+def test_table2_tiny_runs_every_method_and_resumes(tiny_tfds, tmp_path):
+  config = table2_config.get_config("tiny")
+  config.ours.data_dir = str(tiny_tfds)
+  markdown = table2.run(config, tmp_path)
+  rows = json.loads((tmp_path / "table2.json").read_text())
+  assert [r["method"] for r in rows] == list(config.methods)
+  assert {r["fusion"] for r in rows} == {"pyramid", "v2vnet", "v2xvit", "cobevt", "where2comm"}
+  # The same test frames and boxes for every method.
+  assert len({(r["num_frames"], r["num_gt"]) for r in rows}) == 1
+  for row in rows:
+    assert row["params"] > row["fusion_params"] > 0
+    assert row["steps"] == config.baseline_steps
+    for mode in ("bev", "3d"):
+      assert all(0.0 <= ap <= 1.0 for ap in row["ap"]["v2v2u"][mode].values())
+  text = markdown.read_text()
+  for label in ("OpenCOOD-Air (ours)", "HEAL", "V2VNet", "V2X-ViT", "CoBEVT", "Where2comm"):
+    assert f"| {label} |" in text
+  assert (tmp_path / "table2.png").stat().st_size > 1000
+  # A second run trains nothing: every checkpoint stays as it was.
+  stamps = {p: p.stat().st_mtime_ns for p in tmp_path.glob("**/summary.json")}
+  assert len(stamps) == 2 + len(table2_config.BASELINES)
+  table2.run(config, tmp_path)
+  assert {p: p.stat().st_mtime_ns for p in tmp_path.glob("**/summary.json")} == stamps
