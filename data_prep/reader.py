@@ -28,6 +28,8 @@ from __future__ import annotations
 import dataclasses
 import pathlib
 import re
+import struct
+import zlib
 from typing import Any
 
 import numpy as np
@@ -45,7 +47,15 @@ _CARLA_DEPTH_SCALE = 1000.0 / (256**3 - 1)  # metres per unit of R + 256 G + 655
 _AGENT_DIR = re.compile(r"-?\d+")
 _TIMESTAMP_YAML = re.compile(r"(\d+)\.yaml")
 _CAMERA_KEY = re.compile(r"camera(\d+)")
-_PNG_ERRORS = (OSError, SyntaxError, ValueError, PIL.Image.DecompressionBombError)
+# What PIL raises on a damaged PNG, beyond OSError (its usual one).
+_PNG_ERRORS = (OSError, SyntaxError, ValueError, EOFError, IndexError, TypeError, struct.error, zlib.error,
+               PIL.Image.DecompressionBombError)
+# What turning a yaml value into numbers can raise: strings, mappings, ragged or
+# self-referencing lists, integers beyond float64.
+_NUMBER_ERRORS = (TypeError, ValueError, OverflowError, RecursionError)
+# What parsing can raise beyond YAMLError: tag constructors (integers over
+# Python's digit limit, impossible dates) and nesting too deep.
+_YAML_ERRORS = (yaml.YAMLError, ValueError, TypeError, OverflowError, RecursionError)
 
 
 class DataError(ValueError):
@@ -144,12 +154,17 @@ def load_yaml(path) -> dict:
   """Parses an agent yaml into a dict (fast C loader where available)."""
   path = pathlib.Path(path)
   try:
-    text = path.read_text()
+    raw = path.read_bytes()
   except OSError as e:
     raise DataError(path, "<file>", f"cannot read yaml: {e}") from e
   try:
+    text = raw.decode("utf-8")
+  except UnicodeDecodeError as e:
+    raise DataError(path, "<file>", f"not UTF-8 text (byte 0x{raw[e.start]:02x} at offset {e.start}); "
+                                    "a binary or damaged file?") from e
+  try:
     data = yaml.load(text, Loader=_YamlLoader)
-  except yaml.YAMLError as e:
+  except _YAML_ERRORS as e:
     raise DataError(path, "<yaml>", f"malformed yaml: {e}") from e
   if not isinstance(data, dict):
     raise DataError(path, "<yaml>", f"expected a mapping at top level, got {type(data).__name__}")
@@ -160,7 +175,7 @@ def _numbers(value: Any, shape: tuple[int, ...], path, field: str) -> np.ndarray
   """`value` as a finite float64 array of `shape`, else DataError."""
   try:
     arr = np.asarray(value, dtype=np.float64)
-  except (TypeError, ValueError) as e:
+  except _NUMBER_ERRORS as e:
     raise DataError(path, field, f"expected numbers of shape {shape}, got {value!r}") from e
   if arr.shape != shape:
     raise DataError(path, field, f"expected shape {shape}, got {arr.shape}: {value!r}")
@@ -232,7 +247,7 @@ def read_visibility(path) -> np.ndarray | None:
 
 def _agent_kind(data: dict, path) -> int:
   kind = data.get("agent_type", "vehicle")
-  if kind not in AGENT_KINDS:
+  if not isinstance(kind, str) or kind not in AGENT_KINDS:
     raise DataError(path, "agent_type", f"expected one of {sorted(AGENT_KINDS)}, got {kind!r}")
   return AGENT_KINDS[kind]
 
@@ -261,7 +276,7 @@ def _objects(data: dict, path) -> dict[int, np.ndarray]:
     name = f"vehicles.{obj_id}"
     try:
       obj_id_int = int(obj_id)
-    except (TypeError, ValueError) as e:
+    except (TypeError, ValueError, OverflowError) as e:
       raise DataError(path, name, "object id is not an integer") from e
     parts = {k: _numbers(_field(obj, k, path, name), (3,), path, f"{name}.{k}")
              for k in ("location", "center", "extent", "angle")}

@@ -7,6 +7,7 @@ import shutil
 
 import numpy as np
 import pytest
+import yaml
 
 import opv2v_handmade as hm
 from data_prep import reader
@@ -172,3 +173,94 @@ def test_skips_unfinished_scenarios(tmp_path):
   scenario_dir = hm.write(tmp_path)
   shutil.copytree(scenario_dir, scenario_dir.with_name(hm.SCENARIO + ".partial"))
   assert {f.scenario for f in reader.list_frames(tmp_path, "train")} == {hm.SCENARIO}
+
+
+def test_non_utf8_yaml_names_file(opv2v_carla24, tmp_path):
+  root = tmp_path / "raw"
+  shutil.copytree(opv2v_carla24, root)
+  path = _corrupt(root / "train" / hm.SCENARIO, "000068.yaml", data=b"lidar_pose: [1, 2]\nname: caf\xe9\n")
+  with pytest.raises(reader.DataError, match=r"000068\.yaml: field '<file>': not UTF-8 text \(byte 0xe9 at offset 28\)"):
+    reader.read_frame(reader.list_frames(root, "train")[0])
+  assert path.exists()
+
+
+# Values of the wrong type or range put in place of every yaml field: nothing,
+# text, empty and ragged lists, mappings, bools, an integer beyond float64.
+_WRONG_VALUES = (None, "text", [], {}, True, -1, 10**400, [[1.0, 2.0], [3.0]], ["x"] * 6, {"a": 1})
+# Whole yaml files that break the parser's constructors or nesting, or the numbers.
+_HOSTILE_YAML = ("lidar_pose: " + "9" * 5000, "lidar_pose: !!timestamp 2001-13-45", "lidar_pose: !!binary AAA=",
+                 "lidar_pose: !!python/object:os.system {}", "a: " + "[" * 5000 + "]" * 5000,
+                 "lidar_pose: &loop [1, *loop]", "- just\n- a list", "\ufeff\x00\x01")
+
+
+def _yaml_key_paths(node, prefix=()):
+  """Every mapping key path of a parsed yaml, parents before children."""
+  for key, value in node.items():
+    yield prefix + (key,)
+    if isinstance(value, dict):
+      yield from _yaml_key_paths(value, prefix + (key,))
+
+
+def _byte_mutations(rng: np.random.Generator, data: bytes) -> tuple[str, bytes]:
+  """One random damage of a file's bytes: flipped bytes, truncation, random bytes or a non-UTF-8 byte."""
+  kind = rng.choice(["flip", "truncate", "random", "latin1"])
+  out = bytearray(data)
+  if kind == "flip":
+    for position in rng.integers(0, len(out), size=rng.integers(1, 9)):
+      out[position] = rng.integers(0, 256)
+  elif kind == "truncate":
+    out = out[:rng.integers(0, len(out))]
+  elif kind == "random":
+    out = bytearray(rng.integers(0, 256, size=rng.integers(0, 300)).astype(np.uint8).tobytes())
+  else:
+    out.insert(int(rng.integers(0, len(out) + 1)), 0xE9)
+  return str(kind), bytes(out)
+
+
+def test_fuzzed_inputs_raise_only_data_error(opv2v_carla24, tmp_path):
+  """Damaged bytes of every kind of file and wrong types in every yaml field give DataError or a frame."""
+  root = tmp_path / "raw"
+  shutil.copytree(opv2v_carla24, root)
+  scenario_dir = root / "train" / hm.SCENARIO
+  ref = reader.list_frames(root, "train")[0]
+  failures = []
+
+  def check(case: str, path, data: bytes, field_prefix: str | None = None) -> None:
+    original = path.read_bytes()
+    path.write_bytes(data)
+    try:
+      reader.read_frame(ref)
+    except reader.DataError as e:
+      if not (e.file.startswith(str(root)) and e.field and str(e).startswith(e.file)):
+        failures.append(f"{case}: DataError without a file and field: {e}")
+      if field_prefix is not None and (e.file != str(path) or e.field.split(".")[0] != field_prefix):
+        failures.append(f"{case}: DataError names {e.file} / {e.field!r}")
+    except Exception as e:  # pylint: disable=broad-except  (what the test looks for)
+      failures.append(f"{case}: {type(e).__name__}: {e}")
+    finally:
+      path.write_bytes(original)
+
+  rng = np.random.default_rng(0)
+  files = sorted(p for p in scenario_dir.glob("*/000068*") if p.suffix in (".yaml", ".png"))
+  assert {p.name.split("_")[-1] for p in files} >= {"000068.yaml", "camera0.png", "depth0.png", "visibility.png"}
+  for number in range(300):
+    path = files[rng.integers(len(files))]
+    kind, data = _byte_mutations(rng, path.read_bytes())
+    check(f"#{number} {kind} {path.relative_to(root)}", path, data)
+
+  for number, text in enumerate(_HOSTILE_YAML):
+    check(f"hostile yaml #{number}", scenario_dir / "650" / "000068.yaml", text.encode())
+
+  for agent in ("650", str(hm.UAV_ID)):
+    path = scenario_dir / agent / "000068.yaml"
+    parsed = yaml.safe_load(path.read_text())
+    for key_path in _yaml_key_paths(parsed):
+      for value in _WRONG_VALUES:
+        mutated = yaml.safe_load(path.read_text())
+        node = mutated
+        for key in key_path[:-1]:
+          node = node[key]
+        node[key_path[-1]] = value
+        check(f"{agent} {'.'.join(map(str, key_path))} = {str(value)[:20]}", path,
+              yaml.safe_dump(mutated).encode(), field_prefix=str(key_path[0]))
+  assert not failures, "\n".join(failures[:20])
