@@ -95,9 +95,17 @@ def base_config(variant: str = "full") -> ml_collections.ConfigDict:
   c.train.steps = 0
   c.train.log_every = 1 if tiny else 20
   c.train.checkpoint_every = 10 if tiny else 1000
+  # Also a checkpoint once this much wall time has passed since the last one; 0 = off.
+  c.train.checkpoint_minutes = 5.0
   c.train.max_to_keep = 2
   # Top-level parameter groups whose params get zero updates (stage 2).
   c.train.frozen_modules = ()
-  # Call jax.distributed.initialize() first (multi-host runs).
+  # Multi-host (docs/multihost.md): any of these set calls jax.distributed.initialize
+  # with them; what is unset comes from the cluster (SLURM, Open MPI, ...) where JAX detects one.
   c.train.multihost = False
+  c.train.coordinator_address = ""  # HOST:PORT of process 0; '' = JAX_COORDINATOR_ADDRESS or the cluster's
+  c.train.num_processes = 0  # 0 = from the cluster
+  c.train.process_id = -1  # -1 = from the cluster
+  # A process that sends no heartbeat for this long counts as dead and ends the run.
+  c.train.heartbeat_timeout_seconds = 100
   return c

@@ -6,8 +6,13 @@ Items of one step:
 
 - `variables`: `{'params', 'batch_stats'}`, the model's flax variables;
 - `opt`: `{'opt_state', 'step'}` (training runs only);
-- `data`: the grain iterator state (training runs only);
 - `config`: the run's config as JSON.
+
+The data position of a training run is its step (`gair_jax.data` starts a
+resumed run at global batch `step`), so a checkpoint holds nothing that
+depends on the process count: a run on N processes resumes on any other
+number with the same global batch. Checkpoints of older runs also hold a
+`data` item (a grain iterator state); restoring ignores it.
 
 `load_model(workdir)` rebuilds the model of any of them (stage 1, stage 2 or
 `gair_jax.merge`'s output) for evaluation.
@@ -18,7 +23,6 @@ from __future__ import annotations
 import json
 import pathlib
 
-import grain
 import jax
 import ml_collections
 import orbax.checkpoint as ocp
@@ -50,32 +54,28 @@ def config_from_json(data: dict) -> ml_collections.ConfigDict:
   return ml_collections.ConfigDict(to_tuples(data))
 
 
-def save_train_state(manager: ocp.CheckpointManager, state: dict, config: ml_collections.ConfigDict,
-                     data_iterator) -> None:
+def save_train_state(manager: ocp.CheckpointManager, state: dict, config: ml_collections.ConfigDict) -> None:
   """Saves a training step (`state['step']` names it) and waits until it is committed."""
   step = int(jax.device_get(state["step"]))
   manager.save(step, args=ocp.args.Composite(
       variables=ocp.args.StandardSave({"params": state["params"], "batch_stats": state["batch_stats"]}),
       opt=ocp.args.StandardSave({"opt_state": state["opt_state"], "step": state["step"]}),
-      data=grain.checkpoint.CheckpointSave(data_iterator),
       config=ocp.args.JsonSave(config_to_json(config))))
   manager.wait_until_finished()
 
 
-def restore_train_state(manager: ocp.CheckpointManager, abstract_state: dict, data_iterator) -> dict:
+def restore_train_state(manager: ocp.CheckpointManager, abstract_state: dict) -> dict:
   """Restores the latest step as the train state described by `abstract_state`.
 
   Args:
     manager: the workdir's manager.
     abstract_state: `jax.ShapeDtypeStruct`s (with shardings) of
       `{'params', 'batch_stats', 'opt_state', 'step'}`.
-    data_iterator: grain iterator, moved to the saved position in place.
   """
   a = abstract_state
   restored = manager.restore(manager.latest_step(), args=ocp.args.Composite(
       variables=ocp.args.StandardRestore({"params": a["params"], "batch_stats": a["batch_stats"]}),
-      opt=ocp.args.StandardRestore({"opt_state": a["opt_state"], "step": a["step"]}),
-      data=grain.checkpoint.CheckpointRestore(data_iterator)))
+      opt=ocp.args.StandardRestore({"opt_state": a["opt_state"], "step": a["step"]})))
   return {**restored["variables"], **restored["opt"]}
 
 

@@ -172,7 +172,15 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
   Raises:
     FileNotFoundError: no checkpoint or no dataset, naming the command that
       makes it.
+    RuntimeError: in a multi-process (multi-host) JAX run; evaluation runs
+      in one process.
   """
+  if jax.process_count() > 1:
+    raise RuntimeError(
+        f'evaluation runs in one process, but this is process {jax.process_index()} of {jax.process_count()} '
+        '(jax.distributed is initialized). Evaluate the multi-host run\'s checkpoint on one machine: '
+        'python -m gair_jax.evaluate --config configs/eval.py --workdir DIR '
+        '--config.eval.checkpoint_dir=TRAIN_WORKDIR (docs/multihost.md)')
   workdir = pathlib.Path(workdir)
   checkpoint_dir = pathlib.Path(config.eval.checkpoint_dir or workdir)
   run_config, variables, step = _load_checkpoint(checkpoint_dir)

@@ -19,18 +19,33 @@ inserts the gradient all-reduce; BatchNorm means and variances over the batch
 axis are therefore global batch statistics, as with one device.
 `data.batch_size` is the global batch and must divide by the device count.
 
-Multi-host: pass `--config.train.multihost=True` and start the same command
-on every host (coordinator address, process count and id from the
-environment or cluster, as `jax.distributed.initialize()` reads them). Each
-process reads its own `1 / process_count` shard of the split (grain, in
-`gair_jax.data`) and holds `batch_size / process_count` examples of each
-step; `jax.make_array_from_process_local_data` joins them into the global
-batch. Orbax writes checkpoints collectively; process 0 writes the logs.
+Multi-host (docs/multihost.md has the commands): start the same command on
+every host with `--config.train.coordinator_address=HOST:PORT` (or the
+JAX_COORDINATOR_ADDRESS variable), `--config.train.num_processes=N` and
+`--config.train.process_id=I`; setting any of them, or
+`--config.train.multihost=True`, calls `jax.distributed.initialize` with
+them, and what is unset comes from the cluster where JAX detects one (SLURM,
+Open MPI, Kubernetes, TPU pods). CPU processes talk through gloo. Each
+process reads only its `batch_size / process_count` rows of every global batch
+(`gair_jax.data`: the batches do not depend on the process count) and
+`jax.make_array_from_process_local_data` joins them, so N processes x M
+devices train exactly as one process with N M devices. Orbax writes
+checkpoints collectively (the workdir must be one folder every host sees);
+process 0 writes the logs. A process whose step fails, as when a peer dies,
+exits with a message naming the last checkpoint; JAX ends a process whose peer
+stops answering after `train.heartbeat_timeout_seconds`. Evaluation runs in
+one process (`gair_jax.evaluate`).
+
+Stopping: SIGTERM or SIGINT (Ctrl-C) saves a checkpoint at the current step
+and exits with status 128 + the signal (`gair_jax.preemption`); besides every
+`train.checkpoint_every` steps, a checkpoint is written once
+`train.checkpoint_minutes` of wall time have passed since the last one.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import pathlib
 import sys
 import time
@@ -51,6 +66,7 @@ from gair_jax import checkpoint
 from gair_jax import data as data_lib
 from gair_jax import losses
 from gair_jax import models
+from gair_jax import preemption
 from gair_jax import train_state
 from gair_jax import training_logs
 from gair_jax import warm_start
@@ -131,8 +147,8 @@ def global_batch(local_batch: dict, sharding: NamedSharding) -> dict:
   return {k: jax.make_array_from_process_local_data(sharding, np.asarray(v)) for k, v in local_batch.items()}
 
 
-def training_dataset(config: ml_collections.ConfigDict):
-  """`(grain dataset, number of training samples)` of this process's shard, repeating forever."""
+def training_dataset(config: ml_collections.ConfigDict, start_step: int = 0):
+  """`(grain dataset, number of training samples)`: this process's rows of every batch from `start_step` on."""
   source = data_lib.open_split(config.data.data_dir, "train")
   index = data_lib.pipeline.build_index(source, config.data.ego_kind, config.data.all_egos_train)
   num_samples = len(index)
@@ -140,8 +156,34 @@ def training_dataset(config: ml_collections.ConfigDict):
     raise ValueError(f"{config.data.data_dir}: the train split has no sample with a "
                      f"{config.data.ego_kind!r} ego (config.data.ego_kind)")
   dataset = data_lib.dataset_from_source(source, config.data, seed=config.seed, train=True,
-                                         lidar_range=config.lidar_range, num_epochs=None, index=index)
+                                         lidar_range=config.lidar_range, num_epochs=None, index=index,
+                                         start_batch=start_step)
   return dataset, num_samples
+
+
+def initialize_distributed(train_config: ml_collections.ConfigDict) -> None:
+  """Joins the multi-host run that `train_config` describes (module docstring); nothing for one process.
+
+  Raises:
+    ValueError: naming the config fields, when JAX finds no cluster to take
+      the unset ones from.
+  """
+  coordinator = train_config.coordinator_address
+  process_id = train_config.process_id if train_config.process_id >= 0 else None
+  wanted = train_config.multihost or coordinator or train_config.num_processes or process_id is not None
+  if not wanted or jax.distributed.is_initialized():
+    return
+  jax.config.update("jax_cpu_collectives_implementation", "gloo")
+  try:
+    jax.distributed.initialize(coordinator_address=coordinator or None,
+                               num_processes=train_config.num_processes or None, process_id=process_id,
+                               heartbeat_timeout_seconds=train_config.heartbeat_timeout_seconds)
+  except ValueError as e:
+    raise ValueError(
+        f"multi-host training: {e} Outside a cluster that JAX detects (SLURM, Open MPI, Kubernetes, TPU), "
+        "give every process --config.train.coordinator_address=HOST:PORT (process 0's host; or set "
+        "JAX_COORDINATOR_ADDRESS), --config.train.num_processes=N and --config.train.process_id=I "
+        "(0 <= I < N); docs/multihost.md") from e
 
 
 def load_stage1(config: ml_collections.ConfigDict):
@@ -184,8 +226,7 @@ def abstract_state(compiled: Compiled, config: ml_collections.ConfigDict, batch:
 
 def train(config: ml_collections.ConfigDict, workdir) -> dict:
   """Runs (or resumes) one training stage in `workdir`; returns the summary dict."""
-  if config.train.multihost:
-    jax.distributed.initialize()
+  initialize_distributed(config.train)
   workdir = pathlib.Path(workdir)
   mesh = make_mesh()
   if config.data.batch_size % jax.device_count():
@@ -194,7 +235,7 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
   manager = checkpoint.make_manager(workdir, config.train.max_to_keep)
   resuming = manager.latest_step() is not None
   stage1 = None if resuming else load_stage1(config)
-  dataset, num_samples = training_dataset(config)
+  dataset, num_samples = training_dataset(config, manager.latest_step() or 0)
   steps_per_epoch, total_steps = train_state.resolve_schedule_steps(config.train, num_samples,
                                                                     config.data.batch_size)
   compiled = compiled_for(config, steps_per_epoch, mesh)
@@ -204,7 +245,7 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
   data_iter.set_state(start_position)
 
   if resuming:
-    state = checkpoint.restore_train_state(manager, abstract_state(compiled, config, first_batch), data_iter)
+    state = checkpoint.restore_train_state(manager, abstract_state(compiled, config, first_batch))
     warm_report = {}
   else:
     variables, warm_report = initial_variables(compiled, config, first_batch, stage1)
@@ -215,26 +256,40 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
 
   log = training_logs.TrainingLog(workdir, enabled=jax.process_index() == 0)
   last_metrics, last_saved, started = {}, manager.latest_step(), time.time()
-  with tqdm.tqdm(total=total_steps, initial=start_step, desc=f"stage {config.get('stage', '?')}",
-                 disable=jax.process_index() > 0) as progress:
+  clock = preemption.CheckpointClock(config.train.checkpoint_minutes)
+  with preemption.StopRequests() as stop, tqdm.tqdm(
+      total=total_steps, initial=start_step, desc=f"stage {config.get('stage', '?')}",
+      disable=jax.process_index() > 0) as progress:
     for step in range(start_step, total_steps):
-      batch = global_batch(next(data_iter), compiled.batch_sharding)
-      state, metrics = compiled.step(state, batch)
-      if not bool(metrics["finite"]):
+      try:
+        batch = global_batch(next(data_iter), compiled.batch_sharding)
+        state, metrics = compiled.step(state, batch)
+        finite = bool(metrics["finite"])
+        stopping, time_due = preemption.agree((stop.requested, clock.due()))
+      except Exception as error:  # pylint: disable=broad-except  (re-raised, with the way out when multi-host)
+        if jax.process_count() == 1:
+          raise
+        raise preemption.PeerFailure(step + 1, error, manager.latest_step(), manager.directory) from error
+      if not finite:
         raise FloatingPointError(
             f"non-finite loss or gradient at step {step + 1} "
             f"({ {k: float(v) for k, v in jax.device_get(metrics).items()} }); stopped without saving it. "
             f"The last good checkpoint is step {manager.latest_step()} in {manager.directory}.")
       done = step + 1
-      if done % config.train.log_every == 0 or done == total_steps:
+      if done % config.train.log_every == 0 or done == total_steps or stopping:
         last_metrics = {k: float(v) for k, v in jax.device_get(metrics).items() if k != "finite"}
         last_metrics["lr"] = float(compiled.schedule(step))
         log.write(done, last_metrics)
         progress.set_postfix(loss=f"{last_metrics['total']:.4f}")
-      if done % config.train.checkpoint_every == 0 or done == total_steps:
-        checkpoint.save_train_state(manager, state, config, data_iter)
+      if done % config.train.checkpoint_every == 0 or done == total_steps or time_due or stopping:
+        checkpoint.save_train_state(manager, state, config)
         last_saved = done
+        clock.restart()
       progress.update(1)
+      if stopping and done < total_steps:
+        manager.close()
+        log.close()
+        raise preemption.TrainingInterrupted(stop.signal_number, done, manager.directory)
   manager.close()
 
   summary = {
@@ -256,6 +311,14 @@ def main(argv):
   except FileNotFoundError as error:  # missing dataset or stage-1 checkpoint: the message says what to run
     print(f"error: {error}", file=sys.stderr)
     sys.exit(2)
+  except preemption.TrainingInterrupted as stopped:
+    print(stopped, file=sys.stderr)
+    sys.exit(stopped.exit_code)
+  except preemption.PeerFailure as error:
+    # Exits at once: a normal exit would wait in jax.distributed's shutdown barrier for the dead peer.
+    print(f"error: {error}", file=sys.stderr, flush=True)
+    sys.stdout.flush()
+    os._exit(3)  # pylint: disable=protected-access
 
 
 def _define_flags() -> None:

@@ -78,11 +78,17 @@ class TrainingLog:
     with self.metrics_path.open("a") as f:
       f.write(json.dumps({"step": step, **metrics}) + "\n")
 
+  def close(self) -> None:
+    """Flushes and closes the TensorBoard writer (a run that stops early; `finish` calls it too)."""
+    if self._writer is not None:
+      self._writer.close()
+      self._writer = None
+
   def finish(self, summary: dict, groups_table: str) -> None:
     """Writes summary.json and loss_curves.png, prints the parameter-group table and final losses."""
     if not self.enabled:
       return
-    self._writer.close()
+    self.close()
     plot_metrics(read_metrics(self.metrics_path), self.workdir / "loss_curves.png")
     (self.workdir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(groups_table)

@@ -260,18 +260,25 @@ def test_iterator_state_restores_mid_epoch():
       np.testing.assert_array_equal(got[key], want[key], err_msg=key)
 
 
-def test_process_shards_are_disjoint_and_cover_the_data():
-  def sample_keys(process_index):  # (ego x, ego id, vehicles in the sample) names a (frame, ego) pair
-    ds = dataset_from_source(SOURCE, data_config(batch_size=2), seed=0, train=True, lidar_range=LIDAR_RANGE,
-                             process_index=process_index, process_count=2)
-    return [(float(b["ego_pose"][i, 0]), int(b["veh_ids"][i, 0]), int(b["veh_mask"][i].sum()))
-            for b in iterate(ds) for i in range(len(b["ego_pose"]))]
-  shards = [sample_keys(p) for p in range(2)]
-  every_pair = {(100.0, 10, 2), (120.0, 11, 2), (100.0, 12, 1), (1100.0, 10, 2), (1120.0, 11, 2),
-                (1100.0, 12, 1), (120.0, 11, 1)}
-  assert len(shards[0]) == len(shards[1]) == 3  # 7 pairs -> 6 kept, 3 per process, batches of 1
-  assert not set(shards[0]) & set(shards[1])
-  assert len(set(shards[0]) | set(shards[1])) == 6 and set(shards[0]) | set(shards[1]) <= every_pair
+def test_processes_read_their_rows_of_the_single_process_batches():
+  """2 processes' batches, joined row-wise, are the 1-process batches, augmentation included."""
+  def batches(process_index, process_count, start_batch=0):
+    ds = dataset_from_source(SOURCE, data_config(batch_size=4, pose_noise_pos_std=0.2), seed=0, train=True,
+                             lidar_range=LIDAR_RANGE, process_index=process_index, process_count=process_count,
+                             num_epochs=2, start_batch=start_batch)
+    return list(iterate(ds))
+  one, shards = batches(0, 1), [batches(p, 2) for p in range(2)]
+  assert len(one) == len(shards[0]) == len(shards[1]) == 3  # 2 epochs of 7 pairs: 3 whole batches of 4
+  assert all(len(b["ego_pose"]) == 2 for shard in shards for b in shard)
+  for step, want in enumerate(one):
+    for key, value in want.items():
+      joined = np.concatenate([shards[0][step][key], shards[1][step][key]])
+      np.testing.assert_array_equal(joined, value, err_msg=f"batch {step} {key}")
+  assert not np.array_equal(shards[0][0]["ego_pose"], shards[1][0]["ego_pose"])
+  resumed = batches(1, 2, start_batch=2)
+  assert len(resumed) == 1
+  for key, value in shards[1][2].items():
+    np.testing.assert_array_equal(resumed[0][key], value, err_msg=key)
 
 
 def test_bad_example_names_the_field():

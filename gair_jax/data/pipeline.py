@@ -6,17 +6,24 @@
     batch = next(it)                    # dict of NumPy arrays, docs/data_format.md §3
     state = it.get_state(); it.set_state(state)   # resume mid-epoch
 
-Order of operations: the (frame, ego) index (one pass over the split, images left undecoded),
-the process's shard (`index[process_index::process_count]`, equal lengths when
-training), a shuffle per epoch (training only), `num_epochs` repeats, the
-per-sample transform with a generator grain derives from the seed, the process
-and the sample's position (no global RNG state), then batching (remainder
-dropped when training). Two pipelines with the same arguments give identical
-batches.
+Training order: the (frame, ego) index (one pass over the split, images left
+undecoded), one shuffle per epoch of the whole index, `num_epochs` repeats and
+the per-sample transform with a generator grain derives from the seed and the
+sample's position in that global stream (no global RNG state). Global batch
+`b` is stream positions `[b B, (b + 1) B)` (`B = data.batch_size`); process `p`
+of `N` reads rows `[p B / N, (p + 1) B / N)` of every global batch, and nothing
+else. So the global batches, augmentation included, do not depend on the
+process count: N processes with M devices each train on the same batches as
+one process with N M devices. `start_batch` skips global batches (resuming).
+
+Evaluation order: process `p` reads `index[p::N]` in file order, every sample
+kept (the last batch may be short). Two pipelines with the same arguments give
+identical batches.
 """
 
 from __future__ import annotations
 
+import collections.abc
 import pathlib
 from typing import Any, Sequence
 
@@ -99,9 +106,32 @@ def _process(process_index, process_count) -> tuple[int, int]:
   return int(process_index), int(process_count)
 
 
+class _ProcessRows(collections.abc.Sequence):
+  """Stream positions of one process's rows: its `rows` consecutive samples of every global batch.
+
+  Item `i` is position `(i // rows) * global_batch + first_row + i % rows`; only
+  whole global batches of a `stream_length`-sample stream are covered.
+  """
+
+  def __init__(self, stream_length: int, global_batch: int, first_row: int, rows: int):
+    self._length = stream_length // global_batch * rows
+    self._global_batch, self._first_row, self._rows = global_batch, first_row, rows
+
+  def __len__(self) -> int:
+    return self._length
+
+  def __getitem__(self, i: int) -> int:
+    i = int(i) + self._length if i < 0 else int(i)
+    if not 0 <= i < self._length:
+      raise IndexError(i)
+    batch, row = divmod(i, self._rows)
+    return batch * self._global_batch + self._first_row + row
+
+
 def dataset_from_source(source: Sequence[Any], data_config, *, seed: int, train: bool, lidar_range,
                         process_index: int | None = None, process_count: int | None = None,
-                        num_epochs: int | None = 1, index: np.ndarray | None = None) -> grain.IterDataset:
+                        num_epochs: int | None = 1, index: np.ndarray | None = None,
+                        start_batch: int = 0) -> grain.IterDataset:
   """Batched samples from any random-access sequence of §2 examples.
 
   Args:
@@ -109,14 +139,17 @@ def dataset_from_source(source: Sequence[Any], data_config, *, seed: int, train:
     data_config: the `data` config block (batch_size is the global batch).
     seed: shuffle and augmentation seed.
     train: shuffle, random augmentation (if `data.augment`), all egos (if
-      `data.all_egos_train`), drop the last partial batch and equal shards.
-      Otherwise: file order, HEAL's eval transform, the first agent of
-      `data.ego_kind` as the only ego, every sample kept.
+      `data.all_egos_train`), whole global batches only, each process its rows
+      of them (module docstring). Otherwise: file order, HEAL's eval
+      transform, the first agent of `data.ego_kind` as the only ego, every
+      sample kept.
     lidar_range: `(6,)` detection range of a vehicle frame.
     process_index, process_count: this process's input shard; default JAX's.
-    num_epochs: passes over the shard; None repeats forever.
+    num_epochs: passes over the data; None repeats forever.
     index: the `build_index` pairs of `source` for this `train` setting, when
       the caller already has them (building them reads every record).
+    start_batch: global batches to skip (training only): a run resumed at step
+      `s` starts at batch `s`.
 
   Returns:
     A grain IterDataset of dicts of `(B, ...)` NumPy arrays (§3); `B` is
@@ -128,17 +161,19 @@ def dataset_from_source(source: Sequence[Any], data_config, *, seed: int, train:
                      f"process_count={process_count}")
   if index is None:
     index = build_index(source, data_config.ego_kind, train and data_config.all_egos_train)
-  if train:
-    index = index[:len(index) // process_count * process_count]
-  ds = grain.MapDataset.source(index[process_index::process_count])
+  per_process_batch = data_config.batch_size // process_count
+  ds = grain.MapDataset.source(index if train else index[process_index::process_count])
   if train:
     ds = ds.shuffle(seed=seed)
   if num_epochs != 1:
     ds = ds.repeat(num_epochs)
   transform = _SampleTransform(source, data_config, lidar_range, train and data_config.augment)
-  aug_seed = int(np.random.SeedSequence([seed, process_index]).generate_state(1)[0])
+  # Training: one generator stream for the whole (global) data; evaluation: one per shard.
+  aug_seed = int(np.random.SeedSequence([seed, 0 if train else process_index]).generate_state(1)[0])
   ds = ds.random_map(transform, seed=aug_seed)
-  per_process_batch = data_config.batch_size // process_count
+  if train:
+    rows = _ProcessRows(len(ds), data_config.batch_size, process_index * per_process_batch, per_process_batch)
+    ds = ds.slice(rows)[start_batch * per_process_batch:]
   read_options = grain.ReadOptions(num_threads=data_config.read_threads,
                                    prefetch_buffer_size=data_config.prefetch_batches * per_process_batch)
   return ds.to_iter_dataset(read_options).batch(per_process_batch, drop_remainder=train)
