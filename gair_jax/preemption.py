@@ -46,13 +46,14 @@ class PeerFailure(RuntimeError):
   """A step of a multi-host run failed; most often another process died."""
 
   def __init__(self, step: int, error: BaseException, last_checkpoint: int | None, checkpoint_dir):
+    restart = ("start the same command on every host again to resume from it" if last_checkpoint is not None
+               else "start the same command on every host again to start over")
     saved = (f"The last checkpoint is step {last_checkpoint} in {checkpoint_dir}" if last_checkpoint is not None
              else f"There is no checkpoint in {checkpoint_dir} yet")
     super().__init__(
         f"process {jax.process_index()} of {jax.process_count()}: step {step} failed: "
         f"{type(error).__name__}: {error}\nIn a multi-host run this usually means another process stopped or lost "
-        f"its connection (its own log says why). {saved}; start the same command on every host again to "
-        "resume from it.")
+        f"its connection (its own log says why). {saved}; {restart}.")
 
 
 class StopRequests:

@@ -150,12 +150,13 @@ def main_pair() -> None:
       os._exit(1)  # pylint: disable=protected-access
   global batch_hook
   batch_hook, _calls[0] = die_in_step_2, 0
+  # The command line of docs/multihost.md (config_flags reads the overrides from sys.argv).
+  sys.argv = ["gair_jax/train.py", f"--config={REPO_ROOT / 'configs' / 'stage1.py'}:tiny",
+              f"--workdir={OUT / 'pair_dies'}", f"--config.data.data_dir={DATA_DIR}", "--config.train.steps=50",
+              f"--config.train.coordinator_address=127.0.0.1:{PORT}", "--config.train.num_processes=2",
+              f"--config.train.process_id={PROCESS_ID}"]
   train._define_flags()  # pylint: disable=protected-access
-  flags.FLAGS([sys.argv[0], f"--config={REPO_ROOT / 'configs' / 'stage1.py'}:tiny",
-               f"--workdir={OUT / 'pair_dies'}", f"--config.data.data_dir={DATA_DIR}", "--config.train.steps=50",
-               f"--config.train.coordinator_address=127.0.0.1:{PORT}", "--config.train.num_processes=2",
-               f"--config.train.process_id={PROCESS_ID}"])
-  train.main([sys.argv[0]])
+  train.main(flags.FLAGS(sys.argv))
   result["main_returned"] = True
 
 

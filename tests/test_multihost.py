@@ -42,7 +42,9 @@ def workers(tiny_tfds, tmp_path_factory):
   out = tmp_path_factory.mktemp("multihost")
   port = str(_free_port())
   base_env = {k: v for k, v in os.environ.items() if not k.startswith(_CLUSTER_VARIABLES)}
-  base_env.update(JAX_PLATFORMS="cpu", PYTHONPATH=str(REPO_ROOT), PYTHONUNBUFFERED="1")
+  # Both sides compile with the same reduced XLA optimisation (a third of the compile time here).
+  base_env.update(JAX_PLATFORMS="cpu", PYTHONPATH=str(REPO_ROOT), PYTHONUNBUFFERED="1",
+                  JAX_DISABLE_MOST_OPTIMIZATIONS="1")
   procs = {}
   for name, side, process_id, devices in (("single", "single", 0, 2), ("pair_0", "pair", 0, 1),
                                           ("pair_1", "pair", 1, 1)):
