@@ -12,7 +12,8 @@ Steps, each skipped when its output already exists and is complete:
   report    WORKDIR/report.md with the AP table, curves and pictures
 
 An interrupted run continues where it stopped: generation keeps finished
-scenarios, TFDS builds are atomic, training resumes from its last checkpoint.
+scenarios, TFDS builds are atomic, training resumes from its last checkpoint
+(SIGTERM or Ctrl-C during training saves one at the current step first).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import json
 import os
 import pathlib
 import platform
+import sys
 import time
 from typing import Callable
 
@@ -36,6 +38,7 @@ from data_prep import build as build_lib
 from data_prep import synth
 from gair_jax import evaluate as evaluate_lib
 from gair_jax import merge as merge_lib
+from gair_jax import preemption
 from gair_jax import train as train_lib
 
 
@@ -189,7 +192,11 @@ def main(argv) -> None:
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
   logging.set_verbosity(logging.WARNING)  # orbax logs every file it writes at INFO
-  Demo(flags.FLAGS.config, flags.FLAGS.workdir).run()
+  try:
+    Demo(flags.FLAGS.config, flags.FLAGS.workdir).run()
+  except preemption.TrainingInterrupted as stopped:  # SIGTERM / Ctrl-C while training: the checkpoint is saved
+    print(f"[demo] {stopped}", file=sys.stderr)
+    sys.exit(stopped.exit_code)
 
 
 def _define_flags() -> None:

@@ -265,6 +265,8 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
         batch = global_batch(next(data_iter), compiled.batch_sharding)
         state, metrics = compiled.step(state, batch)
         finite = bool(metrics["finite"])
+        if step == start_step:
+          clock.restart()  # the first step is mostly compilation, not work that a crash would lose
         stopping, time_due = preemption.agree((stop.requested, clock.due()))
       except Exception as error:  # pylint: disable=broad-except  (re-raised, with the way out when multi-host)
         if jax.process_count() == 1:
