@@ -12,7 +12,8 @@ Steps, each skipped when its output already exists and is complete:
   report    WORKDIR/report.md with the AP table, curves and pictures
 
 An interrupted run continues where it stopped: generation keeps finished
-scenarios, TFDS builds are atomic, training resumes from its last checkpoint.
+scenarios, TFDS builds are atomic, training resumes from its last checkpoint
+(SIGTERM or Ctrl-C during training saves one at the current step first).
 
 The two data steps run `data_prep`'s commands in child processes (the
 generator's statistics come back as the JSON it prints), because `gair_jax`
@@ -40,6 +41,7 @@ from ml_collections import config_flags
 import configs
 from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.train import merge as merge_lib
+from gair_jax.train import preemption
 from gair_jax.train import train as train_lib
 
 
@@ -213,7 +215,11 @@ def main(argv) -> None:
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
   logging.set_verbosity(logging.WARNING)  # orbax logs every file it writes at INFO
-  Demo(flags.FLAGS.config, flags.FLAGS.workdir).run()
+  try:
+    Demo(flags.FLAGS.config, flags.FLAGS.workdir).run()
+  except preemption.TrainingInterrupted as stopped:  # SIGTERM / Ctrl-C while training: the checkpoint is saved
+    print(f"[demo] {stopped}", file=sys.stderr)
+    sys.exit(stopped.exit_code)
 
 
 def define_flags() -> None:

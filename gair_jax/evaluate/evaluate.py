@@ -180,7 +180,15 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
   Raises:
     FileNotFoundError: no checkpoint or no dataset, naming the command that
       makes it.
+    RuntimeError: in a multi-process (multi-host) JAX run; evaluation runs
+      in one process.
   """
+  if jax.process_count() > 1:
+    raise RuntimeError(
+        f'evaluation runs in one process, but this is process {jax.process_index()} of {jax.process_count()} '
+        '(jax.distributed is initialized). Evaluate the multi-host run\'s checkpoint on one machine: '
+        'python -m gair_jax.evaluate --config configs/eval.py --workdir DIR '
+        '--config.eval.checkpoint_dir=TRAIN_WORKDIR (docs/multihost.md)')
   if config.data.source != 'tfds':
     raise ValueError(f"config.data.source is {config.data.source!r}; evaluation reads the TFDS split of "
                      "data.data_dir ('tfds')")
