@@ -10,7 +10,9 @@ a `gair_jax.data.synthetic` batch with the shapes of `docs/data_format.md` §3
 (CPU or GPU, no change needed): compile time, median jitted train-step time
 (forward + backward + Adam), camera images per second (batch x agents x
 cameras / step time), median forward-only time (`train=False`) measured in the
-same process and the ratio, peak memory (the device's peak bytes in use on
+same process and the ratio, the training-mode forward + loss alone
+(`train_forward_s`, batch statistics, no gradient) and the backward's share
+`backward_over_forward = (step - train_forward) / train_forward`, peak memory (the device's peak bytes in use on
 GPU, max RSS on CPU), the step's FLOPs from XLA's cost analysis and MFU =
 FLOPs / (step time x the device's peak FLOP/s, `PEAK_FLOPS` or --peak_flops;
 n/a on CPU unless given). `--dtype bfloat16` sets `model.dtype` (float32
@@ -140,6 +142,8 @@ def run_one(variant: str, steps: int, full_vehicles: int, dtype: str, conv_impl:
   variables = {"params": variables["params"], "batch_stats": variables.get("batch_stats", {})}
   forward_exe = compiled.forward.lower(variables, batch).compile()
   forward_times = _time(lambda: forward_exe(variables, batch)["cls_logits"], steps + 1)[1:]
+  loss_exe = compiled.loss.lower(variables, batch).compile()
+  train_forward_times = _time(lambda: loss_exe(variables, batch), steps + 1)[1:]
   state = {**variables, "opt_state": compiled.opt_init(variables["params"]),
            "step": jax.device_put(jnp.zeros((), jnp.int32), compiled.replicated)}
   start = time.perf_counter()
@@ -156,6 +160,7 @@ def run_one(variant: str, steps: int, full_vehicles: int, dtype: str, conv_impl:
   step_times = _time(one_step, steps)
   device = jax.devices()[0]
   step_s, forward_s = statistics.median(step_times), statistics.median(forward_times)
+  train_forward_s = statistics.median(train_forward_times)
   peak = peak_flops or peak_flops_of(device.device_kind, dtype)
   memory_gb, memory_source = peak_memory_gb(device)
   return {
@@ -166,6 +171,8 @@ def run_one(variant: str, steps: int, full_vehicles: int, dtype: str, conv_impl:
       "init_compile_and_run_s": round(init_s, 2), "step_compile_s": round(compile_s, 2),
       "train_step_s": round(step_s, 4), "images_per_s": round(images_per_step / step_s, 2),
       "forward_s": round(forward_s, 4), "train_over_forward": round(step_s / forward_s, 2),
+      "train_forward_s": round(train_forward_s, 4),
+      "backward_over_forward": round((step_s - train_forward_s) / train_forward_s, 2),
       "peak_memory_gb": memory_gb, "memory_source": memory_source,
       "gflops_per_step": round(flops / 1e9, 1) if flops else None,
       "peak_flops": peak, "mfu": round(flops / (step_s * peak), 4) if flops and peak else "n/a",
@@ -373,6 +380,7 @@ def main() -> None:
   if rows:
     _print_table(("variant", "device", "dtype", "conv_impl", "batch", "vehicles", "images_per_step", "params",
                   "step_compile_s", "train_step_s", "images_per_s", "forward_s", "train_over_forward",
+                  "train_forward_s", "backward_over_forward",
                   "peak_memory_gb", "memory_source", "gflops_per_step", "mfu"), rows)
 
 

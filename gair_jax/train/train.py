@@ -125,6 +125,9 @@ class Compiled:
     self.step = jax.jit(step, in_shardings=(self.replicated, self.batch_sharding),
                         out_shardings=(self.replicated, self.replicated), donate_argnums=0)
     self.forward = jax.jit(forward)
+    # The training-mode forward and loss alone (batch statistics, no gradient): the reference
+    # of `benchmarks/bench_train_step.py` for the backward's share of a step.
+    self.loss = jax.jit(lambda variables, batch: loss_fn(variables["params"], variables["batch_stats"], batch)[0])
 
 
 def compiled_for(config: ml_collections.ConfigDict, steps_per_epoch: int, mesh: jax.sharding.Mesh) -> Compiled:
