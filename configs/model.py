@@ -63,10 +63,11 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
     image = dict(stem_channels=8, stage_channels=[8, 16, 32, 64], stage_blocks=[1, 1, 1, 1],
                  up_channels=64, downsample=8, feature_channels=24)
     bev_filters, bev_blocks, bev_stride = 32, 2, 1
-    # Dense (groups=1) bottlenecks of the same inner width as HEAL's grouped ones: XLA's
-    # CPU backward of grouped convolutions is slow (small step 1.12 s -> 0.50 s, B=4, 1 vehicle).
-    m.fusion = dict(name="pyramid", layer_nums=[1, 1, 1], strides=[1, 2, 2], filters=[32, 48, 64], groups=1,
-                     width_per_group=64, upsample_filters=[32, 32, 32])
+    # HEAL's grouped ResNeXt bottlenecks (32 groups x 4): with the GEMM convolutions
+    # (gair_jax/models/conv.py) the step takes 0.71 s against 1.10 s for dense groups=1
+    # bottlenecks and 5.8 s for XLA's grouped convolutions (B=4, 1 vehicle, same run).
+    m.fusion = dict(name="pyramid", layer_nums=[1, 1, 1], strides=[1, 2, 2], filters=[32, 48, 64], groups=32,
+                    width_per_group=4, upsample_filters=[32, 32, 32])
     m.shrink = dict(channels=[48, 48])
     m.cdsc = dict(dim=32, num_blocks=3)
     m.sopt = dict(dim=32, num_layers=1, num_heads=4, mlp_ratio=4, patch=4, clip=70.0, output_scale=10.0)
