@@ -4,11 +4,22 @@ from __future__ import annotations
 
 import json
 
+import jax
+import pytest
+
 from configs.experiments import table2 as table2_config
 from gair_jax.experiments import table2
 
 
-def test_table2_tiny_runs_every_method_and_resumes(tiny_tfds, tmp_path):
+@pytest.fixture
+def fast_compile():
+  """XLA's optimisations off: a few steps per method, where compiling costs far more than running."""
+  jax.config.update("jax_disable_most_optimizations", True)
+  yield
+  jax.config.update("jax_disable_most_optimizations", False)
+
+
+def test_table2_tiny_runs_every_method_and_resumes(tiny_tfds, tmp_path, fast_compile):
   config = table2_config.get_config("tiny")
   config.ours.data_dir = str(tiny_tfds)
   markdown = table2.run(config, tmp_path)

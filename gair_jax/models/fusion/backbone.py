@@ -145,3 +145,21 @@ class BaselineBackbone(nn.Module):
 
   def __call__(self, x: jax.Array, valid: Optional[jax.Array]) -> jax.Array:
     return self.decode(self.encode(x, valid), valid)
+
+
+class BaselineFusion(nn.Module):
+  """What the four baseline fusion modules share: their fields, stride and per-agent backbone.
+
+  Subclasses implement ``__call__(features, agent_mask, pairwise_theta,
+  agent_kind, train)`` of the `gair_jax.models.fusion` interface.
+  """
+  config: ml_collections.ConfigDict
+  frozen_bn: bool = False
+
+  @staticmethod
+  def output_stride(config: ml_collections.ConfigDict) -> int:
+    return output_stride(config)
+
+  def agent_backbone(self, train: bool) -> BaselineBackbone:
+    """HEAL's per-agent backbone (parameter scope ``backbone``); BatchNorms on running averages when frozen."""
+    return BaselineBackbone(self.config, (not train) or self.frozen_bn, name="backbone")

@@ -119,7 +119,7 @@ class SwapFusionBlock(nn.Module):
     return x
 
 
-class CoBEVTFusion(nn.Module):
+class CoBEVTFusion(backbone.BaselineFusion):
   """See the module docstring; the call interface is that of every fusion module.
 
   Args of ``__call__``: features ``(B, N, H, W, C)`` per agent in its own frame
@@ -129,12 +129,6 @@ class CoBEVTFusion(nn.Module):
 
   Returns ``(fused (B, H / s, W / s, shrink.dims[-1]) in the ego frame, {})``.
   """
-  config: ml_collections.ConfigDict
-  frozen_bn: bool = False
-
-  @staticmethod
-  def output_stride(config: ml_collections.ConfigDict) -> int:
-    return backbone.output_stride(config)
 
   @nn.compact
   def __call__(self, features, agent_mask, pairwise_theta, agent_kind, train: bool):
@@ -149,7 +143,7 @@ class CoBEVTFusion(nn.Module):
                        f"dim_head {cfg.dim_head}")
     backbone.check_grid(cfg, height, width, cfg.window)
     features = backbone.mask_absent(features, agent_mask)
-    x = backbone.BaselineBackbone(cfg, (not train) or self.frozen_bn, name="backbone")(
+    x = self.agent_backbone(train)(
         features.reshape((b * n,) + features.shape[2:]), agent_mask.reshape(-1))
     x = warp.warp_agents(x.reshape((b, n) + x.shape[1:]), pairwise_theta[:, 0])
     for block in range(cfg.depth):

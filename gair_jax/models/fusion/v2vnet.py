@@ -16,7 +16,6 @@ from __future__ import annotations
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
-import ml_collections
 
 from gair_jax.models import warp
 from gair_jax.models.fusion import backbone
@@ -41,7 +40,7 @@ class ConvGRUCell(nn.Module):
     return (1.0 - update) * h + update * candidate
 
 
-class V2VNetFusion(nn.Module):
+class V2VNetFusion(backbone.BaselineFusion):
   """See the module docstring; the call interface is that of every fusion module.
 
   Args of ``__call__``: features ``(B, N, H, W, C)`` per agent in its own frame
@@ -51,12 +50,6 @@ class V2VNetFusion(nn.Module):
 
   Returns ``(fused (B, H / s, W / s, shrink.dims[-1]) in the ego frame, {})``.
   """
-  config: ml_collections.ConfigDict
-  frozen_bn: bool = False
-
-  @staticmethod
-  def output_stride(config: ml_collections.ConfigDict) -> int:
-    return backbone.output_stride(config)
 
   @nn.compact
   def __call__(self, features, agent_mask, pairwise_theta, agent_kind, train: bool):
@@ -65,7 +58,7 @@ class V2VNetFusion(nn.Module):
     backbone.check_grid(cfg, height, width)
     features = backbone.mask_absent(features, agent_mask)
     valid = agent_mask.reshape(-1)
-    x = backbone.BaselineBackbone(cfg, (not train) or self.frozen_bn, name="backbone")(
+    x = self.agent_backbone(train)(
         features.reshape((b * n,) + features.shape[2:]), valid)
     h_, w_, dim = x.shape[1:]
     nodes = x.reshape(b, n, h_, w_, dim)

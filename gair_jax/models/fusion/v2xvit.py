@@ -148,7 +148,7 @@ class PyramidWindowAttention(nn.Module):
     return SplitAttention(name="split_attention")(branches)
 
 
-class V2XViTFusion(nn.Module):
+class V2XViTFusion(backbone.BaselineFusion):
   """See the module docstring; the call interface is that of every fusion module.
 
   Args of ``__call__``: features ``(B, N, H, W, C)`` per agent in its own frame
@@ -157,12 +157,6 @@ class V2XViTFusion(nn.Module):
 
   Returns ``(fused (B, H / s, W / s, shrink.dims[-1]) in the ego frame, {})``.
   """
-  config: ml_collections.ConfigDict
-  frozen_bn: bool = False
-
-  @staticmethod
-  def output_stride(config: ml_collections.ConfigDict) -> int:
-    return backbone.output_stride(config)
 
   @nn.compact
   def __call__(self, features, agent_mask, pairwise_theta, agent_kind, train: bool):
@@ -174,7 +168,7 @@ class V2XViTFusion(nn.Module):
     b, n, height, width, _ = features.shape
     backbone.check_grid(cfg, height, width, int(np.lcm.reduce(wcfg.windows)))
     features = backbone.mask_absent(features, agent_mask)
-    x = backbone.BaselineBackbone(cfg, (not train) or self.frozen_bn, name="backbone")(
+    x = self.agent_backbone(train)(
         features.reshape((b * n,) + features.shape[2:]), agent_mask.reshape(-1))
     x = warp.warp_agents(x.reshape((b, n) + x.shape[1:]), pairwise_theta[:, 0])
     key_mask = jnp.broadcast_to(agent_mask[:, :, None, None], x.shape[:4])

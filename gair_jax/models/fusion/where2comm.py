@@ -25,7 +25,6 @@ from typing import Optional
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
-import ml_collections
 import numpy as np
 
 from gair_jax.models import warp
@@ -100,7 +99,7 @@ def ego_attention(warped: jax.Array, agent_mask: jax.Array) -> jax.Array:
   return jnp.einsum("bhwn,bnhwc->bhwc", weights, warped)
 
 
-class Where2commFusion(nn.Module):
+class Where2commFusion(backbone.BaselineFusion):
   """See the module docstring; the call interface is that of every fusion module.
 
   Args of ``__call__``: features ``(B, N, H, W, C)`` per agent in its own frame
@@ -118,12 +117,6 @@ class Where2commFusion(nn.Module):
     ``sent_cells_per_level`` ``(B, L)``: the same on each backbone level's grid
       (level ``l`` carries ``backbone.filters[l]`` channels per cell).
   """
-  config: ml_collections.ConfigDict
-  frozen_bn: bool = False
-
-  @staticmethod
-  def output_stride(config: ml_collections.ConfigDict) -> int:
-    return backbone.output_stride(config)
 
   @nn.compact
   def __call__(self, features, agent_mask, pairwise_theta, agent_kind, train: bool):
@@ -132,7 +125,7 @@ class Where2commFusion(nn.Module):
     backbone.check_grid(cfg, height, width)
     features = backbone.mask_absent(features, agent_mask)
     valid = agent_mask.reshape(-1)
-    net = backbone.BaselineBackbone(cfg, (not train) or self.frozen_bn, name="backbone")
+    net = self.agent_backbone(train)
     levels = net.encode(features.reshape((b * n,) + features.shape[2:]), valid)
     single = net.decode(levels, valid)
     prior = float(cfg.confidence_prior)
