@@ -38,18 +38,24 @@ def conv_calls(config) -> collections.Counter:
     module = context.module
     if context.method_name == "__call__" and isinstance(module, (conv.Conv, conv.ConvTranspose)):
       kind = "transpose" if isinstance(module, conv.ConvTranspose) else "conv"
-      padding = (module.padding if isinstance(module.padding, (int, str))
-                 else tuple(tuple(p) for p in module.padding))
+      padding = module.padding if isinstance(module.padding, (int, str)) else tuple(tuple(p) for p in module.padding)
       strides = module.strides or 1
-      calls[(kind, tuple(args[0].shape), module.features, tuple(module.kernel_size),
-             (strides, strides) if isinstance(strides, int) else tuple(strides), padding,
-             getattr(module, "feature_group_count", 1))] += 1
+      calls[
+        (
+          kind,
+          tuple(args[0].shape),
+          module.features,
+          tuple(module.kernel_size),
+          (strides, strides) if isinstance(strides, int) else tuple(strides),
+          padding,
+          getattr(module, "feature_group_count", 1),
+        )
+      ] += 1
     return next_fun(*args, **kwargs)
 
   batch = jax.tree.map(jnp.asarray, synthetic.synthetic_batch(config, config.data.batch_size))
   with nn.intercept_methods(record):
-    jax.eval_shape(lambda b: models.build_model(config.model).init(jax.random.key(0), b, train=False),
-                   batch)
+    jax.eval_shape(lambda b: models.build_model(config.model).init(jax.random.key(0), b, train=False), batch)
   return calls
 
 
@@ -69,8 +75,7 @@ def time_call(call, repeats: int) -> dict:
   if kind == "transpose":
     layer = conv.ConvTranspose(features, kernel, strides=strides, use_bias=False)
   else:
-    layer = conv.Conv(features, kernel, strides=strides, padding=padding,
-                      feature_group_count=groups, use_bias=False)
+    layer = conv.Conv(features, kernel, strides=strides, padding=padding, feature_group_count=groups, use_bias=False)
   x = jnp.asarray(np.random.default_rng(0).normal(size=shape), jnp.float32)
   params = layer.init(jax.random.key(0), x)
   result = {}
@@ -90,10 +95,11 @@ def main() -> None:
   args = parser.parse_args()
   config = {"stage1": stage1, "stage2": stage2}[args.config].get_config(args.variant)
   calls = conv_calls(config)
-  print(f"{args.config}:{args.variant} on {jax.devices()[0].device_kind}: {sum(calls.values())} conv "
-        f"layers, {len(calls)} distinct shapes; ms, best of {args.repeats}")
-  header = ("kind", "input", "out", "k", "s", "g", "n", "xla fwd", "xla f+b", "gemm fwd", "gemm f+b",
-            "f+b gemm/xla")
+  print(
+    f"{args.config}:{args.variant} on {jax.devices()[0].device_kind}: {sum(calls.values())} conv "
+    f"layers, {len(calls)} distinct shapes; ms, best of {args.repeats}"
+  )
+  header = ("kind", "input", "out", "k", "s", "g", "n", "xla fwd", "xla f+b", "gemm fwd", "gemm f+b", "f+b gemm/xla")
   print(" | ".join(header))
   totals = np.zeros(4)
   for call, count in sorted(calls.items(), key=lambda kv: -np.prod(kv[0][1])):
@@ -101,11 +107,26 @@ def main() -> None:
     row = np.array([t["xla"][0], t["xla"][1], t["gemm"][0], t["gemm"][1]]) * 1e3
     totals += count * row
     kind, shape, features, kernel, strides, _, groups = call
-    print(" | ".join([kind, "x".join(map(str, shape)), str(features), f"{kernel[0]}x{kernel[1]}",
-                      str(strides[0]), str(groups), str(count)] + [f"{v:.2f}" for v in row]
-                     + [f"{row[3] / row[1]:.2f}"]), flush=True)
-  print(f"total over layers: xla fwd {totals[0]:.1f} ms, f+b {totals[1]:.1f} ms | gemm fwd "
-        f"{totals[2]:.1f} ms, f+b {totals[3]:.1f} ms | f+b gemm/xla {totals[3] / totals[1]:.2f}")
+    print(
+      " | ".join(
+        [
+          kind,
+          "x".join(map(str, shape)),
+          str(features),
+          f"{kernel[0]}x{kernel[1]}",
+          str(strides[0]),
+          str(groups),
+          str(count),
+        ]
+        + [f"{v:.2f}" for v in row]
+        + [f"{row[3] / row[1]:.2f}"]
+      ),
+      flush=True,
+    )
+  print(
+    f"total over layers: xla fwd {totals[0]:.1f} ms, f+b {totals[1]:.1f} ms | gemm fwd "
+    f"{totals[2]:.1f} ms, f+b {totals[3]:.1f} ms | f+b gemm/xla {totals[3] / totals[1]:.2f}"
+  )
 
 
 if __name__ == "__main__":

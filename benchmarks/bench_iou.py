@@ -28,10 +28,18 @@ _WIDTHS = (4, 12, 8, 9, 11, 12, 11)  # columns of the printed table
 
 def random_boxes(rng, count):
   """``(count, 7)`` float32 boxes of car-like sizes in a 20 m square, so many overlap."""
-  return np.stack([
-      rng.uniform(-10, 10, count), rng.uniform(-10, 10, count), rng.uniform(-1, 1, count),
-      rng.uniform(3.5, 5.0, count), rng.uniform(1.6, 2.2, count), rng.uniform(1.4, 1.8, count),
-      rng.uniform(-np.pi, np.pi, count)], axis=1).astype(np.float32)
+  return np.stack(
+    [
+      rng.uniform(-10, 10, count),
+      rng.uniform(-10, 10, count),
+      rng.uniform(-1, 1, count),
+      rng.uniform(3.5, 5.0, count),
+      rng.uniform(1.6, 2.2, count),
+      rng.uniform(1.4, 1.8, count),
+      rng.uniform(-np.pi, np.pi, count),
+    ],
+    axis=1,
+  ).astype(np.float32)
 
 
 def shapely_iou(boxes_a, boxes_b, mode):
@@ -41,7 +49,7 @@ def shapely_iou(boxes_a, boxes_b, mode):
   poly_b = shapely.polygons(geometry.box_corners(boxes_b)[..., :4, :2])
   inter = shapely.area(shapely.intersection(poly_a, poly_b))
   area_a, area_b = boxes_a[..., 3] * boxes_a[..., 4], boxes_b[..., 3] * boxes_b[..., 4]
-  if mode == 'bev':
+  if mode == "bev":
     return inter / (area_a + area_b - inter)
   top = np.minimum(boxes_a[..., 2] + boxes_a[..., 5] / 2, boxes_b[..., 2] + boxes_b[..., 5] / 2)
   bottom = np.maximum(boxes_a[..., 2] - boxes_a[..., 5] / 2, boxes_b[..., 2] - boxes_b[..., 5] / 2)
@@ -61,39 +69,48 @@ def best_time(fn, repeats):
 
 def main():
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument('--pairs', type=int, default=10_000)
-  parser.add_argument('--side', type=int, default=500)
-  parser.add_argument('--repeats', type=int, default=5)
+  parser.add_argument("--pairs", type=int, default=10_000)
+  parser.add_argument("--side", type=int, default=500)
+  parser.add_argument("--repeats", type=int, default=5)
   args = parser.parse_args()
 
   rng = np.random.default_rng(0)
   pairs_a, pairs_b = random_boxes(rng, args.pairs), random_boxes(rng, args.pairs)
   side_a, side_b = random_boxes(rng, args.side), random_boxes(rng, args.side)
   cases = [
-      ('bev', 'elementwise', iou.bev_iou_elementwise, pairs_a, pairs_b),
-      ('3d', 'elementwise', iou.iou3d_elementwise, pairs_a, pairs_b),
-      ('bev', 'pairwise', iou.bev_iou, side_a, side_b),
-      ('3d', 'pairwise', iou.iou3d, side_a, side_b),
+    ("bev", "elementwise", iou.bev_iou_elementwise, pairs_a, pairs_b),
+    ("3d", "elementwise", iou.iou3d_elementwise, pairs_a, pairs_b),
+    ("bev", "pairwise", iou.bev_iou, side_a, side_b),
+    ("3d", "pairwise", iou.iou3d, side_a, side_b),
   ]
-  print(f'device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}, '
-        f'shapely {shapely.__version__}; best of {args.repeats}')
-  header = ('iou', 'layout', 'pairs', 'jnp ms', 'shapely ms', 'shapely/jnp', 'max |diff|')
-  print(' '.join(f'{name:>{width}}' for name, width in zip(header, _WIDTHS)))
+  print(
+    f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}, "
+    f"shapely {shapely.__version__}; best of {args.repeats}"
+  )
+  header = ("iou", "layout", "pairs", "jnp ms", "shapely ms", "shapely/jnp", "max |diff|")
+  print(" ".join(f"{name:>{width}}" for name, width in zip(header, _WIDTHS)))
   for mode, layout, fn, boxes_a, boxes_b in cases:
     device_a, device_b = jax.device_put(boxes_a), jax.device_put(boxes_b)
     jax.block_until_ready(fn(device_a, device_b))  # compile and warm up
     jnp_time, jnp_result = best_time(lambda: fn(device_a, device_b), args.repeats)
-    if layout == 'pairwise':
+    if layout == "pairwise":
       ref_a, ref_b = boxes_a[:, None, :], boxes_b[None, :, :]
     else:
       ref_a, ref_b = boxes_a, boxes_b
     shapely_time, shapely_result = best_time(lambda: shapely_iou(ref_a, ref_b, mode), args.repeats)
     num_pairs = int(np.prod(shapely_result.shape))
     diff = float(np.max(np.abs(np.asarray(jnp_result, np.float64) - shapely_result)))
-    row = (mode, layout, num_pairs, f'{jnp_time * 1e3:.2f}', f'{shapely_time * 1e3:.2f}',
-           f'{shapely_time / jnp_time:.1f}', f'{diff:.2e}')
-    print(' '.join(f'{value:>{width}}' for value, width in zip(row, _WIDTHS)))
+    row = (
+      mode,
+      layout,
+      num_pairs,
+      f"{jnp_time * 1e3:.2f}",
+      f"{shapely_time * 1e3:.2f}",
+      f"{shapely_time / jnp_time:.1f}",
+      f"{diff:.2e}",
+    )
+    print(" ".join(f"{value:>{width}}" for value, width in zip(row, _WIDTHS)))
 
 
-if __name__ == '__main__':
+if __name__ == "__main__":
   main()

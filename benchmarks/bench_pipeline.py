@@ -42,8 +42,17 @@ def samples_per_second(size: str, data_dir: pathlib.Path, *, augment: bool, samp
   cfg.data.augment = augment
   cfg.data.read_threads = threads
   cfg.data.pose_noise_pos_std, cfg.data.pose_noise_yaw_std = 0.2, 0.2
-  ds = make_dataset(cfg.data, data_dir, "train", seed=0, train=True, lidar_range=cfg.lidar_range,
-                    process_index=0, process_count=1, num_epochs=None)
+  ds = make_dataset(
+    cfg.data,
+    data_dir,
+    "train",
+    seed=0,
+    train=True,
+    lidar_range=cfg.lidar_range,
+    process_index=0,
+    process_count=1,
+    num_epochs=None,
+  )
   it = iterate(ds)
   next(it)  # warm up: opens the shards, fills caches
   batches = max(1, samples // cfg.data.batch_size)
@@ -67,8 +76,10 @@ def main() -> None:
       plain = samples_per_second(size, data_dir, augment=False, samples=args.samples, threads=args.threads)
       augmented = samples_per_second(size, data_dir, augment=True, samples=args.samples, threads=args.threads)
       rows.append((size, f"{cfg.veh_final_dim}", plain, augmented))
-    print(f"\ntrain pipeline, {args.threads} read threads, samples = (frame, ego) with 3 vehicles x 4 cameras"
-          " + 2 UAVs x 1 camera at most")
+    print(
+      f"\ntrain pipeline, {args.threads} read threads, samples = (frame, ego) with 3 vehicles x 4 cameras"
+      " + 2 UAVs x 1 camera at most"
+    )
     print(f"{'size':<6} {'final_dim':<11} {'no-aug samples/s':>17} {'aug samples/s':>14} {'aug / no-aug':>13}")
     for size, dim, plain, augmented in rows:
       print(f"{size:<6} {dim:<11} {plain:>17.1f} {augmented:>14.1f} {augmented / plain:>13.2f}")

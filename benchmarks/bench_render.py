@@ -53,8 +53,7 @@ def main() -> None:
       fps = _frames_per_second(sized, scene, agent, args.repeats)
       results[(name, kind)] = fps
       rays = fps * len(agent.cameras) * w * h
-      print(f"{name:4s} {w}x{h} {kind:7s} ({len(agent.cameras)} cams): {fps:8.2f} frames/s  "
-            f"{rays / 1e6:6.2f} Mrays/s")
+      print(f"{name:4s} {w}x{h} {kind:7s} ({len(agent.cameras)} cams): {fps:8.2f} frames/s  {rays / 1e6:6.2f} Mrays/s")
   for kind in ("vehicle", "uav"):
     ratio = results[("full", kind)] / results[("tiny", kind)]
     print(f"ratio full/tiny frames/s ({kind}): {ratio:.3f}  (pixels x25; ideal linear scaling = 0.040)")

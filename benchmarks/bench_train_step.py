@@ -60,15 +60,16 @@ TWIN_EXTENT = 102.4
 # non-tensor peak can exceed 1. Other GPUs: pass --peak_flops. With several devices the cost analysis
 # is taken to be that of one device's partitioned program, so MFU is per device.
 PEAK_FLOPS = (
-    ("H100 PCIe", {"bfloat16": 756e12, "float32": 51.2e12}),
-    ("H100 80GB HBM3", {"bfloat16": 989.4e12, "float32": 66.9e12}),
-    ("H200", {"bfloat16": 989.4e12, "float32": 66.9e12}),
-    ("A100", {"bfloat16": 312e12, "float32": 19.5e12}),
+  ("H100 PCIe", {"bfloat16": 756e12, "float32": 51.2e12}),
+  ("H100 80GB HBM3", {"bfloat16": 989.4e12, "float32": 66.9e12}),
+  ("H200", {"bfloat16": 989.4e12, "float32": 66.9e12}),
+  ("A100", {"bfloat16": 312e12, "float32": 19.5e12}),
 )
 
 
 def _time(fn, repeats: int) -> list[float]:
   import jax  # pylint: disable=g-import-not-at-top
+
   times = []
   for _ in range(repeats):
     start = time.perf_counter()
@@ -82,6 +83,7 @@ def conv_implementation(name: str | None):
   if name is None:
     return contextlib.nullcontext()
   from gair_jax.models import conv  # pylint: disable=g-import-not-at-top
+
   return conv.implementation(name)
 
 
@@ -114,8 +116,9 @@ def peak_memory_gb(device) -> tuple[float, str]:
   return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, 2), "max_rss"
 
 
-def run_one(variant: str, steps: int, full_vehicles: int, dtype: str, conv_impl: str | None,
-            peak_flops: float | None) -> dict:
+def run_one(
+  variant: str, steps: int, full_vehicles: int, dtype: str, conv_impl: str | None, peak_flops: float | None
+) -> dict:
   """Measures one variant in this process; returns the figures."""
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
@@ -144,8 +147,11 @@ def run_one(variant: str, steps: int, full_vehicles: int, dtype: str, conv_impl:
   forward_times = _time(lambda: forward_exe(variables, batch)["cls_logits"], steps + 1)[1:]
   loss_exe = compiled.loss.lower(variables, batch).compile()
   train_forward_times = _time(lambda: loss_exe(variables, batch), steps + 1)[1:]
-  state = {**variables, "opt_state": compiled.opt_init(variables["params"]),
-           "step": jax.device_put(jnp.zeros((), jnp.int32), compiled.replicated)}
+  state = {
+    **variables,
+    "opt_state": compiled.opt_init(variables["params"]),
+    "step": jax.device_put(jnp.zeros((), jnp.int32), compiled.replicated),
+  }
   start = time.perf_counter()
   step_exe = compiled.step.lower(state, batch).compile()
   compile_s = time.perf_counter() - start
@@ -164,18 +170,28 @@ def run_one(variant: str, steps: int, full_vehicles: int, dtype: str, conv_impl:
   peak = peak_flops or peak_flops_of(device.device_kind, dtype)
   memory_gb, memory_source = peak_memory_gb(device)
   return {
-      "variant": variant, "device": f"{device.platform}:{device.device_kind}", "dtype": dtype,
-      "conv_impl": conv_impl, "batch": config.data.batch_size, "vehicles": config.data.max_vehicles,
-      "image_hw": list(config.data.veh_final_dim), "images_per_step": images_per_step,
-      "params": int(sum(x.size for x in jax.tree.leaves(variables["params"]))),
-      "init_compile_and_run_s": round(init_s, 2), "step_compile_s": round(compile_s, 2),
-      "train_step_s": round(step_s, 4), "images_per_s": round(images_per_step / step_s, 2),
-      "forward_s": round(forward_s, 4), "train_over_forward": round(step_s / forward_s, 2),
-      "train_forward_s": round(train_forward_s, 4),
-      "backward_over_forward": round((step_s - train_forward_s) / train_forward_s, 2),
-      "peak_memory_gb": memory_gb, "memory_source": memory_source,
-      "gflops_per_step": round(flops / 1e9, 1) if flops else None,
-      "peak_flops": peak, "mfu": round(flops / (step_s * peak), 4) if flops and peak else "n/a",
+    "variant": variant,
+    "device": f"{device.platform}:{device.device_kind}",
+    "dtype": dtype,
+    "conv_impl": conv_impl,
+    "batch": config.data.batch_size,
+    "vehicles": config.data.max_vehicles,
+    "image_hw": list(config.data.veh_final_dim),
+    "images_per_step": images_per_step,
+    "params": int(sum(x.size for x in jax.tree.leaves(variables["params"]))),
+    "init_compile_and_run_s": round(init_s, 2),
+    "step_compile_s": round(compile_s, 2),
+    "train_step_s": round(step_s, 4),
+    "images_per_s": round(images_per_step / step_s, 2),
+    "forward_s": round(forward_s, 4),
+    "train_over_forward": round(step_s / forward_s, 2),
+    "train_forward_s": round(train_forward_s, 4),
+    "backward_over_forward": round((step_s - train_forward_s) / train_forward_s, 2),
+    "peak_memory_gb": memory_gb,
+    "memory_source": memory_source,
+    "gflops_per_step": round(flops / 1e9, 1) if flops else None,
+    "peak_flops": peak,
+    "mfu": round(flops / (step_s * peak), 4) if flops and peak else "n/a",
   }
 
 
@@ -188,6 +204,7 @@ def twin_inputs(num_agents: int, hw: int, seed: int = 0):
   `TWIN_EXTENT` grid.
   """
   import numpy as np  # pylint: disable=g-import-not-at-top
+
   rng = np.random.default_rng(seed)
   features = rng.normal(size=(TWIN_BATCH, num_agents, TWIN_CHANNELS, hw, hw)).astype(np.float32)
   theta = np.zeros((TWIN_BATCH, num_agents, 2, 3), np.float32)
@@ -204,6 +221,7 @@ def twin_inputs(num_agents: int, hw: int, seed: int = 0):
 def twin_pyramid_config() -> dict:
   """HEAL's Pyramid Fusion config: `model.fusion` of configs/model.py's full variant, without its name."""
   from configs import model as model_configs  # pylint: disable=g-import-not-at-top
+
   config = model_configs.model_config("full").fusion.to_dict()
   del config["name"]
   return config
@@ -221,8 +239,12 @@ def run_twin_jax(num_agents: int, hw: int, steps: int, conv_impl: str | None) ->
   features, agent_mask, theta = twin_inputs(num_agents, hw)
   # Pyramid Fusion reads row 0 of the pairwise matrices (every agent into the ego's frame).
   pairwise = np.broadcast_to(theta[:, None], (TWIN_BATCH, num_agents) + theta.shape[1:])
-  inputs = (jnp.asarray(np.moveaxis(features, 2, -1)), jnp.asarray(agent_mask), jnp.asarray(pairwise),
-            jnp.zeros((TWIN_BATCH, num_agents), jnp.int32))
+  inputs = (
+    jnp.asarray(np.moveaxis(features, 2, -1)),
+    jnp.asarray(agent_mask),
+    jnp.asarray(pairwise),
+    jnp.zeros((TWIN_BATCH, num_agents), jnp.int32),
+  )
   module = pyramid.PyramidFusion(ml_collections.ConfigDict(twin_pyramid_config()))
   tx = optax.adam(1e-3)
 
@@ -232,17 +254,22 @@ def run_twin_jax(num_agents: int, hw: int, steps: int, conv_impl: str | None) ->
 
   def loss_fn(params, batch_stats, inputs):
     with conv_implementation(conv_impl):
-      (fused, aux), updates = module.apply({"params": params, "batch_stats": batch_stats}, *inputs,
-                                           train=True, mutable=["batch_stats"])
-    loss = jnp.mean(fused ** 2) + sum(jnp.mean(o ** 2) for o in aux["occupancy"])
+      (fused, aux), updates = module.apply(
+        {"params": params, "batch_stats": batch_stats}, *inputs, train=True, mutable=["batch_stats"]
+      )
+    loss = jnp.mean(fused**2) + sum(jnp.mean(o**2) for o in aux["occupancy"])
     return loss, updates["batch_stats"]
 
   def step(state, inputs):
     (loss, batch_stats), grads = jax.value_and_grad(loss_fn, has_aux=True)(
-        state["params"], state["batch_stats"], inputs)
+      state["params"], state["batch_stats"], inputs
+    )
     updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
-    return {"params": optax.apply_updates(state["params"], updates), "batch_stats": batch_stats,
-            "opt_state": opt_state}, loss
+    return {
+      "params": optax.apply_updates(state["params"], updates),
+      "batch_stats": batch_stats,
+      "opt_state": opt_state,
+    }, loss
 
   def forward(variables, inputs):
     with conv_implementation(conv_impl):
@@ -266,17 +293,27 @@ def run_twin_jax(num_agents: int, hw: int, steps: int, conv_impl: str | None) ->
   one_step()  # warm-up
   step_s = statistics.median(_time(one_step, steps))
   return {
-      "params": int(sum(x.size for x in jax.tree.leaves(variables["params"]))),
-      "fused_shape": list(fused.shape), "occupancy_shapes": [list(o.shape) for o in aux["occupancy"]],
-      "train_step_s": step_s, "forward_s": forward_s, "compile_s": compile_s,
-      "device": f"{jax.devices()[0].platform}", "version": jax.__version__,
+    "params": int(sum(x.size for x in jax.tree.leaves(variables["params"]))),
+    "fused_shape": list(fused.shape),
+    "occupancy_shapes": [list(o.shape) for o in aux["occupancy"]],
+    "train_step_s": step_s,
+    "forward_s": forward_s,
+    "compile_s": compile_s,
+    "device": f"{jax.devices()[0].platform}",
+    "version": jax.__version__,
   }
 
 
 def _subprocess_json(argv: list[str], extra_env: dict | None = None) -> dict | None:
   """Runs this script with `argv`; returns the JSON of its last stdout line, or None after printing stderr."""
-  proc = subprocess.run([sys.executable, __file__, *argv], cwd=REPO_ROOT, capture_output=True, text=True,
-                        check=False, env={**os.environ, "PYTHONPATH": str(REPO_ROOT), **(extra_env or {})})
+  proc = subprocess.run(
+    [sys.executable, __file__, *argv],
+    cwd=REPO_ROOT,
+    capture_output=True,
+    text=True,
+    check=False,
+    env={**os.environ, "PYTHONPATH": str(REPO_ROOT), **(extra_env or {})},
+  )
   if proc.returncode:
     print(f"{' '.join(argv)}: failed\n{proc.stderr[-2000:]}")
     return None
@@ -292,18 +329,24 @@ def _print_table(cols, rows) -> None:
 def twin(args, conv_impls) -> int:
   """`--twin`: PyramidFusion in JAX against its PyTorch twin; returns the exit status."""
   if importlib.util.find_spec("torch") is None:
-    print("--twin needs PyTorch, which is not installed: `pip install -e .[bench]` (CPU wheels: "
-          "`pip install torch --index-url https://download.pytorch.org/whl/cpu`).", file=sys.stderr)
+    print(
+      "--twin needs PyTorch, which is not installed: `pip install -e .[bench]` (CPU wheels: "
+      "`pip install torch --index-url https://download.pytorch.org/whl/cpu`).",
+      file=sys.stderr,
+    )
     return 2
   # Both frameworks on the same first TWIN_THREADS CPUs (the JAX subprocess inherits the affinity;
   # XLA:CPU sizes its thread pool by it).
   os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:TWIN_THREADS])
   sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
   import pyramid_twin_torch  # pylint: disable=g-import-not-at-top
+
   pyramid = twin_pyramid_config()
   torch_params = pyramid_twin_torch.parameter_count(pyramid_twin_torch.PyramidFusion(TWIN_CHANNELS, **pyramid))
-  print(f"PyramidFusion {pyramid}; inputs {TWIN_BATCH} x N x {TWIN_CHANNELS} x {args.twin_hw} x {args.twin_hw}, "
-        f"{TWIN_THREADS} threads each")
+  print(
+    f"PyramidFusion {pyramid}; inputs {TWIN_BATCH} x N x {TWIN_CHANNELS} x {args.twin_hw} x {args.twin_hw}, "
+    f"{TWIN_THREADS} threads each"
+  )
   rows = []
   for num_agents in (int(n) for n in args.twin_agents.split(",")):
     jax_rows = []
@@ -314,9 +357,11 @@ def twin(args, conv_impls) -> int:
         return 1
       print(f"parameters: JAX {result['params']:,} | PyTorch {torch_params:,}")
       if result["params"] != torch_params:
-        print(f"FAIL: the PyTorch twin has {torch_params:,} parameters, PyramidFusion {result['params']:,}; "
-              "benchmarks/pyramid_twin_torch.py no longer matches gair_jax/models/fusion/pyramid.py",
-              file=sys.stderr)
+        print(
+          f"FAIL: the PyTorch twin has {torch_params:,} parameters, PyramidFusion {result['params']:,}; "
+          "benchmarks/pyramid_twin_torch.py no longer matches gair_jax/models/fusion/pyramid.py",
+          file=sys.stderr,
+        )
         return 1
       jax_rows.append({**result, "framework": f"jax {result['version']}", "conv_impl": impl or "-"})
     features, agent_mask, theta = twin_inputs(num_agents, args.twin_hw)
@@ -327,16 +372,35 @@ def twin(args, conv_impls) -> int:
           print(f"FAIL: {key} JAX {row[key]} vs PyTorch {torch_row[key]}", file=sys.stderr)
           return 1
     for row in [*jax_rows, {**torch_row, "framework": f"torch {torch_row['version']}", "conv_impl": "-"}]:
-      rows.append({
-          "agents": num_agents, "framework": row["framework"], "conv_impl": row["conv_impl"],
-          "params": row["params"], "fused_shape": "x".join(map(str, row["fused_shape"])),
+      rows.append(
+        {
+          "agents": num_agents,
+          "framework": row["framework"],
+          "conv_impl": row["conv_impl"],
+          "params": row["params"],
+          "fused_shape": "x".join(map(str, row["fused_shape"])),
           "compile_s": round(row["compile_s"], 1) if "compile_s" in row else "-",
-          "train_step_s": round(row["train_step_s"], 3), "forward_s": round(row["forward_s"], 3),
+          "train_step_s": round(row["train_step_s"], 3),
+          "forward_s": round(row["forward_s"], 3),
           "step_jax_over_torch": round(row["train_step_s"] / torch_row["train_step_s"], 2),
           "forward_jax_over_torch": round(row["forward_s"] / torch_row["forward_s"], 2),
-      })
-  _print_table(("agents", "framework", "conv_impl", "params", "fused_shape", "compile_s", "train_step_s",
-                "forward_s", "step_jax_over_torch", "forward_jax_over_torch"), rows)
+        }
+      )
+  _print_table(
+    (
+      "agents",
+      "framework",
+      "conv_impl",
+      "params",
+      "fused_shape",
+      "compile_s",
+      "train_step_s",
+      "forward_s",
+      "step_jax_over_torch",
+      "forward_jax_over_torch",
+    ),
+    rows,
+  )
   return 0
 
 
@@ -345,10 +409,16 @@ def main() -> None:
   parser.add_argument("--variants", default="tiny,full")
   parser.add_argument("--steps", type=int, default=3, help="timed steps per variant (after a warm-up)")
   parser.add_argument("--full_vehicles", type=int, default=1)
-  parser.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"),
-                      help="model.dtype: compute dtype (params stay float32)")
-  parser.add_argument("--conv_impl", help="comma-separated model.conv_impl values (e.g. xla,gemm), one row "
-                      "each; default the config's ('auto')")
+  parser.add_argument(
+    "--dtype",
+    default="float32",
+    choices=("float32", "bfloat16"),
+    help="model.dtype: compute dtype (params stay float32)",
+  )
+  parser.add_argument(
+    "--conv_impl",
+    help="comma-separated model.conv_impl values (e.g. xla,gemm), one row each; default the config's ('auto')",
+  )
   parser.add_argument("--peak_flops", type=float, help="device peak FLOP/s for MFU (default: PEAK_FLOPS by GPU)")
   parser.add_argument("--twin", action="store_true", help="PyramidFusion (JAX) against its PyTorch twin")
   parser.add_argument("--twin_hw", type=int, default=128, help="BEV height = width of the twin's inputs")
@@ -357,8 +427,7 @@ def main() -> None:
   parser.add_argument("--twin_one", type=int, help=argparse.SUPPRESS)
   args = parser.parse_args()
   if args.one:
-    print(json.dumps(run_one(args.one, args.steps, args.full_vehicles, args.dtype, args.conv_impl,
-                             args.peak_flops)))
+    print(json.dumps(run_one(args.one, args.steps, args.full_vehicles, args.dtype, args.conv_impl, args.peak_flops)))
     return
   if args.twin_one:
     print(json.dumps(run_twin_jax(args.twin_one, args.twin_hw, args.steps, args.conv_impl)))
@@ -369,8 +438,16 @@ def main() -> None:
   rows = []
   for variant in args.variants.split(","):
     for impl in conv_impls:
-      argv = ["--one", variant, "--steps", str(args.steps), "--full_vehicles", str(args.full_vehicles),
-              "--dtype", args.dtype] + (["--conv_impl", impl] if impl else [])
+      argv = [
+        "--one",
+        variant,
+        "--steps",
+        str(args.steps),
+        "--full_vehicles",
+        str(args.full_vehicles),
+        "--dtype",
+        args.dtype,
+      ] + (["--conv_impl", impl] if impl else [])
       argv += ["--peak_flops", str(args.peak_flops)] if args.peak_flops else []
       row = _subprocess_json(argv)
       if row is not None:
@@ -378,10 +455,30 @@ def main() -> None:
   for row in rows:
     print(json.dumps(row))
   if rows:
-    _print_table(("variant", "device", "dtype", "conv_impl", "batch", "vehicles", "images_per_step", "params",
-                  "step_compile_s", "train_step_s", "images_per_s", "forward_s", "train_over_forward",
-                  "train_forward_s", "backward_over_forward",
-                  "peak_memory_gb", "memory_source", "gflops_per_step", "mfu"), rows)
+    _print_table(
+      (
+        "variant",
+        "device",
+        "dtype",
+        "conv_impl",
+        "batch",
+        "vehicles",
+        "images_per_step",
+        "params",
+        "step_compile_s",
+        "train_step_s",
+        "images_per_s",
+        "forward_s",
+        "train_over_forward",
+        "train_forward_s",
+        "backward_over_forward",
+        "peak_memory_gb",
+        "memory_source",
+        "gflops_per_step",
+        "mfu",
+      ),
+      rows,
+    )
 
 
 if __name__ == "__main__":

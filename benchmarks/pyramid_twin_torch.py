@@ -40,8 +40,9 @@ class ResNeXtBottleneck(nn.Module):
     self.bn3 = nn.BatchNorm2d(features)
     self.downsample = None
     if stride != 1 or in_channels != features:
-      self.downsample = nn.Sequential(nn.Conv2d(in_channels, features, 1, stride=stride, bias=False),
-                                      nn.BatchNorm2d(features))
+      self.downsample = nn.Sequential(
+        nn.Conv2d(in_channels, features, 1, stride=stride, bias=False), nn.BatchNorm2d(features)
+      )
 
   def forward(self, x):
     y = F.relu(self.bn1(self.conv1(x)))
@@ -77,8 +78,9 @@ class PyramidFusion(nn.Module):
   occupancy a tuple of ``(B, N, H_l, W_l)`` logits per level in agent frames.
   """
 
-  def __init__(self, in_channels: int, layer_nums, strides, filters, groups: int, width_per_group: int,
-               upsample_filters):
+  def __init__(
+    self, in_channels: int, layer_nums, strides, filters, groups: int, width_per_group: int, upsample_filters
+  ):
     super().__init__()
     self.levels = nn.ModuleList()
     self.occ_heads = nn.ModuleList()
@@ -93,9 +95,13 @@ class PyramidFusion(nn.Module):
       self.levels.append(nn.Sequential(*blocks))
       self.occ_heads.append(nn.Conv2d(width, 1, 1))
       up = int(total_strides[level] // total_strides[0])
-      self.deconvs.append(nn.Sequential(
+      self.deconvs.append(
+        nn.Sequential(
           nn.ConvTranspose2d(width, upsample_filters[level], up, stride=up, bias=False),
-          nn.BatchNorm2d(upsample_filters[level], eps=1e-3, momentum=0.01), nn.ReLU()))
+          nn.BatchNorm2d(upsample_filters[level], eps=1e-3, momentum=0.01),
+          nn.ReLU(),
+        )
+      )
 
   def forward(self, features, agent_mask, theta):
     b, n = features.shape[:2]
@@ -134,8 +140,9 @@ def _median_time(fn, repeats: int) -> float:
   return statistics.median(times)
 
 
-def run(pyramid: dict, features: np.ndarray, agent_mask: np.ndarray, theta: np.ndarray, steps: int,
-        threads: int) -> dict:
+def run(
+  pyramid: dict, features: np.ndarray, agent_mask: np.ndarray, theta: np.ndarray, steps: int, threads: int
+) -> dict:
   """Times one Adam train step and one eval forward of the twin on ``threads`` CPU threads.
 
   Args:
@@ -174,9 +181,11 @@ def run(pyramid: dict, features: np.ndarray, agent_mask: np.ndarray, theta: np.n
   fused, occupancy = forward()
   forward_s = _median_time(forward, steps)
   return {
-      "params": parameter_count(model),
-      "fused_shape": [fused.shape[0], fused.shape[2], fused.shape[3], fused.shape[1]],
-      "occupancy_shapes": [list(o.shape) for o in occupancy],
-      "train_step_s": step_s, "forward_s": forward_s,
-      "threads": torch.get_num_threads(), "version": torch.__version__,
+    "params": parameter_count(model),
+    "fused_shape": [fused.shape[0], fused.shape[2], fused.shape[3], fused.shape[1]],
+    "occupancy_shapes": [list(o.shape) for o in occupancy],
+    "train_step_s": step_s,
+    "forward_s": forward_s,
+    "threads": torch.get_num_threads(),
+    "version": torch.__version__,
   }

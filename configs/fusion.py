@@ -24,19 +24,21 @@ VARIANTS = ("full", "small", "tiny")
 
 # Per variant: backbone levels (layer_nums, filters), deblock widths, fused width.
 _WIDTHS = {
-    "full": dict(layer_nums=[3, 5, 8], filters=[64, 128, 256], upsample_filters=[128, 128, 128],
-                 dim=256),
-    "small": dict(layer_nums=[1, 1, 1], filters=[32, 48, 64], upsample_filters=[32, 32, 32],
-                  dim=64),
-    "tiny": dict(layer_nums=[1, 1, 1], filters=[16, 24, 32], upsample_filters=[16, 16, 16],
-                 dim=32),
+  "full": dict(layer_nums=[3, 5, 8], filters=[64, 128, 256], upsample_filters=[128, 128, 128], dim=256),
+  "small": dict(layer_nums=[1, 1, 1], filters=[32, 48, 64], upsample_filters=[32, 32, 32], dim=64),
+  "tiny": dict(layer_nums=[1, 1, 1], filters=[16, 24, 32], upsample_filters=[16, 16, 16], dim=32),
 }
 
 
 def _backbone(variant: str) -> tuple[dict, dict]:
   w = _WIDTHS[variant]
-  backbone = dict(layer_nums=w["layer_nums"], strides=[1, 2, 2], filters=w["filters"],
-                  upsample_strides=[1, 2, 4], upsample_filters=w["upsample_filters"])
+  backbone = dict(
+    layer_nums=w["layer_nums"],
+    strides=[1, 2, 2],
+    filters=w["filters"],
+    upsample_strides=[1, 2, 4],
+    upsample_filters=w["upsample_filters"],
+  )
   shrink = dict(kernels=[3], strides=[2], dims=[w["dim"]])
   return backbone, shrink
 
@@ -47,25 +49,36 @@ def _v2vnet(variant: str) -> dict:
 
 def _v2xvit(variant: str) -> dict:
   agent = {"full": (8, 32), "small": (4, 16), "tiny": (2, 16)}[variant]
-  window = {"full": ([16, 8, 4], [16, 32, 64]), "small": ([4, 2, 1], [16, 32, 64]),
-            "tiny": ([2, 1, 1], [16, 32, 32])}[variant]
+  window = {"full": ([16, 8, 4], [16, 32, 64]), "small": ([4, 2, 1], [16, 32, 64]), "tiny": ([2, 1, 1], [16, 32, 32])}[
+    variant
+  ]
   return dict(
-      depth=3, num_blocks=1, num_agent_types=2, use_roi_mask=True,
-      agent_attention=dict(heads=agent[0], dim_head=agent[1], dropout=0.3),
-      window_attention=dict(heads=window[0], dim_heads=window[1], windows=[4, 8, 16],
-                            relative_pos_embedding=True, dropout=0.3),
-      feed_forward=dict(mlp_dim=_WIDTHS[variant]["dim"], dropout=0.3))
+    depth=3,
+    num_blocks=1,
+    num_agent_types=2,
+    use_roi_mask=True,
+    agent_attention=dict(heads=agent[0], dim_head=agent[1], dropout=0.3),
+    window_attention=dict(
+      heads=window[0], dim_heads=window[1], windows=[4, 8, 16], relative_pos_embedding=True, dropout=0.3
+    ),
+    feed_forward=dict(mlp_dim=_WIDTHS[variant]["dim"], dropout=0.3),
+  )
 
 
 def _cobevt(variant: str) -> dict:
   dim_head = 32 if variant == "full" else 16
-  return dict(depth=3, dim_head=dim_head, mlp_dim=_WIDTHS[variant]["dim"], window=4,
-              agent_size=5, dropout=0.1)
+  return dict(depth=3, dim_head=dim_head, mlp_dim=_WIDTHS[variant]["dim"], window=4, agent_size=5, dropout=0.1)
 
 
 def _where2comm(variant: str) -> dict:
-  return dict(num_anchors=2, threshold=0.01, smooth_kernel=5, smooth_sigma=1.0,
-              random_topk_in_training=False, confidence_prior=0.01)
+  return dict(
+    num_anchors=2,
+    threshold=0.01,
+    smooth_kernel=5,
+    smooth_sigma=1.0,
+    random_topk_in_training=False,
+    confidence_prior=0.01,
+  )
 
 
 _METHODS = {"v2vnet": _v2vnet, "v2xvit": _v2xvit, "cobevt": _cobevt, "where2comm": _where2comm}
@@ -83,5 +96,4 @@ def fusion_config(name: str, variant: str = "full") -> ml_collections.ConfigDict
   if variant not in VARIANTS:
     raise ValueError(f"configs/fusion.py: unknown variant {variant!r}; expected one of {VARIANTS}")
   backbone, shrink = _backbone(variant)
-  return ml_collections.ConfigDict(
-      dict(name=name, backbone=backbone, shrink=shrink, **_METHODS[name](variant)))
+  return ml_collections.ConfigDict(dict(name=name, backbone=backbone, shrink=shrink, **_METHODS[name](variant)))

@@ -19,16 +19,14 @@ import ml_collections
 VARIANTS = ("full", "small", "tiny")
 
 
-def _encoder(half: float, step: float, zbound, ddiscr, image: dict, bev_filters: int,
-             bev_blocks: int, bev_stride: int):
+def _encoder(half: float, step: float, zbound, ddiscr, image: dict, bev_filters: int, bev_blocks: int, bev_stride: int):
   enc = ml_collections.ConfigDict()
   enc.xbound = [-half, half, step]
   enc.ybound = [-half, half, step]
   enc.zbound = list(zbound)
   enc.ddiscr = list(ddiscr)  # [d_min, d_max, D], LID spacing
   enc.image = ml_collections.ConfigDict(image)
-  enc.bev = ml_collections.ConfigDict(
-      dict(layer_nums=[bev_blocks], strides=[bev_stride], filters=[bev_filters]))
+  enc.bev = ml_collections.ConfigDict(dict(layer_nums=[bev_blocks], strides=[bev_stride], filters=[bev_filters]))
   return enc
 
 
@@ -44,11 +42,24 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
   if variant == "full":
     half, veh_step, num_bins = 51.2, 0.4, 48
     uav_depths, uav_grid_factor = (5.0, 80.0), 2
-    image = dict(stem_channels=32, stage_channels=[32, 64, 128, 256], stage_blocks=[1, 2, 2, 2],
-                 up_channels=512, downsample=8, feature_channels=128)
+    image = dict(
+      stem_channels=32,
+      stage_channels=[32, 64, 128, 256],
+      stage_blocks=[1, 2, 2, 2],
+      up_channels=512,
+      downsample=8,
+      feature_channels=128,
+    )
     bev_filters, bev_blocks, bev_stride = 64, 3, 2
-    m.fusion = dict(name="pyramid", layer_nums=[3, 5, 8], strides=[1, 2, 2], filters=[64, 128, 256], groups=32,
-                     width_per_group=4, upsample_filters=[128, 128, 128])
+    m.fusion = dict(
+      name="pyramid",
+      layer_nums=[3, 5, 8],
+      strides=[1, 2, 2],
+      filters=[64, 128, 256],
+      groups=32,
+      width_per_group=4,
+      upsample_filters=[128, 128, 128],
+    )
     m.shrink = dict(channels=[256, 256])
     m.cdsc = dict(dim=64, num_blocks=3)
     m.sopt = dict(dim=128, num_layers=2, num_heads=4, mlp_ratio=4, patch=8, clip=70.0, output_scale=10.0)
@@ -60,25 +71,51 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
     # altitude), and the UAV path on the vehicle grid (lambda = 1): with 1.6 m UAV cells V2V2U
     # stayed below vehicles-only at AP@0.7 (BEV 8.6 vs 9.2); with 0.8 m it is 12.7 (test split, demo run).
     uav_depths, uav_grid_factor = (40.0, 56.0), 1
-    image = dict(stem_channels=8, stage_channels=[8, 16, 32, 64], stage_blocks=[1, 1, 1, 1],
-                 up_channels=64, downsample=8, feature_channels=24)
+    image = dict(
+      stem_channels=8,
+      stage_channels=[8, 16, 32, 64],
+      stage_blocks=[1, 1, 1, 1],
+      up_channels=64,
+      downsample=8,
+      feature_channels=24,
+    )
     bev_filters, bev_blocks, bev_stride = 32, 2, 1
     # HEAL's grouped ResNeXt bottlenecks (32 groups x 4): with the GEMM convolutions
     # (gair_jax/models/conv.py) the step takes 0.71 s against 1.10 s for dense groups=1
     # bottlenecks and 5.8 s for XLA's grouped convolutions (B=4, 1 vehicle, same run).
-    m.fusion = dict(name="pyramid", layer_nums=[1, 1, 1], strides=[1, 2, 2], filters=[32, 48, 64], groups=32,
-                    width_per_group=4, upsample_filters=[32, 32, 32])
+    m.fusion = dict(
+      name="pyramid",
+      layer_nums=[1, 1, 1],
+      strides=[1, 2, 2],
+      filters=[32, 48, 64],
+      groups=32,
+      width_per_group=4,
+      upsample_filters=[32, 32, 32],
+    )
     m.shrink = dict(channels=[48, 48])
     m.cdsc = dict(dim=32, num_blocks=3)
     m.sopt = dict(dim=32, num_layers=1, num_heads=4, mlp_ratio=4, patch=4, clip=70.0, output_scale=10.0)
   else:
     half, veh_step, num_bins = 25.6, 0.8, 16
     uav_depths, uav_grid_factor = (5.0, 80.0), 2
-    image = dict(stem_channels=8, stage_channels=[8, 16, 24, 32], stage_blocks=[1, 1, 1, 1],
-                 up_channels=32, downsample=8, feature_channels=16)
+    image = dict(
+      stem_channels=8,
+      stage_channels=[8, 16, 24, 32],
+      stage_blocks=[1, 1, 1, 1],
+      up_channels=32,
+      downsample=8,
+      feature_channels=16,
+    )
     bev_filters, bev_blocks, bev_stride = 16, 3, 2
-    m.fusion = dict(name="pyramid", layer_nums=[1, 1, 1], strides=[1, 2, 2], filters=[16, 24, 32], groups=4,
-                     width_per_group=16, upsample_filters=[16, 16, 16])
+    m.fusion = dict(
+      name="pyramid",
+      layer_nums=[1, 1, 1],
+      strides=[1, 2, 2],
+      filters=[16, 24, 32],
+      groups=4,
+      width_per_group=16,
+      upsample_filters=[16, 16, 16],
+    )
     m.shrink = dict(channels=[32, 32])
     m.cdsc = dict(dim=16, num_blocks=3)
     m.sopt = dict(dim=16, num_layers=1, num_heads=2, mlp_ratio=2, patch=4, clip=70.0, output_scale=10.0)
@@ -86,8 +123,7 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
   # (the ground is ~50 m below), depths around 50 m, a `uav_grid_factor` x coarser grid.
   bev = (bev_filters, bev_blocks, bev_stride)
   m.veh_encoder = _encoder(half, veh_step, [-10.0, 10.0, 20.0], [2.0, 50.0, num_bins], image, *bev)
-  m.uav_encoder = _encoder(half, uav_grid_factor * veh_step, [-60.0, 10.0, 70.0],
-                           [*uav_depths, num_bins], image, *bev)
+  m.uav_encoder = _encoder(half, uav_grid_factor * veh_step, [-60.0, 10.0, 70.0], [*uav_depths, num_bins], image, *bev)
   m.anchor = dict(l=3.9, w=1.6, h=1.56, z=-1.0, yaws_deg=[0.0, 90.0])
   m.targets = dict(pos_threshold=0.6, neg_threshold=0.45, dir_offset=0.7853, num_dir_bins=2)
   m.use_sopt = True

@@ -33,8 +33,9 @@ from data_prep.opv2v_air import Opv2vAir
 REPORT_NAME = "build_report.json"
 
 
-def build_dataset(raw_dir, data_dir, splits: Sequence[str] | None = None, *,
-                  strict: bool = False, allow_missing_depth: bool = False) -> dict[str, Any]:
+def build_dataset(
+  raw_dir, data_dir, splits: Sequence[str] | None = None, *, strict: bool = False, allow_missing_depth: bool = False
+) -> dict[str, Any]:
   """Builds `opv2v_air` from `raw_dir` into `data_dir`; returns the build report.
 
   Args:
@@ -56,16 +57,29 @@ def build_dataset(raw_dir, data_dir, splits: Sequence[str] | None = None, *,
   for split in splits or ():
     if split not in present:
       raise reader.DataError(raw_dir / split, "splits", f"split folder missing (present: {present})")
-  builder = Opv2vAir(data_dir=str(data_dir), file_format="array_record", splits=splits,
-                     strict=strict, allow_missing_depth=allow_missing_depth)
+  builder = Opv2vAir(
+    data_dir=str(data_dir),
+    file_format="array_record",
+    splits=splits,
+    strict=strict,
+    allow_missing_depth=allow_missing_depth,
+  )
   report_path = pathlib.Path(builder.data_dir) / REPORT_NAME
   if builder.is_prepared():
     report = json.loads(report_path.read_text()) if report_path.exists() else {"splits": {}, "skipped": []}
     return {**report, "dataset_dir": str(builder.data_dir), "already_built": True}
-  builder.download_and_prepare(download_config=tfds.download.DownloadConfig(
-      manual_dir=str(raw_dir), download_mode=tfds.download.GenerateMode.REUSE_DATASET_IF_EXISTS))
-  report = {"dataset_dir": str(builder.data_dir), "raw_dir": str(raw_dir), "already_built": False,
-            "splits": builder.counts, "skipped": builder.skipped}
+  builder.download_and_prepare(
+    download_config=tfds.download.DownloadConfig(
+      manual_dir=str(raw_dir), download_mode=tfds.download.GenerateMode.REUSE_DATASET_IF_EXISTS
+    )
+  )
+  report = {
+    "dataset_dir": str(builder.data_dir),
+    "raw_dir": str(raw_dir),
+    "already_built": False,
+    "splits": builder.counts,
+    "skipped": builder.skipped,
+  }
   report_path.write_text(json.dumps(report, indent=1))
   return report
 
@@ -79,27 +93,31 @@ def load_split(data_dir, split: str):
   builder = Opv2vAir(data_dir=str(data_dir), file_format="array_record")
   if not builder.is_prepared():
     raise FileNotFoundError(
-        f"no complete opv2v_air dataset in {builder.data_dir} (an interrupted build leaves only "
-        f"an incomplete.* folder); build it with: "
-        f"python -m data_prep.build --raw RAW --data_dir {data_dir}")
+      f"no complete opv2v_air dataset in {builder.data_dir} (an interrupted build leaves only "
+      f"an incomplete.* folder); build it with: "
+      f"python -m data_prep.build --raw RAW --data_dir {data_dir}"
+    )
   if split not in builder.info.splits:
     raise FileNotFoundError(
-        f"split {split!r} is not in the opv2v_air build at {builder.data_dir} "
-        f"(built: {sorted(builder.info.splits)}); rebuild into a fresh --data_dir with --splits")
+      f"split {split!r} is not in the opv2v_air build at {builder.data_dir} "
+      f"(built: {sorted(builder.info.splits)}); rebuild into a fresh --data_dir with --splits"
+    )
   return tfds.data_source("opv2v_air", split=split, data_dir=str(data_dir))
 
 
 def format_report(report: dict[str, Any]) -> str:
   """Human-readable summary of a build report."""
-  lines = [f"opv2v_air at {report['dataset_dir']}"
-           + (" (already built, nothing to do)" if report.get("already_built") else "")]
+  lines = [
+    f"opv2v_air at {report['dataset_dir']}" + (" (already built, nothing to do)" if report.get("already_built") else "")
+  ]
   for split, c in report["splits"].items():
-    lines.append(f"  {split}: {c['examples']} examples from {c['frames']} frames, {c['skipped']} skipped, "
-                 f"{c['agents_without_visibility']} agent-frames without _bev_visibility.png (all visible), "
-                 f"{c['cameras_without_depth']} cameras without depth")
+    lines.append(
+      f"  {split}: {c['examples']} examples from {c['frames']} frames, {c['skipped']} skipped, "
+      f"{c['agents_without_visibility']} agent-frames without _bev_visibility.png (all visible), "
+      f"{c['cameras_without_depth']} cameras without depth"
+    )
   for s in report["skipped"]:
-    lines.append(f"  skipped {s['split']}/{s['scenario']}/{s['timestamp']}: {s['file']}: "
-                 f"{s['field']}: {s['reason']}")
+    lines.append(f"  skipped {s['split']}/{s['scenario']}/{s['timestamp']}: {s['file']}: {s['field']}: {s['reason']}")
   return "\n".join(lines)
 
 
@@ -110,8 +128,9 @@ def main(argv: Sequence[str]) -> int:
   logging.set_verbosity(logging.WARNING)  # TFDS logs every step of the build at INFO
   f = flags.FLAGS
   try:
-    report = build_dataset(f.raw, f.data_dir, f.splits, strict=f.strict,
-                           allow_missing_depth=f["allow-missing-depth"].value)
+    report = build_dataset(
+      f.raw, f.data_dir, f.splits, strict=f.strict, allow_missing_depth=f["allow-missing-depth"].value
+    )
   except reader.DataError as e:
     print(f"error: {e}", file=sys.stderr)
     return 1
@@ -125,8 +144,9 @@ def define_flags() -> None:
   flags.DEFINE_string("data_dir", None, "TFDS data_dir to write.")
   flags.DEFINE_list("splits", None, f"Comma-separated splits of {reader.SPLITS} to build (default: all present).")
   flags.DEFINE_boolean("strict", False, "Fail on the first bad frame.")
-  flags.DEFINE_boolean("allow-missing-depth", False,
-                       "Zero depth (unknown) for cameras without _depth{i}.png (plain OPV2V).")
+  flags.DEFINE_boolean(
+    "allow-missing-depth", False, "Zero depth (unknown) for cameras without _depth{i}.png (plain OPV2V)."
+  )
   flags.mark_flags_as_required(["raw", "data_dir"])
 
 

@@ -34,15 +34,22 @@ def frame_summary(frame: dict[str, Any], ego_id: int, split: str) -> dict[str, A
   world_to_ego = geometry.relative_transform(np.zeros(6), ego_pose)
   boxes_ego = geometry.transform_boxes(world_to_ego, frame["boxes_world"])
   return {
-      "split": split,
-      "scenario": frame["scenario"],
-      "timestamp": frame["timestamp"],
-      "ego": ego_id,
-      "agents": [{"id": i, "kind": agents.NAMES[int(k)], "pose": [float(v) for v in p]}
-                 for i, k, p in zip(ids, frame["agent_kinds"], frame["lidar_poses"])],
-      "boxes": [{"id": int(obj_id), "box": [round(float(v), 4) + 0.0 for v in box],
-                 "visible_to": [ids[a] for a in np.flatnonzero(visible)]}
-                for obj_id, box, visible in zip(frame["box_ids"], boxes_ego, frame["box_visible"])],
+    "split": split,
+    "scenario": frame["scenario"],
+    "timestamp": frame["timestamp"],
+    "ego": ego_id,
+    "agents": [
+      {"id": i, "kind": agents.NAMES[int(k)], "pose": [float(v) for v in p]}
+      for i, k, p in zip(ids, frame["agent_kinds"], frame["lidar_poses"])
+    ],
+    "boxes": [
+      {
+        "id": int(obj_id),
+        "box": [round(float(v), 4) + 0.0 for v in box],
+        "visible_to": [ids[a] for a in np.flatnonzero(visible)],
+      }
+      for obj_id, box, visible in zip(frame["box_ids"], boxes_ego, frame["box_visible"])
+    ],
   }
 
 

@@ -48,8 +48,17 @@ _AGENT_DIR = re.compile(r"-?\d+")
 _TIMESTAMP_YAML = re.compile(r"(\d+)\.yaml")
 _CAMERA_KEY = re.compile(r"camera(\d+)")
 # What PIL raises on a damaged PNG, beyond OSError (its usual one).
-_PNG_ERRORS = (OSError, SyntaxError, ValueError, EOFError, IndexError, TypeError, struct.error, zlib.error,
-               PIL.Image.DecompressionBombError)
+_PNG_ERRORS = (
+  OSError,
+  SyntaxError,
+  ValueError,
+  EOFError,
+  IndexError,
+  TypeError,
+  struct.error,
+  zlib.error,
+  PIL.Image.DecompressionBombError,
+)
 # What turning a yaml value into numbers can raise: strings, mappings, ragged or
 # self-referencing lists, integers beyond float64.
 _NUMBER_ERRORS = (TypeError, ValueError, OverflowError, RecursionError)
@@ -77,13 +86,17 @@ class _YamlLoader(yaml.CSafeLoader if hasattr(yaml, "CSafeLoader") else yaml.Saf
 
 
 _YamlLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"""^[-+]?(?:[0-9][0-9_]*\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+  "tag:yaml.org,2002:float",
+  re.compile(
+    r"""^[-+]?(?:[0-9][0-9_]*\.[0-9_]*(?:[eE][-+]?[0-9]+)?
                    |[0-9][0-9_]*[eE][-+]?[0-9]+
                    |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
                    |\.(?:inf|Inf|INF)|[-+]\.(?:inf|Inf|INF)
-                   |\.(?:nan|NaN|NAN))$""", re.X),
-    list("-+0123456789."))
+                   |\.(?:nan|NaN|NAN))$""",
+    re.X,
+  ),
+  list("-+0123456789."),
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,6 +109,7 @@ class FrameRef:
     agent_dirs: names of the agent folders that have `<timestamp>.yaml`,
       sorted by integer id.
   """
+
   scenario_dir: pathlib.Path
   timestamp: str
   agent_dirs: tuple[str, ...]
@@ -160,8 +174,9 @@ def load_yaml(path) -> dict:
   try:
     text = raw.decode("utf-8")
   except UnicodeDecodeError as e:
-    raise DataError(path, "<file>", f"not UTF-8 text (byte 0x{raw[e.start]:02x} at offset {e.start}); "
-                                    "a binary or damaged file?") from e
+    raise DataError(
+      path, "<file>", f"not UTF-8 text (byte 0x{raw[e.start]:02x} at offset {e.start}); a binary or damaged file?"
+    ) from e
   try:
     data = yaml.load(text, Loader=_YamlLoader)
   except _YAML_ERRORS as e:
@@ -240,8 +255,7 @@ def read_visibility(path) -> np.ndarray | None:
   im = _open_png(path, "bev_visibility")
   arr = np.asarray(im)
   if arr.shape[:2] != (VISIBILITY_SIZE, VISIBILITY_SIZE):
-    raise DataError(path, "bev_visibility",
-                    f"expected {VISIBILITY_SIZE}x{VISIBILITY_SIZE} pixels, got {arr.shape[:2]}")
+    raise DataError(path, "bev_visibility", f"expected {VISIBILITY_SIZE}x{VISIBILITY_SIZE} pixels, got {arr.shape[:2]}")
   return arr.reshape(VISIBILITY_SIZE, VISIBILITY_SIZE, -1).any(axis=-1)
 
 
@@ -278,14 +292,15 @@ def _objects(data: dict, path) -> dict[int, np.ndarray]:
       obj_id_int = int(obj_id)
     except (TypeError, ValueError, OverflowError) as e:
       raise DataError(path, name, "object id is not an integer") from e
-    parts = {k: _numbers(_field(obj, k, path, name), (3,), path, f"{name}.{k}")
-             for k in ("location", "center", "extent", "angle")}
+    parts = {
+      k: _numbers(_field(obj, k, path, name), (3,), path, f"{name}.{k}")
+      for k in ("location", "center", "extent", "angle")
+    }
     boxes[obj_id_int] = geometry.object_box_world(**parts)
   return boxes
 
 
-def read_frame(ref: FrameRef, *, allow_missing_depth: bool = False,
-               load_images: bool = True) -> dict[str, Any]:
+def read_frame(ref: FrameRef, *, allow_missing_depth: bool = False, load_images: bool = True) -> dict[str, Any]:
   """Reads one frame.
 
   Args:
@@ -335,8 +350,9 @@ def read_frame(ref: FrameRef, *, allow_missing_depth: bool = False,
         missing = allow_missing_depth and not depth_path.exists()
         depth = np.zeros(image.shape[:2], np.float32) if missing else read_depth(depth_path, f"depth{slot}")
         if depth.shape != image.shape[:2]:
-          raise DataError(depth_path, f"depth{slot}",
-                          f"size {depth.shape} differs from camera{slot}'s {image.shape[:2]}")
+          raise DataError(
+            depth_path, f"depth{slot}", f"size {depth.shape} differs from camera{slot}'s {image.shape[:2]}"
+          )
         images.append(image)
         depths.append(depth)
         depth_missing.append(missing)
@@ -351,28 +367,29 @@ def read_frame(ref: FrameRef, *, allow_missing_depth: bool = False,
   boxes_world = np.array([objects[i] for i in box_ids], dtype=np.float64).reshape(-1, 7)
   poses_arr = np.array(poses, dtype=np.float64)
   return {
-      "scenario": ref.scenario,
-      "timestamp": ref.timestamp,
-      "agent_ids": np.array(agent_ids, dtype=np.int64),
-      "agent_kinds": np.array(kinds, dtype=np.int32),
-      "lidar_poses": poses_arr,
-      "ego_speeds": np.array(speeds, dtype=np.float32),
-      "camera_agent": np.array(cam_agent, dtype=np.int32),
-      "camera_slot": np.array(cam_slot, dtype=np.int32),
-      "camera_intrinsics": np.array(intrinsics, dtype=np.float32).reshape(-1, 3, 3),
-      "camera_to_agent": np.array(cam_to_agent, dtype=np.float32).reshape(-1, 4, 4),
-      "camera_images": images,
-      "camera_depths": depths,
-      "box_ids": box_ids,
-      "boxes_world": boxes_world.astype(np.float32),
-      "box_visible": box_visibility(boxes_world, poses_arr, visibility_maps),
-      "depth_missing": np.array(depth_missing, dtype=bool),
-      "visibility_missing": visibility_missing,
+    "scenario": ref.scenario,
+    "timestamp": ref.timestamp,
+    "agent_ids": np.array(agent_ids, dtype=np.int64),
+    "agent_kinds": np.array(kinds, dtype=np.int32),
+    "lidar_poses": poses_arr,
+    "ego_speeds": np.array(speeds, dtype=np.float32),
+    "camera_agent": np.array(cam_agent, dtype=np.int32),
+    "camera_slot": np.array(cam_slot, dtype=np.int32),
+    "camera_intrinsics": np.array(intrinsics, dtype=np.float32).reshape(-1, 3, 3),
+    "camera_to_agent": np.array(cam_to_agent, dtype=np.float32).reshape(-1, 4, 4),
+    "camera_images": images,
+    "camera_depths": depths,
+    "box_ids": box_ids,
+    "boxes_world": boxes_world.astype(np.float32),
+    "box_visible": box_visibility(boxes_world, poses_arr, visibility_maps),
+    "depth_missing": np.array(depth_missing, dtype=bool),
+    "visibility_missing": visibility_missing,
   }
 
 
-def box_visibility(boxes_world: np.ndarray, lidar_poses: np.ndarray,
-                   visibility_maps: list[np.ndarray | None]) -> np.ndarray:
+def box_visibility(
+  boxes_world: np.ndarray, lidar_poses: np.ndarray, visibility_maps: list[np.ndarray | None]
+) -> np.ndarray:
   """`(M, A)` bool: box centre m falls on a nonzero pixel of agent a's map.
 
   Args:
@@ -387,8 +404,7 @@ def box_visibility(boxes_world: np.ndarray, lidar_poses: np.ndarray,
       continue
     world_to_agent = np.linalg.inv(geometry.pose_to_matrix(lidar_poses[a]))
     centres = geometry.transform_points(world_to_agent, boxes_world[:, :3])
-    row, col = geometry.bev_visibility_pixel(centres[:, 0], centres[:, 1],
-                                             VISIBILITY_RESOLUTION, VISIBILITY_SIZE)
+    row, col = geometry.bev_visibility_pixel(centres[:, 0], centres[:, 1], VISIBILITY_RESOLUTION, VISIBILITY_SIZE)
     inside = (row >= 0) & (row < VISIBILITY_SIZE) & (col >= 0) & (col < VISIBILITY_SIZE)
     visible[:, a] = inside & vis[np.clip(row, 0, VISIBILITY_SIZE - 1), np.clip(col, 0, VISIBILITY_SIZE - 1)]
   return visible

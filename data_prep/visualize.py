@@ -80,10 +80,9 @@ def camera_ground_footprint(cam_to_frame, intrinsic, image_size, ground_z: float
   return origin[None, :2] + t[:, None] * rays[:, :2]
 
 
-
 def _frame_to_ego(frame, ego_index):
   """``(A, 4, 4)`` transforms from each agent frame into the ego's."""
-  poses = np.asarray(frame['lidar_poses'], dtype=np.float64)
+  poses = np.asarray(frame["lidar_poses"], dtype=np.float64)
   return np.stack([geometry.relative_transform(pose, poses[ego_index]) for pose in poses])
 
 
@@ -92,25 +91,43 @@ def _draw_buildings(ax, buildings_world, world_to_ego):
   boxes = geometry.transform_boxes(world_to_ego, buildings_world)
   for i, corners in enumerate(geometry.box_corners(boxes)[:, :4, :2]):
     h, v = plots.plot_coordinates(corners)
-    ax.add_patch(patches.Polygon(np.stack([h, v], -1), closed=True, facecolor='#bdbdbd',
-                                 edgecolor='#757575', linewidth=0.5, zorder=0,
-                                 label='building' if i == 0 else None))
+    ax.add_patch(
+      patches.Polygon(
+        np.stack([h, v], -1),
+        closed=True,
+        facecolor="#bdbdbd",
+        edgecolor="#757575",
+        linewidth=0.5,
+        zorder=0,
+        label="building" if i == 0 else None,
+      )
+    )
 
 
 def _scene_cameras(frame, ego_index, max_cameras):
   """Camera indices shown beside the BEV: the ego's, then the UAVs', then other vehicles' front cameras."""
-  cam_agent = np.asarray(frame['camera_agent'])
-  kinds = np.asarray(frame['agent_kinds'])
+  cam_agent = np.asarray(frame["camera_agent"])
+  kinds = np.asarray(frame["agent_kinds"])
   ego_cams = [k for k in range(len(cam_agent)) if cam_agent[k] == ego_index]
   uav_cams = [k for k in range(len(cam_agent)) if cam_agent[k] != ego_index and kinds[cam_agent[k]] == agents.UAV]
-  front_cams = [k for k in range(len(cam_agent))
-                if cam_agent[k] != ego_index and kinds[cam_agent[k]] == agents.VEHICLE and frame['camera_slot'][k] == 0]
+  front_cams = [
+    k
+    for k in range(len(cam_agent))
+    if cam_agent[k] != ego_index and kinds[cam_agent[k]] == agents.VEHICLE and frame["camera_slot"][k] == 0
+  ]
   return (ego_cams + uav_cams + front_cams)[:max_cameras]
 
 
-def scene_figure(frame, ego_index=None, buildings_world=None, ground_z_world=None,
-                 bev_half_range: float = 51.2, wedge_radius: float = 12.0, camera_columns: int = 3,
-                 camera_rows: int = 2):
+def scene_figure(
+  frame,
+  ego_index=None,
+  buildings_world=None,
+  ground_z_world=None,
+  bev_half_range: float = 51.2,
+  wedge_radius: float = 12.0,
+  camera_columns: int = 3,
+  camera_rows: int = 2,
+):
   """BEV of one raw frame in the ego frame, beside camera images with projected GT.
 
   BEV: buildings (if given), GT boxes coloured by visibility (green: visible to
@@ -136,67 +153,96 @@ def scene_figure(frame, ego_index=None, buildings_world=None, ground_z_world=Non
   Returns:
     The figure, ``SCENE_FIGSIZE`` inches at ``plots.DPI``.
   """
-  kinds = np.asarray(frame['agent_kinds'])
-  ids = np.asarray(frame['agent_ids'])
+  kinds = np.asarray(frame["agent_kinds"])
+  ids = np.asarray(frame["agent_ids"])
   if ego_index is None:
     ego_index = agents.default_ego(ids, kinds)
   if ego_index is None:
     ego_index = int(agents.opencood_order(ids)[0])
-  poses = np.asarray(frame['lidar_poses'], dtype=np.float64)
+  poses = np.asarray(frame["lidar_poses"], dtype=np.float64)
   to_ego = _frame_to_ego(frame, ego_index)
   world_to_ego = np.linalg.inv(geometry.pose_to_matrix(poses[ego_index]))
-  boxes_world = np.asarray(frame['boxes_world'], dtype=np.float64).reshape(-1, 7)
+  boxes_world = np.asarray(frame["boxes_world"], dtype=np.float64).reshape(-1, 7)
   boxes_ego = geometry.transform_boxes(world_to_ego, boxes_world)
-  visible = np.asarray(frame['box_visible'], dtype=bool).reshape(len(boxes_world), len(kinds))
+  visible = np.asarray(frame["box_visible"], dtype=bool).reshape(len(boxes_world), len(kinds))
 
   fig = Figure(figsize=SCENE_FIGSIZE, dpi=plots.DPI)
-  grid = fig.add_gridspec(camera_rows, 1 + camera_columns, width_ratios=[1.35] + [1.0] * camera_columns,
-                          left=0.045, right=0.995, bottom=0.08, top=0.95, wspace=0.1, hspace=0.12)
+  grid = fig.add_gridspec(
+    camera_rows,
+    1 + camera_columns,
+    width_ratios=[1.35] + [1.0] * camera_columns,
+    left=0.045,
+    right=0.995,
+    bottom=0.08,
+    top=0.95,
+    wspace=0.1,
+    hspace=0.12,
+  )
   ax = fig.add_subplot(grid[:, 0])
   if buildings_world is not None and len(buildings_world):
     _draw_buildings(ax, np.asarray(buildings_world, dtype=np.float64), world_to_ego)
 
-  cam_agent = np.asarray(frame['camera_agent'])
-  intrinsics = np.asarray(frame['camera_intrinsics'], dtype=np.float64)
-  cam_to_agent = np.asarray(frame['camera_to_agent'], dtype=np.float64)
-  images = frame['camera_images']
+  cam_agent = np.asarray(frame["camera_agent"])
+  intrinsics = np.asarray(frame["camera_intrinsics"], dtype=np.float64)
+  cam_to_agent = np.asarray(frame["camera_to_agent"], dtype=np.float64)
+  images = frame["camera_images"]
   wedge_label = footprint_label = True
   for k, a in enumerate(cam_agent):
     cam_to_ego = to_ego[a] @ cam_to_agent[k]
     image_size = np.asarray(images[k]).shape[:2] if len(images) else (2 * intrinsics[k, 1, 2], 2 * intrinsics[k, 0, 2])
     if kinds[a] == agents.VEHICLE:
       wedge = camera_ground_wedge(cam_to_ego, intrinsics[k], image_size[1], wedge_radius)
-      ax.add_patch(patches.Polygon(np.stack(plots.plot_coordinates(wedge), -1), closed=True,
-                                   facecolor=(0.17, 0.51, 0.73, 0.08), edgecolor=(0.17, 0.51, 0.73, 0.45),
-                                   linewidth=0.6, zorder=1, label='vehicle camera FOV' if wedge_label else None))
+      ax.add_patch(
+        patches.Polygon(
+          np.stack(plots.plot_coordinates(wedge), -1),
+          closed=True,
+          facecolor=(0.17, 0.51, 0.73, 0.08),
+          edgecolor=(0.17, 0.51, 0.73, 0.45),
+          linewidth=0.6,
+          zorder=1,
+          label="vehicle camera FOV" if wedge_label else None,
+        )
+      )
       wedge_label = False
     elif ground_z_world is not None and np.isfinite(ground_z_world[a]):
       ground_z_ego = ground_z_world[a] - poses[ego_index, 2]
       footprint = camera_ground_footprint(cam_to_ego, intrinsics[k], image_size, ground_z_ego)
       if footprint is not None:
         uav_color = plots.AGENT_COLORS[agents.UAV]
-        ax.add_patch(patches.Polygon(np.stack(plots.plot_coordinates(footprint), -1), closed=True,
-                                     facecolor=uav_color, alpha=0.07, edgecolor=uav_color, linewidth=0.8,
-                                     linestyle=':', zorder=1,
-                                     label='UAV camera footprint' if footprint_label else None))
+        ax.add_patch(
+          patches.Polygon(
+            np.stack(plots.plot_coordinates(footprint), -1),
+            closed=True,
+            facecolor=uav_color,
+            alpha=0.07,
+            edgecolor=uav_color,
+            linewidth=0.8,
+            linestyle=":",
+            zorder=1,
+            label="UAV camera footprint" if footprint_label else None,
+          )
+        )
         footprint_label = False
 
   seen_by_ego = visible[:, ego_index]
   seen_by_other = visible.any(axis=1) & ~seen_by_ego
-  plots.draw_bev_boxes(ax, boxes_ego[seen_by_ego], plots.GT_COLOR, label=f'GT visible to ego ({seen_by_ego.sum()})')
-  plots.draw_bev_boxes(ax, boxes_ego[seen_by_other], OTHER_VISIBLE_COLOR,
-                       label=f'GT visible to others only ({seen_by_other.sum()})')
+  plots.draw_bev_boxes(ax, boxes_ego[seen_by_ego], plots.GT_COLOR, label=f"GT visible to ego ({seen_by_ego.sum()})")
+  plots.draw_bev_boxes(
+    ax, boxes_ego[seen_by_other], OTHER_VISIBLE_COLOR, label=f"GT visible to others only ({seen_by_other.sum()})"
+  )
   hidden = ~visible.any(axis=1)
-  plots.draw_bev_boxes(ax, boxes_ego[hidden], HIDDEN_COLOR, label=f'GT visible to none ({hidden.sum()})',
-                       linestyle='--', linewidth=0.8)
+  plots.draw_bev_boxes(
+    ax, boxes_ego[hidden], HIDDEN_COLOR, label=f"GT visible to none ({hidden.sum()})", linestyle="--", linewidth=0.8
+  )
   headings = np.arctan2(to_ego[:, 1, 0], to_ego[:, 0, 0])
   plots.draw_agents(ax, to_ego[:, :3, 3], kinds, ids, headings)
-  ax.scatter([0.0], [0.0], s=220, facecolors='none', edgecolors='k', linewidths=1.2, zorder=6, label='ego')
-  title = (f"{frame['scenario']} @ {frame['timestamp']}  ego {ids[ego_index]} "
-           f"({plots.AGENT_LABELS[int(kinds[ego_index])]})"
-           + ('' if buildings_world is not None else '  [buildings unknown]'))
+  ax.scatter([0.0], [0.0], s=220, facecolors="none", edgecolors="k", linewidths=1.2, zorder=6, label="ego")
+  title = (
+    f"{frame['scenario']} @ {frame['timestamp']}  ego {ids[ego_index]} "
+    f"({plots.AGENT_LABELS[int(kinds[ego_index])]})" + ("" if buildings_world is not None else "  [buildings unknown]")
+  )
   plots.setup_bev_axes(ax, (-bev_half_range, -bev_half_range, bev_half_range, bev_half_range), title)
-  ax.legend(loc='lower left', fontsize=6, framealpha=0.85)
+  ax.legend(loc="lower left", fontsize=6, framealpha=0.85)
 
   shown = _scene_cameras(frame, ego_index, camera_rows * camera_columns) if len(images) else []
   for slot_index, k in enumerate(shown):
@@ -206,8 +252,9 @@ def scene_figure(frame, ego_index=None, buildings_world=None, ground_z_world=Non
     near = np.all(np.abs(boxes_agent[:, :2]) <= bev_half_range, axis=-1)
     colors = [plots.GT_COLOR if v else HIDDEN_COLOR for v in visible[near, a]]
     count = plots.draw_camera_boxes(cam_ax, images[k], boxes_agent[near], cam_to_agent[k], intrinsics[k], color=colors)
-    cam_ax.set_title(f"agent {ids[a]} ({plots.AGENT_LABELS[int(kinds[a])]}) camera{frame['camera_slot'][k]}: "
-                     f'{count} boxes', fontsize=8)
+    cam_ax.set_title(
+      f"agent {ids[a]} ({plots.AGENT_LABELS[int(kinds[a])]}) camera{frame['camera_slot'][k]}: {count} boxes", fontsize=8
+    )
   return fig
 
 
@@ -220,23 +267,24 @@ def _scene_extras(ref, frame):
   The ground under a UAV is its ``lidar_pose`` z minus its yaml's
   ``uav_altitude``; vehicles get NaN (their cameras are drawn as wedges).
   """
-  protocol_path = ref.scenario_dir / 'data_protocol.yaml'
+  protocol_path = ref.scenario_dir / "data_protocol.yaml"
   buildings = None
   if protocol_path.is_file():
-    entries = reader.load_yaml(protocol_path).get('buildings')
+    entries = reader.load_yaml(protocol_path).get("buildings")
     if entries is not None:
       buildings = np.asarray(entries, dtype=np.float64).reshape(-1, 7)
-  ground = np.full(len(frame['agent_ids']), np.nan)
+  ground = np.full(len(frame["agent_ids"]), np.nan)
   for a, agent_dir in enumerate(ref.agent_dirs):
-    if frame['agent_kinds'][a] == agents.UAV:
-      data = reader.load_yaml(ref.agent_file(agent_dir, '.yaml'))
-      if 'uav_altitude' in data:
-        ground[a] = frame['lidar_poses'][a, 2] - float(data['uav_altitude'])
+    if frame["agent_kinds"][a] == agents.UAV:
+      data = reader.load_yaml(ref.agent_file(agent_dir, ".yaml"))
+      if "uav_altitude" in data:
+        ground[a] = frame["lidar_poses"][a, 2] - float(data["uav_altitude"])
   return buildings, ground
 
 
-def render_scene(raw_dir, split: str, scenario: str, timestamp: str, out_path, ego_id=None,
-                 bev_half_range: float = 51.2) -> dict:
+def render_scene(
+  raw_dir, split: str, scenario: str, timestamp: str, out_path, ego_id=None, bev_half_range: float = 51.2
+) -> dict:
   """Reads one raw frame with ``data_prep.reader`` and writes ``scene_figure`` as a PNG.
 
   Args:
@@ -255,24 +303,25 @@ def render_scene(raw_dir, split: str, scenario: str, timestamp: str, out_path, e
   Raises:
     data_prep.reader.DataError: the frame or the ego does not exist.
   """
-  timestamp = f'{int(timestamp):06d}'
-  frames = [ref for ref in reader.list_frames(raw_dir, split)
-            if ref.scenario == scenario and ref.timestamp == timestamp]
+  timestamp = f"{int(timestamp):06d}"
+  frames = [
+    ref for ref in reader.list_frames(raw_dir, split) if ref.scenario == scenario and ref.timestamp == timestamp
+  ]
   if not frames:
-    raise reader.DataError(pathlib.Path(raw_dir) / split / scenario, 'timestamp',
-                           f'no agent has {timestamp}.yaml')
+    raise reader.DataError(pathlib.Path(raw_dir) / split / scenario, "timestamp", f"no agent has {timestamp}.yaml")
   ref = frames[0]
   frame = reader.read_frame(ref, allow_missing_depth=True)
   ego_index = None
   if ego_id is not None:
-    matches = np.flatnonzero(frame['agent_ids'] == int(ego_id))
+    matches = np.flatnonzero(frame["agent_ids"] == int(ego_id))
     if not len(matches):
-      raise reader.DataError(ref.scenario_dir, 'ego', f'agent {ego_id} has no {timestamp}.yaml; '
-                             f"agents: {frame['agent_ids'].tolist()}")
+      raise reader.DataError(
+        ref.scenario_dir, "ego", f"agent {ego_id} has no {timestamp}.yaml; agents: {frame['agent_ids'].tolist()}"
+      )
     ego_index = int(matches[0])
   buildings, ground = _scene_extras(ref, frame)
   path = plots.save_figure(scene_figure(frame, ego_index, buildings, ground, bev_half_range), out_path)
-  return {'path': path, 'buildings': None if buildings is None else len(buildings)}
+  return {"path": path, "buildings": None if buildings is None else len(buildings)}
 
 
 def main(argv) -> None:

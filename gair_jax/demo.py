@@ -63,22 +63,32 @@ class Demo:
   # ------------------------------------------------------------------ steps
   def steps(self) -> list[tuple[str, Callable[[], bool], Callable[[], None]]]:
     """`(name, is_done, run)` for every step, in order."""
-    data_steps = [] if self.config.data_dir else [
+    data_steps = (
+      []
+      if self.config.data_dir
+      else [
         ("generate", lambda: (self.raw / "generate_stats.json").exists(), self.generate),
         ("build", lambda: (self.tfds / "build_done.json").exists(), self.build),
-    ]
+      ]
+    )
     return data_steps + [
-        ("stage1", lambda: self._trained(self.stage1_dir, self.config.stage1_steps), self.train_stage1),
-        ("stage2", lambda: self._trained(self.stage2_dir, self.config.stage2_steps), self.train_stage2),
-        ("merge", lambda: (self.merged_dir / "merge_done.json").exists(), self.merge),
-        ("eval_vehicles", lambda: self._evaluated("vehicles"), lambda: self.evaluate("vehicles")),
-        ("eval_v2v2u", lambda: self._evaluated("v2v2u"), lambda: self.evaluate("v2v2u")),
+      ("stage1", lambda: self._trained(self.stage1_dir, self.config.stage1_steps), self.train_stage1),
+      ("stage2", lambda: self._trained(self.stage2_dir, self.config.stage2_steps), self.train_stage2),
+      ("merge", lambda: (self.merged_dir / "merge_done.json").exists(), self.merge),
+      ("eval_vehicles", lambda: self._evaluated("vehicles"), lambda: self.evaluate("vehicles")),
+      ("eval_v2v2u", lambda: self._evaluated("v2v2u"), lambda: self.evaluate("v2v2u")),
     ]
 
   def generate(self) -> None:
-    stats = json.loads(_run_command(
-        "data_prep.synth", f"--preset={self.config.preset}", f"--out={self.raw}", f"--seed={self.config.seed}",
-        f"--workers={os.cpu_count() or 1}"))
+    stats = json.loads(
+      _run_command(
+        "data_prep.synth",
+        f"--preset={self.config.preset}",
+        f"--out={self.raw}",
+        f"--seed={self.config.seed}",
+        f"--workers={os.cpu_count() or 1}",
+      )
+    )
     write_json(self.raw / "generate_stats.json", stats)
 
   def build(self) -> None:
@@ -150,24 +160,37 @@ class Demo:
     gen_path = self.raw / "generate_stats.json"
     gen = json.loads(gen_path.read_text()) if gen_path.exists() else {}
     lines = [
-        "# OpenCOOD-Air (gair_jax) demo report", "",
-        f"Command: `python -m gair_jax.demo --workdir {self.workdir}"
-        + ("" if self.config.variant == "small" else f" --config configs/demo.py:{self.config.variant}") + "`", "",
-        (f"Data: the TFDS build in `{self.tfds}`" if self.config.data_dir else
-         f"Synthetic preset `{self.config.preset}`, seed {self.config.seed}") + f"; stage 1: {self.config.stage1_steps} steps, "
-        f"stage 2: {self.config.stage2_steps} steps; evaluated on the `{self.config.eval.eval.split}` split.", "",
-        "## Detection AP (%)", "",
-        "| agents | frames | BEV AP@0.3 | BEV AP@0.5 | BEV AP@0.7 | 3D AP@0.3 | 3D AP@0.5 | 3D AP@0.7 |",
-        "|---|---|---|---|---|---|---|---|",
+      "# OpenCOOD-Air (gair_jax) demo report",
+      "",
+      f"Command: `python -m gair_jax.demo --workdir {self.workdir}"
+      + ("" if self.config.variant == "small" else f" --config configs/demo.py:{self.config.variant}")
+      + "`",
+      "",
+      (
+        f"Data: the TFDS build in `{self.tfds}`"
+        if self.config.data_dir
+        else f"Synthetic preset `{self.config.preset}`, seed {self.config.seed}"
+      )
+      + f"; stage 1: {self.config.stage1_steps} steps, "
+      f"stage 2: {self.config.stage2_steps} steps; evaluated on the `{self.config.eval.eval.split}` split.",
+      "",
+      "## Detection AP (%)",
+      "",
+      "| agents | frames | BEV AP@0.3 | BEV AP@0.5 | BEV AP@0.7 | 3D AP@0.3 | 3D AP@0.5 | 3D AP@0.7 |",
+      "|---|---|---|---|---|---|---|---|",
     ]
     names = {"vehicles": "Vehicles (3 V)", "v2v2u": "V2V2U (3 V + 2 UAV)"}
     for key, res in results.items():
       cells = [f"{100 * res['ap'][mode][str(t)]:.1f}" for mode in ("bev", "3d") for t in (0.3, 0.5, 0.7)]
       lines.append(f"| {names[key]} | {res.get('num_frames', '?')} | " + " | ".join(cells) + " |")
     lines += ["", "AP: VOC all-point, detections ranked over the whole split (HEAL's global sort).", ""]
-    lines += ["## Training curves", "",
-              f"![stage 1]({os.path.relpath(self.stage1_dir / 'loss_curves.png', self.workdir)})",
-              f"![stage 2]({os.path.relpath(self.stage2_dir / 'loss_curves.png', self.workdir)})", ""]
+    lines += [
+      "## Training curves",
+      "",
+      f"![stage 1]({os.path.relpath(self.stage1_dir / 'loss_curves.png', self.workdir)})",
+      f"![stage 2]({os.path.relpath(self.stage2_dir / 'loss_curves.png', self.workdir)})",
+      "",
+    ]
     lines += ["## Detections (V2V2U, merged model)", ""]
     v2v2u_eval = self.eval_dirs["v2v2u"] / "eval"
     for png in sorted(v2v2u_eval.glob("frame_*.png")) + sorted(v2v2u_eval.glob("pr_curves.png")):
@@ -175,16 +198,21 @@ class Demo:
     lines += ["", "## Data", "", "| split | scenarios | frames | MB |", "|---|---|---|---|"]
     for split in ("train", "validate", "test"):
       s = gen.get(split, {})
-      lines.append(f"| {split} | {s.get('scenarios', '?')} | {s.get('frames', '?')} | "
-                   f"{s.get('bytes', 0) / 1e6:.1f} |")
+      lines.append(f"| {split} | {s.get('scenarios', '?')} | {s.get('frames', '?')} | {s.get('bytes', 0) / 1e6:.1f} |")
     lines += ["", "## Time per step", "", "| step | seconds |", "|---|---|"]
     for name, t in timings.items():
       seconds = t.get("seconds")
       note = " (from an earlier run)" if t.get("skipped_last_run") else ""
       lines.append(f"| {name} | {seconds if seconds is not None else '?'}{note} |")
-    lines += ["", "## Machine", "", f"- {platform.platform()}, Python {platform.python_version()}",
-              f"- {os.cpu_count()} CPU cores; JAX {jax.__version__} on {jax.devices()[0].platform} "
-              f"({jax.device_count()} device(s))", ""]
+    lines += [
+      "",
+      "## Machine",
+      "",
+      f"- {platform.platform()}, Python {platform.python_version()}",
+      f"- {os.cpu_count()} CPU cores; JAX {jax.__version__} on {jax.devices()[0].platform} "
+      f"({jax.device_count()} device(s))",
+      "",
+    ]
     report = self.workdir / "report.md"
     report.write_text("\n".join(lines))
     return report
@@ -225,8 +253,11 @@ def main(argv) -> None:
 def define_flags() -> None:
   """Command-line flags, defined only when this module is the program."""
   config_flags.DEFINE_config_file(
-      "config", os.path.join(os.path.dirname(configs.__file__), "demo.py"),
-      "Demo config file (configs/demo.py[:tiny]).", lock_config=True)
+    "config",
+    os.path.join(os.path.dirname(configs.__file__), "demo.py"),
+    "Demo config file (configs/demo.py[:tiny]).",
+    lock_config=True,
+  )
   flags.DEFINE_string("workdir", "runs/demo", "Folder for every output of the demo.")
 
 

@@ -13,8 +13,7 @@ import numpy as np
 
 # Columns are the OpenCV camera axes (x right, y down, z forward) written in
 # UE4 camera axes (x forward, y right, z up).
-UE4_FROM_OPENCV = np.array(
-    [[0, 0, 1, 0], [1, 0, 0, 0], [0, -1, 0, 0], [0, 0, 0, 1]], dtype=np.float64)
+UE4_FROM_OPENCV = np.array([[0, 0, 1, 0], [1, 0, 0, 0], [0, -1, 0, 0], [0, 0, 0, 1]], dtype=np.float64)
 
 
 def pose_to_matrix(pose) -> np.ndarray:

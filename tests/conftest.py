@@ -15,6 +15,7 @@ import pytest
 @pytest.fixture(scope="session")
 def tiny_raw(tmp_path_factory) -> pathlib.Path:
   from data_prep import synth
+
   out = tmp_path_factory.mktemp("tiny_raw")
   synth.generate(preset="tiny", out_dir=out, seed=0)
   return out
@@ -23,6 +24,7 @@ def tiny_raw(tmp_path_factory) -> pathlib.Path:
 @pytest.fixture(scope="session")
 def tiny_tfds(tiny_raw, tmp_path_factory) -> pathlib.Path:
   from data_prep import build
+
   data_dir = tmp_path_factory.mktemp("tiny_tfds")
   build.build_dataset(raw_dir=tiny_raw, data_dir=data_dir)
   return data_dir

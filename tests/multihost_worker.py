@@ -39,8 +39,13 @@ from gair_jax.evaluate import evaluate
 from gair_jax.train import preemption
 from gair_jax.train import train
 
-SIDE, PROCESS_ID, PORT, DATA_DIR, OUT = sys.argv[1], int(sys.argv[2]), sys.argv[3], sys.argv[4], pathlib.Path(
-    sys.argv[5])
+SIDE, PROCESS_ID, PORT, DATA_DIR, OUT = (
+  sys.argv[1],
+  int(sys.argv[2]),
+  sys.argv[3],
+  sys.argv[4],
+  pathlib.Path(sys.argv[5]),
+)
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 HEARTBEAT_SECONDS = 10
 result: dict = {}
@@ -128,11 +133,16 @@ def main_pair() -> None:
   def sigterm_in_step_4(call):
     if PROCESS_ID == 1 and call == 2:  # a run resumed at step 3 calls it for the probe, then steps 4, 5
       os.kill(os.getpid(), signal.SIGTERM)
+
   try:
     run(5, OUT / "pair_from_single", hook=sigterm_in_step_4)
   except preemption.TrainingInterrupted as stopped:
-    result["interrupted"] = {"step": stopped.step, "signal": stopped.signal_number, "exit_code": stopped.exit_code,
-                             "message": str(stopped)}
+    result["interrupted"] = {
+      "step": stopped.step,
+      "signal": stopped.signal_number,
+      "exit_code": stopped.exit_code,
+      "message": str(stopped),
+    }
   run(5, OUT / "pair_from_single")
 
   eval_config = eval_config_lib.get_config("tiny")
@@ -148,13 +158,20 @@ def main_pair() -> None:
       result["died_at"] = time.time()
       save_result()
       os._exit(1)  # pylint: disable=protected-access
+
   global batch_hook
   batch_hook, _calls[0] = die_in_step_2, 0
   # The command line of docs/multihost.md (config_flags reads the overrides from sys.argv).
-  sys.argv = ["gair_jax/train.py", f"--config={REPO_ROOT / 'configs' / 'stage1.py'}:tiny",
-              f"--workdir={OUT / 'pair_dies'}", f"--config.data.data_dir={DATA_DIR}", "--config.train.steps=50",
-              f"--config.train.coordinator_address=127.0.0.1:{PORT}", "--config.train.num_processes=2",
-              f"--config.train.process_id={PROCESS_ID}"]
+  sys.argv = [
+    "gair_jax/train.py",
+    f"--config={REPO_ROOT / 'configs' / 'stage1.py'}:tiny",
+    f"--workdir={OUT / 'pair_dies'}",
+    f"--config.data.data_dir={DATA_DIR}",
+    "--config.train.steps=50",
+    f"--config.train.coordinator_address=127.0.0.1:{PORT}",
+    "--config.train.num_processes=2",
+    f"--config.train.process_id={PROCESS_ID}",
+  ]
   train._define_flags()  # pylint: disable=protected-access
   train.main(flags.FLAGS(sys.argv))
   result["main_returned"] = True

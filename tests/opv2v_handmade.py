@@ -27,25 +27,28 @@ IMAGE_HW = (6, 8)
 UAV_ID = 9001
 
 # Agent poses [x, y, z, roll, yaw, pitch] (m, deg).
-POSES = {641: [0.0, 0.0, 1.8, 0.0, 0.0, 0.0], 650: [20.0, 0.0, 1.8, 0.0, 90.0, 0.0],
-         UAV_ID: [10.0, 0.0, 50.0, 0.0, 0.0, 0.0]}
+POSES = {
+  641: [0.0, 0.0, 1.8, 0.0, 0.0, 0.0],
+  650: [20.0, 0.0, 1.8, 0.0, 90.0, 0.0],
+  UAV_ID: [10.0, 0.0, 50.0, 0.0, 0.0, 0.0],
+}
 SPEEDS = {641: 30.0, 650: 12.5, UAV_ID: 0.0}
 # Non-agent objects: location, center, extent (half sizes), angle [roll, yaw, pitch].
 OBJECTS = {
-    7: dict(location=[10.0, 5.0, 0.2], center=[0.1, 0.0, 0.7], extent=[2.2, 0.9, 0.75], angle=[0.0, 30.0, 0.0]),
-    8: dict(location=[-5.0, -3.0, 0.0], center=[0.0, 0.0, 0.8], extent=[2.0, 1.0, 0.8], angle=[0.0, -90.0, 0.0]),
+  7: dict(location=[10.0, 5.0, 0.2], center=[0.1, 0.0, 0.7], extent=[2.2, 0.9, 0.75], angle=[0.0, 30.0, 0.0]),
+  8: dict(location=[-5.0, -3.0, 0.0], center=[0.0, 0.0, 0.8], extent=[2.0, 1.0, 0.8], angle=[0.0, -90.0, 0.0]),
 }
 # The agents as objects in each other's `vehicles`.
 AGENT_OBJECTS = {
-    641: dict(location=[0.0, 0.0, 0.0], center=[0.0, 0.0, 0.75], extent=[2.4, 1.0, 0.75], angle=[0.0, 0.0, 0.0]),
-    650: dict(location=[20.0, 0.0, 0.0], center=[0.0, 0.0, 0.75], extent=[2.4, 1.0, 0.75], angle=[0.0, 90.0, 0.0]),
+  641: dict(location=[0.0, 0.0, 0.0], center=[0.0, 0.0, 0.75], extent=[2.4, 1.0, 0.75], angle=[0.0, 0.0, 0.0]),
+  650: dict(location=[20.0, 0.0, 0.0], center=[0.0, 0.0, 0.75], extent=[2.4, 1.0, 0.75], angle=[0.0, 90.0, 0.0]),
 }
 # Hand-computed world boxes (x, y, z, l, w, h, yaw) = location + center, 2 * extent, yaw in rad.
 BOXES_WORLD = {
-    7: [10.1, 5.0, 0.9, 4.4, 1.8, 1.5, np.deg2rad(30.0)],
-    8: [-5.0, -3.0, 0.8, 4.0, 2.0, 1.6, np.deg2rad(-90.0)],
-    641: [0.0, 0.0, 0.75, 4.8, 2.0, 1.5, 0.0],
-    650: [20.0, 0.0, 0.75, 4.8, 2.0, 1.5, np.deg2rad(90.0)],
+  7: [10.1, 5.0, 0.9, 4.4, 1.8, 1.5, np.deg2rad(30.0)],
+  8: [-5.0, -3.0, 0.8, 4.0, 2.0, 1.6, np.deg2rad(-90.0)],
+  641: [0.0, 0.0, 0.75, 4.8, 2.0, 1.5, 0.0],
+  650: [20.0, 0.0, 0.75, 4.8, 2.0, 1.5, np.deg2rad(90.0)],
 }
 # Which agent sees which object in its `_bev_visibility.png`.
 VISIBLE = {641: {7, 650}, 650: {7, 8, 641}, UAV_ID: {7, 8, 641, 650}}
@@ -117,15 +120,18 @@ def agent_yaml(agent_id: int) -> dict:
   """The yaml dict of one agent, as OPV2V (or OPV2V-Air for the UAV) writes it."""
   slots = [0] if agent_id == UAV_ID else [0, 1, 2, 3]
   data = {
-      "lidar_pose": POSES[agent_id],
-      "true_ego_pos": POSES[agent_id],
-      "predicted_ego_pos": POSES[agent_id],
-      "ego_speed": SPEEDS[agent_id],
-      "plan_trajectory": [[1.0, 2.0, 3.0]],
+    "lidar_pose": POSES[agent_id],
+    "true_ego_pos": POSES[agent_id],
+    "predicted_ego_pos": POSES[agent_id],
+    "ego_speed": SPEEDS[agent_id],
+    "plan_trajectory": [[1.0, 2.0, 3.0]],
   }
   for slot in slots:
-    data[f"camera{slot}"] = {"cords": camera_cords(agent_id, slot), "intrinsic": INTRINSIC,
-                             "extrinsic": np.eye(4).tolist()}  # wrong on purpose: must be ignored
+    data[f"camera{slot}"] = {
+      "cords": camera_cords(agent_id, slot),
+      "intrinsic": INTRINSIC,
+      "extrinsic": np.eye(4).tolist(),
+    }  # wrong on purpose: must be ignored
   vehicles = dict(OBJECTS)
   vehicles.update({k: v for k, v in AGENT_OBJECTS.items() if k != agent_id})
   data["vehicles"] = vehicles
@@ -135,8 +141,9 @@ def agent_yaml(agent_id: int) -> dict:
   return data
 
 
-def write(root, *, depth: str | None = "carla24", visibility: bool = True,
-          with_uav: bool = False, split: str = SPLIT) -> pathlib.Path:
+def write(
+  root, *, depth: str | None = "carla24", visibility: bool = True, with_uav: bool = False, split: str = SPLIT
+) -> pathlib.Path:
   """Writes `root/<split>/<SCENARIO>/<agent>/<ts>*` and returns the scenario folder."""
   scenario_dir = pathlib.Path(root) / split / SCENARIO
   agents = [641, 650] + ([UAV_ID] if with_uav else [])
@@ -146,7 +153,7 @@ def write(root, *, depth: str | None = "carla24", visibility: bool = True,
     agent_dir = scenario_dir / str(agent_id)
     agent_dir.mkdir(exist_ok=True)
     data = agent_yaml(agent_id)
-    slots = [int(k[len("camera"):]) for k in data if k.startswith("camera")]
+    slots = [int(k[len("camera") :]) for k in data if k.startswith("camera")]
     for ts in TIMESTAMPS:
       (agent_dir / f"{ts}.yaml").write_text(yaml.dump(data, Dumper=_NoAliasDumper))
       for slot in slots:

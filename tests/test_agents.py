@@ -30,11 +30,14 @@ def test_default_ego_is_the_first_vehicle_in_opencood_order():
   assert agents.default_ego([5], [agents.UAV]) is None
 
 
-@pytest.mark.parametrize("ego_kind, all_egos, egos", [
+@pytest.mark.parametrize(
+  "ego_kind, all_egos, egos",
+  [
     ("vehicle", False, [1043]),
     ("vehicle", True, [1043, 986, -1]),
     ("uav", False, [9000]),
-])
+  ],
+)
 def test_pipeline_samples_take_the_default_ego(ego_kind, all_egos, egos):
   source = [{"agent_ids": IDS, "agent_kinds": KINDS}]
   index = pipeline.build_index(source, ego_kind, all_egos)

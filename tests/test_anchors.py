@@ -29,10 +29,17 @@ def test_anchor_grid_layout(grid):
 def test_box_coding_round_trip(grid):
   rng = np.random.default_rng(0)
   flat = grid.reshape(-1, 7)[:50]
-  boxes = np.concatenate([rng.uniform(-20, 20, (50, 2)), rng.uniform(-2, 0, (50, 1)),
-                          rng.uniform(3, 5, (50, 1)), rng.uniform(1.5, 2.2, (50, 1)),
-                          rng.uniform(1.3, 2.0, (50, 1)), rng.uniform(-3, 3, (50, 1))],
-                         axis=1).astype(np.float32)
+  boxes = np.concatenate(
+    [
+      rng.uniform(-20, 20, (50, 2)),
+      rng.uniform(-2, 0, (50, 1)),
+      rng.uniform(3, 5, (50, 1)),
+      rng.uniform(1.5, 2.2, (50, 1)),
+      rng.uniform(1.3, 2.0, (50, 1)),
+      rng.uniform(-3, 3, (50, 1)),
+    ],
+    axis=1,
+  ).astype(np.float32)
   codes = anchor_lib.encode_boxes(jnp.asarray(boxes), flat)
   np.testing.assert_allclose(anchor_lib.decode_boxes(codes, flat), boxes, atol=1e-4)
   diag = np.hypot(3.9, 1.6)
@@ -69,8 +76,7 @@ def test_assignment_gives_positives_at_the_gt_box(grid):
   assert labels[10, 20, 0] == 1 and labels[10, 20, 1] != 1
   pos = np.argwhere(labels == 1)
   centres = np.asarray(grid)[labels == 1][:, :2]
-  near = np.minimum(np.linalg.norm(centres - gt[0, :2], axis=1),
-                    np.linalg.norm(centres - gt[1, :2], axis=1))
+  near = np.minimum(np.linalg.norm(centres - gt[0, :2], axis=1), np.linalg.norm(centres - gt[1, :2], axis=1))
   assert len(pos) >= 2 and np.all(near < 2.0)
   # The yaw-90 anchor nearest GT 1 is positive; nothing near the padded box.
   r1, c1 = int((5.0 + 25.6) / 1.6), int((5.0 + 25.6) / 1.6)

@@ -17,8 +17,19 @@ from data_prep import build, reader
 from data_prep.opv2v_air import builder as opv2v_air_builder
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-_ARRAY_FIELDS = ("agent_ids", "agent_kinds", "lidar_poses", "ego_speeds", "camera_agent", "camera_slot",
-                 "camera_intrinsics", "camera_to_agent", "box_ids", "boxes_world", "box_visible")
+_ARRAY_FIELDS = (
+  "agent_ids",
+  "agent_kinds",
+  "lidar_poses",
+  "ego_speeds",
+  "camera_agent",
+  "camera_slot",
+  "camera_intrinsics",
+  "camera_to_agent",
+  "box_ids",
+  "boxes_world",
+  "box_visible",
+)
 
 
 def _write_raw(root) -> pathlib.Path:
@@ -60,8 +71,13 @@ def test_read_back_matches_reader(built):
   assert len(source) == len(frames) == 2
   for i, ref in enumerate(frames):
     _assert_example_matches_frame(source[i], reader.read_frame(ref))
-  assert report["splits"]["train"] == {"frames": 2, "examples": 2, "skipped": 0,
-                                       "agents_without_visibility": 0, "cameras_without_depth": 0}
+  assert report["splits"]["train"] == {
+    "frames": 2,
+    "examples": 2,
+    "skipped": 0,
+    "agents_without_visibility": 0,
+    "cameras_without_depth": 0,
+  }
 
 
 def test_depth_centimetres_round_trip(built):
@@ -69,8 +85,8 @@ def test_depth_centimetres_round_trip(built):
   depth_cm = build.load_split(root / "tfds", "train")[0]["camera_depths"][8][..., 0]  # the UAV camera
   np.testing.assert_allclose(depth_cm / 100.0, hm.depth_metres(hm.UAV_ID, 0), atol=0.006)
   np.testing.assert_array_equal(
-      opv2v_air_builder.depth_to_centimetres(np.array([0.0, 1.234, 655.35, 700.0, np.inf])),
-      [0, 123, 65535, 0, 0])
+    opv2v_air_builder.depth_to_centimetres(np.array([0.0, 1.234, 655.35, 700.0, np.inf])), [0, 123, 65535, 0, 0]
+  )
 
 
 def test_bad_frame_is_skipped_and_reported(built, capsys):
@@ -111,8 +127,9 @@ def test_strict_raises_and_leaves_nothing_readable(tmp_path):
 
 def _run_python(code: str) -> subprocess.CompletedProcess:
   env = {**os.environ, "PYTHONPATH": f"{REPO}{os.pathsep}{REPO / 'tests'}"}
-  return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True,
-                        env=env, cwd=REPO, timeout=300)
+  return subprocess.run(
+    [sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, env=env, cwd=REPO, timeout=300
+  )
 
 
 def test_crash_mid_build_then_rebuild_without_tensorflow(tmp_path):
@@ -165,7 +182,12 @@ def test_plain_opv2v_without_depth_needs_allow_missing_depth(tmp_path):
     build.build_dataset(tmp_path / "raw", tmp_path / "tfds")
   assert info.value.file.endswith("641/000068_depth0.png") and info.value.field == "depth0"
   report = build.build_dataset(tmp_path / "raw", tmp_path / "tfds", allow_missing_depth=True)
-  assert report["splits"]["train"] == {"frames": 2, "examples": 2, "skipped": 0,
-                                       "agents_without_visibility": 4, "cameras_without_depth": 16}
+  assert report["splits"]["train"] == {
+    "frames": 2,
+    "examples": 2,
+    "skipped": 0,
+    "agents_without_visibility": 4,
+    "cameras_without_depth": 16,
+  }
   example = build.load_split(tmp_path / "tfds", "train")[1]
   assert all(not d.any() for d in example["camera_depths"]) and example["box_visible"].all()

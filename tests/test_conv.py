@@ -22,25 +22,26 @@ FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive
 
 # (kernel, C_in, C_out, groups, stride, padding): dense, grouped, depthwise and 1x1 forms.
 CONV_CASES = [
-    (3, 8, 8, 1, 1, ((1, 1), (1, 1))),
-    (3, 8, 12, 1, 2, ((1, 1), (1, 1))),
-    (3, 6, 6, 1, 3, ((2, 0), (1, 2))),
-    (5, 4, 8, 1, 1, ((0, 0), (0, 0))),
-    (3, 8, 16, 4, 1, ((1, 1), (1, 1))),
-    (3, 8, 16, 4, 2, ((1, 1), (1, 1))),
-    (3, 8, 8, 2, 2, ((0, 0), (0, 0))),
-    (3, 8, 8, 8, 1, ((1, 1), (1, 1))),
-    (7, 8, 8, 8, 1, ((3, 3), (3, 3))),
-    (3, 8, 8, 8, 2, ((1, 1), (1, 1))),
-    (1, 8, 16, 1, 1, ((0, 0), (0, 0))),
-    (1, 8, 16, 1, 2, ((0, 0), (0, 0))),
-    (1, 8, 16, 2, 1, ((0, 0), (0, 0))),
+  (3, 8, 8, 1, 1, ((1, 1), (1, 1))),
+  (3, 8, 12, 1, 2, ((1, 1), (1, 1))),
+  (3, 6, 6, 1, 3, ((2, 0), (1, 2))),
+  (5, 4, 8, 1, 1, ((0, 0), (0, 0))),
+  (3, 8, 16, 4, 1, ((1, 1), (1, 1))),
+  (3, 8, 16, 4, 2, ((1, 1), (1, 1))),
+  (3, 8, 8, 2, 2, ((0, 0), (0, 0))),
+  (3, 8, 8, 8, 1, ((1, 1), (1, 1))),
+  (7, 8, 8, 8, 1, ((3, 3), (3, 3))),
+  (3, 8, 8, 8, 2, ((1, 1), (1, 1))),
+  (1, 8, 16, 1, 1, ((0, 0), (0, 0))),
+  (1, 8, 16, 1, 2, ((0, 0), (0, 0))),
+  (1, 8, 16, 2, 1, ((0, 0), (0, 0))),
 ]
 
 
 def _xla(x, kernel, strides, padding, groups):
-  return lax.conv_general_dilated(x, kernel, strides, padding, feature_group_count=groups,
-                                  dimension_numbers=("NHWC", "HWIO", "NHWC"))
+  return lax.conv_general_dilated(
+    x, kernel, strides, padding, feature_group_count=groups, dimension_numbers=("NHWC", "HWIO", "NHWC")
+  )
 
 
 def _value_and_grads(fn, x, kernel, dy):
@@ -57,8 +58,7 @@ def float64():
 
 @pytest.mark.parametrize("k,cin,cout,groups,stride,padding", CONV_CASES)
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
-def test_gemm_conv_equals_xla_conv_and_its_gradients(k, cin, cout, groups, stride, padding, dtype,
-                                                     request):
+def test_gemm_conv_equals_xla_conv_and_its_gradients(k, cin, cout, groups, stride, padding, dtype, request):
   if dtype == "float64":
     request.getfixturevalue("float64")
   rng = np.random.default_rng(k * 100 + cin + groups + stride)
@@ -79,10 +79,12 @@ def test_gemm_conv_equals_xla_conv_and_its_gradients(k, cin, cout, groups, strid
 @pytest.mark.parametrize("use_bias", [False, True])
 def test_conv_transpose_gemm_equals_flax_with_the_same_parameters(stride, padding, use_bias, float64):
   x = jax.random.normal(jax.random.key(stride), (2, 5, 6, 8), jnp.float64)
-  flax_layer = nn.ConvTranspose(4, (stride, stride), strides=(stride, stride), padding=padding,
-                                use_bias=use_bias, param_dtype=jnp.float64)
-  ours = conv.ConvTranspose(4, (stride, stride), strides=(stride, stride), padding=padding,
-                            use_bias=use_bias, param_dtype=jnp.float64)
+  flax_layer = nn.ConvTranspose(
+    4, (stride, stride), strides=(stride, stride), padding=padding, use_bias=use_bias, param_dtype=jnp.float64
+  )
+  ours = conv.ConvTranspose(
+    4, (stride, stride), strides=(stride, stride), padding=padding, use_bias=use_bias, param_dtype=jnp.float64
+  )
   params = flax_layer.init(jax.random.key(0), x)
   assert jax.tree.map(jnp.shape, ours.init(jax.random.key(0), x)) == jax.tree.map(jnp.shape, params)
   params = jax.tree.map(lambda p: p + jax.random.normal(jax.random.key(1), p.shape, p.dtype), params)
@@ -102,8 +104,7 @@ def test_conv_module_keeps_flax_parameters_and_matches_it(groups):
   ours = conv.Conv(8, (3, 3), strides=(2, 2), padding=1, feature_group_count=groups)
   params = flax_layer.init(jax.random.key(1), x)
   assert jax.tree.map(jnp.shape, ours.init(jax.random.key(1), x)) == jax.tree.map(jnp.shape, params)
-  np.testing.assert_array_equal(ours.init(jax.random.key(1), x)["params"]["kernel"],
-                                params["params"]["kernel"])
+  np.testing.assert_array_equal(ours.init(jax.random.key(1), x)["params"]["kernel"], params["params"]["kernel"])
   loss = lambda layer: jax.value_and_grad(lambda p: jnp.sum(jnp.sin(layer.apply(p, x))))(params)
   with conv.implementation("gemm"):
     value, grads = loss(ours)
@@ -132,9 +133,11 @@ def test_gemm_backward_has_no_grouped_xla_convolution_and_xla_keeps_lax():
   x = jnp.ones((1, 8, 8, 16))
   layer = conv.Conv(16, (3, 3), padding=1, feature_group_count=8, use_bias=False)
   params = layer.init(jax.random.key(0), x)
+
   # One function per implementation: the choice is made while tracing, and traces are cached.
   def grad():
     return jax.grad(lambda p: jnp.sum(layer.apply(p, x) ** 2))
+
   with conv.implementation("gemm"):
     groups = _conv_primitives(grad(), params)
     assert groups and set(groups) == {1}
@@ -163,8 +166,9 @@ def test_whole_model_loss_and_gradients_do_not_depend_on_the_implementation():
     variables = model.init({"params": jax.random.key(0)}, batch, train=False)
 
     def loss(params, model=model, variables=variables):
-      out, _ = model.apply({"params": params, "batch_stats": variables["batch_stats"]}, batch,
-                           train=True, mutable=["batch_stats"])
+      out, _ = model.apply(
+        {"params": params, "batch_stats": variables["batch_stats"]}, batch, train=True, mutable=["batch_stats"]
+      )
       return losses.compute_losses(out, batch, config.model, config.loss)["total"]
 
     grad_fn = jax.jit(jax.value_and_grad(loss)).lower(variables["params"]).compile(FAST_COMPILE)
@@ -180,4 +184,7 @@ def test_whole_model_loss_and_gradients_do_not_depend_on_the_implementation():
     # rounding noise in both; they are held to the scale of the whole gradient.
     error = float(jnp.linalg.norm(got - want))
     assert error <= 1e-3 * float(jnp.linalg.norm(want)) + 1e-6 * global_norm, (
-        jax.tree_util.keystr(path), error, float(jnp.linalg.norm(want)))
+      jax.tree_util.keystr(path),
+      error,
+      float(jnp.linalg.norm(want)),
+    )

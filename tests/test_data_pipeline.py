@@ -16,20 +16,20 @@ LIDAR_RANGE = (-25.6, -25.6, -3.0, 25.6, 25.6, 1.0)
 EGO_POSE = np.array([100.0, 50.0, 1.9, 0.0, 30.0, 0.0])
 # id -> (kind, pose). 12 is 80 m from the ego, outside the 70 m comm range.
 AGENTS = {
-    10: (0, EGO_POSE),
-    11: (0, np.array([120.0, 50.0, 1.9, 0.0, 0.0, 0.0])),
-    12: (0, np.array([100.0, 130.0, 1.9, 0.0, -90.0, 0.0])),
-    20: (1, np.array([110.0, 60.0, 50.0, 0.0, 90.0, 0.0])),
-    21: (1, np.array([95.0, 45.0, 50.0, 0.0, 0.0, 0.0])),
+  10: (0, EGO_POSE),
+  11: (0, np.array([120.0, 50.0, 1.9, 0.0, 0.0, 0.0])),
+  12: (0, np.array([100.0, 130.0, 1.9, 0.0, -90.0, 0.0])),
+  20: (1, np.array([110.0, 60.0, 50.0, 0.0, 90.0, 0.0])),
+  21: (1, np.array([95.0, 45.0, 50.0, 0.0, 0.0, 0.0])),
 }
 # Object id -> (centre in the ego frame, ids of the agents that see it).
 OBJECTS = {
-    100: ((5.0, 2.0, -1.0), (10,)),        # in range, seen by the ego
-    101: ((-6.0, 3.0, -1.0), ()),          # in range, seen by nobody
-    102: ((12.0, -8.0, -1.0), (20,)),      # in range, seen by UAV 20 only
-    103: ((40.0, 0.0, -1.0), (10, 11)),    # outside the x range
-    104: ((3.0, 3.0, 4.0), (10,)),         # outside the z range
-    105: ((0.0, 20.0, -1.0), (12,)),       # seen only by agent 12, not in the sample
+  100: ((5.0, 2.0, -1.0), (10,)),  # in range, seen by the ego
+  101: ((-6.0, 3.0, -1.0), ()),  # in range, seen by nobody
+  102: ((12.0, -8.0, -1.0), (20,)),  # in range, seen by UAV 20 only
+  103: ((40.0, 0.0, -1.0), (10, 11)),  # outside the x range
+  104: ((3.0, 3.0, 4.0), (10,)),  # outside the z range
+  105: ((0.0, 20.0, -1.0), (12,)),  # seen only by agent 12, not in the sample
 }
 
 
@@ -67,21 +67,26 @@ def make_example(agent_ids=(10, 11, 12, 20, 21), shift=(0.0, 0.0), name="2021_08
     world = geometry.transform_boxes(ego_to_world, [[*centre, 4.0, 2.0, 1.5, 0.1]])[0]
     boxes.append(world)
     visible.append([i in seen_by for i in agent_ids])
-  for i in box_ids[len(OBJECTS):]:  # each vehicle agent's own box, seen by everyone
+  for i in box_ids[len(OBJECTS) :]:  # each vehicle agent's own box, seen by everyone
     pose = AGENTS[i][1] + offset
     boxes.append([pose[0], pose[1], 0.75, 4.0, 2.0, 1.5, np.deg2rad(pose[4])])
     visible.append([True] * len(agent_ids))
   return {
-      "scenario": name, "timestamp": f"{int(shift[0]):06d}",
-      "agent_ids": np.array(agent_ids, np.int64), "agent_kinds": kinds,
-      "lidar_poses": poses, "ego_speeds": np.zeros(len(agent_ids), np.float32),
-      "camera_agent": np.array(cam_agent, np.int32), "camera_slot": np.array(cam_slot, np.int32),
-      "camera_intrinsics": np.repeat(intrinsic[None], k, 0),
-      "camera_to_agent": np.array(cam_to_agent, np.float32),
-      "camera_images": [rng.integers(0, 256, RAW_HW + (3,), dtype=np.uint8) for _ in range(k)],
-      "camera_depths": [rng.integers(0, 5000, RAW_HW + (1,), dtype=np.uint16) for _ in range(k)],
-      "box_ids": np.array(box_ids, np.int64), "boxes_world": np.array(boxes, np.float32),
-      "box_visible": np.array(visible, bool),
+    "scenario": name,
+    "timestamp": f"{int(shift[0]):06d}",
+    "agent_ids": np.array(agent_ids, np.int64),
+    "agent_kinds": kinds,
+    "lidar_poses": poses,
+    "ego_speeds": np.zeros(len(agent_ids), np.float32),
+    "camera_agent": np.array(cam_agent, np.int32),
+    "camera_slot": np.array(cam_slot, np.int32),
+    "camera_intrinsics": np.repeat(intrinsic[None], k, 0),
+    "camera_to_agent": np.array(cam_to_agent, np.float32),
+    "camera_images": [rng.integers(0, 256, RAW_HW + (3,), dtype=np.uint8) for _ in range(k)],
+    "camera_depths": [rng.integers(0, 5000, RAW_HW + (1,), dtype=np.uint16) for _ in range(k)],
+    "box_ids": np.array(box_ids, np.int64),
+    "boxes_world": np.array(boxes, np.float32),
+    "box_visible": np.array(visible, bool),
   }
 
 
@@ -90,8 +95,9 @@ SOURCE = [make_example(), make_example(shift=(1000.0, 0.0)), make_example((20, 2
 
 
 def first_batch(cfg, source=SOURCE, train=False, **kwargs):
-  ds = dataset_from_source(source, cfg, seed=0, train=train, lidar_range=LIDAR_RANGE,
-                           process_index=0, process_count=1, **kwargs)
+  ds = dataset_from_source(
+    source, cfg, seed=0, train=train, lidar_range=LIDAR_RANGE, process_index=0, process_count=1, **kwargs
+  )
   return next(iterate(ds))
 
 
@@ -101,17 +107,31 @@ def eval_batch():
 
 
 def expected_fields(b, v, u, m, veh_hw, uav_hw):
-  fields = {"ego_kind": ((b,), np.int32), "ego_pose": ((b, 6), np.float32),
-            "gt_boxes": ((b, m, 7), np.float32), "gt_mask": ((b, m), bool), "gt_ids": ((b, m), np.int32),
-            "uav_offset_gt": ((b, u, 3), np.float32)}
+  fields = {
+    "ego_kind": ((b,), np.int32),
+    "ego_pose": ((b, 6), np.float32),
+    "gt_boxes": ((b, m, 7), np.float32),
+    "gt_mask": ((b, m), bool),
+    "gt_ids": ((b, m), np.int32),
+    "uav_offset_gt": ((b, u, 3), np.float32),
+  }
   for g, n, c, (h, w) in (("veh", v, 4, veh_hw), ("uav", u, 1, uav_hw)):
-    fields.update({
-        f"{g}_mask": ((b, n), bool), f"{g}_ids": ((b, n), np.int32),
-        f"{g}_images": ((b, n, c, h, w, 3), np.float32), f"{g}_depth": ((b, n, c, h, w), np.float32),
-        f"{g}_intrinsics": ((b, n, c, 3, 3), np.float32), f"{g}_cam_to_agent": ((b, n, c, 4, 4), np.float32),
-        f"{g}_post_rot": ((b, n, c, 3, 3), np.float32), f"{g}_post_trans": ((b, n, c, 3), np.float32),
-        f"{g}_agent_to_ego": ((b, n, 4, 4), np.float32), f"{g}_pose": ((b, n, 6), np.float32),
-        f"{g}_gt_boxes": ((b, n, m, 7), np.float32), f"{g}_gt_mask": ((b, n, m), bool)})
+    fields.update(
+      {
+        f"{g}_mask": ((b, n), bool),
+        f"{g}_ids": ((b, n), np.int32),
+        f"{g}_images": ((b, n, c, h, w, 3), np.float32),
+        f"{g}_depth": ((b, n, c, h, w), np.float32),
+        f"{g}_intrinsics": ((b, n, c, 3, 3), np.float32),
+        f"{g}_cam_to_agent": ((b, n, c, 4, 4), np.float32),
+        f"{g}_post_rot": ((b, n, c, 3, 3), np.float32),
+        f"{g}_post_trans": ((b, n, c, 3), np.float32),
+        f"{g}_agent_to_ego": ((b, n, 4, 4), np.float32),
+        f"{g}_pose": ((b, n, 6), np.float32),
+        f"{g}_gt_boxes": ((b, n, m, 7), np.float32),
+        f"{g}_gt_mask": ((b, n, m), bool),
+      }
+    )
   return fields
 
 
@@ -132,8 +152,9 @@ def test_fields_shapes_dtypes_and_masks(eval_batch):
 
 
 def test_skipped_frame_and_lonely_ego():
-  ds = dataset_from_source(SOURCE, data_config(), seed=0, train=False, lidar_range=LIDAR_RANGE,
-                           process_index=0, process_count=1)
+  ds = dataset_from_source(
+    SOURCE, data_config(), seed=0, train=False, lidar_range=LIDAR_RANGE, process_index=0, process_count=1
+  )
   batches = list(iterate(ds))
   ego_ids = np.concatenate([b["veh_ids"][:, 0] for b in batches])
   np.testing.assert_array_equal(ego_ids, [10, 10, 11])  # the UAV-only frame is skipped
@@ -149,11 +170,13 @@ def test_range_and_visibility_filtering(eval_batch):
   np.testing.assert_allclose(centres[np.argsort(ids)], [OBJECTS[100][0], OBJECTS[102][0]], atol=1e-3)
   assert not eval_batch["gt_boxes"][0][~eval_batch["gt_mask"][0]].any()
   assert (eval_batch["gt_ids"][0][~eval_batch["gt_mask"][0]] == -1).all()
+
   # Single view, in each agent's own frame and range: the ego sees 100; vehicle 11 sees 103 (outside
   # the ego's range, inside its own); UAV 20 sees 102 (UAV z range).
   def own_box(obj, agent):
     world = geometry.transform_boxes(geometry.pose_to_matrix(EGO_POSE), [[*OBJECTS[obj][0], 4, 2, 1.5, 0.1]])
     return geometry.transform_boxes(np.linalg.inv(geometry.pose_to_matrix(AGENTS[agent][1])), world)
+
   for g, slot, obj, agent in (("veh", 0, 100, 10), ("veh", 1, 103, 11), ("uav", 1, 102, 20)):
     single = eval_batch[f"{g}_gt_boxes"][0, slot][eval_batch[f"{g}_gt_mask"][0, slot]]
     np.testing.assert_allclose(single, own_box(obj, agent), atol=1e-3)
@@ -186,14 +209,17 @@ def test_uav_offset_matches_hand_computation(eval_batch):
   def offset(uav, ref):
     (x, y, z), yaw = (AGENTS[uav][1][:3] - AGENTS[ref][1][:3]), np.deg2rad(AGENTS[ref][1][4])
     return [np.cos(yaw) * x + np.sin(yaw) * y, -np.sin(yaw) * x + np.cos(yaw) * y, z]
+
   np.testing.assert_allclose(eval_batch["uav_offset_gt"][0], [offset(21, 10), offset(20, 10)], atol=1e-4)
   # Stage 2: each UAV is the ego, V = 0, U = 1, Δp from the frame's first vehicle (10).
-  batch = first_batch(data_config(ego_kind="uav", max_vehicles=0, max_uavs=1, batch_size=2),
-                      source=SOURCE[:1], train=True)
+  batch = first_batch(
+    data_config(ego_kind="uav", max_vehicles=0, max_uavs=1, batch_size=2), source=SOURCE[:1], train=True
+  )
   assert batch["veh_images"].shape[1] == 0 and (batch["ego_kind"] == 1).all()
-  by_ego = {int(i): (o, ids[m].tolist())
-            for i, o, ids, m in zip(batch["uav_ids"][:, 0], batch["uav_offset_gt"][:, 0],
-                                    batch["gt_ids"], batch["gt_mask"])}
+  by_ego = {
+    int(i): (o, ids[m].tolist())
+    for i, o, ids, m in zip(batch["uav_ids"][:, 0], batch["uav_offset_gt"][:, 0], batch["gt_ids"], batch["gt_mask"])
+  }
   assert sorted(by_ego) == [20, 21]
   # Vehicles outside the sample are objects: 10 and 11 are labelled, 12 is out of both UAVs' range.
   for uav, labels in ((20, [10, 11, 102]), (21, [10, 11])):
@@ -208,13 +234,14 @@ def test_post_rot_post_trans_map_raw_pixels_exactly():
   image = np.zeros((120, 160, 3), np.uint8)
   depth = np.zeros((120, 160, 1), np.uint16)
   col, row = np.floor(raw_px).astype(int)
-  image[row - 1:row + 2, col - 1:col + 2] = 255  # 3x3 spot centred on the point's pixel
-  depth[row - 3:row + 4, col - 3:col + 4] = 1234
+  image[row - 1 : row + 2, col - 1 : col + 2] = 255  # 3x3 spot centred on the point's pixel
+  depth[row - 3 : row + 4, col - 3 : col + 4] = 1234
   spot_centre = np.array([col + 0.5, row + 0.5])
   rngs = [np.random.default_rng(s) for s in range(4)] + [None]
   for rng in rngs:
-    aug = augment.sample_augmentation((120, 160), (96, 128), resize_lim=(0.7, 0.9),
-                                      bot_pct_lim=(0.0, 0.05), rot_lim=(-10.0, 10.0), rng=rng)
+    aug = augment.sample_augmentation(
+      (120, 160), (96, 128), resize_lim=(0.7, 0.9), bot_pct_lim=(0.0, 0.05), rot_lim=(-10.0, 10.0), rng=rng
+    )
     post_rot, post_trans = aug.pixel_map()
     pixels = augment.augment_image(augment.decode_image(image), aug) * augment.IMAGENET_STD + augment.IMAGENET_MEAN
     weight = pixels.mean(-1)
@@ -231,9 +258,17 @@ def test_post_rot_post_trans_map_raw_pixels_exactly():
 
 def test_same_seed_same_batches_and_different_seed_differs():
   def batches(seed):
-    ds = dataset_from_source(SOURCE, data_config(pose_noise_pos_std=0.2), seed=seed, train=True,
-                             lidar_range=LIDAR_RANGE, process_index=0, process_count=1)
+    ds = dataset_from_source(
+      SOURCE,
+      data_config(pose_noise_pos_std=0.2),
+      seed=seed,
+      train=True,
+      lidar_range=LIDAR_RANGE,
+      process_index=0,
+      process_count=1,
+    )
     return list(iterate(ds))
+
   first, second, other = batches(1), batches(1), batches(2)
   assert len(first) == 3  # 7 (frame, ego) pairs, remainder dropped
   for a, b in zip(first, second):
@@ -244,8 +279,17 @@ def test_same_seed_same_batches_and_different_seed_differs():
 
 def test_iterator_state_restores_mid_epoch():
   def pipeline():
-    return dataset_from_source(SOURCE, data_config(batch_size=1), seed=3, train=True,
-                               lidar_range=LIDAR_RANGE, process_index=0, process_count=1, num_epochs=None)
+    return dataset_from_source(
+      SOURCE,
+      data_config(batch_size=1),
+      seed=3,
+      train=True,
+      lidar_range=LIDAR_RANGE,
+      process_index=0,
+      process_count=1,
+      num_epochs=None,
+    )
+
   it = iterate(pipeline())
   for _ in range(5):  # into the second epoch of 7 samples
     next(it)
@@ -261,11 +305,21 @@ def test_iterator_state_restores_mid_epoch():
 
 def test_processes_read_their_rows_of_the_single_process_batches():
   """2 processes' batches, joined row-wise, are the 1-process batches, augmentation included."""
+
   def batches(process_index, process_count, start_batch=0):
-    ds = dataset_from_source(SOURCE, data_config(batch_size=4, pose_noise_pos_std=0.2), seed=0, train=True,
-                             lidar_range=LIDAR_RANGE, process_index=process_index, process_count=process_count,
-                             num_epochs=2, start_batch=start_batch)
+    ds = dataset_from_source(
+      SOURCE,
+      data_config(batch_size=4, pose_noise_pos_std=0.2),
+      seed=0,
+      train=True,
+      lidar_range=LIDAR_RANGE,
+      process_index=process_index,
+      process_count=process_count,
+      num_epochs=2,
+      start_batch=start_batch,
+    )
     return list(iterate(ds))
+
   one, shards = batches(0, 1), [batches(p, 2) for p in range(2)]
   assert len(one) == len(shards[0]) == len(shards[1]) == 3  # 2 epochs of 7 pairs: 3 whole batches of 4
   assert all(len(b["ego_pose"]) == 2 for shard in shards for b in shard)
@@ -293,11 +347,18 @@ def test_bad_example_names_the_field():
 
 def test_tiny_tfds_batches(tiny_tfds):
   cfg = base_config("tiny")
-  ds = make_dataset(cfg.data, tiny_tfds, "train", seed=0, train=True, lidar_range=cfg.lidar_range,
-                    process_index=0, process_count=1)
+  ds = make_dataset(
+    cfg.data, tiny_tfds, "train", seed=0, train=True, lidar_range=cfg.lidar_range, process_index=0, process_count=1
+  )
   batch = next(iterate(ds))
-  fields = expected_fields(cfg.data.batch_size, cfg.data.max_vehicles, cfg.data.max_uavs, cfg.data.max_boxes,
-                           cfg.data.veh_final_dim, cfg.data.uav_final_dim)
+  fields = expected_fields(
+    cfg.data.batch_size,
+    cfg.data.max_vehicles,
+    cfg.data.max_uavs,
+    cfg.data.max_boxes,
+    cfg.data.veh_final_dim,
+    cfg.data.uav_final_dim,
+  )
   for key, (shape, dtype) in fields.items():
     assert batch[key].shape == shape and batch[key].dtype == dtype, key
   assert batch["veh_mask"][:, 0].all() and (batch["veh_depth"] >= 0).all()
@@ -307,8 +368,9 @@ def test_tiny_tfds_batches(tiny_tfds):
 def test_synthetic_batch_has_the_pipeline_fields_and_consistent_frames():
   cfg = base_config("tiny")
   batch = synthetic.synthetic_batch(cfg, 2, num_uavs=1)
-  fields = expected_fields(2, cfg.data.max_vehicles, 1, cfg.data.max_boxes, cfg.data.veh_final_dim,
-                           cfg.data.uav_final_dim)
+  fields = expected_fields(
+    2, cfg.data.max_vehicles, 1, cfg.data.max_boxes, cfg.data.veh_final_dim, cfg.data.uav_final_dim
+  )
   assert set(batch) == set(fields)
   for key, (shape, dtype) in fields.items():
     assert batch[key].shape == shape and batch[key].dtype == dtype, key

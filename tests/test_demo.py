@@ -17,8 +17,13 @@ STEPS = ("generate", "build", "stage1", "stage2", "merge", "eval_vehicles", "eva
 
 def _run_demo(workdir: pathlib.Path) -> str:
   result = subprocess.run(
-      [sys.executable, "-m", "gair_jax.demo", "--config", "configs/demo.py:tiny", "--workdir", str(workdir)],
-      cwd=REPO, capture_output=True, text=True, timeout=1200, env={**os.environ, "PYTHONPATH": str(REPO)})
+    [sys.executable, "-m", "gair_jax.demo", "--config", "configs/demo.py:tiny", "--workdir", str(workdir)],
+    cwd=REPO,
+    capture_output=True,
+    text=True,
+    timeout=1200,
+    env={**os.environ, "PYTHONPATH": str(REPO)},
+  )
   assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
   return result.stdout
 

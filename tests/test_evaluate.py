@@ -13,19 +13,27 @@ from gair_jax.models import anchors as anchors_lib
 CELL = 1.6
 GRID = 16
 SETTINGS = postprocess.PostprocessSettings(
-    score_threshold=0.2, nms_threshold=0.15, max_extent=6.0,
-    detection_range=(-12.8, -12.8, -3.0, 12.8, 12.8, 1.0), top_k=64, max_detections=16)
-GT_BOXES = np.array([
+  score_threshold=0.2,
+  nms_threshold=0.15,
+  max_extent=6.0,
+  detection_range=(-12.8, -12.8, -3.0, 12.8, 12.8, 1.0),
+  top_k=64,
+  max_detections=16,
+)
+GT_BOXES = np.array(
+  [
     [3.1, -4.2, -0.9, 4.2, 1.8, 1.5, 0.3],
     [-6.0, 5.5, -1.1, 3.9, 1.7, 1.6, 1.9],
     [8.4, 8.0, -1.0, 4.5, 1.9, 1.7, -2.6],
-], np.float32)
+  ],
+  np.float32,
+)
 
 
 def _anchors():
   """``(GRID, GRID, 2, 7)`` anchors, rows along y and columns along x as ``make_anchors``."""
   centres = -12.8 + CELL * (np.arange(GRID) + 0.5)
-  gy, gx, yaw = np.meshgrid(centres, centres, np.deg2rad([0.0, 90.0]), indexing='ij')
+  gy, gx, yaw = np.meshgrid(centres, centres, np.deg2rad([0.0, 90.0]), indexing="ij")
   size = np.broadcast_to(np.array([-1.0, 3.9, 1.6, 1.56]), gx.shape + (4,))
   return jnp.asarray(np.concatenate([gx[..., None], gy[..., None], size, yaw[..., None]], -1), jnp.float32)
 
@@ -51,11 +59,14 @@ def _perfect_outputs(anchors, boxes):
       bin_index = int(anchors_lib.direction_bin(jnp.asarray(box[6])))
       dir_logits[r, c, slot, bin_index] = 3.0
       logits[r, c, slot] = logit
-  return {'cls_logits': jnp.asarray(logits)[None], 'reg': jnp.asarray(reg)[None],
-          'dir_logits': jnp.asarray(dir_logits)[None]}
+  return {
+    "cls_logits": jnp.asarray(logits)[None],
+    "reg": jnp.asarray(reg)[None],
+    "dir_logits": jnp.asarray(dir_logits)[None],
+  }
 
 
-@pytest.fixture(scope='module')
+@pytest.fixture(scope="module")
 def perfect_detections():
   anchors = _anchors()
   outputs = _perfect_outputs(anchors, GT_BOXES)
@@ -64,54 +75,64 @@ def perfect_detections():
 
 def test_postprocess_recovers_encoded_boxes(perfect_detections):
   det = perfect_detections
-  assert det['boxes'].shape == (SETTINGS.max_detections, 7)
+  assert det["boxes"].shape == (SETTINGS.max_detections, 7)
   # Each box was written twice (logits 6 and 2); NMS keeps one copy of each.
-  assert det['mask'].sum() == len(GT_BOXES)
-  kept = det['boxes'][det['mask']]
-  np.testing.assert_allclose(det['scores'][det['mask']], 1 / (1 + np.exp(-6.0)), rtol=1e-5)
+  assert det["mask"].sum() == len(GT_BOXES)
+  kept = det["boxes"][det["mask"]]
+  np.testing.assert_allclose(det["scores"][det["mask"]], 1 / (1 + np.exp(-6.0)), rtol=1e-5)
   for box in GT_BOXES:
     match = np.argmin(np.linalg.norm(kept[:, :2] - box[:2], axis=-1))
     np.testing.assert_allclose(kept[match, :6], box[:6], atol=1e-4)
     yaw_error = (kept[match, 6] - box[6] + np.pi) % (2 * np.pi) - np.pi
     assert abs(yaw_error) < 1e-4
-  assert not det['boxes'][~det['mask']].any()
+  assert not det["boxes"][~det["mask"]].any()
 
 
 def test_postprocess_drops_large_low_and_out_of_range_boxes():
   anchors = _anchors()
-  bad = np.array([
-      [0.0, 0.0, -1.0, 7.0, 1.8, 1.5, 0.0],     # x extent 7 m > 6 m
-      [0.0, 6.0, -2.9, 4.0, 1.8, 1.5, 0.0],     # bottom at -3.65 m, below z_min
-      [13.4, 0.0, -1.0, 4.0, 1.8, 1.5, 0.0],    # centre beyond x_max = 12.8
-      [12.7, -8.0, -1.0, 4.0, 1.8, 1.5, 0.0],   # centre inside (corners outside): kept
-  ], np.float32)
+  bad = np.array(
+    [
+      [0.0, 0.0, -1.0, 7.0, 1.8, 1.5, 0.0],  # x extent 7 m > 6 m
+      [0.0, 6.0, -2.9, 4.0, 1.8, 1.5, 0.0],  # bottom at -3.65 m, below z_min
+      [13.4, 0.0, -1.0, 4.0, 1.8, 1.5, 0.0],  # centre beyond x_max = 12.8
+      [12.7, -8.0, -1.0, 4.0, 1.8, 1.5, 0.0],  # centre inside (corners outside): kept
+    ],
+    np.float32,
+  )
   outputs = _perfect_outputs(anchors, bad)
   det = {k: np.asarray(v[0]) for k, v in postprocess.postprocess(outputs, anchors, SETTINGS).items()}
-  kept = det['boxes'][det['mask']]
+  kept = det["boxes"][det["mask"]]
   assert len(kept) == 1
   np.testing.assert_allclose(kept[0, :2], [12.7, -8.0], atol=1e-4)
 
 
 def test_perfect_detections_give_ap_one(perfect_detections):
   from gair_jax.evaluate import metrics
-  frames = [{'pred_boxes': perfect_detections['boxes'][perfect_detections['mask']],
-             'pred_scores': perfect_detections['scores'][perfect_detections['mask']],
-             'gt_boxes': GT_BOXES}]
-  for mode in ('bev', '3d'):
-    ap = metrics.evaluate_detections(frames, (0.3, 0.5, 0.7), mode=mode, sort='global')
+
+  frames = [
+    {
+      "pred_boxes": perfect_detections["boxes"][perfect_detections["mask"]],
+      "pred_scores": perfect_detections["scores"][perfect_detections["mask"]],
+      "gt_boxes": GT_BOXES,
+    }
+  ]
+  for mode in ("bev", "3d"):
+    ap = metrics.evaluate_detections(frames, (0.3, 0.5, 0.7), mode=mode, sort="global")
     assert ap == pytest.approx({0.3: 1.0, 0.5: 1.0, 0.7: 1.0})
 
 
 # ------------------------------------------------------------------ end to end
 
+
 def _eval_config(data_dir):
   from configs import eval as eval_config
-  config = eval_config.get_config('tiny')
+
+  config = eval_config.get_config("tiny")
   config.data.data_dir = str(data_dir)
   return config
 
 
-@pytest.fixture(scope='module')
+@pytest.fixture(scope="module")
 def tiny_checkpoint(tmp_path_factory):
   """A workdir holding a freshly initialised tiny model, saved with ``checkpoint.save_variables``.
 
@@ -124,21 +145,22 @@ def tiny_checkpoint(tmp_path_factory):
   from gair_jax import models
   from gair_jax.data import synthetic
   from gair_jax.train import checkpoint
-  config = _eval_config(tmp_path_factory.mktemp('no_data'))
+
+  config = _eval_config(tmp_path_factory.mktemp("no_data"))
   batch = synthetic.synthetic_batch(config, 1)
   model = models.build_model(config.model)
-  shapes = jax.eval_shape(lambda b: model.init({'params': jax.random.key(0)}, b, train=False), batch)
+  shapes = jax.eval_shape(lambda b: model.init({"params": jax.random.key(0)}, b, train=False), batch)
   rng = np.random.default_rng(0)
 
   def fill(path, leaf):
-    if path[-1] == 'var':
+    if path[-1] == "var":
       return np.ones(leaf.shape, leaf.dtype)
-    if path[-1] == 'mean':
+    if path[-1] == "mean":
       return np.zeros(leaf.shape, leaf.dtype)
     return (0.05 * rng.standard_normal(leaf.shape)).astype(leaf.dtype)
 
   variables = {k: traverse_util.path_aware_map(fill, v) for k, v in shapes.items()}
-  workdir = tmp_path_factory.mktemp('eval_workdir')
+  workdir = tmp_path_factory.mktemp("eval_workdir")
   checkpoint.save_variables(workdir, 7, variables, config)
   return workdir
 
@@ -148,28 +170,29 @@ def test_evaluate_end_to_end(tiny_checkpoint, tiny_tfds, tmp_path):
   import PIL.Image
   from gair_jax.evaluate import evaluate
   from gair_jax.data import pipeline
+
   config = _eval_config(tiny_tfds)
   config.eval.checkpoint_dir = str(tiny_checkpoint)
   config.eval.num_plot_frames = 1
   results = evaluate.evaluate(config, tmp_path)
 
-  num_frames = len(pipeline.build_index(pipeline.open_split(tiny_tfds, 'test'), 'vehicle', False))
-  assert results['num_frames'] == num_frames > 0
-  assert results['checkpoint']['step'] == 7
-  assert results['agents']['max_vehicles'] == 3 and results['agents']['max_uavs'] == 2
-  assert results['sort'] == 'global'
-  assert results['num_gt'] > 0
-  for mode in ('bev', '3d'):
-    assert set(results['ap'][mode]) == {'0.3', '0.5', '0.7'}
-    assert all(0.0 <= ap <= 1.0 for ap in results['ap'][mode].values())
+  num_frames = len(pipeline.build_index(pipeline.open_split(tiny_tfds, "test"), "vehicle", False))
+  assert results["num_frames"] == num_frames > 0
+  assert results["checkpoint"]["step"] == 7
+  assert results["agents"]["max_vehicles"] == 3 and results["agents"]["max_uavs"] == 2
+  assert results["sort"] == "global"
+  assert results["num_gt"] > 0
+  for mode in ("bev", "3d"):
+    assert set(results["ap"][mode]) == {"0.3", "0.5", "0.7"}
+    assert all(0.0 <= ap <= 1.0 for ap in results["ap"][mode].values())
     # A stricter IoU never gives a higher AP.
-    assert results['ap'][mode]['0.3'] >= results['ap'][mode]['0.5'] >= results['ap'][mode]['0.7']
-  eval_dir = tmp_path / 'eval'
-  assert json.loads((eval_dir / 'results.json').read_text()) == results
-  table = (eval_dir / 'results.md').read_text()
-  assert '| BEV (2D) |' in table and '| 3D |' in table
-  assert set(results['plots']) == {'frame_0_bev.png', 'frame_0_camera.png', 'pr_curves.png'}
-  for name in results['plots']:
+    assert results["ap"][mode]["0.3"] >= results["ap"][mode]["0.5"] >= results["ap"][mode]["0.7"]
+  eval_dir = tmp_path / "eval"
+  assert json.loads((eval_dir / "results.json").read_text()) == results
+  table = (eval_dir / "results.md").read_text()
+  assert "| BEV (2D) |" in table and "| 3D |" in table
+  assert set(results["plots"]) == {"frame_0_bev.png", "frame_0_camera.png", "pr_curves.png"}
+  for name in results["plots"]:
     with PIL.Image.open(eval_dir / name) as image:
       assert min(image.size) > 200
 
@@ -179,23 +202,25 @@ def test_evaluate_end_to_end(tiny_checkpoint, tiny_tfds, tmp_path):
   config.eval.global_sort = False
   config.eval.max_frames = 3
   config.eval.num_plot_frames = 0
-  noisy = evaluate.evaluate(config, tmp_path / 'noisy')
-  assert noisy['num_frames'] == min(3, num_frames)
-  assert noisy['pose_noise'] == {'pos_std_m': 0.4, 'yaw_std_deg': 0.4}
-  assert noisy['sort'] == 'per_frame'
-  assert noisy['plots'] == ['pr_curves.png']
+  noisy = evaluate.evaluate(config, tmp_path / "noisy")
+  assert noisy["num_frames"] == min(3, num_frames)
+  assert noisy["pose_noise"] == {"pos_std_m": 0.4, "yaw_std_deg": 0.4}
+  assert noisy["sort"] == "per_frame"
+  assert noisy["plots"] == ["pr_curves.png"]
 
 
 def test_evaluate_reports_missing_checkpoint(tmp_path):
   from gair_jax.evaluate import evaluate
-  config = _eval_config(tmp_path / 'no_data')
+
+  config = _eval_config(tmp_path / "no_data")
   with pytest.raises(FileNotFoundError, match=rf"no model to evaluate in {tmp_path / 'empty'}.*gair_jax\.train"):
-    evaluate.evaluate(config, tmp_path / 'empty')
+    evaluate.evaluate(config, tmp_path / "empty")
 
 
 def test_evaluate_reports_missing_dataset(tiny_checkpoint, tmp_path):
   from gair_jax.evaluate import evaluate
-  config = _eval_config(tmp_path / 'no_data')
+
+  config = _eval_config(tmp_path / "no_data")
   config.eval.checkpoint_dir = str(tiny_checkpoint)
-  with pytest.raises(FileNotFoundError, match='data_prep.build'):
+  with pytest.raises(FileNotFoundError, match="data_prep.build"):
     evaluate.evaluate(config, tmp_path)

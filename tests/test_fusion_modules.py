@@ -39,8 +39,7 @@ def default_inputs():
   rng = np.random.default_rng(0)
   features = rng.normal(size=(B, N, GRID, GRID, CHANNELS)).astype(np.float32)
   agent_mask = np.array([[True, True, True], [True, True, False]])
-  to_ego = np.stack([np.stack([np.eye(4, dtype=np.float32), pose(90.0, -8.0, 4.0),
-                               pose(30.0, 5.0, -3.0)])] * B)
+  to_ego = np.stack([np.stack([np.eye(4, dtype=np.float32), pose(90.0, -8.0, 4.0), pose(30.0, 5.0, -3.0)])] * B)
   theta = warp.pairwise_affine(jnp.asarray(to_ego), EXTENT)
   kind = np.array([[0, 0, 1], [0, 1, 1]], np.int32)
   return jnp.asarray(features), jnp.asarray(agent_mask), theta, jnp.asarray(kind)
@@ -50,7 +49,8 @@ def replace_params(params, predicate, value: float):
   """``params`` with every leaf whose path satisfies ``predicate`` set to ``value``."""
   flat = flax.traverse_util.flatten_dict(params)
   return flax.traverse_util.unflatten_dict(
-      {k: (jnp.full_like(v, value) if predicate(k) else v) for k, v in flat.items()})
+    {k: (jnp.full_like(v, value) if predicate(k) else v) for k, v in flat.items()}
+  )
 
 
 def without_dropout(config):
@@ -67,8 +67,7 @@ def without_dropout(config):
 def initial_variables(name: str):
   """Parameters and BatchNorm state of ``name``'s tiny module (they do not depend on dropout)."""
   module = fusion.get(name)(fusion_configs.fusion_config(name, "tiny"))
-  return jax.jit(lambda key: module.init({"params": key}, *default_inputs(), train=False))(
-      jax.random.key(0))
+  return jax.jit(lambda key: module.init({"params": key}, *default_inputs(), train=False))(jax.random.key(0))
 
 
 @functools.lru_cache(maxsize=None)
@@ -86,9 +85,15 @@ def build(name: str, dropout: bool = False, random_topk: bool = False):
   def apply_train(v, rng, *args):
     return module.apply(v, *args, train=True, rngs={"dropout": rng}, mutable=["batch_stats"])
 
-  return types.SimpleNamespace(name=name, module=module, config=config, inputs=default_inputs(),
-                               variables=initial_variables(name), apply_eval=apply_eval,
-                               apply_train=apply_train)
+  return types.SimpleNamespace(
+    name=name,
+    module=module,
+    config=config,
+    inputs=default_inputs(),
+    variables=initial_variables(name),
+    apply_eval=apply_eval,
+    apply_train=apply_train,
+  )
 
 
 @pytest.fixture(scope="module", params=fusion_configs.NAMES)
@@ -99,8 +104,7 @@ def fusion(request):
 @pytest.mark.parametrize("name", ["v2xvit", "cobevt"])
 def test_dropout_is_active_in_training(name):
   fusion = build(name, dropout=True)
-  run = lambda seed: np.asarray(fusion.apply_train(fusion.variables, jax.random.key(seed),
-                                                   *fusion.inputs)[0][0])
+  run = lambda seed: np.asarray(fusion.apply_train(fusion.variables, jax.random.key(seed), *fusion.inputs)[0][0])
   assert np.max(np.abs(run(0) - run(1))) > 1e-3
   np.testing.assert_array_equal(run(0), run(0))
 
@@ -136,12 +140,11 @@ def test_absent_agent_is_as_if_it_were_not_there(fusion):
   bad_theta = bad_theta.at[:, :, 2].set(rng.normal(size=(B, N, 2, 3)))
   bad_kind = kind.at[:, 2].set(1 - kind[:, 2])
   key = jax.random.key(3)
-  (fused3, aux3), stats3 = fusion.apply_train(fusion.variables, key, garbage, agent_mask,
-                                              bad_theta, bad_kind)
-  (fused2, aux2), stats2 = fusion.apply_train(fusion.variables, key, features[:, :2],
-                                              agent_mask[:, :2], theta[:, :2, :2], kind[:, :2])
-  close = lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4,
-                                                  atol=1e-5)
+  (fused3, aux3), stats3 = fusion.apply_train(fusion.variables, key, garbage, agent_mask, bad_theta, bad_kind)
+  (fused2, aux2), stats2 = fusion.apply_train(
+    fusion.variables, key, features[:, :2], agent_mask[:, :2], theta[:, :2, :2], kind[:, :2]
+  )
+  close = lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
   close(fused3, fused2)
   jax.tree.map(close, stats3, stats2)
   assert aux3.keys() == aux2.keys()
@@ -195,8 +198,7 @@ def test_agent_feature_lands_in_the_warped_ego_cell(fusion):
     params = replace_params(params, lambda k: k == ("confidence_head", "kernel"), 0.0)
     params = replace_params(params, lambda k: k == ("confidence_head", "bias"), 10.0)
   variables = {**fusion.variables, "params": params}
-  run = lambda f: np.asarray(fusion.apply_eval(variables, jnp.asarray(f), agent_mask, theta,
-                                               kind)[0])
+  run = lambda f: np.asarray(fusion.apply_eval(variables, jnp.asarray(f), agent_mask, theta, kind)[0])
   response = np.abs(run(bumped) - run(base)).sum(axis=-1)[0]
   strong = response >= 0.5 * response.max()
   rows, cols = np.nonzero(strong)
@@ -212,12 +214,14 @@ def test_gradients_are_finite(fusion):
   @jax.jit
   def grads(params, features):
     def loss(params, features):
-      (fused, aux), _ = fusion.apply_train({**fusion.variables, "params": params},
-                                           jax.random.key(4), features, agent_mask, theta, kind)
-      total = jnp.mean(fused ** 2)
+      (fused, aux), _ = fusion.apply_train(
+        {**fusion.variables, "params": params}, jax.random.key(4), features, agent_mask, theta, kind
+      )
+      total = jnp.mean(fused**2)
       if "confidence_logits" in aux:
         total = total + jnp.mean(aux["confidence_logits"] ** 2)
       return total
+
     return jax.grad(loss, argnums=(0, 1))(params, features)
 
   param_grads, feature_grads = grads(fusion.variables["params"], features)
@@ -230,12 +234,10 @@ def test_gradients_are_finite(fusion):
 
 
 def test_pairwise_affine_matches_ego_warp_and_composes():
-  to_ego = np.stack([np.stack([np.eye(4, dtype=np.float32), pose(35.0, 4.0, -6.0),
-                               pose(-120.0, -3.0, 2.5)])])
+  to_ego = np.stack([np.stack([np.eye(4, dtype=np.float32), pose(35.0, 4.0, -6.0), pose(-120.0, -3.0, 2.5)])])
   extent = (40.0, 30.0)
   theta = np.asarray(warp.pairwise_affine(jnp.asarray(to_ego), extent))
-  np.testing.assert_allclose(theta[:, 0], warp.normalized_affine(jnp.asarray(to_ego), extent),
-                             atol=1e-6)
+  np.testing.assert_allclose(theta[:, 0], warp.normalized_affine(jnp.asarray(to_ego), extent), atol=1e-6)
   for i in range(N):
     np.testing.assert_allclose(theta[0, i, i], [[1, 0, 0], [0, 1, 0]], atol=1e-6)
   # A point of frame i, in normalised coordinates, maps to that point seen from frame j.
@@ -253,11 +255,11 @@ def test_select_cells_counts_only_confident_non_ego_cells():
   minus the 4 corners (21 cells at threshold 0.01), 8 cells in a map corner; the ego's
   and absent agents' cells are never counted."""
   logits = np.full((B, N, 16, 16, 2), -20.0, np.float32)
-  logits[0, 0, 3, 3, 0] = 20.0   # ego: sends nothing, counts nothing
-  logits[0, 1, 5, 5, 0] = 20.0   # 21 cells
+  logits[0, 0, 3, 3, 0] = 20.0  # ego: sends nothing, counts nothing
+  logits[0, 1, 5, 5, 0] = 20.0  # 21 cells
   logits[0, 2, 10, 9, 1] = 20.0  # 21 cells (other anchor)
-  logits[1, 1, 0, 0, 1] = 20.0   # map corner: 8 cells
-  logits[1, 2, 7, 7, 0] = 20.0   # absent agent
+  logits[1, 1, 0, 0, 1] = 20.0  # map corner: 8 cells
+  logits[1, 2, 7, 7, 0] = 20.0  # absent agent
   agent_mask = jnp.array([[True, True, True], [True, True, False]])
   confidence = where2comm.smoothed_confidence(jnp.asarray(logits), 5, 1.0)
   mask = where2comm.select_cells(confidence, agent_mask, 0.01)
@@ -272,8 +274,7 @@ def test_select_cells_counts_only_confident_non_ego_cells():
 def test_select_cells_random_top_k_keeps_the_most_confident():
   confidence = jax.random.uniform(jax.random.key(5), (B, N, 8, 8))
   agent_mask = jnp.array([[True, True, True], [True, True, False]])
-  mask = np.asarray(where2comm.select_cells(confidence, agent_mask, 0.01,
-                                            jnp.array([0.25, 0.5])))
+  mask = np.asarray(where2comm.select_cells(confidence, agent_mask, 0.01, jnp.array([0.25, 0.5])))
   conf = np.asarray(confidence)
   for b, keep in ((0, 16), (1, 32)):
     for j in range(1, N):
@@ -302,15 +303,13 @@ def test_where2comm_sends_what_its_confidence_head_says():
   non_ego = np.array([2, 1])
   np.testing.assert_array_equal(np.asarray(aux["sent_cells"]), non_ego * side * side)
   level_cells = [(GRID // s) ** 2 for s in np.cumprod(fusion.config.backbone.strides)]
-  np.testing.assert_array_equal(np.asarray(aux["sent_cells_per_level"]),
-                                non_ego[:, None] * np.array(level_cells)[None])
+  np.testing.assert_array_equal(np.asarray(aux["sent_cells_per_level"]), non_ego[:, None] * np.array(level_cells)[None])
 
   silent = with_bias(-10.0)
   fused, aux = fusion.apply_eval(silent, features, agent_mask, theta, kind)
   np.testing.assert_array_equal(np.asarray(aux["sent_cells"]), 0)
   other = features.at[:, 1:].set(jax.random.normal(jax.random.key(6), features[:, 1:].shape))
-  np.testing.assert_allclose(fusion.apply_eval(silent, other, agent_mask, theta, kind)[0], fused,
-                             atol=1e-6)
+  np.testing.assert_allclose(fusion.apply_eval(silent, other, agent_mask, theta, kind)[0], fused, atol=1e-6)
 
 
 def test_where2comm_random_top_k_in_training():
@@ -321,8 +320,7 @@ def test_where2comm_random_top_k_in_training():
   side = GRID // 2
   counts = []
   for seed in (7, 8):
-    (_, aux), _ = fusion.apply_train(fusion.variables, jax.random.key(seed), features, agent_mask,
-                                     theta, kind)
+    (_, aux), _ = fusion.apply_train(fusion.variables, jax.random.key(seed), features, agent_mask, theta, kind)
     per_agent = np.asarray(jnp.sum(aux["communication_mask"], axis=(2, 3)))
     assert per_agent[0, 1] == per_agent[0, 2] <= side * side
     assert per_agent[1, 2] == 0

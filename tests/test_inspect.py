@@ -39,8 +39,7 @@ def test_boxes_in_ego_frame(raw, capsys):
   assert [l["timestamp"] for l in lines] == list(hm.TIMESTAMPS)
   first = lines[0]
   assert first["ego"] == 650 and first["scenario"] == hm.SCENARIO
-  assert [(a["id"], a["kind"]) for a in first["agents"]] == [(641, "vehicle"), (650, "vehicle"),
-                                                           (hm.UAV_ID, "uav")]
+  assert [(a["id"], a["kind"]) for a in first["agents"]] == [(641, "vehicle"), (650, "vehicle"), (hm.UAV_ID, "uav")]
   assert first["agents"][1]["pose"] == hm.POSES[650]
   boxes = {b["id"]: b for b in first["boxes"]}
   # Ego 650 stands at (20, 0, 1.8) facing +y: ego x = world y, ego y = 20 - world x.
@@ -62,8 +61,14 @@ def test_cli_reports_bad_frame_and_prints_the_rest(raw, tmp_path):
   bad_root = tmp_path / "raw"
   hm.write(bad_root)
   (bad_root / "train" / hm.SCENARIO / "641" / "000070.yaml").write_text("lidar_pose: [0, 0, 0]\n")
-  result = subprocess.run([sys.executable, "-m", "data_prep.inspect", str(bad_root)], capture_output=True,
-                          text=True, cwd=REPO, timeout=120, env={**os.environ, "PYTHONPATH": str(REPO)})
+  result = subprocess.run(
+    [sys.executable, "-m", "data_prep.inspect", str(bad_root)],
+    capture_output=True,
+    text=True,
+    cwd=REPO,
+    timeout=120,
+    env={**os.environ, "PYTHONPATH": str(REPO)},
+  )
   assert result.returncode == 1
   assert [json.loads(l)["timestamp"] for l in result.stdout.splitlines()] == ["000068"]
   assert "641/000070.yaml" in result.stderr and "lidar_pose" in result.stderr

@@ -28,34 +28,34 @@ def _hard_cases():
     far = _box(300.0, -250.0, 1.0, yaw=yaw)
     pairs.append((far, far))  # identical, far from the origin
   pairs += [
-      (_box(), _box(x=4.0)),  # shared edge, touching from outside
-      (_box(), _box(y=2.0)),
-      (_box(), _box(x=2.0)),  # shared edge segment inside, half overlap
-      (_box(), _box(y=1.0, w=2.0)),
-      (_box(), _box(x=4.0, y=2.0)),  # touching corners
-      (_box(), _box(x=2.0 + np.sqrt(2.0), y=1.0, l=2.0, w=2.0, yaw=PI / 4)),  # corner on an edge
-      (_box(), _box(x=0.5, y=0.2, l=1.0, w=0.5, yaw=0.3)),  # one inside the other
-      (_box(x=0.5, y=0.2, l=1.0, w=0.5, yaw=0.3), _box()),
-      (_box(), _box(l=4.0, w=2.0, yaw=PI / 2)),  # cross
-      (_box(l=2.0, w=2.0), _box(l=2.0, w=2.0, yaw=PI / 4)),  # octagon (8 vertices)
-      (_box(l=2.0, w=2.0, yaw=0.1), _box(x=1e-3, l=2.0, w=2.0, yaw=PI / 4 + 0.1)),
-      (_box(), _box(x=1.0, yaw=PI)),  # parallel edges, shifted
-      (_box(), _box(x=1.0, y=0.5, yaw=-PI)),
-      (_box(yaw=PI / 2), _box(y=1.0, yaw=-PI / 2)),
-      (_box(), _box(x=1.0, y=1.0, l=2.0, w=2.0)),  # colinear edges with a corner on the boundary
-      (_box(), _box(x=1e-6, yaw=1e-6)),  # almost identical
-      (_box(l=1e-6, w=1e-6), _box(l=1e-6, w=1e-6)),  # near-zero size, identical
-      (_box(l=1e-6, w=2.0), _box()),
-      (_box(l=1e-3, w=1e-3), _box(x=1e-4, l=1e-3, w=1e-3, yaw=0.5)),
-      (_box(l=0.0), _box()),  # zero size
-      (_box(l=0.0, w=0.0), _box(l=0.0, w=0.0)),
-      (_box(h=0.0), _box()),
-      (_box(), _box(x=100.0, y=-80.0)),  # far apart
-      (_box(300.0, 0.0, 0.0), _box(300.7, 0.4, 0.3, yaw=0.2)),  # large coordinates
-      (_box(-300.0, 300.0, 2.0, yaw=1.0), _box(-300.2, 300.1, 2.5, yaw=1.3)),
-      (_box(z=0.0, h=2.0), _box(z=1.0, h=2.0)),  # half height overlap
-      (_box(z=0.0, h=2.0), _box(z=2.0, h=2.0)),  # touching in z
-      (_box(z=0.0, h=2.0), _box(z=0.2, h=0.5)),  # nested in z
+    (_box(), _box(x=4.0)),  # shared edge, touching from outside
+    (_box(), _box(y=2.0)),
+    (_box(), _box(x=2.0)),  # shared edge segment inside, half overlap
+    (_box(), _box(y=1.0, w=2.0)),
+    (_box(), _box(x=4.0, y=2.0)),  # touching corners
+    (_box(), _box(x=2.0 + np.sqrt(2.0), y=1.0, l=2.0, w=2.0, yaw=PI / 4)),  # corner on an edge
+    (_box(), _box(x=0.5, y=0.2, l=1.0, w=0.5, yaw=0.3)),  # one inside the other
+    (_box(x=0.5, y=0.2, l=1.0, w=0.5, yaw=0.3), _box()),
+    (_box(), _box(l=4.0, w=2.0, yaw=PI / 2)),  # cross
+    (_box(l=2.0, w=2.0), _box(l=2.0, w=2.0, yaw=PI / 4)),  # octagon (8 vertices)
+    (_box(l=2.0, w=2.0, yaw=0.1), _box(x=1e-3, l=2.0, w=2.0, yaw=PI / 4 + 0.1)),
+    (_box(), _box(x=1.0, yaw=PI)),  # parallel edges, shifted
+    (_box(), _box(x=1.0, y=0.5, yaw=-PI)),
+    (_box(yaw=PI / 2), _box(y=1.0, yaw=-PI / 2)),
+    (_box(), _box(x=1.0, y=1.0, l=2.0, w=2.0)),  # colinear edges with a corner on the boundary
+    (_box(), _box(x=1e-6, yaw=1e-6)),  # almost identical
+    (_box(l=1e-6, w=1e-6), _box(l=1e-6, w=1e-6)),  # near-zero size, identical
+    (_box(l=1e-6, w=2.0), _box()),
+    (_box(l=1e-3, w=1e-3), _box(x=1e-4, l=1e-3, w=1e-3, yaw=0.5)),
+    (_box(l=0.0), _box()),  # zero size
+    (_box(l=0.0, w=0.0), _box(l=0.0, w=0.0)),
+    (_box(h=0.0), _box()),
+    (_box(), _box(x=100.0, y=-80.0)),  # far apart
+    (_box(300.0, 0.0, 0.0), _box(300.7, 0.4, 0.3, yaw=0.2)),  # large coordinates
+    (_box(-300.0, 300.0, 2.0, yaw=1.0), _box(-300.2, 300.1, 2.5, yaw=1.3)),
+    (_box(z=0.0, h=2.0), _box(z=1.0, h=2.0)),  # half height overlap
+    (_box(z=0.0, h=2.0), _box(z=2.0, h=2.0)),  # touching in z
+    (_box(z=0.0, h=2.0), _box(z=0.2, h=0.5)),  # nested in z
   ]
   boxes_a = np.asarray([p[0] for p in pairs], dtype=np.float32)
   boxes_b = np.asarray([p[1] for p in pairs], dtype=np.float32)
@@ -64,10 +64,18 @@ def _hard_cases():
 
 def _random_pairs(rng, count, spread):
   """Random pairs, most of them overlapping: b is a small perturbation of a."""
-  a = np.stack([
-      rng.uniform(-spread, spread, count), rng.uniform(-spread, spread, count),
-      rng.uniform(-2, 2, count), rng.uniform(0.3, 6.0, count), rng.uniform(0.3, 3.0, count),
-      rng.uniform(0.3, 3.0, count), rng.uniform(-PI, PI, count)], axis=1)
+  a = np.stack(
+    [
+      rng.uniform(-spread, spread, count),
+      rng.uniform(-spread, spread, count),
+      rng.uniform(-2, 2, count),
+      rng.uniform(0.3, 6.0, count),
+      rng.uniform(0.3, 3.0, count),
+      rng.uniform(0.3, 3.0, count),
+      rng.uniform(-PI, PI, count),
+    ],
+    axis=1,
+  )
   b = a.copy()
   b[:, :3] += rng.normal(0.0, 1.0, (count, 3))
   b[:, 3:6] *= rng.uniform(0.5, 1.5, (count, 3))
@@ -129,10 +137,8 @@ def _touching_pairs(rng, count):
   shrink = rng.uniform(0.2, 1.0, (count, 2))
   b[:, 3:5] = np.where((kind == 3)[:, None], shrink * a[:, 3:5], b[:, 3:5])
   kinds = [kind == 0, kind == 1, kind == 2]
-  along = np.select(kinds, [slide * length, slide * length, side[:, 0] * length],
-                    slide * (length - b[:, 3]) / 2)
-  across = np.select(kinds, [0.0, side[:, 1] * width, side[:, 1] * width],
-                     side[:, 1] * (width - b[:, 4]) / 2)
+  along = np.select(kinds, [slide * length, slide * length, side[:, 0] * length], slide * (length - b[:, 3]) / 2)
+  across = np.select(kinds, [0.0, side[:, 1] * width, side[:, 1] * width], side[:, 1] * (width - b[:, 4]) / 2)
   cos, sin = np.cos(b[:, 6]), np.sin(b[:, 6])
   b[:, 0] += cos * along - sin * across
   b[:, 1] += sin * along + cos * across
@@ -193,8 +199,7 @@ def test_hard_cases_have_the_expected_values(box_pairs):
 def test_pairwise_on_hard_cases_matches_shapely(box_pairs):
   boxes_a, boxes_b, num_hard = box_pairs
   boxes_a, boxes_b = boxes_a[:num_hard], boxes_b[:num_hard]
-  ref_bev, ref_3d = _shapely_ious(
-      np.repeat(boxes_a, num_hard, axis=0), np.tile(boxes_b, (num_hard, 1)))
+  ref_bev, ref_3d = _shapely_ious(np.repeat(boxes_a, num_hard, axis=0), np.tile(boxes_b, (num_hard, 1)))
   for pairwise, reference in ((iou.bev_iou, ref_bev), (iou.iou3d, ref_3d)):
     matrix = np.asarray(pairwise(boxes_a, boxes_b))
     assert matrix.dtype == np.float32 and np.all(np.isfinite(matrix))
@@ -204,8 +209,8 @@ def test_pairwise_on_hard_cases_matches_shapely(box_pairs):
 def test_iou_examples_by_hand():
   boxes_a = np.asarray([_box(), _box(), _box(z=0.0, h=2.0), _box(l=2.0, w=2.0)], np.float32)
   boxes_b = np.asarray(
-      [_box(x=1.0), _box(x=2.0, yaw=PI), _box(z=1.0, h=2.0), _box(l=2.0, w=2.0, yaw=PI / 4)],
-      np.float32)
+    [_box(x=1.0), _box(x=2.0, yaw=PI), _box(z=1.0, h=2.0), _box(l=2.0, w=2.0, yaw=PI / 4)], np.float32
+  )
   octagon = 8 * (np.sqrt(2.0) - 1)  # area of two unit-half-size squares at 45 degrees
   expected_bev = [3 / 5, 1 / 3, 1.0, octagon / (8 - octagon)]
   expected_3d = [3 / 5, 1 / 3, 1 / 3, octagon / (8 - octagon)]
@@ -265,10 +270,17 @@ def test_rotated_nms_matches_greedy_reference():
   rng = np.random.default_rng(3)
   num = 64
   centres = rng.uniform(-10, 10, (8, 2))[rng.integers(0, 8, num)] + rng.normal(0, 0.8, (num, 2))
-  boxes = np.concatenate([
-      centres, rng.uniform(-1, 1, (num, 1)), rng.uniform(3, 5, (num, 1)),
-      rng.uniform(1.5, 2.2, (num, 1)), rng.uniform(1.4, 1.7, (num, 1)),
-      rng.normal(0, 0.4, (num, 1)) + rng.choice([0, PI / 2], (num, 1))], axis=1).astype(np.float32)
+  boxes = np.concatenate(
+    [
+      centres,
+      rng.uniform(-1, 1, (num, 1)),
+      rng.uniform(3, 5, (num, 1)),
+      rng.uniform(1.5, 2.2, (num, 1)),
+      rng.uniform(1.4, 1.7, (num, 1)),
+      rng.normal(0, 0.4, (num, 1)) + rng.choice([0, PI / 2], (num, 1)),
+    ],
+    axis=1,
+  ).astype(np.float32)
   scores = rng.random(num).astype(np.float32)
   max_output = 16
   kept_counts = []
@@ -276,10 +288,11 @@ def test_rotated_nms_matches_greedy_reference():
     expected = _greedy_nms_reference(boxes, scores, iou_threshold, score_threshold)
     kept_counts.append(len(expected))
     indices, valid = iou.rotated_nms(
-        boxes, scores, iou_threshold, max_output=max_output, score_threshold=score_threshold)
+      boxes, scores, iou_threshold, max_output=max_output, score_threshold=score_threshold
+    )
     indices, valid = np.asarray(indices), np.asarray(valid)
     assert indices[valid].tolist() == expected[:max_output]  # truncated to the best max_output
-    assert not valid[len(expected):].any() and np.all(indices[~valid] == 0)
+    assert not valid[len(expected) :].any() and np.all(indices[~valid] == 0)
   assert min(kept_counts) < max_output < max(kept_counts)  # both padding and truncation happened
 
 

@@ -22,7 +22,7 @@ def loss_config() -> ml_collections.ConfigDict:
 def _focal_by_hand(logit: float, target: int, alpha=0.25, gamma=2.0) -> float:
   p = 1.0 / (1.0 + math.exp(-logit))
   if target:
-    return alpha * (1 - p)**gamma * -math.log(p)
+    return alpha * (1 - p) ** gamma * -math.log(p)
   return (1 - alpha) * p**gamma * -math.log(1 - p)
 
 
@@ -49,14 +49,15 @@ def test_softmax_focal_loss_ignores_negative_targets():
   logits = jnp.array([[1.0, 0.0, -1.0], [0.0, 0.0, 0.0]])
   got = losses.softmax_focal_loss(logits, jnp.array([0, -1]), 0.25, 2.0)
   p0 = math.exp(1.0) / (math.exp(1.0) + 1.0 + math.exp(-1.0))
-  np.testing.assert_allclose(got, [-0.25 * (1 - p0)**2 * math.log(p0), 0.0], rtol=1e-6)
+  np.testing.assert_allclose(got, [-0.25 * (1 - p0) ** 2 * math.log(p0), 0.0], rtol=1e-6)
 
 
 def test_smooth_l1_quadratic_below_beta_linear_above():
   beta = 1.0 / 9.0
   got = losses.smooth_l1(jnp.array([0.05, -0.05, 1.0, -2.0]), beta)
-  np.testing.assert_allclose(got, [0.5 * 0.05**2 / beta, 0.5 * 0.05**2 / beta,
-                                   1.0 - beta / 2, 2.0 - beta / 2], rtol=1e-6)
+  np.testing.assert_allclose(
+    got, [0.5 * 0.05**2 / beta, 0.5 * 0.05**2 / beta, 1.0 - beta / 2, 2.0 - beta / 2], rtol=1e-6
+  )
 
 
 def test_sin_difference_gives_sin_of_yaw_error():
@@ -77,11 +78,16 @@ def _detection_inputs(num_pos: int, yaw_shift: float = 0.0):
   reg_targets = rng.normal(size=(1, 2, 2, 2, 7)).astype(np.float32)
   reg = reg_targets.copy()
   reg[..., 6] += yaw_shift
-  out = {"cls_logits": jnp.asarray(rng.normal(size=(1, 2, 2, 2)), jnp.float32),
-         "reg": jnp.asarray(reg),
-         "dir_logits": jnp.asarray(rng.normal(size=(1, 2, 2, 2, 2)), jnp.float32)}
-  targets = {"labels": jnp.asarray(labels), "reg_targets": jnp.asarray(reg_targets),
-             "dir_targets": jnp.zeros((1, 2, 2, 2), jnp.int32)}
+  out = {
+    "cls_logits": jnp.asarray(rng.normal(size=(1, 2, 2, 2)), jnp.float32),
+    "reg": jnp.asarray(reg),
+    "dir_logits": jnp.asarray(rng.normal(size=(1, 2, 2, 2, 2)), jnp.float32),
+  }
+  targets = {
+    "labels": jnp.asarray(labels),
+    "reg_targets": jnp.asarray(reg_targets),
+    "dir_targets": jnp.zeros((1, 2, 2, 2), jnp.int32),
+  }
   return out, targets
 
 
@@ -140,11 +146,11 @@ def test_offset_loss_averages_valid_uavs():
 
 def test_occupancy_labels_or_positives_and_all_negatives():
   labels = -np.ones((4, 4, 2), np.int32)
-  labels[:2, :2] = 0          # top-left block free
-  labels[0, 2] = [1, -1]      # top-right block has one positive
+  labels[:2, :2] = 0  # top-left block free
+  labels[0, 2] = [1, -1]  # top-right block has one positive
   labels[2:, :2] = 0
-  labels[3, 1, 1] = -1        # bottom-left block: one ignored anchor
-  labels[2:, 2:] = [0, 1]     # bottom-right: every cell positive
+  labels[3, 1, 1] = -1  # bottom-left block: one ignored anchor
+  labels[2:, 2:] = [0, 1]  # bottom-right: every cell positive
   level0 = losses.occupancy_labels(jnp.asarray(labels), (4, 4))
   assert int(level0[0, 2]) == 1 and int(level0[0, 0]) == 0 and int(level0[3, 1]) == -1
   level1 = losses.occupancy_labels(jnp.asarray(labels), (2, 2))
@@ -159,8 +165,7 @@ def test_occupancy_and_depth_losses_skip_padded_agents(loss_config):
   occupancy = tuple(jnp.asarray(rng.normal(size=(1, 2, s, s)), jnp.float32) for s in (4, 2, 1))
   mask = jnp.array([[True, False]])
   both = losses.occupancy_loss(occupancy, anchor_labels, mask, loss_config)
-  alone = losses.occupancy_loss(tuple(o[:, :1] for o in occupancy), anchor_labels[:, :1],
-                                mask[:, :1], loss_config)
+  alone = losses.occupancy_loss(tuple(o[:, :1] for o in occupancy), anchor_labels[:, :1], mask[:, :1], loss_config)
   np.testing.assert_allclose(both, alone, rtol=1e-6)
   depth_logits = jnp.asarray(rng.normal(size=(1, 2, 1, 2, 2, 5)), jnp.float32)
   depth_targets = jnp.asarray(rng.integers(-1, 5, size=(1, 2, 1, 2, 2)), jnp.int32)

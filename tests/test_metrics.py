@@ -16,9 +16,9 @@ def _box(x=0.0, y=0.0, z=0.0, l=4.0, w=2.0, h=2.0, yaw=0.0):
 
 def _frame(pred, scores, gt):
   return {
-      'pred_boxes': np.asarray(pred, np.float32).reshape(-1, 7),
-      'pred_scores': np.asarray(scores, np.float32),
-      'gt_boxes': np.asarray(gt, np.float32).reshape(-1, 7),
+    "pred_boxes": np.asarray(pred, np.float32).reshape(-1, 7),
+    "pred_scores": np.asarray(scores, np.float32),
+    "gt_boxes": np.asarray(gt, np.float32).reshape(-1, 7),
   }
 
 
@@ -79,9 +79,9 @@ def test_threshold_and_mode_change_matches():
   assert metrics.evaluate_detections(frames) == pytest.approx({0.3: 1.0, 0.5: 1.0, 0.7: 0.25})
   # Raised by half its height, GT_B keeps BEV IoU 1 but has 3D IoU 1/3.
   lifted = _frame([GT_A, _box(x=20.0, z=1.0, yaw=0.5)], [0.9, 0.5], [GT_A, GT_B])
-  bev_aps = metrics.evaluate_detections([lifted], mode='bev')
+  bev_aps = metrics.evaluate_detections([lifted], mode="bev")
   assert bev_aps == pytest.approx({0.3: 1.0, 0.5: 1.0, 0.7: 1.0})
-  aps_3d = metrics.evaluate_detections([lifted], mode='3d')
+  aps_3d = metrics.evaluate_detections([lifted], mode="3d")
   assert aps_3d == pytest.approx({0.3: 1.0, 0.5: 0.5, 0.7: 0.5})
 
 
@@ -90,9 +90,9 @@ def test_global_and_per_frame_sorting_differ_by_hand():
   # per_frame: [hit .9, miss .1, hit .8] -> recall [.5,.5,1], precision [1,.5,2/3] -> AP 5/6.
   # global:    [hit .9, hit .8, miss .1] -> recall [.5,1,1], precision [1,1,2/3]   -> AP 1.
   frames = [_frame([GT_A, FAR], [0.9, 0.1], [GT_A]), _frame([GT_B], [0.8], [GT_B])]
-  per_frame = metrics.evaluate_detections(frames, iou_thresholds=(0.5,), sort='per_frame')
+  per_frame = metrics.evaluate_detections(frames, iou_thresholds=(0.5,), sort="per_frame")
   assert per_frame[0.5] == pytest.approx(5 / 6)
-  global_sort = metrics.evaluate_detections(frames, iou_thresholds=(0.5,), sort='global')
+  global_sort = metrics.evaluate_detections(frames, iou_thresholds=(0.5,), sort="global")
   assert global_sort[0.5] == pytest.approx(1.0)
 
 
@@ -118,7 +118,7 @@ def test_nan_scores_are_dropped_and_zero_size_boxes_never_match():
   # [hit .9, miss .7 (zero size), hit .6] -> recall [.5,.5,1], precision [1,.5,2/3] -> AP 5/6.
   zero_size = _box(x=20.0, l=0.0, yaw=0.5)
   frames = [_frame([GT_A, FAR, zero_size, GT_B], [0.9, np.nan, 0.7, 0.6], [GT_A, GT_B])]
-  curve = metrics.precision_recall(frames, iou_thresholds=(0.5,), mode='3d')[0.5]
+  curve = metrics.precision_recall(frames, iou_thresholds=(0.5,), mode="3d")[0.5]
   assert curve.ap == pytest.approx(5 / 6) and curve.scores.shape == (3,)
   # A zero-size ground truth counts but is never found.
   frames = [_frame([GT_A, _box(l=0.0)], [0.9, 0.8], [GT_A, _box(l=0.0)])]
@@ -131,30 +131,31 @@ def test_bad_input_names_the_field():
   with pytest.raises(ValueError, match=r"frames\[1\]\['pred_scores'\] has 2 entries"):
     metrics.evaluate_detections([_frame([GT_A], [0.5], [GT_A]), _frame([GT_A], [0.5, 0.4], [GT_A])])
   with pytest.raises(ValueError, match=r"frames\[0\] has no 'gt_boxes'"):
-    metrics.evaluate_detections([{'pred_boxes': np.zeros((0, 7)), 'pred_scores': np.zeros(0)}])
+    metrics.evaluate_detections([{"pred_boxes": np.zeros((0, 7)), "pred_scores": np.zeros(0)}])
   with pytest.raises(ValueError, match="mode must be one of"):
-    metrics.evaluate_detections([], mode='2d')
+    metrics.evaluate_detections([], mode="2d")
 
 
 def _reference_ap(frames, iou_threshold, global_sort):
   """Plain-loop AP with Shapely BEV IoU, written from OpenCOOD's description."""
+
   def polygon(box):
     return shapely.Polygon(geometry.box_corners(np.asarray(box, np.float64))[:4, :2])
 
   tp, scores, num_gt = [], [], 0
   for frame in frames:
-    num_gt += len(frame['gt_boxes'])
-    remaining = [polygon(box) for box in frame['gt_boxes']]
-    for index in np.argsort(-frame['pred_scores'], kind='stable'):
-      det = polygon(frame['pred_boxes'][index])
+    num_gt += len(frame["gt_boxes"])
+    remaining = [polygon(box) for box in frame["gt_boxes"]]
+    for index in np.argsort(-frame["pred_scores"], kind="stable"):
+      det = polygon(frame["pred_boxes"][index])
       ious = [det.intersection(gt).area / det.union(gt).area for gt in remaining]
       hit = bool(ious) and max(ious) >= iou_threshold
       if hit:
         remaining.pop(int(np.argmax(ious)))
       tp.append(hit)
-      scores.append(frame['pred_scores'][index])
+      scores.append(frame["pred_scores"][index])
   if global_sort:
-    tp = [tp[i] for i in np.argsort(-np.asarray(scores), kind='stable')]
+    tp = [tp[i] for i in np.argsort(-np.asarray(scores), kind="stable")]
   recall, precision, hits = [0.0], [0.0], 0
   for rank, hit in enumerate(tp, start=1):
     hits += hit
@@ -164,8 +165,7 @@ def _reference_ap(frames, iou_threshold, global_sort):
   precision.append(0.0)
   for i in range(len(precision) - 2, -1, -1):
     precision[i] = max(precision[i], precision[i + 1])
-  return sum((recall[i] - recall[i - 1]) * precision[i]
-             for i in range(1, len(recall)) if recall[i] != recall[i - 1])
+  return sum((recall[i] - recall[i - 1]) * precision[i] for i in range(1, len(recall)) if recall[i] != recall[i - 1])
 
 
 def test_random_frames_match_a_plain_loop_reference():
@@ -173,8 +173,9 @@ def test_random_frames_match_a_plain_loop_reference():
   frames = []
   for _ in range(6):
     num_gt, num_pred = rng.integers(0, 7), rng.integers(0, 7)
-    gt = np.asarray([_box(x=rng.uniform(-8, 8), y=rng.uniform(-8, 8), yaw=rng.uniform(-3, 3))
-                     for _ in range(num_gt)]).reshape(-1, 7)
+    gt = np.asarray(
+      [_box(x=rng.uniform(-8, 8), y=rng.uniform(-8, 8), yaw=rng.uniform(-3, 3)) for _ in range(num_gt)]
+    ).reshape(-1, 7)
     # Predictions: jittered copies of ground truth (some far off) and clutter.
     source = gt[rng.integers(0, num_gt, num_pred)] if num_gt else np.zeros((num_pred, 7)) + _box()
     pred = source + rng.normal(0, [0.6, 0.6, 0.2, 0.3, 0.2, 0.1, 0.2], (num_pred, 7))
@@ -182,5 +183,5 @@ def test_random_frames_match_a_plain_loop_reference():
   for sort in metrics.SORT_MODES:
     aps = metrics.evaluate_detections(frames, sort=sort)
     for threshold, ap in aps.items():
-      assert ap == pytest.approx(_reference_ap(frames, threshold, sort == 'global'), abs=1e-9)
+      assert ap == pytest.approx(_reference_ap(frames, threshold, sort == "global"), abs=1e-9)
   assert len({round(ap, 6) for ap in aps.values()}) > 1  # thresholds really differ

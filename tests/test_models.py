@@ -60,8 +60,7 @@ _EVAL_CACHE = {}
 
 def apply_eval(model, variables, batch):
   """``model.apply(variables, batch, train=False)``, compiled once per model and batch shapes."""
-  key = (id(model), tuple(sorted((k, v.shape) for k, v in batch.items())),
-         tuple(sorted(variables["params"])))
+  key = (id(model), tuple(sorted((k, v.shape) for k, v in batch.items())), tuple(sorted(variables["params"])))
   if key not in _EVAL_CACHE:
     _EVAL_CACHE[key] = fast_jit(lambda v, b: model.apply(v, b, train=False), variables, batch)
   return _EVAL_CACHE[key](variables, batch)
@@ -93,8 +92,7 @@ def shapes(tree):
 
 def test_parameter_groups_match_the_contract(tiny):
   _, _, variables = tiny
-  assert set(variables["params"]) == {"veh_encoder", "uav_encoder", "cdsc", "sopt", "fusion",
-                                      "shrink", "head"}
+  assert set(variables["params"]) == {"veh_encoder", "uav_encoder", "cdsc", "sopt", "fusion", "shrink", "head"}
   # Stage 2 initialises the UAV encoder from the vehicle encoder: same tree, same shapes.
   assert shapes(variables["params"]["veh_encoder"]) == shapes(variables["params"]["uav_encoder"])
 
@@ -126,8 +124,7 @@ def test_masked_agent_contributes_nothing(tiny):
 
 def test_vehicles_only_stage1_batch(tiny):
   _, model, variables = tiny
-  stage1 = {k: v for k, v in variables["params"].items()
-            if k in ("veh_encoder", "fusion", "shrink", "head")}
+  stage1 = {k: v for k, v in variables["params"].items() if k in ("veh_encoder", "fusion", "shrink", "head")}
   stage1_vars = {"params": stage1, "batch_stats": variables["batch_stats"]}
   out = apply_eval(model, stage1_vars, fake_batch(2, 0))
   assert out["cls_logits"].shape == (1, 32, 32, 2)
@@ -155,35 +152,50 @@ def test_module_output_shapes(tiny):
 
   def run_modules(variables, fields, agent_to_ego):
     bev, depth = camera_encoder.CameraEncoder(cfg.veh_encoder).apply(
-        sub_variables(variables, "veh_encoder"), *fields, train=False)
-    backbone = bev_backbone.BEVBackbone(cfg.veh_encoder.bev.layer_nums, cfg.veh_encoder.bev.strides,
-                                        cfg.veh_encoder.bev.filters)
-    bev_out = backbone.apply(sub_variables(variables, "veh_encoder", "bev_backbone"),
-                             jnp.ones((3, 64, 64, 16)), jnp.array([True, True, False]),
-                             train=False)
+      sub_variables(variables, "veh_encoder"), *fields, train=False
+    )
+    backbone = bev_backbone.BEVBackbone(
+      cfg.veh_encoder.bev.layer_nums, cfg.veh_encoder.bev.strides, cfg.veh_encoder.bev.filters
+    )
+    bev_out = backbone.apply(
+      sub_variables(variables, "veh_encoder", "bev_backbone"),
+      jnp.ones((3, 64, 64, 16)),
+      jnp.array([True, True, False]),
+      train=False,
+    )
     theta = warp.pairwise_affine(agent_to_ego, (51.2, 51.2))
     kinds = jnp.zeros(fields[-1].shape, jnp.int32)
     fused, aux = fusion.get("pyramid")(cfg.fusion).apply(
-        sub_variables(variables, "fusion"), bev, fields[-1], theta, kinds, train=False)
+      sub_variables(variables, "fusion"), bev, fields[-1], theta, kinds, train=False
+    )
     shrunk = head.Shrink(cfg.shrink.channels).apply(sub_variables(variables, "shrink"), fused)
     heads = head.AnchorHead(2).apply(sub_variables(variables, "head"), shrunk)
-    block = convnext.ConvNeXtBlock().apply(sub_variables(variables, "cdsc", "block0"),
-                                           jnp.ones((2, 32, 32, 16)))
+    block = convnext.ConvNeXtBlock().apply(sub_variables(variables, "cdsc", "block0"), jnp.ones((2, 32, 32, 16)))
     converted = cdsc.CDSC(cfg.cdsc.dim, cfg.cdsc.num_blocks, 16, 2.0).apply(
-        sub_variables(variables, "cdsc"), jnp.ones((2, 16, 16, 16)))
+      sub_variables(variables, "cdsc"), jnp.ones((2, 16, 16, 16))
+    )
     offset = sopt.SOPT(s.dim, s.num_layers, s.num_heads, s.mlp_ratio, s.patch, s.clip, s.output_scale).apply(
-        sub_variables(variables, "sopt"), converted)
-    return dict(encoder=(bev, depth), bev_backbone=bev_out, fusion=(fused, aux["occupancy"]), shrink=shrunk,
-                head=heads, convnext=block, cdsc=converted, sopt=offset)
+      sub_variables(variables, "sopt"), converted
+    )
+    return dict(
+      encoder=(bev, depth),
+      bev_backbone=bev_out,
+      fusion=(fused, aux["occupancy"]),
+      shrink=shrunk,
+      head=heads,
+      convnext=block,
+      cdsc=converted,
+      sopt=offset,
+    )
 
-  out = shapes(fast_jit(run_modules, variables, fields, batch["veh_agent_to_ego"])(
-      variables, fields, batch["veh_agent_to_ego"]))
+  out = shapes(
+    fast_jit(run_modules, variables, fields, batch["veh_agent_to_ego"])(variables, fields, batch["veh_agent_to_ego"])
+  )
   assert out["encoder"] == ((1, 2, 32, 32, 16), (1, 2, 4, 12, 16, 16))
   assert out["bev_backbone"] == (3, 32, 32, 16)
   assert out["fusion"] == ((1, 32, 32, 48), ((1, 2, 32, 32), (1, 2, 16, 16), (1, 2, 8, 8)))
   assert out["shrink"] == (1, 32, 32, 32)
-  assert out["head"] == {"cls_logits": (1, 32, 32, 2), "reg": (1, 32, 32, 2, 7),
-                         "dir_logits": (1, 32, 32, 2, 2)}
+  assert out["head"] == {"cls_logits": (1, 32, 32, 2), "reg": (1, 32, 32, 2, 7), "dir_logits": (1, 32, 32, 2, 2)}
   assert out["convnext"] == (2, 32, 32, 16)
   assert out["cdsc"] == (2, 32, 32, 16)
   assert out["sopt"] == (2, 3)
@@ -242,11 +254,17 @@ def test_splat_puts_known_depth_into_right_cell():
   lifted = np.zeros((1, 1, 1, h // s, w // s, len(depths), c), np.float32)
   lifted[0, 0, 0, i, j, k] = [1.0, 2.0, 3.0]
   one = (None, None, None)
-  points = lift_splat.frustum_to_agent(jnp.asarray(lift_splat.frustum((h, w), s, depths)),
-                                       raw_k[one], cam[one], post_rot[one], post_trans[one],
-                                       jnp.ones((1, 1, 1), bool))
-  bev = np.asarray(lift_splat.splat(jnp.asarray(lifted), points, jnp.ones((1, 1, 1), bool),
-                                    cfg.xbound, cfg.ybound, cfg.zbound))
+  points = lift_splat.frustum_to_agent(
+    jnp.asarray(lift_splat.frustum((h, w), s, depths)),
+    raw_k[one],
+    cam[one],
+    post_rot[one],
+    post_trans[one],
+    jnp.ones((1, 1, 1), bool),
+  )
+  bev = np.asarray(
+    lift_splat.splat(jnp.asarray(lifted), points, jnp.ones((1, 1, 1), bool), cfg.xbound, cfg.ybound, cfg.zbound)
+  )
   # Expected: augmented pixel -> raw pixel -> camera ray at depth d -> agent frame.
   u_aug, v_aug, d = s * j + s // 2, s * i + s // 2, depths[k]
   u, v = (u_aug - post_trans[0]) / 0.5, (v_aug - post_trans[1]) / 0.5
@@ -258,7 +276,5 @@ def test_splat_puts_known_depth_into_right_cell():
   np.testing.assert_allclose(bev[0, 0, row, col], [1.0, 2.0, 3.0], rtol=1e-6)
   assert bev.sum() == pytest.approx(6.0)
   # An invalid camera contributes nothing.
-  empty = lift_splat.splat(jnp.asarray(lifted), points, jnp.zeros((1, 1, 1), bool), cfg.xbound,
-                           cfg.ybound, cfg.zbound)
+  empty = lift_splat.splat(jnp.asarray(lifted), points, jnp.zeros((1, 1, 1), bool), cfg.xbound, cfg.ybound, cfg.zbound)
   assert float(jnp.abs(empty).sum()) == 0.0
-

@@ -43,15 +43,27 @@ def workers(tiny_tfds, tmp_path_factory):
   port = str(_free_port())
   base_env = {k: v for k, v in os.environ.items() if not k.startswith(_CLUSTER_VARIABLES)}
   # Both sides compile with the same reduced XLA optimisation (a third of the compile time here).
-  base_env.update(JAX_PLATFORMS="cpu", PYTHONPATH=str(REPO_ROOT), PYTHONUNBUFFERED="1",
-                  JAX_DISABLE_MOST_OPTIMIZATIONS="1")
+  base_env.update(
+    JAX_PLATFORMS="cpu", PYTHONPATH=str(REPO_ROOT), PYTHONUNBUFFERED="1", JAX_DISABLE_MOST_OPTIMIZATIONS="1"
+  )
   procs = {}
-  for name, side, process_id, devices in (("single", "single", 0, 2), ("pair_0", "pair", 0, 1),
-                                          ("pair_1", "pair", 1, 1)):
+  for name, side, process_id, devices in (
+    ("single", "single", 0, 2),
+    ("pair_0", "pair", 0, 1),
+    ("pair_1", "pair", 1, 1),
+  ):
     env = dict(base_env, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
     log = open(out / f"{name}.log", "w")  # pylint: disable=consider-using-with
-    procs[name] = (subprocess.Popen([sys.executable, str(WORKER), side, str(process_id), port, str(tiny_tfds),
-                                     str(out)], env=env, cwd=REPO_ROOT, stdout=log, stderr=subprocess.STDOUT), log)
+    procs[name] = (
+      subprocess.Popen(
+        [sys.executable, str(WORKER), side, str(process_id), port, str(tiny_tfds), str(out)],
+        env=env,
+        cwd=REPO_ROOT,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+      ),
+      log,
+    )
   ended = {}
   deadline = time.monotonic() + TIMEOUT_SECONDS
   try:
@@ -65,10 +77,12 @@ def workers(tiny_tfds, tmp_path_factory):
     for proc, _ in procs.values():
       if proc.poll() is None:
         proc.kill()
-  outcome = {name: (proc.returncode, (out / f"{name}.log").read_text(), ended.get(name))
-             for name, (proc, _) in procs.items()}
+  outcome = {
+    name: (proc.returncode, (out / f"{name}.log").read_text(), ended.get(name)) for name, (proc, _) in procs.items()
+  }
   assert len(ended) == len(procs), f"workers still running after {TIMEOUT_SECONDS} s: " + "\n".join(
-      f"--- {name}\n{log[-3000:]}" for name, (_, log, _) in outcome.items())
+    f"--- {name}\n{log[-3000:]}" for name, (_, log, _) in outcome.items()
+  )
   return out, outcome
 
 
@@ -86,8 +100,7 @@ def _assert_same_losses(got: dict, want: dict, steps) -> None:
   for step in steps:
     assert step in got and step in want, (step, sorted(got), sorted(want))
     for name in ("total", "cls", "reg", "dir", "depth_veh", "occ_0", "grad_norm"):
-      np.testing.assert_allclose(got[step][name], want[step][name], rtol=1e-5, atol=1e-7,
-                                 err_msg=f"step {step} {name}")
+      np.testing.assert_allclose(got[step][name], want[step][name], rtol=1e-5, atol=1e-7, err_msg=f"step {step} {name}")
 
 
 def test_workers_ran(workers):

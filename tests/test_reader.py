@@ -108,7 +108,9 @@ def _replace_yaml_line(scenario_dir, key, new_line):
   path.write_text("\n".join(lines[:start] + ([new_line] if new_line else []) + lines[end:]) + "\n")
 
 
-@pytest.mark.parametrize("case, file, field", [
+@pytest.mark.parametrize(
+  "case, file, field",
+  [
     ("missing camera file", "000068_camera2.png", "camera2"),
     ("truncated png", "000068_camera1.png", "camera1"),
     ("corrupt depth png", "000068_depth0.png", "depth0"),
@@ -117,7 +119,8 @@ def _replace_yaml_line(scenario_dir, key, new_line):
     ("wrong-length pose", "000068.yaml", "lidar_pose"),
     ("malformed yaml", "000068.yaml", "<yaml>"),
     ("bad object extent", "000068.yaml", "vehicles.7.extent"),
-])
+  ],
+)
 def test_bad_input_names_file_and_field(opv2v_carla24, tmp_path, case, file, field):
   root = tmp_path / "raw"
   shutil.copytree(opv2v_carla24, root)
@@ -176,7 +179,9 @@ def test_non_utf8_yaml_names_file(opv2v_carla24, tmp_path):
   root = tmp_path / "raw"
   shutil.copytree(opv2v_carla24, root)
   path = _corrupt(root / "train" / hm.SCENARIO, "000068.yaml", data=b"lidar_pose: [1, 2]\nname: caf\xe9\n")
-  with pytest.raises(reader.DataError, match=r"000068\.yaml: field '<file>': not UTF-8 text \(byte 0xe9 at offset 28\)"):
+  with pytest.raises(
+    reader.DataError, match=r"000068\.yaml: field '<file>': not UTF-8 text \(byte 0xe9 at offset 28\)"
+  ):
     reader.read_frame(reader.list_frames(root, "train")[0])
   assert path.exists()
 
@@ -185,9 +190,16 @@ def test_non_utf8_yaml_names_file(opv2v_carla24, tmp_path):
 # text, empty and ragged lists, mappings, bools, an integer beyond float64.
 _WRONG_VALUES = (None, "text", [], {}, True, -1, 10**400, [[1.0, 2.0], [3.0]], ["x"] * 6, {"a": 1})
 # Whole yaml files that break the parser's constructors or nesting, or the numbers.
-_HOSTILE_YAML = ("lidar_pose: " + "9" * 5000, "lidar_pose: !!timestamp 2001-13-45", "lidar_pose: !!binary AAA=",
-                 "lidar_pose: !!python/object:os.system {}", "a: " + "[" * 5000 + "]" * 5000,
-                 "lidar_pose: &loop [1, *loop]", "- just\n- a list", "\ufeff\x00\x01")
+_HOSTILE_YAML = (
+  "lidar_pose: " + "9" * 5000,
+  "lidar_pose: !!timestamp 2001-13-45",
+  "lidar_pose: !!binary AAA=",
+  "lidar_pose: !!python/object:os.system {}",
+  "a: " + "[" * 5000 + "]" * 5000,
+  "lidar_pose: &loop [1, *loop]",
+  "- just\n- a list",
+  "\ufeff\x00\x01",
+)
 
 
 def _yaml_key_paths(node, prefix=()):
@@ -206,7 +218,7 @@ def _byte_mutations(rng: np.random.Generator, data: bytes) -> tuple[str, bytes]:
     for position in rng.integers(0, len(out), size=rng.integers(1, 9)):
       out[position] = rng.integers(0, 256)
   elif kind == "truncate":
-    out = out[:rng.integers(0, len(out))]
+    out = out[: rng.integers(0, len(out))]
   elif kind == "random":
     out = bytearray(rng.integers(0, 256, size=rng.integers(0, 300)).astype(np.uint8).tobytes())
   else:
@@ -258,6 +270,10 @@ def test_fuzzed_inputs_raise_only_data_error(opv2v_carla24, tmp_path):
         for key in key_path[:-1]:
           node = node[key]
         node[key_path[-1]] = value
-        check(f"{agent} {'.'.join(map(str, key_path))} = {str(value)[:20]}", path,
-              yaml.safe_dump(mutated).encode(), field_prefix=str(key_path[0]))
+        check(
+          f"{agent} {'.'.join(map(str, key_path))} = {str(value)[:20]}",
+          path,
+          yaml.safe_dump(mutated).encode(),
+          field_prefix=str(key_path[0]),
+        )
   assert not failures, "\n".join(failures[:20])

@@ -18,8 +18,18 @@ from data_prep import synth
 from gair_jax import geometry
 
 _LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
-_MINI = dict(train_scenarios=1, validate_scenarios=1, test_scenarios=0, timestamps=2, image_width=64,
-             image_height=48, num_cavs=2, num_uavs=1, write_lidar=True, lidar_azimuth_steps=128)
+_MINI = dict(
+  train_scenarios=1,
+  validate_scenarios=1,
+  test_scenarios=0,
+  timestamps=2,
+  image_width=64,
+  image_height=48,
+  num_cavs=2,
+  num_uavs=1,
+  write_lidar=True,
+  lidar_azimuth_steps=128,
+)
 
 
 def _load_yaml(path: pathlib.Path) -> dict:
@@ -40,7 +50,7 @@ def _frames(raw: pathlib.Path):
 
 
 def _cameras(meta: dict) -> list[int]:
-  return sorted(int(k[len("camera"):]) for k in meta if k.startswith("camera"))
+  return sorted(int(k[len("camera") :]) for k in meta if k.startswith("camera"))
 
 
 def _world_to_camera(meta: dict, i: int) -> np.ndarray:
@@ -54,8 +64,9 @@ def _world_to_camera(meta: dict, i: int) -> np.ndarray:
 def _boxes(meta: dict) -> tuple[np.ndarray, np.ndarray]:
   ids = np.array(sorted(meta["vehicles"]), dtype=np.int64)
   entries = [meta["vehicles"][int(i)] for i in ids]
-  boxes = np.array([geometry.object_box_world(e["location"], e["center"], e["extent"], e["angle"])
-                    for e in entries]).reshape(-1, 7)
+  boxes = np.array(
+    [geometry.object_box_world(e["location"], e["center"], e["extent"], e["angle"]) for e in entries]
+  ).reshape(-1, 7)
   return ids, boxes
 
 
@@ -107,8 +118,13 @@ def test_calibration_projects_boxes_onto_their_instance_pixels(tiny_raw):
       u_box, v_box, z_box = _project(world_to_cam, k, outline)
       front = np.all(z_box > 1.0, axis=1)
       ok = np.zeros_like(z, bool)
-      ok[front] = ((u[front] >= 0) & (u[front] < w) & (v[front] >= 0) & (v[front] < h)
-                   & (_inner_margin_px(u_box[front], v_box[front], u[front], v[front]) >= 1.0))
+      ok[front] = (
+        (u[front] >= 0)
+        & (u[front] < w)
+        & (v[front] >= 0)
+        & (v[front] < h)
+        & (_inner_margin_px(u_box[front], v_box[front], u[front], v[front]) >= 1.0)
+      )
       rows, cols = np.floor(v[ok]).astype(int), np.floor(u[ok]).astype(int)
       seen = np.abs(depth[rows, cols] - z[ok]) < 1.5  # depth map agrees: not hidden behind something
       expected = np.broadcast_to(ids[:, None] + 1, z.shape)[ok]
@@ -178,8 +194,11 @@ def test_uavs_hover_at_50m_with_a_nadir_camera(tiny_raw):
     np.testing.assert_allclose(cam_to_agent[:3, 2], [0, 0, -1], atol=1e-6)
     depth = _png(agent / f"{ts}_depth0.png")
     assert 9 <= depth[depth.shape[0] // 2, depth.shape[1] // 2] <= 50
-    cavs = [_load_yaml(scenario / str(a) / f"{ts}.yaml")["lidar_pose"][:2]
-            for a, kind in _load_yaml(scenario / "data_protocol.yaml")["agents"].items() if kind == "vehicle"]
+    cavs = [
+      _load_yaml(scenario / str(a) / f"{ts}.yaml")["lidar_pose"][:2]
+      for a, kind in _load_yaml(scenario / "data_protocol.yaml")["agents"].items()
+      if kind == "vehicle"
+    ]
     assert np.min(np.linalg.norm(np.array(cavs) - meta["lidar_pose"][:2], axis=1)) <= 32.0
   assert seen > 0
 
@@ -264,8 +283,10 @@ def test_buildings_occlude_objects_that_another_agent_sees(tiny_raw):
 def mini_runs(tmp_path_factory):
   root = tmp_path_factory.mktemp("synth_mini")
   # "b" repeats "a" in two worker processes.
-  stats = {name: synth.generate("tiny", root / name, seed=seed, workers=workers, **_MINI)
-           for name, seed, workers in (("a", 1, 1), ("b", 1, 2), ("c", 2, 1))}
+  stats = {
+    name: synth.generate("tiny", root / name, seed=seed, workers=workers, **_MINI)
+    for name, seed, workers in (("a", 1, 1), ("b", 1, 2), ("c", 2, 1))
+  }
   return root, stats
 
 

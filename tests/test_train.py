@@ -109,11 +109,20 @@ def device_runs(tiny_tfds, stage1_run, tmp_path_factory):
   out = tmp_path_factory.mktemp("devices")
   procs = {}
   for n in (1, 4):
-    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n}", JAX_PLATFORMS="cpu",
-               PYTHONPATH=str(REPO_ROOT))
+    env = dict(
+      os.environ,
+      XLA_FLAGS=f"--xla_force_host_platform_device_count={n}",
+      JAX_PLATFORMS="cpu",
+      PYTHONPATH=str(REPO_ROOT),
+    )
     procs[n] = subprocess.Popen(
-        [sys.executable, "-c", _DEVICE_SCRIPT, str(tiny_tfds), str(stage1_run[1]), str(out / f"{n}.npz")],
-        env=env, cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+      [sys.executable, "-c", _DEVICE_SCRIPT, str(tiny_tfds), str(stage1_run[1]), str(out / f"{n}.npz")],
+      env=env,
+      cwd=REPO_ROOT,
+      stdout=subprocess.PIPE,
+      stderr=subprocess.STDOUT,
+      text=True,
+    )
 
   def results():
     loaded = {}
@@ -147,8 +156,9 @@ def test_stage1_writes_logs_checkpoints_and_summary(stage1_run):
   final = saved["final_metrics"]
   assert {"cls", "reg", "dir", "occ_0", "depth_veh", "total", "lr", "grad_norm"} <= set(final)
   assert "offset" not in final
-  assert np.isclose(final["total"], sum(v for k, v in final.items() if k not in ("total", "lr", "grad_norm")),
-                    rtol=1e-5)
+  assert np.isclose(
+    final["total"], sum(v for k, v in final.items() if k not in ("total", "lr", "grad_norm")), rtol=1e-5
+  )
   assert (workdir / "loss_curves.png").stat().st_size > 0
   assert list((workdir / "tb").iterdir())
   assert sorted(p.name for p in (workdir / "checkpoints").iterdir() if p.name.isdigit()) == ["2", "4"]
@@ -178,8 +188,11 @@ def test_one_batch_overfits(stage1_run):
   compiled = train.compiled_for(config, summary["steps_per_epoch"], train.make_mesh())
   batch = _first_batch(config, compiled)
   variables, _ = train.initial_variables(compiled, config, batch)
-  state = {**variables, "opt_state": compiled.opt_init(variables["params"]),
-           "step": jax.device_put(np.int32(0), compiled.replicated)}
+  state = {
+    **variables,
+    "opt_state": compiled.opt_init(variables["params"]),
+    "step": jax.device_put(np.int32(0), compiled.replicated),
+  }
   watched = ("total", "reg", "occ_0")
   first, last = None, None
   for _ in range(300):
@@ -233,8 +246,14 @@ def test_stage2_freezes_fusion_and_trains_uav_path(stage1_run, stage2_run):
   assert summary["warm_start"]["copied_from_stage1"] == sorted(FROZEN)
   assert summary["warm_start"]["fresh"] == ["cdsc", "sopt"]
   status = {r["name"]: r["status"] for r in summary["parameter_groups"]}
-  assert status == {"uav_encoder": "trainable", "cdsc": "trainable", "sopt": "trainable",
-                    "fusion": "frozen", "shrink": "frozen", "head": "frozen"}
+  assert status == {
+    "uav_encoder": "trainable",
+    "cdsc": "trainable",
+    "sopt": "trainable",
+    "fusion": "frozen",
+    "shrink": "frozen",
+    "head": "frozen",
+  }
   assert {"offset", "z_align", "depth_uav"} <= set(summary["final_metrics"])
 
   # The UAV encoder moved away from its copy of the vehicle encoder; CDSC and SOPT from their init.
@@ -255,8 +274,9 @@ def test_offset_loss_gradient_reaches_cdsc_and_uav_encoder(stage2_run):
   model = compiled.model
 
   def offset_only(params):
-    out, _ = model.apply({"params": params, "batch_stats": variables["batch_stats"]}, batch, train=True,
-                         mutable=["batch_stats"])
+    out, _ = model.apply(
+      {"params": params, "batch_stats": variables["batch_stats"]}, batch, train=True, mutable=["batch_stats"]
+    )
     return losses.offset_loss(out["offset"], batch["uav_offset_gt"], batch["uav_mask"], config.loss.offset_beta)
 
   grads = jax.jit(jax.grad(offset_only))(variables["params"])
@@ -283,8 +303,9 @@ def test_merge_takes_each_path_from_its_stage(stage1_run, stage2_run, tmp_path):
 
   # The merged model, on vehicle-ego batches with UAVs, runs both paths and
   # takes exactly the merged variables (checked on shapes, without compiling).
-  dataset = data_lib.make_dataset(config.data, config.data.data_dir, "validate", seed=0, train=False,
-                                  lidar_range=config.lidar_range)
+  dataset = data_lib.make_dataset(
+    config.data, config.data.data_dir, "validate", seed=0, train=False, lidar_range=config.lidar_range
+  )
   batch = next(data_lib.iterate(dataset))
   assert batch["uav_mask"].any(), "the tiny validate split should have a UAV in range of a vehicle ego"
   shapes = jax.eval_shape(lambda b: model.init({"params": jax.random.key(0)}, b, train=False), batch)
@@ -314,13 +335,14 @@ def test_data_parallel_step_matches_single_device_gradients_and_params(device_ru
     scale = np.abs(one[name]).max()
     np.testing.assert_allclose(four[name], one[name], rtol=0, atol=1e-4 * scale + 1e-12, err_msg=name)
   for name in grads:
-    param = "params/" + name[len("grad/"):]
+    param = "params/" + name[len("grad/") :]
     # Adam's first step moves each weight by lr x g / (|g| + eps), i.e. by +-lr: equal
     # wherever the sign of g is clear of the float noise (1e-5 of the leaf's largest |g|).
     clear = np.abs(one[name]) > 1e-3 * np.abs(one[name]).max()
     assert clear.any(), name
-    np.testing.assert_allclose(four[param][clear], one[param][clear], rtol=0,
-                               atol=1e-5 * np.abs(one[param]).max() + 1e-7, err_msg=param)
+    np.testing.assert_allclose(
+      four[param][clear], one[param][clear], rtol=0, atol=1e-5 * np.abs(one[param]).max() + 1e-7, err_msg=param
+    )
 
 
 def test_lr_decay_fractions_place_the_decays_at_fractions_of_the_run():
@@ -331,8 +353,9 @@ def test_lr_decay_fractions_place_the_decays_at_fractions_of_the_run():
   config.lr_decay_fractions = (0.7, 0.9)
   assert train_state.lr_decay_steps(config, steps_per_epoch=50) == [140, 180]
   schedule = train_state.learning_rate_schedule(config, steps_per_epoch=50)
-  np.testing.assert_allclose([schedule(s) for s in (0, 139, 140, 179, 180, 199)],
-                             [1e-3, 1e-3, 1e-4, 1e-4, 1e-5, 1e-5], rtol=1e-6)
+  np.testing.assert_allclose(
+    [schedule(s) for s in (0, 139, 140, 179, 180, 199)], [1e-3, 1e-3, 1e-4, 1e-4, 1e-5, 1e-5], rtol=1e-6
+  )
   config.lr_decay_fractions = (0.7, 1.0)
   with pytest.raises(ValueError, match="lr_decay_fractions"):
     train_state.lr_decay_steps(config, steps_per_epoch=50)

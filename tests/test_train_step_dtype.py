@@ -35,8 +35,11 @@ def test_bfloat16_step_keeps_float32_state_and_close_loss():
       variables = compiled.init(jax.random.key(0), batch)
       variables = {"params": variables["params"], "batch_stats": variables["batch_stats"]}
     fresh = jax.tree.map(jnp.copy, variables)  # the step donates its state
-    state = {**fresh, "opt_state": compiled.opt_init(fresh["params"]),
-             "step": jax.device_put(jnp.zeros((), jnp.int32), compiled.replicated)}
+    state = {
+      **fresh,
+      "opt_state": compiled.opt_init(fresh["params"]),
+      "step": jax.device_put(jnp.zeros((), jnp.int32), compiled.replicated),
+    }
     new_state, metrics = compiled.step(state, batch)
     results[dtype] = (float(metrics["total"]), bool(metrics["finite"]), new_state)
 
@@ -46,7 +49,10 @@ def test_bfloat16_step_keeps_float32_state_and_close_loss():
   # bfloat16 really ran (a different rounding), and stayed close to float32.
   assert loss16 != loss32
   np.testing.assert_allclose(loss16, loss32, rtol=5e-2)
-  dtypes = {x.dtype for x in jax.tree.leaves((state16["params"], state16["batch_stats"], state16["opt_state"]))
-            if jnp.issubdtype(x.dtype, jnp.floating)}
+  dtypes = {
+    x.dtype
+    for x in jax.tree.leaves((state16["params"], state16["batch_stats"], state16["opt_state"]))
+    if jnp.issubdtype(x.dtype, jnp.floating)
+  }
   assert dtypes == {jnp.dtype(jnp.float32)}
   assert int(state16["step"]) == 1

@@ -48,4 +48,3 @@ def test_two_steps_of_each_stage_without_a_dataset(tmp_path):
     for a, b in zip(jax.tree.leaves(v1["params"][group]), jax.tree.leaves(v2["params"][group])):
       np.testing.assert_array_equal(a, b)
   assert not missing.exists()
-

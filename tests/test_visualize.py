@@ -39,8 +39,12 @@ def test_box_projection_on_hand_made_camera():
 def test_box_projection_on_a_camera_turned_right_and_behind():
   # Camera yawed +90 deg (CARLA: towards the agent's +y, its right side).
   cam_to_agent = geometry.camera_to_agent([0.0, 0.0, 0.0, 0.0, 90.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-  boxes = np.array([[0.0, 8.0, 0.0, 2.0, 2.0, 2.0, 0.0],    # straight ahead of this camera
-                    [0.0, -8.0, 0.0, 2.0, 2.0, 2.0, 0.0]])  # behind it
+  boxes = np.array(
+    [
+      [0.0, 8.0, 0.0, 2.0, 2.0, 2.0, 0.0],  # straight ahead of this camera
+      [0.0, -8.0, 0.0, 2.0, 2.0, 2.0, 0.0],
+    ]
+  )  # behind it
   pixels, in_front = plots.project_boxes(boxes, cam_to_agent, INTRINSIC)
   assert in_front.tolist() == [True, False]
   np.testing.assert_allclose(pixels[0].mean(axis=0), [CX, CY], atol=1e-6)
@@ -51,45 +55,69 @@ def test_box_projection_on_a_camera_turned_right_and_behind():
 def test_scene_shows_the_frame_from_its_default_ego(tiny_raw, tmp_path):
   from data_prep import reader
   from data_prep import visualize as scene
+
   split = reader.list_splits(tiny_raw)[0]
   ref = reader.list_frames(tiny_raw, split)[0]
-  written = scene.render_scene(tiny_raw, split, ref.scenario, ref.timestamp, tmp_path / 'scene.png')
-  buildings = reader.load_yaml(ref.scenario_dir / 'data_protocol.yaml')['buildings']
-  assert written['buildings'] == len(buildings) > 0
-  with PIL.Image.open(written['path']) as image:
+  written = scene.render_scene(tiny_raw, split, ref.scenario, ref.timestamp, tmp_path / "scene.png")
+  buildings = reader.load_yaml(ref.scenario_dir / "data_protocol.yaml")["buildings"]
+  assert written["buildings"] == len(buildings) > 0
+  with PIL.Image.open(written["path"]) as image:
     assert image.size == (int(scene.SCENE_FIGSIZE[0] * plots.DPI), int(scene.SCENE_FIGSIZE[1] * plots.DPI))
 
   frame = reader.read_frame(ref, allow_missing_depth=True)
-  ego = agents.default_ego(frame['agent_ids'], frame['agent_kinds'])
+  ego = agents.default_ego(frame["agent_ids"], frame["agent_kinds"])
   fig = scene.scene_figure(frame, buildings_world=np.asarray(buildings))
   bev, cameras = fig.axes[0], fig.axes[1:]
   assert f"ego {frame['agent_ids'][ego]} (vehicle)" in bev.get_title()
-  visible = frame['box_visible']
+  visible = frame["box_visible"]
   seen_by_ego = visible[:, ego]
   legend = {text.get_text() for text in bev.get_legend().get_texts()}
-  assert {f'GT visible to ego ({seen_by_ego.sum()})',
-          f'GT visible to others only ({(visible.any(axis=1) & ~seen_by_ego).sum()})',
-          f'GT visible to none ({(~visible.any(axis=1)).sum()})', 'building', 'ego'} <= legend
+  assert {
+    f"GT visible to ego ({seen_by_ego.sum()})",
+    f"GT visible to others only ({(visible.any(axis=1) & ~seen_by_ego).sum()})",
+    f"GT visible to none ({(~visible.any(axis=1)).sum()})",
+    "building",
+    "ego",
+  } <= legend
   # The ego's cameras first, then the UAVs', then the other vehicles' front cameras, six at most.
-  assert len(cameras) == min(6, len(frame['camera_agent']))
-  ego_cameras = int((frame['camera_agent'] == ego).sum())
+  assert len(cameras) == min(6, len(frame["camera_agent"]))
+  ego_cameras = int((frame["camera_agent"] == ego).sum())
   for panel in cameras[:ego_cameras]:
     assert panel.get_title().startswith(f"agent {frame['agent_ids'][ego]} (vehicle) camera")
-  uav_ids = frame['agent_ids'][frame['agent_kinds'] == agents.UAV]
-  assert cameras[ego_cameras].get_title().startswith(f'agent {uav_ids[0]} (UAV) camera0')
+  uav_ids = frame["agent_ids"][frame["agent_kinds"] == agents.UAV]
+  assert cameras[ego_cameras].get_title().startswith(f"agent {uav_ids[0]} (UAV) camera0")
 
 
 def test_scene_command_reports_missing_frame(tiny_raw, tmp_path):
   from data_prep import reader
+
   split = reader.list_splits(tiny_raw)[0]
-  out = tmp_path / 'x.png'
+  out = tmp_path / "x.png"
   # The README's command, which hands over to `python -m data_prep.visualize`.
-  result = subprocess.run([sys.executable, '-m', 'gair_jax.visualize', 'scene', str(tiny_raw), '--split', split,
-                           '--scenario', 'no_such_scenario', '--timestamp', '000068', '--out', str(out)],
-                          capture_output=True, text=True, cwd=REPO, timeout=300,
-                          env={**os.environ, 'PYTHONPATH': str(REPO)})
+  result = subprocess.run(
+    [
+      sys.executable,
+      "-m",
+      "gair_jax.visualize",
+      "scene",
+      str(tiny_raw),
+      "--split",
+      split,
+      "--scenario",
+      "no_such_scenario",
+      "--timestamp",
+      "000068",
+      "--out",
+      str(out),
+    ],
+    capture_output=True,
+    text=True,
+    cwd=REPO,
+    timeout=300,
+    env={**os.environ, "PYTHONPATH": str(REPO)},
+  )
   assert result.returncode == 2, result.stderr
-  assert 'no_such_scenario' in result.stderr
+  assert "no_such_scenario" in result.stderr
   assert not out.exists()
 
 

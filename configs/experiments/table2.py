@@ -22,12 +22,12 @@ from configs import stage1
 
 # The paper's Table II (3 V + 2 U): 2D / 3D AP@0.7 (%) and parameters (M).
 PAPER = {
-    "v2xvit": dict(label="V2X-ViT", bev=15, iou3d=7, params_m=36.53),
-    "cobevt": dict(label="CoBEVT", bev=33, iou3d=16, params_m=33.61),
-    "where2comm": dict(label="Where2comm", bev=41, iou3d=23, params_m=31.53),
-    "v2vnet": dict(label="V2VNet", bev=66, iou3d=50, params_m=37.69),
-    "heal": dict(label="HEAL", bev=67, iou3d=44, params_m=15.02),
-    "opencood_air": dict(label="OpenCOOD-Air (ours)", bev=71, iou3d=57, params_m=20.33),
+  "v2xvit": dict(label="V2X-ViT", bev=15, iou3d=7, params_m=36.53),
+  "cobevt": dict(label="CoBEVT", bev=33, iou3d=16, params_m=33.61),
+  "where2comm": dict(label="Where2comm", bev=41, iou3d=23, params_m=31.53),
+  "v2vnet": dict(label="V2VNet", bev=66, iou3d=50, params_m=37.69),
+  "heal": dict(label="HEAL", bev=67, iou3d=44, params_m=15.02),
+  "opencood_air": dict(label="OpenCOOD-Air (ours)", bev=71, iou3d=57, params_m=20.33),
 }
 BASELINES = ("heal", "v2vnet", "v2xvit", "cobevt", "where2comm")
 

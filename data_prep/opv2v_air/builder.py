@@ -23,14 +23,14 @@ from data_prep.opv2v_air.depth_feature import DepthImage
 
 _MAX_DEPTH_CM = np.iinfo(np.uint16).max
 
-FEATURES = tfds.features.FeaturesDict({
+FEATURES = tfds.features.FeaturesDict(
+  {
     "scenario": tfds.features.Text(),
     "timestamp": tfds.features.Text(),
     "agent_ids": tfds.features.Tensor(shape=(None,), dtype=np.int64),
     "agent_kinds": tfds.features.Tensor(shape=(None,), dtype=np.int32),
     # Raw bytes: TFDS would otherwise store float64 as float32 (tf.train.Example floats).
-    "lidar_poses": tfds.features.Tensor(shape=(None, 6), dtype=np.float64,
-                                        encoding=tfds.features.Encoding.BYTES),
+    "lidar_poses": tfds.features.Tensor(shape=(None, 6), dtype=np.float64, encoding=tfds.features.Encoding.BYTES),
     "ego_speeds": tfds.features.Tensor(shape=(None,), dtype=np.float32),
     "camera_agent": tfds.features.Tensor(shape=(None,), dtype=np.int32),
     "camera_slot": tfds.features.Tensor(shape=(None,), dtype=np.int32),
@@ -41,9 +41,9 @@ FEATURES = tfds.features.FeaturesDict({
     "box_ids": tfds.features.Tensor(shape=(None,), dtype=np.int64),
     "boxes_world": tfds.features.Tensor(shape=(None, 7), dtype=np.float32),
     # Two unknown dimensions: TFDS requires an explicit encoding.
-    "box_visible": tfds.features.Tensor(shape=(None, None), dtype=np.bool_,
-                                        encoding=tfds.features.Encoding.ZLIB),
-})
+    "box_visible": tfds.features.Tensor(shape=(None, None), dtype=np.bool_, encoding=tfds.features.Encoding.ZLIB),
+  }
+)
 
 
 def depth_to_centimetres(depth_m: np.ndarray) -> np.ndarray:
@@ -59,8 +59,7 @@ def depth_to_centimetres(depth_m: np.ndarray) -> np.ndarray:
 
 def to_example(frame: dict[str, Any]) -> dict[str, Any]:
   """A `reader.read_frame` dict -> the TFDS example (images as PIL images)."""
-  example = {key: frame[key] for key in FEATURES.keys()
-             if key not in ("camera_images", "camera_depths")}
+  example = {key: frame[key] for key in FEATURES.keys() if key not in ("camera_images", "camera_depths")}
   example["camera_images"] = [PIL.Image.fromarray(img) for img in frame["camera_images"]]
   example["camera_depths"] = [PIL.Image.fromarray(depth_to_centimetres(d)) for d in frame["camera_depths"]]
   return example
@@ -72,11 +71,11 @@ class Opv2vAir(tfds.core.GeneratorBasedBuilder):
   VERSION = tfds.core.Version("1.0.0")
   RELEASE_NOTES = {"1.0.0": "Initial release (docs/data_format.md §2)."}
   MANUAL_DOWNLOAD_INSTRUCTIONS = (
-      "Point manual_dir at an OPV2V(-Air) folder RAW/{train,validate,test}/<scenario>/<agent>/, "
-      "or run: python -m data_prep.build --raw RAW --data_dir TFDS_DIR")
+    "Point manual_dir at an OPV2V(-Air) folder RAW/{train,validate,test}/<scenario>/<agent>/, "
+    "or run: python -m data_prep.build --raw RAW --data_dir TFDS_DIR"
+  )
 
-  def __init__(self, *, splits=None, strict: bool = False, allow_missing_depth: bool = False,
-               **kwargs):
+  def __init__(self, *, splits=None, strict: bool = False, allow_missing_depth: bool = False, **kwargs):
     """Args beyond TFDS's: `splits` to build (default: those present), `strict`
     (raise on a bad frame instead of skipping it), `allow_missing_depth`."""
     self._requested_splits = tuple(splits) if splits else None
@@ -94,10 +93,10 @@ class Opv2vAir(tfds.core.GeneratorBasedBuilder):
 
   def _info(self) -> tfds.core.DatasetInfo:
     return tfds.core.DatasetInfo(
-        builder=self,
-        description=__doc__,
-        features=FEATURES,
-        disable_shuffling=True,
+      builder=self,
+      description=__doc__,
+      features=FEATURES,
+      disable_shuffling=True,
     )
 
   def _split_generators(self, dl_manager: tfds.download.DownloadManager):
@@ -105,13 +104,13 @@ class Opv2vAir(tfds.core.GeneratorBasedBuilder):
     splits = self._requested_splits or reader.list_splits(raw_dir)
     if not splits:
       raise reader.DataError(raw_dir, "splits", f"no split folder among {reader.SPLITS}")
-    return {split: self._generate_examples(reader.list_frames(raw_dir, split), split)
-            for split in splits}
+    return {split: self._generate_examples(reader.list_frames(raw_dir, split), split) for split in splits}
 
   def _generate_examples(self, frames: list[reader.FrameRef], split: str) -> Iterator[tuple[str, dict]]:
     counts = self.counts.setdefault(
-        split, {"frames": len(frames), "examples": 0, "skipped": 0,
-                "agents_without_visibility": 0, "cameras_without_depth": 0})
+      split,
+      {"frames": len(frames), "examples": 0, "skipped": 0, "agents_without_visibility": 0, "cameras_without_depth": 0},
+    )
     for ref in tqdm.tqdm(frames, desc=f"opv2v_air {split}", unit="frame"):
       try:
         frame = reader.read_frame(ref, allow_missing_depth=self._allow_missing_depth)
@@ -119,8 +118,16 @@ class Opv2vAir(tfds.core.GeneratorBasedBuilder):
         if self._strict:
           raise
         counts["skipped"] += 1
-        self.skipped.append({"split": split, "scenario": ref.scenario, "timestamp": ref.timestamp,
-                             "file": e.file, "field": e.field, "reason": e.problem})
+        self.skipped.append(
+          {
+            "split": split,
+            "scenario": ref.scenario,
+            "timestamp": ref.timestamp,
+            "file": e.file,
+            "field": e.field,
+            "reason": e.problem,
+          }
+        )
         continue
       counts["examples"] += 1
       counts["agents_without_visibility"] += len(frame["visibility_missing"])
@@ -134,8 +141,11 @@ def _raise_empty_split(split: str, frames: list[reader.FrameRef], skipped: list[
   if not skipped:
     raise reader.DataError(split, "frames", "split folder has no frames (no <agent>/<timestamp>.yaml)")
   first = skipped[0]
-  hint = (" (plain OPV2V has no depth PNGs: build with --allow-missing-depth)"
-          if first["field"].startswith("depth") else "")
-  raise reader.DataError(first["file"], first["field"],
-                         f"all {len(frames)} frames of split {split!r} are bad, e.g. this one: "
-                         f"{first['reason']}{hint}")
+  hint = (
+    " (plain OPV2V has no depth PNGs: build with --allow-missing-depth)" if first["field"].startswith("depth") else ""
+  )
+  raise reader.DataError(
+    first["file"],
+    first["field"],
+    f"all {len(frames)} frames of split {split!r} are bad, e.g. this one: {first['reason']}{hint}",
+  )

@@ -40,8 +40,16 @@ def vehicle_camera_cords(actor_pose: np.ndarray, vehicle_height: float) -> np.nd
   cords = []
   for cam_yaw in VEHICLE_CAMERA_YAWS:
     heading = np.deg2rad(yaw + cam_yaw)
-    cords.append([x + _ROOF_FORWARD * np.cos(heading), y + _ROOF_FORWARD * np.sin(heading),
-                  z + vehicle_height + _ROOF_CLEARANCE, 0.0, _wrap_deg(yaw + cam_yaw), 0.0])
+    cords.append(
+      [
+        x + _ROOF_FORWARD * np.cos(heading),
+        y + _ROOF_FORWARD * np.sin(heading),
+        z + vehicle_height + _ROOF_CLEARANCE,
+        0.0,
+        _wrap_deg(yaw + cam_yaw),
+        0.0,
+      ]
+    )
   return np.array(cords)
 
 
@@ -76,6 +84,7 @@ class PinholeCamera:
     intrinsic: ``(3, 3)``.
     width, height: image size in pixels.
   """
+
   cords: np.ndarray
   intrinsic: np.ndarray
   width: int

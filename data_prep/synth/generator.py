@@ -42,6 +42,7 @@ _DECIMALS = 4  # poses are rounded before use so the stored yaml is exactly what
 @dataclasses.dataclass(frozen=True)
 class Agent:
   """One agent at one timestamp: world poses (6,), speed and cameras (`camera_lib.PinholeCamera`)."""
+
   agent_id: int
   kind: str  # 'vehicle' | 'uav'
   actor_pose: np.ndarray
@@ -60,8 +61,7 @@ def timestamp_name(k: int) -> str:
   return f"{FIRST_TIMESTAMP + TIMESTAMP_STEP * k:06d}"
 
 
-def generate(preset: str, out_dir, seed: int = 0, *, progress: bool = False, workers: int = 1,
-             **overrides) -> dict:
+def generate(preset: str, out_dir, seed: int = 0, *, progress: bool = False, workers: int = 1, **overrides) -> dict:
   """Generates a dataset into ``out_dir/{train,validate,test}/<scenario>/``.
 
   Complete scenarios already present are kept; ``*.partial`` ones are redone.
@@ -119,6 +119,7 @@ def generate(preset: str, out_dir, seed: int = 0, *, progress: bool = False, wor
 @dataclasses.dataclass(frozen=True)
 class _Job:
   """One scenario to write: its split, its index within the split and its final folder."""
+
   split_index: int
   split: str
   index: int
@@ -144,6 +145,7 @@ def _round_pose(pose) -> np.ndarray:
 @dataclasses.dataclass(frozen=True)
 class World:
   """One scenario's static content and motion: town, traffic, agents and sun."""
+
   cfg: presets.SynthConfig
   town: town_lib.Town
   traffic: traffic_lib.Traffic
@@ -162,9 +164,11 @@ class World:
     """Every building and vehicle at time t (s), with their shadows."""
     boxes = self.traffic.boxes_world(t)
     return renderer.Scene(
-        town=self.town, solids=renderer.make_solids(self.town.buildings, boxes, self.traffic.colors,
-                                                    self.traffic.ids),
-        lighting=self.lighting, shadows=self.static_shadows.with_boxes(boxes, self.lighting.sun_dir))
+      town=self.town,
+      solids=renderer.make_solids(self.town.buildings, boxes, self.traffic.colors, self.traffic.ids),
+      lighting=self.lighting,
+      shadows=self.static_shadows.with_boxes(boxes, self.lighting.sun_dir),
+    )
 
   def agents(self, t: float) -> list[Agent]:
     """Poses and cameras of every agent at time t (s), CAVs first."""
@@ -177,9 +181,16 @@ class World:
       actor = _round_pose([pos[i, 0], pos[i, 1], 0.0, 0.0, np.rad2deg(yaw[i]), 0.0])
       lidar_pose = actor + np.array([0, 0, VEHICLE_LIDAR_HEIGHT, 0, 0, 0])
       cords = camera_lib.vehicle_camera_cords(actor, traffic.sizes[i, 2])
-      agents.append(Agent(int(traffic.ids[i]), "vehicle", actor, lidar_pose, float(traffic.speed[i] * 3.6),
-                          [camera_lib.PinholeCamera(_round_pose(c), intrinsic, cfg.image_width,
-                                                    cfg.image_height) for c in cords]))
+      agents.append(
+        Agent(
+          int(traffic.ids[i]),
+          "vehicle",
+          actor,
+          lidar_pose,
+          float(traffic.speed[i] * 3.6),
+          [camera_lib.PinholeCamera(_round_pose(c), intrinsic, cfg.image_width, cfg.image_height) for c in cords],
+        )
+      )
     pos_next, _ = traffic.poses(t + FRAME_PERIOD_S)
     for plan in self.uav_plans:
       cav = self.cav_index[plan.cav_index]
@@ -187,9 +198,19 @@ class World:
       xy_next = plan.position_xy(pos_next[cav, :2], t + FRAME_PERIOD_S)
       pose = _round_pose([xy[0], xy[1], cfg.uav_altitude, 0.0, plan.yaw_deg(np.rad2deg(yaw[cav]), t), 0.0])
       speed = float(np.linalg.norm(xy_next - xy) / FRAME_PERIOD_S * 3.6)
-      agents.append(Agent(plan.uav_id, "uav", pose, pose, speed,
-                          [camera_lib.PinholeCamera(_round_pose(c), uav_intrinsic, cfg.image_width,
-                                                    cfg.image_height) for c in camera_lib.uav_camera_cords(pose)]))
+      agents.append(
+        Agent(
+          plan.uav_id,
+          "uav",
+          pose,
+          pose,
+          speed,
+          [
+            camera_lib.PinholeCamera(_round_pose(c), uav_intrinsic, cfg.image_width, cfg.image_height)
+            for c in camera_lib.uav_camera_cords(pose)
+          ],
+        )
+      )
     return agents
 
   def scene_for(self, scene: renderer.Scene, agent: Agent) -> renderer.Scene:
@@ -207,13 +228,15 @@ def build_world(cfg: presets.SynthConfig, rng: np.random.Generator) -> World:
   lighting = renderer.random_lighting(rng)
   b = town.buildings
   building_boxes = _building_boxes(b)
-  shadows = renderer.ShadowMap.empty(-np.full(2, 80.0), town.extent + 80.0,
-                                     cfg.shadow_resolution).with_boxes(building_boxes, lighting.sun_dir)
+  shadows = renderer.ShadowMap.empty(-np.full(2, 80.0), town.extent + 80.0, cfg.shadow_resolution).with_boxes(
+    building_boxes, lighting.sun_dir
+  )
   return World(cfg, town, traffic, cav_index, uav_plans, lighting, shadows)
 
 
-def _write_scenario(cfg: presets.SynthConfig, preset: str, seed: int, rng: np.random.Generator,
-                    folder: pathlib.Path, bar) -> None:
+def _write_scenario(
+  cfg: presets.SynthConfig, preset: str, seed: int, rng: np.random.Generator, folder: pathlib.Path, bar
+) -> None:
   world = build_world(cfg, rng)
   for aid in world.agent_kinds:
     (folder / str(aid)).mkdir()
@@ -222,17 +245,22 @@ def _write_scenario(cfg: presets.SynthConfig, preset: str, seed: int, rng: np.ra
     scene = world.scene(t)
     boxes = world.traffic.boxes_world(t)
     for agent in world.agents(t):
-      _write_agent_frame(cfg, world.scene_for(scene, agent), world.traffic, boxes, agent,
-                         folder / str(agent.agent_id), timestamp_name(k))
+      _write_agent_frame(
+        cfg, world.scene_for(scene, agent), world.traffic, boxes, agent, folder / str(agent.agent_id), timestamp_name(k)
+      )
     if bar is not None:
       bar.update(1)
   protocol = dict(
-      town=f"SynthTown_{seed}_{rng.integers(1 << 30)}", seed=int(seed), preset=preset,
-      num_timestamps=int(cfg.timestamps), agents=world.agent_kinds,
-      sun_direction=[round(float(v), 6) for v in world.lighting.sun_dir],
-      town_extent=[round(float(v), 3) for v in world.town.extent],
-      buildings=_building_boxes(world.town.buildings).round(3).tolist(),
-      settings={f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)})
+    town=f"SynthTown_{seed}_{rng.integers(1 << 30)}",
+    seed=int(seed),
+    preset=preset,
+    num_timestamps=int(cfg.timestamps),
+    agents=world.agent_kinds,
+    sun_direction=[round(float(v), 6) for v in world.lighting.sun_dir],
+    town_extent=[round(float(v), 3) for v in world.town.extent],
+    buildings=_building_boxes(world.town.buildings).round(3).tolist(),
+    settings={f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)},
+  )
   writer.write_yaml(folder / "data_protocol.yaml", protocol)
 
 
@@ -241,17 +269,22 @@ def _building_boxes(buildings) -> np.ndarray:
   return np.concatenate([buildings.centers, 2 * buildings.half_sizes, buildings.yaws[:, None]], axis=1)
 
 
-def _write_agent_frame(cfg, agent_scene: renderer.Scene, traffic, boxes_world: np.ndarray, agent: Agent,
-                       folder: pathlib.Path, ts: str) -> None:
+def _write_agent_frame(
+  cfg, agent_scene: renderer.Scene, traffic, boxes_world: np.ndarray, agent: Agent, folder: pathlib.Path, ts: str
+) -> None:
   """Renders one agent's cameras and writes its images, yaml and maps for one timestamp.
 
   `agent_scene` is the scene without the agent itself.
   """
   others = traffic.ids != agent.agent_id
   instances = []
-  meta = dict(agent_type=agent.kind, lidar_pose=_floats(agent.lidar_pose),
-              true_ego_pos=_floats(agent.actor_pose), predicted_ego_pos=_floats(agent.actor_pose),
-              ego_speed=round(agent.speed_kmh, 4))
+  meta = dict(
+    agent_type=agent.kind,
+    lidar_pose=_floats(agent.lidar_pose),
+    true_ego_pos=_floats(agent.actor_pose),
+    predicted_ego_pos=_floats(agent.actor_pose),
+    ego_speed=round(agent.speed_kmh, 4),
+  )
   if agent.kind == "uav":
     meta["uav_altitude"] = float(cfg.uav_altitude)
   for i, cam in enumerate(agent.cameras):
@@ -262,8 +295,11 @@ def _write_agent_frame(cfg, agent_scene: renderer.Scene, traffic, boxes_world: n
       writer.write_instance(folder / f"{ts}_instance{i}.png", out.instance)
     instances.append(out.instance)
     extrinsic = geometry.camera_to_agent(cam.cords, agent.lidar_pose)
-    meta[f"camera{i}"] = dict(cords=_floats(cam.cords), intrinsic=[_floats(r) for r in cam.intrinsic],
-                              extrinsic=[_floats(r, 8) for r in extrinsic])
+    meta[f"camera{i}"] = dict(
+      cords=_floats(cam.cords),
+      intrinsic=[_floats(r) for r in cam.intrinsic],
+      extrinsic=[_floats(r, 8) for r in extrinsic],
+    )
 
   ground_dist = np.linalg.norm(boxes_world[:, :2] - agent.lidar_pose[:2], axis=1)
   listed = np.flatnonzero(others & (ground_dist < cfg.label_radius))
@@ -273,20 +309,27 @@ def _write_agent_frame(cfg, agent_scene: renderer.Scene, traffic, boxes_world: n
   counts = visibility.pixel_counts(instances, traffic.ids[listed])
   visible = listed[counts >= cfg.visible_min_pixels]
   to_agent = np.linalg.inv(geometry.pose_to_matrix(agent.lidar_pose))
-  writer.write_grey(folder / f"{ts}_bev_visibility.png",
-                    visibility.bev_visibility_map(geometry.transform_boxes(to_agent, boxes_world[visible])))
+  writer.write_grey(
+    folder / f"{ts}_bev_visibility.png",
+    visibility.bev_visibility_map(geometry.transform_boxes(to_agent, boxes_world[visible])),
+  )
   if cfg.write_lidar:
     vfov = VEHICLE_LIDAR_VFOV if agent.kind == "vehicle" else UAV_LIDAR_VFOV
-    points = lidar_lib.scan(agent_scene.solids, agent.lidar_pose, cfg.lidar_channels, cfg.lidar_azimuth_steps, vfov,
-                            cfg.lidar_range)
+    points = lidar_lib.scan(
+      agent_scene.solids, agent.lidar_pose, cfg.lidar_channels, cfg.lidar_azimuth_steps, vfov, cfg.lidar_range
+    )
     writer.write_pcd(folder / f"{ts}.pcd", points)
 
 
 def _vehicle_entry(box: np.ndarray, speed_ms: float) -> dict:
   """OPV2V `vehicles` entry of a world box standing on the ground."""
-  return dict(location=_floats([box[0], box[1], 0.0]), center=_floats([0.0, 0.0, box[5] / 2]),
-              extent=_floats(box[3:6] / 2), angle=_floats([0.0, np.rad2deg(box[6]), 0.0]),
-              speed=round(float(speed_ms * 3.6), 4))
+  return dict(
+    location=_floats([box[0], box[1], 0.0]),
+    center=_floats([0.0, 0.0, box[5] / 2]),
+    extent=_floats(box[3:6] / 2),
+    angle=_floats([0.0, np.rad2deg(box[6]), 0.0]),
+    speed=round(float(speed_ms * 3.6), 4),
+  )
 
 
 def _floats(values, decimals: int = _DECIMALS) -> list[float]:

@@ -13,8 +13,14 @@ from data_prep.synth import renderer
 from gair_jax import geometry
 
 
-def scan(solids: renderer.Solids, lidar_pose: np.ndarray, channels: int, azimuth_steps: int,
-         vfov_deg: tuple[float, float], max_range: float) -> np.ndarray:
+def scan(
+  solids: renderer.Solids,
+  lidar_pose: np.ndarray,
+  channels: int,
+  azimuth_steps: int,
+  vfov_deg: tuple[float, float],
+  max_range: float,
+) -> np.ndarray:
   """One LiDAR sweep.
 
   Args:
@@ -55,8 +61,9 @@ def scan(solids: renderer.Solids, lidar_pose: np.ndarray, channels: int, azimuth
       step = 2 * np.pi / azimuth_steps
       cols = np.arange(int(np.floor(lo / step)), int(np.ceil(hi / step)) + 1) % azimuth_steps
     sub = dirs[:, cols].reshape(-1, 3)
-    t = renderer.intersect_box(origin, sub, solids.centers[i], solids.half_sizes[i],
-                               solids.yaws[i]).reshape(channels, len(cols))
+    t = renderer.intersect_box(origin, sub, solids.centers[i], solids.half_sizes[i], solids.yaws[i]).reshape(
+      channels, len(cols)
+    )
     current = rng_buf[:, cols]
     closer = t < current
     rng_buf[:, cols] = np.where(closer, t, current)

@@ -27,6 +27,7 @@ class SynthConfig:
     lidar_channels, lidar_azimuth_steps, lidar_range: LiDAR pattern and range (m).
     shadow_resolution: metres per cell of the ground shadow map.
   """
+
   image_width: int
   image_height: int
   fov_deg: float
@@ -56,29 +57,78 @@ class SynthConfig:
     return {"train": self.train_scenarios, "validate": self.validate_scenarios, "test": self.test_scenarios}
 
 
-_COMMON = dict(fov_deg=100.0, uav_fov_deg=100.0, uav_altitude=50.0, cav_radius=25.0, uav_max_offset=25.0,
-               uav_yaw_spread_deg=180.0, traffic_density=1.0, lidar_channels=64, shadow_resolution=0.25)
+_COMMON = dict(
+  fov_deg=100.0,
+  uav_fov_deg=100.0,
+  uav_altitude=50.0,
+  cav_radius=25.0,
+  uav_max_offset=25.0,
+  uav_yaw_spread_deg=180.0,
+  traffic_density=1.0,
+  lidar_channels=64,
+  shadow_resolution=0.25,
+)
 
 PRESETS = {
-    "tiny": SynthConfig(
-        image_width=160, image_height=120, train_scenarios=3, validate_scenarios=1, test_scenarios=1,
-        timestamps=5, num_cavs=3, num_uavs=2, town_blocks=3, label_radius=80.0, visible_min_pixels=3,
-        write_instance=True, write_lidar=False, lidar_azimuth_steps=512, lidar_range=100.0, **_COMMON),
-    "small": SynthConfig(
-        image_width=320, image_height=240, train_scenarios=72, validate_scenarios=8, test_scenarios=12,
-        timestamps=3, num_cavs=3, num_uavs=2, town_blocks=4, label_radius=80.0, visible_min_pixels=6,
-        write_instance=True, write_lidar=False, lidar_azimuth_steps=512, lidar_range=100.0,
-        # A 60 deg nadir view spans ~58 x 43 m from 50 m, the +-25.6 m grid of the small model
-        # (100 deg would spend most of its 320 pixels outside it, 3.7 m per stride-8 feature).
-        # Synthetic cars drive only along the street grid, so a stage-1 head sees yaws of
-        # multiples of 90 deg only; UAVs heading with their CAV (+-10 deg) keep the stage-2
-        # UAV-as-ego frames within what that frozen head can regress.
-        **{**_COMMON, "uav_fov_deg": 60.0, "uav_yaw_spread_deg": 10.0}),
-    "full": SynthConfig(
-        image_width=800, image_height=600, train_scenarios=20, validate_scenarios=4, test_scenarios=6,
-        timestamps=40, num_cavs=7, num_uavs=7, town_blocks=6, label_radius=120.0, visible_min_pixels=20,
-        write_instance=True, write_lidar=True, lidar_azimuth_steps=1024, lidar_range=120.0,
-        **{**_COMMON, "cav_radius": 35.0}),
+  "tiny": SynthConfig(
+    image_width=160,
+    image_height=120,
+    train_scenarios=3,
+    validate_scenarios=1,
+    test_scenarios=1,
+    timestamps=5,
+    num_cavs=3,
+    num_uavs=2,
+    town_blocks=3,
+    label_radius=80.0,
+    visible_min_pixels=3,
+    write_instance=True,
+    write_lidar=False,
+    lidar_azimuth_steps=512,
+    lidar_range=100.0,
+    **_COMMON,
+  ),
+  "small": SynthConfig(
+    image_width=320,
+    image_height=240,
+    train_scenarios=72,
+    validate_scenarios=8,
+    test_scenarios=12,
+    timestamps=3,
+    num_cavs=3,
+    num_uavs=2,
+    town_blocks=4,
+    label_radius=80.0,
+    visible_min_pixels=6,
+    write_instance=True,
+    write_lidar=False,
+    lidar_azimuth_steps=512,
+    lidar_range=100.0,
+    # A 60 deg nadir view spans ~58 x 43 m from 50 m, the +-25.6 m grid of the small model
+    # (100 deg would spend most of its 320 pixels outside it, 3.7 m per stride-8 feature).
+    # Synthetic cars drive only along the street grid, so a stage-1 head sees yaws of
+    # multiples of 90 deg only; UAVs heading with their CAV (+-10 deg) keep the stage-2
+    # UAV-as-ego frames within what that frozen head can regress.
+    **{**_COMMON, "uav_fov_deg": 60.0, "uav_yaw_spread_deg": 10.0},
+  ),
+  "full": SynthConfig(
+    image_width=800,
+    image_height=600,
+    train_scenarios=20,
+    validate_scenarios=4,
+    test_scenarios=6,
+    timestamps=40,
+    num_cavs=7,
+    num_uavs=7,
+    town_blocks=6,
+    label_radius=120.0,
+    visible_min_pixels=20,
+    write_instance=True,
+    write_lidar=True,
+    lidar_azimuth_steps=1024,
+    lidar_range=120.0,
+    **{**_COMMON, "cav_radius": 35.0},
+  ),
 }
 
 

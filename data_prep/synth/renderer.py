@@ -25,8 +25,7 @@ from gair_jax import geometry
 
 _NEAR = 0.05
 _BATCH_MAX_PIXELS = 4096  # boxes covering at most this many pixels are cast in one batch
-_EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4],
-                   [0, 4], [1, 5], [2, 6], [3, 7]])
+_EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6], [3, 7]])
 _GLASS = np.array([0.09, 0.11, 0.14])
 _TYRE = np.array([0.05, 0.05, 0.05])
 _HEADLIGHT = np.array([0.95, 0.95, 0.85])
@@ -46,6 +45,7 @@ class Solids:
     instance: ``(N,)`` int, value written to the instance buffer (vehicle id + 1; 0 for buildings).
     floor_heights, window_spacings: ``(N,)`` building facade pattern (ignored for vehicles).
   """
+
   centers: np.ndarray
   half_sizes: np.ndarray
   yaws: np.ndarray
@@ -61,19 +61,21 @@ class Solids:
     return np.concatenate([self.centers, 2 * self.half_sizes, self.yaws[:, None]], axis=1)
 
 
-def make_solids(buildings: town_lib.Buildings, vehicle_boxes: np.ndarray, vehicle_colors: np.ndarray,
-                vehicle_ids: np.ndarray) -> Solids:
+def make_solids(
+  buildings: town_lib.Buildings, vehicle_boxes: np.ndarray, vehicle_colors: np.ndarray, vehicle_ids: np.ndarray
+) -> Solids:
   """Buildings plus vehicles (``(M, 7)`` world boxes, ``(M, 3)`` paint, ``(M,)`` ids)."""
   m = len(vehicle_boxes)
   return Solids(
-      centers=np.concatenate([buildings.centers, vehicle_boxes[:, :3]]),
-      half_sizes=np.concatenate([buildings.half_sizes, vehicle_boxes[:, 3:6] / 2]),
-      yaws=np.concatenate([buildings.yaws, vehicle_boxes[:, 6]]),
-      albedos=np.concatenate([buildings.albedos, vehicle_colors]),
-      is_vehicle=np.concatenate([np.zeros(len(buildings.yaws), bool), np.ones(m, bool)]),
-      instance=np.concatenate([np.zeros(len(buildings.yaws), np.int64), np.asarray(vehicle_ids) + 1]),
-      floor_heights=np.concatenate([buildings.floor_heights, np.ones(m)]),
-      window_spacings=np.concatenate([buildings.window_spacings, np.ones(m)]))
+    centers=np.concatenate([buildings.centers, vehicle_boxes[:, :3]]),
+    half_sizes=np.concatenate([buildings.half_sizes, vehicle_boxes[:, 3:6] / 2]),
+    yaws=np.concatenate([buildings.yaws, vehicle_boxes[:, 6]]),
+    albedos=np.concatenate([buildings.albedos, vehicle_colors]),
+    is_vehicle=np.concatenate([np.zeros(len(buildings.yaws), bool), np.ones(m, bool)]),
+    instance=np.concatenate([np.zeros(len(buildings.yaws), np.int64), np.asarray(vehicle_ids) + 1]),
+    floor_heights=np.concatenate([buildings.floor_heights, np.ones(m)]),
+    window_spacings=np.concatenate([buildings.window_spacings, np.ones(m)]),
+  )
 
 
 def subset(solids: Solids, keep: np.ndarray) -> Solids:
@@ -91,6 +93,7 @@ class Lighting:
     tint: ``(3,)`` colour of the sunlight.
     sky_horizon, sky_zenith: ``(3,)`` sky colours.
   """
+
   sun_dir: np.ndarray
   ambient: float
   sun: float
@@ -102,12 +105,15 @@ class Lighting:
 def random_lighting(rng: np.random.Generator) -> Lighting:
   elevation = np.deg2rad(rng.uniform(25.0, 70.0))
   azimuth = rng.uniform(0, 2 * np.pi)
-  sun_dir = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth),
-                      np.sin(elevation)])
-  return Lighting(sun_dir=sun_dir, ambient=float(rng.uniform(0.35, 0.5)), sun=float(rng.uniform(0.6, 0.85)),
-                  tint=np.clip(1.0 + rng.normal(0, 0.04, 3), 0.9, 1.1),
-                  sky_horizon=np.clip(np.array([0.78, 0.84, 0.90]) + rng.normal(0, 0.03, 3), 0, 1),
-                  sky_zenith=np.clip(np.array([0.35, 0.55, 0.85]) + rng.normal(0, 0.04, 3), 0, 1))
+  sun_dir = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
+  return Lighting(
+    sun_dir=sun_dir,
+    ambient=float(rng.uniform(0.35, 0.5)),
+    sun=float(rng.uniform(0.6, 0.85)),
+    tint=np.clip(1.0 + rng.normal(0, 0.04, 3), 0.9, 1.1),
+    sky_horizon=np.clip(np.array([0.78, 0.84, 0.90]) + rng.normal(0, 0.03, 3), 0, 1),
+    sky_zenith=np.clip(np.array([0.35, 0.55, 0.85]) + rng.normal(0, 0.04, 3), 0, 1),
+  )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,6 +125,7 @@ class ShadowMap:
     resolution: metres per cell.
     mask: ``(Nx, Ny)`` bool, True where the sun is blocked.
   """
+
   origin: np.ndarray
   resolution: float
   mask: np.ndarray
@@ -180,6 +187,7 @@ class ShadowMap:
 @dataclasses.dataclass(frozen=True)
 class Scene:
   """Everything a render needs at one timestamp."""
+
   town: town_lib.Town
   solids: Solids
   lighting: Lighting
@@ -195,13 +203,13 @@ class Render:
     depth: ``(H, W)`` float32 metres along the optical axis (OpenCV z); inf = sky.
     instance: ``(H, W)`` uint16 vehicle id + 1, 0 = no vehicle.
   """
+
   rgb: np.ndarray
   depth: np.ndarray
   instance: np.ndarray
 
 
-def intersect_box(origin: np.ndarray, dirs: np.ndarray, center: np.ndarray, half: np.ndarray,
-                  yaw) -> np.ndarray:
+def intersect_box(origin: np.ndarray, dirs: np.ndarray, center: np.ndarray, half: np.ndarray, yaw) -> np.ndarray:
   """Ray parameter of the first hit of rays ``origin + t * dirs`` with boxes.
 
   Args:
@@ -287,7 +295,7 @@ def cast_camera(cam: camera_lib.PinholeCamera, solids: Solids):
     sizes = area[small]
     obj = np.repeat(small, sizes)
     offset = np.arange(sizes.sum()) - np.repeat(np.cumsum(sizes) - sizes, sizes)
-    pix = ((rects[obj, 0] + offset // cols[obj]) * cam.width + rects[obj, 2] + offset % cols[obj])
+    pix = (rects[obj, 0] + offset // cols[obj]) * cam.width + rects[obj, 2] + offset % cols[obj]
     t = intersect_box(origin, flat_dirs[pix], solids.centers[obj], solids.half_sizes[obj], solids.yaws[obj])
     found = np.isfinite(t)
     pix, obj, t = pix[found], obj[found], t[found]
@@ -298,13 +306,14 @@ def cast_camera(cam: camera_lib.PinholeCamera, solids: Solids):
     flat_hit[pix[wins]] = obj[wins]
   for i in np.flatnonzero(on_screen & (area > _BATCH_MAX_PIXELS)):
     r0, r1, c0, c1 = rects[i]
-    window = dirs[r0:r1 + 1, c0:c1 + 1]
-    t = intersect_box(origin, window.reshape(-1, 3), solids.centers[i], solids.half_sizes[i],
-                      solids.yaws[i]).reshape(window.shape[:2])
-    d_win = depth[r0:r1 + 1, c0:c1 + 1]
+    window = dirs[r0 : r1 + 1, c0 : c1 + 1]
+    t = intersect_box(origin, window.reshape(-1, 3), solids.centers[i], solids.half_sizes[i], solids.yaws[i]).reshape(
+      window.shape[:2]
+    )
+    d_win = depth[r0 : r1 + 1, c0 : c1 + 1]
     closer = t < d_win
     d_win[closer] = t[closer]
-    hit[r0:r1 + 1, c0:c1 + 1][closer] = i
+    hit[r0 : r1 + 1, c0 : c1 + 1][closer] = i
   return origin, dirs, depth, hit
 
 
@@ -340,8 +349,9 @@ def render(scene: Scene, cam: camera_lib.PinholeCamera) -> Render:
   rgb = np.clip(np.round(255.0 * np.sqrt(np.clip(colour, 0, 1))), 0, 255).astype(np.uint8)
   instance = np.zeros(flat_hit.size, np.uint16)
   instance[boxes] = scene.solids.instance[flat_hit[boxes]].astype(np.uint16)
-  return Render(rgb.reshape(cam.height, cam.width, 3), depth.astype(np.float32),
-                instance.reshape(cam.height, cam.width))
+  return Render(
+    rgb.reshape(cam.height, cam.width, 3), depth.astype(np.float32), instance.reshape(cam.height, cam.width)
+  )
 
 
 def _sky(lighting: Lighting, dirs: np.ndarray) -> np.ndarray:
@@ -362,8 +372,7 @@ def _surface(solids: Solids, idx: np.ndarray, p_world: np.ndarray) -> tuple[np.n
   sign = np.sign(q[np.arange(len(q)), axis])
   n_local = np.zeros_like(q)
   n_local[np.arange(len(q)), axis] = sign
-  normal = np.stack([c * n_local[:, 0] - s * n_local[:, 1], s * n_local[:, 0] + c * n_local[:, 1],
-                     n_local[:, 2]], -1)
+  normal = np.stack([c * n_local[:, 0] - s * n_local[:, 1], s * n_local[:, 0] + c * n_local[:, 1], n_local[:, 2]], -1)
   albedo = solids.albedos[idx].copy()
   height = local[:, 2] + half[:, 2]  # metres above the box bottom
   veh = solids.is_vehicle[idx]
@@ -386,7 +395,7 @@ def _surface(solids: Solids, idx: np.ndarray, p_world: np.ndarray) -> tuple[np.n
   albedo[low] = 0.3 * albedo[low]
   wheel_r = 0.33
   wheel_x = np.abs(np.abs(local[:, 0]) - 0.62 * half[:, 0])
-  wheel = veh & (axis == 1) & (wheel_x ** 2 + (height - wheel_r) ** 2 < wheel_r ** 2)
+  wheel = veh & (axis == 1) & (wheel_x**2 + (height - wheel_r) ** 2 < wheel_r**2)
   albedo[wheel] = _TYRE
   lamp = veh & (axis == 0) & (zf > 0.3) & (zf < 0.45) & (np.abs(q[:, 1]) > 0.6)
   albedo[lamp & (sign > 0)] = _HEADLIGHT

@@ -28,9 +28,18 @@ _SIDEWALK = np.array([0.58, 0.57, 0.54])
 _GRASS = np.array([0.22, 0.40, 0.15])
 _WHITE_MARK = np.array([0.85, 0.85, 0.82])
 _YELLOW_MARK = np.array([0.85, 0.70, 0.15])
-_BUILDING_PALETTE = np.array([
-    [0.76, 0.70, 0.58], [0.62, 0.33, 0.25], [0.60, 0.60, 0.62], [0.85, 0.84, 0.80],
-    [0.35, 0.45, 0.56], [0.40, 0.37, 0.35], [0.80, 0.66, 0.45], [0.55, 0.50, 0.60]])
+_BUILDING_PALETTE = np.array(
+  [
+    [0.76, 0.70, 0.58],
+    [0.62, 0.33, 0.25],
+    [0.60, 0.60, 0.62],
+    [0.85, 0.84, 0.80],
+    [0.35, 0.45, 0.56],
+    [0.40, 0.37, 0.35],
+    [0.80, 0.66, 0.45],
+    [0.55, 0.50, 0.60],
+  ]
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,6 +54,7 @@ class Buildings:
     floor_heights: ``(N,)`` metres between window rows.
     window_spacings: ``(N,)`` metres between window columns.
   """
+
   centers: np.ndarray
   half_sizes: np.ndarray
   yaws: np.ndarray
@@ -64,6 +74,7 @@ class Town:
     buildings: the building boxes.
     texture_seed: seeds the ground's procedural noise.
   """
+
   road_xs: np.ndarray
   road_ys: np.ndarray
   extent: np.ndarray
@@ -87,10 +98,15 @@ def make_town(rng: np.random.Generator, blocks: int) -> Town:
       y0, y1 = road_ys[j] + margin, road_ys[j + 1] - margin
       _fill_block(rng, x0, x1, y0, y1, parts)
   centers, half_sizes, yaws, albedos, floors, windows = (np.asarray(p, dtype=np.float64) for p in parts)
-  buildings = Buildings(centers.reshape(-1, 3), half_sizes.reshape(-1, 3), yaws.reshape(-1),
-                        albedos.reshape(-1, 3), floors.reshape(-1), windows.reshape(-1))
-  return Town(road_xs, road_ys, np.array([road_xs[-1], road_ys[-1]]), buildings,
-              int(rng.integers(0, 2**31 - 1)))
+  buildings = Buildings(
+    centers.reshape(-1, 3),
+    half_sizes.reshape(-1, 3),
+    yaws.reshape(-1),
+    albedos.reshape(-1, 3),
+    floors.reshape(-1),
+    windows.reshape(-1),
+  )
+  return Town(road_xs, road_ys, np.array([road_xs[-1], road_ys[-1]]), buildings, int(rng.integers(0, 2**31 - 1)))
 
 
 def _fill_block(rng, x0, x1, y0, y1, parts) -> None:
@@ -168,7 +184,7 @@ def ground_albedo(town: Town, x: np.ndarray, y: np.ndarray) -> np.ndarray:
   out = np.empty(x.shape + (3,))
   out[:] = _GRASS * (0.8 + 0.4 * noise)[:, None]
   out[road] = _ASPHALT * (0.95 + 0.1 * noise[road])[:, None]
-  tiles = ((np.abs(np.mod(x, 1.5)) < 0.06) | (np.abs(np.mod(y, 1.5)) < 0.06))
+  tiles = (np.abs(np.mod(x, 1.5)) < 0.06) | (np.abs(np.mod(y, 1.5)) < 0.06)
   side_col = _SIDEWALK * (0.95 + 0.1 * noise)[:, None] * np.where(tiles, 0.8, 1.0)[:, None]
   out[sidewalk] = side_col[sidewalk]
 
@@ -183,8 +199,13 @@ def ground_albedo(town: Town, x: np.ndarray, y: np.ndarray) -> np.ndarray:
   # Zebra crosswalks just before each intersection.
   for lateral, cross_off, on in ((off_x_road, off_y_road, on_x_road), (off_y_road, off_x_road, on_y_road)):
     c = np.abs(cross_off)
-    zebra = (on & (c > ROAD_HALF_WIDTH + 0.5) & (c < ROAD_HALF_WIDTH + 3.5)
-             & (np.abs(lateral) < LANE_WIDTH * LANES_PER_DIRECTION) & (np.mod(lateral, 1.2) < 0.6))
+    zebra = (
+      on
+      & (c > ROAD_HALF_WIDTH + 0.5)
+      & (c < ROAD_HALF_WIDTH + 3.5)
+      & (np.abs(lateral) < LANE_WIDTH * LANES_PER_DIRECTION)
+      & (np.mod(lateral, 1.2) < 0.6)
+    )
     out[zebra] = _WHITE_MARK * 0.95
   return out
 

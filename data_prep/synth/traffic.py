@@ -17,16 +17,28 @@ from data_prep.synth import town as town_lib
 
 # (length, width, height) ranges and sampling weight of each vehicle class.
 _CLASSES = (
-    ((3.6, 4.0), (1.60, 1.75), (1.40, 1.52), 0.20),  # compact
-    ((4.2, 4.9), (1.78, 1.95), (1.40, 1.55), 0.40),  # sedan
-    ((4.5, 5.0), (1.90, 2.05), (1.65, 1.85), 0.25),  # SUV
-    ((5.0, 5.6), (2.00, 2.15), (2.00, 2.30), 0.10),  # van
-    ((6.5, 8.0), (2.30, 2.50), (2.80, 3.20), 0.05),  # box truck
+  ((3.6, 4.0), (1.60, 1.75), (1.40, 1.52), 0.20),  # compact
+  ((4.2, 4.9), (1.78, 1.95), (1.40, 1.55), 0.40),  # sedan
+  ((4.5, 5.0), (1.90, 2.05), (1.65, 1.85), 0.25),  # SUV
+  ((5.0, 5.6), (2.00, 2.15), (2.00, 2.30), 0.10),  # van
+  ((6.5, 8.0), (2.30, 2.50), (2.80, 3.20), 0.05),  # box truck
 )
-_PAINT = np.array([
-    [0.92, 0.92, 0.92], [0.05, 0.05, 0.06], [0.62, 0.63, 0.65], [0.35, 0.36, 0.38],
-    [0.70, 0.08, 0.08], [0.10, 0.22, 0.60], [0.06, 0.10, 0.25], [0.12, 0.35, 0.15],
-    [0.85, 0.70, 0.10], [0.80, 0.40, 0.10], [0.45, 0.30, 0.20], [0.55, 0.75, 0.85]])
+_PAINT = np.array(
+  [
+    [0.92, 0.92, 0.92],
+    [0.05, 0.05, 0.06],
+    [0.62, 0.63, 0.65],
+    [0.35, 0.36, 0.38],
+    [0.70, 0.08, 0.08],
+    [0.10, 0.22, 0.60],
+    [0.06, 0.10, 0.25],
+    [0.12, 0.35, 0.15],
+    [0.85, 0.70, 0.10],
+    [0.80, 0.40, 0.10],
+    [0.45, 0.30, 0.20],
+    [0.55, 0.75, 0.85],
+  ]
+)
 _PAINT_WEIGHTS = np.array([0.18, 0.16, 0.14, 0.10, 0.08, 0.08, 0.05, 0.04, 0.04, 0.04, 0.04, 0.05])
 FIRST_VEHICLE_ID = 100
 FIRST_UAV_ID = 9000
@@ -49,6 +61,7 @@ class Traffic:
     parked: ``(N,)`` bool, stands in a parking strip.
     wrap: ``(2,)`` along-road interval over which moving vehicles wrap.
   """
+
   ids: np.ndarray
   sizes: np.ndarray
   colors: np.ndarray
@@ -66,8 +79,9 @@ class Traffic:
     s = lo + np.mod(self.s0 + self.direction * self.speed * t - lo, hi - lo)
     x = np.where(self.along_x, s, self.lateral)
     y = np.where(self.along_x, self.lateral, s)
-    yaw = np.where(self.along_x, np.where(self.direction > 0, 0.0, np.pi),
-                   np.where(self.direction > 0, np.pi / 2, -np.pi / 2))
+    yaw = np.where(
+      self.along_x, np.where(self.direction > 0, 0.0, np.pi), np.where(self.direction > 0, np.pi / 2, -np.pi / 2)
+    )
     return np.stack([x, y, np.zeros_like(x)], axis=-1), yaw
 
   def boxes_world(self, t: float) -> np.ndarray:
@@ -108,12 +122,17 @@ def make_traffic(rng: np.random.Generator, town: town_lib.Town, density: float =
   ids = FIRST_VEHICLE_ID + rng.permutation(n)
   cols = list(zip(*rows))
   return Traffic(
-      ids=ids.astype(np.int64), sizes=np.array(cols[0]).reshape(n, 3),
-      colors=np.array(cols[1]).reshape(n, 3), along_x=np.array(cols[2], dtype=bool),
-      lateral=np.array(cols[3], dtype=np.float64), s0=np.array(cols[4], dtype=np.float64),
-      direction=np.array(cols[5], dtype=np.float64), speed=np.array(cols[6], dtype=np.float64),
-      parked=np.array(cols[7], dtype=bool),
-      wrap=np.array([-_EDGE_MARGIN, max(town.extent) + _EDGE_MARGIN]))
+    ids=ids.astype(np.int64),
+    sizes=np.array(cols[0]).reshape(n, 3),
+    colors=np.array(cols[1]).reshape(n, 3),
+    along_x=np.array(cols[2], dtype=bool),
+    lateral=np.array(cols[3], dtype=np.float64),
+    s0=np.array(cols[4], dtype=np.float64),
+    direction=np.array(cols[5], dtype=np.float64),
+    speed=np.array(cols[6], dtype=np.float64),
+    parked=np.array(cols[7], dtype=bool),
+    wrap=np.array([-_EDGE_MARGIN, max(town.extent) + _EDGE_MARGIN]),
+  )
 
 
 def _spawn_moving_lane(rng, rows, along_x, lateral, direction, lo, hi, density):
@@ -144,8 +163,11 @@ def _spawn_parked(rng, rows, town, along_x, lateral, extent, density):
     size, paint = _sample_vehicle(rng)
     size[1] = min(size[1], 2.1)
     lo, hi = s, s + size[0]
-    if rng.uniform() < 0.35 * density and not np.any(
-        town_lib.intersection_zone(town, along_x, np.array([lo, hi]), pad=4.0)) and size[0] < 6:
+    if (
+      rng.uniform() < 0.35 * density
+      and not np.any(town_lib.intersection_zone(town, along_x, np.array([lo, hi]), pad=4.0))
+      and size[0] < 6
+    ):
       rows.append((size, paint, along_x, lateral, s + size[0] / 2, rng.choice([-1, 1]), 0.0, True))
     s = hi + rng.uniform(0.8, 3.0)
 
@@ -162,6 +184,7 @@ class UavPlan:
     yaw0, yaw_rate: heading relative to the followed CAV's heading (degrees) and its
       drift (degrees per second).
   """
+
   uav_id: int
   cav_index: int
   offset: np.ndarray
@@ -209,10 +232,16 @@ def plan_uavs(rng, count: int, num_cavs: int, max_offset: float, yaw_spread: flo
   for k in range(count):
     radius = rng.uniform(3.0, max_offset)
     angle = rng.uniform(0, 2 * np.pi)
-    plans.append(UavPlan(
-        uav_id=FIRST_UAV_ID + k, cav_index=k % num_cavs,
+    plans.append(
+      UavPlan(
+        uav_id=FIRST_UAV_ID + k,
+        cav_index=k % num_cavs,
         offset=radius * np.array([np.cos(angle), np.sin(angle)]),
-        drift_amp=rng.uniform(0.3, 1.5, 2), drift_freq=rng.uniform(0.05, 0.2, 2),
-        drift_phase=rng.uniform(0, 2 * np.pi, 2), yaw0=float(rng.uniform(-yaw_spread, yaw_spread)),
-        yaw_rate=float(rng.uniform(-5, 5))))
+        drift_amp=rng.uniform(0.3, 1.5, 2),
+        drift_freq=rng.uniform(0.05, 0.2, 2),
+        drift_phase=rng.uniform(0, 2 * np.pi, 2),
+        yaw0=float(rng.uniform(-yaw_spread, yaw_spread)),
+        yaw_rate=float(rng.uniform(-5, 5)),
+      )
+    )
   return plans

@@ -25,7 +25,7 @@ def pixel_counts(instances: list[np.ndarray], ids: np.ndarray) -> np.ndarray:
   total = np.zeros(int(ids.max()) + 2, np.int64)
   for inst in instances:
     counts = np.bincount(inst.reshape(-1).astype(np.int64), minlength=total.size)
-    total += counts[:total.size]
+    total += counts[: total.size]
   return total[ids + 1]
 
 
@@ -51,8 +51,7 @@ def bev_visibility_map(boxes_agent: np.ndarray) -> np.ndarray:
     if len(rows) and len(cols):
       px, py = np.meshgrid(xs[rows] - box[0], ys[cols] - box[1], indexing="ij")
       c, s = np.cos(box[6]), np.sin(box[6])
-      inside = ((np.abs(c * px + s * py) <= box[3] / 2 + margin)
-                & (np.abs(-s * px + c * py) <= box[4] / 2 + margin))
+      inside = (np.abs(c * px + s * py) <= box[3] / 2 + margin) & (np.abs(-s * px + c * py) <= box[4] / 2 + margin)
       out[np.ix_(rows, cols)] |= np.where(inside, 255, 0).astype(np.uint8)
     r, cc = geometry.bev_visibility_pixel(box[0], box[1], MAP_RESOLUTION, MAP_SIZE)
     if 0 <= r < MAP_SIZE and 0 <= cc < MAP_SIZE:

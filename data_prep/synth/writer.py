@@ -49,9 +49,11 @@ def write_yaml(path: pathlib.Path, data: dict) -> None:
 def write_pcd(path: pathlib.Path, points: np.ndarray) -> None:
   """``(P, 4)`` x y z intensity -> ASCII PCD v0.7."""
   points = np.asarray(points, dtype=np.float32).reshape(-1, 4)
-  header = ("# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z intensity\n"
-            "SIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n"
-            f"WIDTH {len(points)}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {len(points)}\nDATA ascii\n")
+  header = (
+    "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z intensity\n"
+    "SIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n"
+    f"WIDTH {len(points)}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {len(points)}\nDATA ascii\n"
+  )
   with open(path, "w") as f:
     f.write(header)
     np.savetxt(f, points, fmt="%.3f %.3f %.3f %.2f")
@@ -71,7 +73,7 @@ def begin_scenario(split_dir: pathlib.Path, name: str) -> pathlib.Path | None:
 
 def finish_scenario(partial: pathlib.Path) -> pathlib.Path:
   """Renames a fully written ``<name>.partial`` folder to ``<name>``."""
-  final = partial.with_name(partial.name[:-len(PARTIAL_SUFFIX)])
+  final = partial.with_name(partial.name[: -len(PARTIAL_SUFFIX)])
   partial.rename(final)
   return final
 

@@ -32,6 +32,7 @@ class CameraAugmentation:
     crop_left_top: `(left, top)` of the crop in the resized image (may be < 0).
     rotate_deg: counter-clockwise rotation about the crop's centre, degrees.
   """
+
   raw_hw: tuple[int, int]
   final_hw: tuple[int, int]
   resize_wh: tuple[int, int]
@@ -56,8 +57,9 @@ class CameraAugmentation:
     return post_rot.astype(np.float32), post_trans.astype(np.float32)
 
 
-def sample_augmentation(raw_hw, final_hw, *, resize_lim, bot_pct_lim, rot_lim,
-                        rng: np.random.Generator | None) -> CameraAugmentation:
+def sample_augmentation(
+  raw_hw, final_hw, *, resize_lim, bot_pct_lim, rot_lim, rng: np.random.Generator | None
+) -> CameraAugmentation:
   """Draws one camera's augmentation; `rng=None` gives HEAL's deterministic eval transform."""
   h, w = (int(v) for v in raw_hw)
   fh, fw = (int(v) for v in final_hw)

@@ -21,27 +21,29 @@ class Frame:
   Camera images and depths stay as the source gave them (PNG bytes or NumPy
   arrays) so that only the cameras a sample uses are decoded.
   """
-  name: str                      # "<scenario>/<timestamp>", used in error messages
-  agent_ids: np.ndarray          # (A,) int64
-  agent_kinds: np.ndarray        # (A,) int32, agents.VEHICLE or agents.UAV
-  lidar_poses: np.ndarray        # (A, 6) float64, world pose of each agent frame
-  camera_agent: np.ndarray       # (K,) int32, index into the agent axis
-  camera_slot: np.ndarray        # (K,) int32
+
+  name: str  # "<scenario>/<timestamp>", used in error messages
+  agent_ids: np.ndarray  # (A,) int64
+  agent_kinds: np.ndarray  # (A,) int32, agents.VEHICLE or agents.UAV
+  lidar_poses: np.ndarray  # (A, 6) float64, world pose of each agent frame
+  camera_agent: np.ndarray  # (K,) int32, index into the agent axis
+  camera_slot: np.ndarray  # (K,) int32
   camera_intrinsics: np.ndarray  # (K, 3, 3) float32, of the raw image
-  camera_to_agent: np.ndarray    # (K, 4, 4) float32, OpenCV camera -> agent frame
-  camera_images: Sequence[Any]   # K entries: PNG bytes or (H, W, 3) uint8
-  camera_depths: Sequence[Any]   # K entries: PNG bytes or (H, W[, 1]) uint16 centimetres
-  box_ids: np.ndarray            # (M,) int64
-  boxes_world: np.ndarray        # (M, 7) float64, world frame
-  box_visible: np.ndarray        # (M, A) bool
+  camera_to_agent: np.ndarray  # (K, 4, 4) float32, OpenCV camera -> agent frame
+  camera_images: Sequence[Any]  # K entries: PNG bytes or (H, W, 3) uint8
+  camera_depths: Sequence[Any]  # K entries: PNG bytes or (H, W[, 1]) uint16 centimetres
+  box_ids: np.ndarray  # (M,) int64
+  boxes_world: np.ndarray  # (M, 7) float64, world frame
+  box_visible: np.ndarray  # (M, A) bool
 
   def cameras_of(self, agent_index: int, num_cameras: int) -> np.ndarray:
     """Camera indices `(num_cameras,)` of one agent, ordered by camera slot."""
     cams = np.flatnonzero(self.camera_agent == agent_index)
     if cams.size != num_cameras:
       raise ValueError(
-          f"{self.name}: field 'camera_agent' gives agent {int(self.agent_ids[agent_index])} "
-          f"{cams.size} cameras, expected {num_cameras}")
+        f"{self.name}: field 'camera_agent' gives agent {int(self.agent_ids[agent_index])} "
+        f"{cams.size} cameras, expected {num_cameras}"
+      )
     return cams[np.argsort(self.camera_slot[cams], kind="stable")]
 
 
@@ -73,8 +75,9 @@ def parse_example(example: Mapping[str, Any]) -> Frame:
   a = agent_ids.shape[0]
   agent_kinds = _array(example, name, "agent_kinds", np.int32, (a,))
   if not np.isin(agent_kinds, list(agents.NAMES)).all():
-    raise ValueError(f"{name}: field 'agent_kinds' has values {np.unique(agent_kinds)}, expected one of "
-                     f"{agents.NAMES} (kind: name)")
+    raise ValueError(
+      f"{name}: field 'agent_kinds' has values {np.unique(agent_kinds)}, expected one of {agents.NAMES} (kind: name)"
+    )
   camera_agent = _array(example, name, "camera_agent", np.int32, (None,))
   k = camera_agent.shape[0]
   if k and (camera_agent.min() < 0 or camera_agent.max() >= a):
@@ -84,22 +87,23 @@ def parse_example(example: Mapping[str, Any]) -> Frame:
   images, depths = example.get("camera_images"), example.get("camera_depths")
   for field, seq in (("camera_images", images), ("camera_depths", depths)):
     if seq is None or len(seq) != k:
-      raise ValueError(f"{name}: field {field!r} has {0 if seq is None else len(seq)} entries, "
-                       f"expected {k} (one per camera)")
+      raise ValueError(
+        f"{name}: field {field!r} has {0 if seq is None else len(seq)} entries, expected {k} (one per camera)"
+      )
   return Frame(
-      name=name,
-      agent_ids=agent_ids,
-      agent_kinds=agent_kinds,
-      lidar_poses=_array(example, name, "lidar_poses", np.float64, (a, 6)),
-      camera_agent=camera_agent,
-      camera_slot=_array(example, name, "camera_slot", np.int32, (k,)),
-      camera_intrinsics=_array(example, name, "camera_intrinsics", np.float32, (k, 3, 3)),
-      camera_to_agent=_array(example, name, "camera_to_agent", np.float32, (k, 4, 4)),
-      camera_images=images,
-      camera_depths=depths,
-      box_ids=box_ids,
-      boxes_world=_array(example, name, "boxes_world", np.float64, (m, 7)),
-      box_visible=_array(example, name, "box_visible", bool, (m, a)),
+    name=name,
+    agent_ids=agent_ids,
+    agent_kinds=agent_kinds,
+    lidar_poses=_array(example, name, "lidar_poses", np.float64, (a, 6)),
+    camera_agent=camera_agent,
+    camera_slot=_array(example, name, "camera_slot", np.int32, (k,)),
+    camera_intrinsics=_array(example, name, "camera_intrinsics", np.float32, (k, 3, 3)),
+    camera_to_agent=_array(example, name, "camera_to_agent", np.float32, (k, 4, 4)),
+    camera_images=images,
+    camera_depths=depths,
+    box_ids=box_ids,
+    boxes_world=_array(example, name, "boxes_world", np.float64, (m, 7)),
+    box_visible=_array(example, name, "box_visible", bool, (m, a)),
   )
 
 
@@ -125,8 +129,9 @@ def ego_candidates(agent_ids, agent_kinds, ego_kind: str, all_egos: bool) -> np.
   return egos if all_egos else egos[:1]
 
 
-def select_agents(frame: Frame, ego_index: int, *, comm_range: float, max_vehicles: int,
-                  max_uavs: int) -> tuple[np.ndarray, np.ndarray]:
+def select_agents(
+  frame: Frame, ego_index: int, *, comm_range: float, max_vehicles: int, max_uavs: int
+) -> tuple[np.ndarray, np.ndarray]:
   """The sample's agents: the ego and collaborators within `comm_range`.
 
   The ego takes slot 0 of its group; the other agents whose 2-D distance to the

@@ -47,8 +47,9 @@ def pad_boxes(boxes, ids, max_boxes: int, where: str):
   boxes = np.asarray(boxes, np.float64).reshape(-1, 7)
   ids = np.asarray(ids, np.int64)
   if boxes.shape[0] > max_boxes:
-    warnings.warn(f"{where}: {boxes.shape[0]} boxes exceed data.max_boxes={max_boxes}; "
-                  "keeping the nearest", stacklevel=2)
+    warnings.warn(
+      f"{where}: {boxes.shape[0]} boxes exceed data.max_boxes={max_boxes}; keeping the nearest", stacklevel=2
+    )
     keep = np.sort(np.argsort(np.linalg.norm(boxes[:, :2], axis=-1), kind="stable")[:max_boxes])
     boxes, ids = boxes[keep], ids[keep]
   n = boxes.shape[0]
@@ -77,8 +78,10 @@ def boxes_in_frame(frame: Frame, frame_agent: int, observers, excluded_ids, limi
   """
   world_to_agent = np.linalg.inv(geometry.pose_to_matrix(frame.lidar_poses[frame_agent]))
   boxes = geometry.transform_boxes(world_to_agent, frame.boxes_world)
-  keep = (in_range(boxes, limits)
-          & frame.box_visible[:, np.asarray(observers, np.int64)].any(axis=-1)
-          & ~np.isin(frame.box_ids, np.asarray(excluded_ids, np.int64)))
+  keep = (
+    in_range(boxes, limits)
+    & frame.box_visible[:, np.asarray(observers, np.int64)].any(axis=-1)
+    & ~np.isin(frame.box_ids, np.asarray(excluded_ids, np.int64))
+  )
   where = f"{frame.name} (agent {int(frame.agent_ids[frame_agent])})"
   return pad_boxes(boxes[keep], frame.box_ids[keep], max_boxes, where)

@@ -65,19 +65,29 @@ def open_split(data_dir, split: str):
   """
   dataset_dir = pathlib.Path(data_dir) / DATASET_NAME
   if not any(dataset_dir.glob("*/dataset_info.json")):
-    raise FileNotFoundError(f"no {DATASET_NAME} dataset under {pathlib.Path(data_dir).absolute()} "
-                            f"(config field data.data_dir); build it with {BUILD_COMMAND}")
+    raise FileNotFoundError(
+      f"no {DATASET_NAME} dataset under {pathlib.Path(data_dir).absolute()} "
+      f"(config field data.data_dir); build it with {BUILD_COMMAND}"
+    )
   try:
-    return tfds.data_source(DATASET_NAME, split=split, data_dir=str(data_dir), download=False,
-                            decoders={name: _KeepEncoded() for name in ENCODED_FEATURES})
+    return tfds.data_source(
+      DATASET_NAME,
+      split=split,
+      data_dir=str(data_dir),
+      download=False,
+      decoders={name: _KeepEncoded() for name in ENCODED_FEATURES},
+    )
   except (ValueError, KeyError) as e:
     raise FileNotFoundError(f"{dataset_dir}: split {split!r} is not in the dataset: {e}") from e
 
 
 def build_index(source: Sequence[Any], ego_kind: str, all_egos: bool) -> np.ndarray:
   """`(P, 2)` int64 `(example index, ego agent index)` pairs; frames without a valid ego are skipped."""
-  pairs = [(i, ego) for i in range(len(source))
-           for ego in ego_candidates(source[i]["agent_ids"], source[i]["agent_kinds"], ego_kind, all_egos)]
+  pairs = [
+    (i, ego)
+    for i in range(len(source))
+    for ego in ego_candidates(source[i]["agent_ids"], source[i]["agent_kinds"], ego_kind, all_egos)
+  ]
   return np.asarray(pairs, np.int64).reshape(-1, 2)
 
 
@@ -92,13 +102,15 @@ class _SampleTransform:
 
   def __call__(self, pair, rng: np.random.Generator) -> dict[str, np.ndarray]:
     frame = parse_example(self._source[int(pair[0])])
-    return make_sample(frame, int(pair[1]), self._config, lidar_range=self._lidar_range,
-                       augment_images=self._augment, rng=rng)
+    return make_sample(
+      frame, int(pair[1]), self._config, lidar_range=self._lidar_range, augment_images=self._augment, rng=rng
+    )
 
 
 def _process(process_index, process_count) -> tuple[int, int]:
   if process_index is None or process_count is None:
     import jax  # pylint: disable=g-import-not-at-top  (only for the defaults)
+
     process_index = jax.process_index() if process_index is None else process_index
     process_count = jax.process_count() if process_count is None else process_count
   if not 0 <= process_index < process_count:
@@ -128,10 +140,19 @@ class _ProcessRows(collections.abc.Sequence):
     return batch * self._global_batch + self._first_row + row
 
 
-def dataset_from_source(source: Sequence[Any], data_config, *, seed: int, train: bool, lidar_range,
-                        process_index: int | None = None, process_count: int | None = None,
-                        num_epochs: int | None = 1, index: np.ndarray | None = None,
-                        start_batch: int = 0) -> grain.IterDataset:
+def dataset_from_source(
+  source: Sequence[Any],
+  data_config,
+  *,
+  seed: int,
+  train: bool,
+  lidar_range,
+  process_index: int | None = None,
+  process_count: int | None = None,
+  num_epochs: int | None = 1,
+  index: np.ndarray | None = None,
+  start_batch: int = 0,
+) -> grain.IterDataset:
   """Batched samples from any random-access sequence of §2 examples.
 
   Args:
@@ -157,8 +178,7 @@ def dataset_from_source(source: Sequence[Any], data_config, *, seed: int, train:
   """
   process_index, process_count = _process(process_index, process_count)
   if data_config.batch_size % process_count:
-    raise ValueError(f"data.batch_size={data_config.batch_size} is not divisible by "
-                     f"process_count={process_count}")
+    raise ValueError(f"data.batch_size={data_config.batch_size} is not divisible by process_count={process_count}")
   if index is None:
     index = build_index(source, data_config.ego_kind, train and data_config.all_egos_train)
   per_process_batch = data_config.batch_size // process_count
@@ -173,19 +193,36 @@ def dataset_from_source(source: Sequence[Any], data_config, *, seed: int, train:
   ds = ds.random_map(transform, seed=aug_seed)
   if train:
     rows = _ProcessRows(len(ds), data_config.batch_size, process_index * per_process_batch, per_process_batch)
-    ds = ds.slice(rows)[start_batch * per_process_batch:]
-  read_options = grain.ReadOptions(num_threads=data_config.read_threads,
-                                   prefetch_buffer_size=data_config.prefetch_batches * per_process_batch)
+    ds = ds.slice(rows)[start_batch * per_process_batch :]
+  read_options = grain.ReadOptions(
+    num_threads=data_config.read_threads, prefetch_buffer_size=data_config.prefetch_batches * per_process_batch
+  )
   return ds.to_iter_dataset(read_options).batch(per_process_batch, drop_remainder=train)
 
 
-def make_dataset(data_config, data_dir, split: str, *, seed: int, train: bool, lidar_range,
-                 process_index: int | None = None, process_count: int | None = None,
-                 num_epochs: int | None = 1) -> grain.IterDataset:
+def make_dataset(
+  data_config,
+  data_dir,
+  split: str,
+  *,
+  seed: int,
+  train: bool,
+  lidar_range,
+  process_index: int | None = None,
+  process_count: int | None = None,
+  num_epochs: int | None = 1,
+) -> grain.IterDataset:
   """`dataset_from_source` on the `opv2v_air` TFDS split `split` under `data_dir`."""
-  return dataset_from_source(open_split(data_dir, split), data_config, seed=seed, train=train,
-                             lidar_range=lidar_range, process_index=process_index,
-                             process_count=process_count, num_epochs=num_epochs)
+  return dataset_from_source(
+    open_split(data_dir, split),
+    data_config,
+    seed=seed,
+    train=train,
+    lidar_range=lidar_range,
+    process_index=process_index,
+    process_count=process_count,
+    num_epochs=num_epochs,
+  )
 
 
 def iterate(dataset: grain.IterDataset) -> grain.DatasetIterator:

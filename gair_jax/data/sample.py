@@ -18,8 +18,10 @@ from gair_jax.data.frame import Frame, select_agents
 VEHICLE_CAMERAS = 4
 UAV_CAMERAS = 1
 # (prefix, agent kind, cameras per agent, data-config field of the final image size)
-GROUPS = ((agents.GROUPS[agents.VEHICLE], agents.VEHICLE, VEHICLE_CAMERAS, "veh_final_dim"),
-          (agents.GROUPS[agents.UAV], agents.UAV, UAV_CAMERAS, "uav_final_dim"))
+GROUPS = (
+  (agents.GROUPS[agents.VEHICLE], agents.VEHICLE, VEHICLE_CAMERAS, "veh_final_dim"),
+  (agents.GROUPS[agents.UAV], agents.UAV, UAV_CAMERAS, "uav_final_dim"),
+)
 
 
 def _noisy_poses(poses, pos_std: float, yaw_std: float, rng: np.random.Generator) -> np.ndarray:
@@ -39,41 +41,61 @@ def _camera_block(frame: Frame, cams, final_hw, config, rng):
     depth = augment.decode_depth(frame.camera_depths[cam])
     raw_hw = (image.height, image.width)
     if depth.shape != raw_hw:
-      raise ValueError(f"{frame.name}: field 'camera_depths'[{cam}] has shape {depth.shape}, "
-                       f"but its image has {raw_hw}")
-    aug = augment.sample_augmentation(raw_hw, final_hw, resize_lim=config.resize_lim,
-                                      bot_pct_lim=config.bot_pct_lim, rot_lim=config.rot_lim, rng=rng)
+      raise ValueError(
+        f"{frame.name}: field 'camera_depths'[{cam}] has shape {depth.shape}, but its image has {raw_hw}"
+      )
+    aug = augment.sample_augmentation(
+      raw_hw, final_hw, resize_lim=config.resize_lim, bot_pct_lim=config.bot_pct_lim, rot_lim=config.rot_lim, rng=rng
+    )
     images.append(augment.augment_image(image, aug))
     depths.append(augment.augment_depth(depth, aug))
     rot, trans = aug.pixel_map()
     post_rots.append(rot)
     post_trans.append(trans)
-  return (np.stack(images), np.stack(depths), frame.camera_intrinsics[cams],
-          frame.camera_to_agent[cams], np.stack(post_rots), np.stack(post_trans))
+  return (
+    np.stack(images),
+    np.stack(depths),
+    frame.camera_intrinsics[cams],
+    frame.camera_to_agent[cams],
+    np.stack(post_rots),
+    np.stack(post_trans),
+  )
 
 
-def _group(frame: Frame, prefix: str, kind: int, num_cams: int, final_hw, indices, max_agents: int,
-           ego_index: int, sample_agents, config, lidar_range, aug_rng, noise_rng) -> dict[str, np.ndarray]:
+def _group(
+  frame: Frame,
+  prefix: str,
+  kind: int,
+  num_cams: int,
+  final_hw,
+  indices,
+  max_agents: int,
+  ego_index: int,
+  sample_agents,
+  config,
+  lidar_range,
+  aug_rng,
+  noise_rng,
+) -> dict[str, np.ndarray]:
   """The `{prefix}_*` fields of one agent group, padded to `max_agents`."""
   fh, fw = (int(v) for v in final_hw)
   n, m = max_agents, config.max_boxes
   out = {
-      f"{prefix}_mask": np.zeros((n,), bool),
-      f"{prefix}_ids": np.full((n,), -1, np.int32),
-      f"{prefix}_images": np.zeros((n, num_cams, fh, fw, 3), np.float32),
-      f"{prefix}_depth": np.zeros((n, num_cams, fh, fw), np.float32),
-      f"{prefix}_intrinsics": np.zeros((n, num_cams, 3, 3), np.float32),
-      f"{prefix}_cam_to_agent": np.zeros((n, num_cams, 4, 4), np.float32),
-      f"{prefix}_post_rot": np.zeros((n, num_cams, 3, 3), np.float32),
-      f"{prefix}_post_trans": np.zeros((n, num_cams, 3), np.float32),
-      f"{prefix}_agent_to_ego": np.zeros((n, 4, 4), np.float32),
-      f"{prefix}_pose": np.zeros((n, 6), np.float32),
-      f"{prefix}_gt_boxes": np.zeros((n, m, 7), np.float32),
-      f"{prefix}_gt_mask": np.zeros((n, m), bool),
+    f"{prefix}_mask": np.zeros((n,), bool),
+    f"{prefix}_ids": np.full((n,), -1, np.int32),
+    f"{prefix}_images": np.zeros((n, num_cams, fh, fw, 3), np.float32),
+    f"{prefix}_depth": np.zeros((n, num_cams, fh, fw), np.float32),
+    f"{prefix}_intrinsics": np.zeros((n, num_cams, 3, 3), np.float32),
+    f"{prefix}_cam_to_agent": np.zeros((n, num_cams, 4, 4), np.float32),
+    f"{prefix}_post_rot": np.zeros((n, num_cams, 3, 3), np.float32),
+    f"{prefix}_post_trans": np.zeros((n, num_cams, 3), np.float32),
+    f"{prefix}_agent_to_ego": np.zeros((n, 4, 4), np.float32),
+    f"{prefix}_pose": np.zeros((n, 6), np.float32),
+    f"{prefix}_gt_boxes": np.zeros((n, m, 7), np.float32),
+    f"{prefix}_gt_mask": np.zeros((n, m), bool),
   }
   ego_pose = frame.lidar_poses[ego_index]
-  noisy = _noisy_poses(frame.lidar_poses[indices], config.pose_noise_pos_std,
-                       config.pose_noise_yaw_std, noise_rng)
+  noisy = _noisy_poses(frame.lidar_poses[indices], config.pose_noise_pos_std, config.pose_noise_yaw_std, noise_rng)
   limits = labels.range_limits(lidar_range, kind, config.uav_label_z_range)
   excluded = frame.agent_ids[sample_agents]
   for slot, agent in enumerate(indices):
@@ -92,8 +114,9 @@ def _group(frame: Frame, prefix: str, kind: int, num_cams: int, final_hw, indice
   return out
 
 
-def make_sample(frame: Frame, ego_index: int, config, *, lidar_range, augment_images: bool,
-                rng: np.random.Generator) -> dict[str, Any]:
+def make_sample(
+  frame: Frame, ego_index: int, config, *, lidar_range, augment_images: bool, rng: np.random.Generator
+) -> dict[str, Any]:
   """Builds the §3 sample of `frame` seen from agent `ego_index`.
 
   Args:
@@ -110,25 +133,42 @@ def make_sample(frame: Frame, ego_index: int, config, *, lidar_range, augment_im
   # Child generators seeded from draws, not `rng.spawn` (whose counter lives in
   # the generator's seed sequence, which grain reuses across samples).
   aug_rng, noise_rng = (np.random.default_rng(s) for s in rng.integers(0, 2**63, size=2))
-  vehicles, uavs = select_agents(frame, ego_index, comm_range=config.comm_range,
-                                 max_vehicles=config.max_vehicles, max_uavs=config.max_uavs)
+  vehicles, uavs = select_agents(
+    frame, ego_index, comm_range=config.comm_range, max_vehicles=config.max_vehicles, max_uavs=config.max_uavs
+  )
   sample_agents = np.concatenate([vehicles, uavs])
   ego_kind = int(frame.agent_kinds[ego_index])
   limits = labels.range_limits(lidar_range, ego_kind, config.uav_label_z_range)
   gt_boxes, gt_mask, gt_ids = labels.boxes_in_frame(
-      frame, ego_index, sample_agents, frame.agent_ids[sample_agents], limits, config.max_boxes)
+    frame, ego_index, sample_agents, frame.agent_ids[sample_agents], limits, config.max_boxes
+  )
   sample = {
-      "ego_kind": np.int32(ego_kind),
-      "ego_pose": frame.lidar_poses[ego_index].astype(np.float32),
-      "gt_boxes": gt_boxes,
-      "gt_mask": gt_mask,
-      "gt_ids": gt_ids,
+    "ego_kind": np.int32(ego_kind),
+    "ego_pose": frame.lidar_poses[ego_index].astype(np.float32),
+    "gt_boxes": gt_boxes,
+    "gt_mask": gt_mask,
+    "gt_ids": gt_ids,
   }
   for (prefix, kind, num_cams, dim_field), indices, max_agents in zip(
-      GROUPS, (vehicles, uavs), (config.max_vehicles, config.max_uavs)):
-    sample.update(_group(frame, prefix, kind, num_cams, config[dim_field], indices, max_agents,
-                         ego_index, sample_agents, config, lidar_range,
-                         aug_rng if augment_images else None, noise_rng))
+    GROUPS, (vehicles, uavs), (config.max_vehicles, config.max_uavs)
+  ):
+    sample.update(
+      _group(
+        frame,
+        prefix,
+        kind,
+        num_cams,
+        config[dim_field],
+        indices,
+        max_agents,
+        ego_index,
+        sample_agents,
+        config,
+        lidar_range,
+        aug_rng if augment_images else None,
+        noise_rng,
+      )
+    )
   reference = ego_index if ego_kind == agents.VEHICLE else agents.default_ego(frame.agent_ids, frame.agent_kinds)
   offsets = np.zeros((config.max_uavs, 3), np.float32)
   for slot, agent in enumerate(uavs):

@@ -48,8 +48,14 @@ def _camera_cords(kind: int, agent_pose) -> list[list[float]]:
   return [list(np.add(agent_pose, [0.0, 0.0, -0.2, 0.0, 0.0, _UAV_CAMERA_PITCH]))]
 
 
-def synthetic_batch(config: ml_collections.ConfigDict, batch_size: int | None = None, *,
-                    num_vehicles: int | None = None, num_uavs: int | None = None, seed: int = 0) -> dict:
+def synthetic_batch(
+  config: ml_collections.ConfigDict,
+  batch_size: int | None = None,
+  *,
+  num_vehicles: int | None = None,
+  num_uavs: int | None = None,
+  seed: int = 0,
+) -> dict:
   """A batch of docs/data_format.md §3 with random content and valid geometry.
 
   Args:
@@ -71,12 +77,15 @@ def synthetic_batch(config: ml_collections.ConfigDict, batch_size: int | None = 
   """
   data = config.data
   b = data.batch_size if batch_size is None else batch_size
-  counts = {agents.VEHICLE: data.max_vehicles if num_vehicles is None else num_vehicles,
-            agents.UAV: data.max_uavs if num_uavs is None else num_uavs}
+  counts = {
+    agents.VEHICLE: data.max_vehicles if num_vehicles is None else num_vehicles,
+    agents.UAV: data.max_uavs if num_uavs is None else num_uavs,
+  }
   ego_kind = agents.kind_of(data.ego_kind, "data.ego_kind")
   if counts[ego_kind] < 1:
-    raise ValueError(f"synthetic_batch: a {data.ego_kind} ego (data.ego_kind) needs at least one "
-                     f"{agents.NAMES[ego_kind]} slot")
+    raise ValueError(
+      f"synthetic_batch: a {data.ego_kind} ego (data.ego_kind) needs at least one {agents.NAMES[ego_kind]} slot"
+    )
   poses = {kind: _agent_poses(kind, count) for kind, count in counts.items()}
   ego_pose = poses[ego_kind][0]
   rng = np.random.default_rng(seed)
@@ -96,10 +105,11 @@ def synthetic_batch(config: ml_collections.ConfigDict, batch_size: int | None = 
     return np.stack([geometry.transform_boxes(world_to_agent, boxes) for boxes in boxes_world]).astype(np.float32)
 
   batch = {
-      "ego_kind": np.full((b,), ego_kind, np.int32),
-      "ego_pose": np.broadcast_to(ego_pose, (b, 6)).astype(np.float32),
-      "gt_boxes": boxes_in(ego_pose), "gt_mask": gt_mask,
-      "gt_ids": np.where(gt_mask, np.arange(m), -1).astype(np.int32),
+    "ego_kind": np.full((b,), ego_kind, np.int32),
+    "ego_pose": np.broadcast_to(ego_pose, (b, 6)).astype(np.float32),
+    "gt_boxes": boxes_in(ego_pose),
+    "gt_mask": gt_mask,
+    "gt_ids": np.where(gt_mask, np.arange(m), -1).astype(np.int32),
   }
   for prefix, kind, num_cams, dim_field in sample.GROUPS:
     n, (h, w) = counts[kind], data[dim_field]
@@ -110,7 +120,8 @@ def synthetic_batch(config: ml_collections.ConfigDict, batch_size: int | None = 
       cam_to_agent[slot] = [geometry.camera_to_agent(cords, pose) for cords in _camera_cords(kind, pose)]
       agent_boxes[:, slot] = boxes_in(pose)
     in_view = np.all(np.abs(agent_boxes[..., :2]) <= half, axis=-1)
-    batch.update({
+    batch.update(
+      {
         f"{prefix}_mask": np.ones((b, n), bool),
         f"{prefix}_ids": np.broadcast_to(np.arange(n, dtype=np.int32) + _FIRST_ID[kind], (b, n)).copy(),
         f"{prefix}_images": rng.normal(size=(b, n, num_cams, h, w, 3)).astype(np.float32),
@@ -120,17 +131,17 @@ def synthetic_batch(config: ml_collections.ConfigDict, batch_size: int | None = 
         f"{prefix}_post_rot": np.broadcast_to(np.eye(3, dtype=np.float32), (b, n, num_cams, 3, 3)).copy(),
         f"{prefix}_post_trans": np.zeros((b, n, num_cams, 3), np.float32),
         f"{prefix}_agent_to_ego": np.broadcast_to(
-            np.array([geometry.relative_transform(p, ego_pose) for p in poses[kind]]).reshape(n, 4, 4),
-            (b, n, 4, 4)).astype(np.float32),
+          np.array([geometry.relative_transform(p, ego_pose) for p in poses[kind]]).reshape(n, 4, 4), (b, n, 4, 4)
+        ).astype(np.float32),
         f"{prefix}_pose": np.broadcast_to(poses[kind], (b, n, 6)).astype(np.float32),
         f"{prefix}_gt_boxes": agent_boxes,
         f"{prefix}_gt_mask": gt_mask[:, None] & in_view,
-    })
+      }
+    )
   # Δp of each UAV from the reference vehicle: the ego, or vehicle slot 0's pose for a UAV ego.
   reference = ego_pose if ego_kind == agents.VEHICLE else _agent_poses(agents.VEHICLE, 1)[0]
   offsets = [geometry.relative_transform(p, reference)[:3, 3] for p in poses[agents.UAV]]
-  batch["uav_offset_gt"] = np.broadcast_to(np.reshape(offsets, (-1, 3)), (b, counts[agents.UAV], 3)).astype(
-      np.float32)
+  batch["uav_offset_gt"] = np.broadcast_to(np.reshape(offsets, (-1, 3)), (b, counts[agents.UAV], 3)).astype(np.float32)
   return batch
 
 

@@ -43,11 +43,13 @@ from gair_jax.evaluate import metrics, postprocess
 from gair_jax.evaluate import plots
 from gair_jax.train import checkpoint
 
-EVAL_SUBDIR = 'eval'
-MODE_NAMES = {'bev': 'BEV (2D)', '3d': '3D'}
-TRAIN_COMMANDS = ('python -m gair_jax.train --config configs/stage1.py --workdir DIR (a stage-1 model), or for '
-                  'the merged ground-air model also configs/stage2.py and '
-                  'python -m gair_jax.merge --stage1 S1 --stage2 S2 --out DIR')
+EVAL_SUBDIR = "eval"
+MODE_NAMES = {"bev": "BEV (2D)", "3d": "3D"}
+TRAIN_COMMANDS = (
+  "python -m gair_jax.train --config configs/stage1.py --workdir DIR (a stage-1 model), or for "
+  "the merged ground-air model also configs/stage2.py and "
+  "python -m gair_jax.merge --stage1 S1 --stage2 S2 --out DIR"
+)
 
 
 def _load_checkpoint(checkpoint_dir):
@@ -55,22 +57,28 @@ def _load_checkpoint(checkpoint_dir):
   try:
     variables, run_config, step = checkpoint.load_variables(checkpoint_dir)
   except FileNotFoundError as e:
-    raise FileNotFoundError(f'{e}: no model to evaluate in {checkpoint_dir}. Train one with {TRAIN_COMMANDS}, '
-                            'or point --config.eval.checkpoint_dir at a workdir that has one.') from e
-  if 'model' not in run_config:
-    raise ValueError(f'{checkpoint_dir}: the checkpoint config has no model section')
+    raise FileNotFoundError(
+      f"{e}: no model to evaluate in {checkpoint_dir}. Train one with {TRAIN_COMMANDS}, "
+      "or point --config.eval.checkpoint_dir at a workdir that has one."
+    ) from e
+  if "model" not in run_config:
+    raise ValueError(f"{checkpoint_dir}: the checkpoint config has no model section")
   return run_config, variables, int(step)
 
 
 def _check_matches_training(config, run_config, checkpoint_dir) -> None:
   """Warns where the eval config's range or image sizes differ from those the model was trained with."""
-  fields = [('lidar_range', config.lidar_range, run_config.get('lidar_range'))]
-  fields += [(f'data.{name}', config.data[name], run_config.get('data', {}).get(name))
-             for name in ('veh_final_dim', 'uav_final_dim')]
+  fields = [("lidar_range", config.lidar_range, run_config.get("lidar_range"))]
+  fields += [
+    (f"data.{name}", config.data[name], run_config.get("data", {}).get(name))
+    for name in ("veh_final_dim", "uav_final_dim")
+  ]
   for name, value, trained in fields:
     if trained is not None and tuple(value) != tuple(trained):
-      warnings.warn(f'config field {name} is {tuple(value)}, but the model in {checkpoint_dir} was trained '
-                    f'with {tuple(trained)}', stacklevel=3)
+      warnings.warn(
+        f"config field {name} is {tuple(value)}, but the model in {checkpoint_dir} was trained with {tuple(trained)}",
+        stacklevel=3,
+      )
 
 
 @functools.lru_cache(maxsize=4)
@@ -89,7 +97,7 @@ def _detector(model_config_json: str, settings: postprocess.PostprocessSettings)
 
 def _pad_batch(batch: dict[str, np.ndarray], batch_size: int) -> tuple[dict[str, np.ndarray], int]:
   """Pads a short last batch to ``batch_size`` by repeating its last sample; returns it and the real count."""
-  count = len(batch['gt_mask'])
+  count = len(batch["gt_mask"])
   if count == batch_size:
     return batch, count
   padded = {k: np.concatenate([v, np.repeat(v[-1:], batch_size - count, axis=0)]) for k, v in batch.items()}
@@ -102,65 +110,76 @@ def _camera_view(batch, index: int):
   The batch image is the eval-transformed one, so its camera matrix is the raw
   intrinsic followed by the pixel map ``post_rot, post_trans``.
   """
-  group = agents.GROUPS[int(batch['ego_kind'][index])]
-  if batch[f'{group}_images'].shape[1] == 0 or not batch[f'{group}_mask'][index, 0]:
+  group = agents.GROUPS[int(batch["ego_kind"][index])]
+  if batch[f"{group}_images"].shape[1] == 0 or not batch[f"{group}_mask"][index, 0]:
     return None
-  image = batch[f'{group}_images'][index, 0, 0] * augment.IMAGENET_STD + augment.IMAGENET_MEAN
+  image = batch[f"{group}_images"][index, 0, 0] * augment.IMAGENET_STD + augment.IMAGENET_MEAN
   pixel_map = np.eye(3)
-  pixel_map[:2, :2] = batch[f'{group}_post_rot'][index, 0, 0, :2, :2]
-  pixel_map[:2, 2] = batch[f'{group}_post_trans'][index, 0, 0, :2]
-  intrinsic = pixel_map @ batch[f'{group}_intrinsics'][index, 0, 0]
-  return (np.clip(image * 255.0, 0, 255).astype(np.uint8), intrinsic,
-          batch[f'{group}_cam_to_agent'][index, 0, 0].astype(np.float64))
+  pixel_map[:2, :2] = batch[f"{group}_post_rot"][index, 0, 0, :2, :2]
+  pixel_map[:2, 2] = batch[f"{group}_post_trans"][index, 0, 0, :2]
+  intrinsic = pixel_map @ batch[f"{group}_intrinsics"][index, 0, 0]
+  return (
+    np.clip(image * 255.0, 0, 255).astype(np.uint8),
+    intrinsic,
+    batch[f"{group}_cam_to_agent"][index, 0, 0].astype(np.float64),
+  )
 
 
 def _agents(batch, index: int):
   """Clean positions ``(N, 3)`` in the ego frame, kinds ``(N,)`` and ids ``(N,)`` of a sample's agents."""
-  ego_pose = batch['ego_pose'][index]
+  ego_pose = batch["ego_pose"][index]
   positions, kinds, ids = [], [], []
   for kind, group in agents.GROUPS.items():
-    for slot in np.flatnonzero(batch[f'{group}_mask'][index]):
-      positions.append(geometry.relative_transform(batch[f'{group}_pose'][index, slot], ego_pose)[:3, 3])
+    for slot in np.flatnonzero(batch[f"{group}_mask"][index]):
+      positions.append(geometry.relative_transform(batch[f"{group}_pose"][index, slot], ego_pose)[:3, 3])
       kinds.append(kind)
-      ids.append(int(batch[f'{group}_ids'][index, slot]))
+      ids.append(int(batch[f"{group}_ids"][index, slot]))
   return np.reshape(positions, (-1, 3)), np.asarray(kinds, np.int32), np.asarray(ids)
 
 
 def _plot_frame(eval_dir, number, frame, view, agents, bev_range) -> list[str]:
   """Writes the BEV and camera plots of one frame; returns their file names."""
   title = f"frame {number}: {len(frame['pred_boxes'])} predictions, {len(frame['gt_boxes'])} GT"
-  bev = plots.bev_detections_figure(frame['pred_boxes'], frame['pred_scores'], frame['gt_boxes'], bev_range,
-                                        *agents, title=title)
-  names = [plots.save_figure(bev, eval_dir / f'frame_{number}_bev.png').name]
+  bev = plots.bev_detections_figure(
+    frame["pred_boxes"], frame["pred_scores"], frame["gt_boxes"], bev_range, *agents, title=title
+  )
+  names = [plots.save_figure(bev, eval_dir / f"frame_{number}_bev.png").name]
   if view is not None:
     image, intrinsic, cam_to_ego = view
-    camera = plots.camera_detections_figure(image, frame['pred_boxes'], frame['pred_scores'], frame['gt_boxes'],
-                                                cam_to_ego, intrinsic, title=f'frame {number}: ego front camera')
-    names.append(plots.save_figure(camera, eval_dir / f'frame_{number}_camera.png').name)
+    camera = plots.camera_detections_figure(
+      image,
+      frame["pred_boxes"],
+      frame["pred_scores"],
+      frame["gt_boxes"],
+      cam_to_ego,
+      intrinsic,
+      title=f"frame {number}: ego front camera",
+    )
+    names.append(plots.save_figure(camera, eval_dir / f"frame_{number}_camera.png").name)
   return names
 
 
 def _percent(value: float) -> str:
-  return f'{100.0 * value:.2f}'
+  return f"{100.0 * value:.2f}"
 
 
 def format_table(results: dict[str, Any]) -> str:
   """The AP table of ``results`` as markdown (percent)."""
-  thresholds = results['iou_thresholds']
-  team, noise = results['agents'], results['pose_noise']
+  thresholds = results["iou_thresholds"]
+  team, noise = results["agents"], results["pose_noise"]
   lines = [
-      f"Split `{results['split']}`, {results['num_frames']} frames, {results['num_gt']} GT boxes, "
-      f"{results['num_detections']} detections; checkpoint step {results['checkpoint']['step']}; "
-      f"agents: up to {team['max_vehicles']} vehicles + {team['max_uavs']} UAVs (ego: first vehicle); "
-      f"pose noise σp = {noise['pos_std_m']} m, σr = {noise['yaw_std_deg']}°; "
-      f"{results['sort']} sort.",
-      '',
-      '| IoU | ' + ' | '.join(f'AP@{t}' for t in thresholds) + ' |',
-      '|---|' + '---|' * len(thresholds),
+    f"Split `{results['split']}`, {results['num_frames']} frames, {results['num_gt']} GT boxes, "
+    f"{results['num_detections']} detections; checkpoint step {results['checkpoint']['step']}; "
+    f"agents: up to {team['max_vehicles']} vehicles + {team['max_uavs']} UAVs (ego: first vehicle); "
+    f"pose noise σp = {noise['pos_std_m']} m, σr = {noise['yaw_std_deg']}°; "
+    f"{results['sort']} sort.",
+    "",
+    "| IoU | " + " | ".join(f"AP@{t}" for t in thresholds) + " |",
+    "|---|" + "---|" * len(thresholds),
   ]
   for mode, name in MODE_NAMES.items():
-    lines.append(f'| {name} | ' + ' | '.join(_percent(results['ap'][mode][str(t)]) for t in thresholds) + ' |')
-  return '\n'.join(lines) + '\n'
+    lines.append(f"| {name} | " + " | ".join(_percent(results["ap"][mode][str(t)]) for t in thresholds) + " |")
+  return "\n".join(lines) + "\n"
 
 
 def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
@@ -185,13 +204,15 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
   """
   if jax.process_count() > 1:
     raise RuntimeError(
-        f'evaluation runs in one process, but this is process {jax.process_index()} of {jax.process_count()} '
-        '(jax.distributed is initialized). Evaluate the multi-host run\'s checkpoint on one machine: '
-        'python -m gair_jax.evaluate --config configs/eval.py --workdir DIR '
-        '--config.eval.checkpoint_dir=TRAIN_WORKDIR (docs/multihost.md)')
-  if config.data.source != 'tfds':
-    raise ValueError(f"config.data.source is {config.data.source!r}; evaluation reads the TFDS split of "
-                     "data.data_dir ('tfds')")
+      f"evaluation runs in one process, but this is process {jax.process_index()} of {jax.process_count()} "
+      "(jax.distributed is initialized). Evaluate the multi-host run's checkpoint on one machine: "
+      "python -m gair_jax.evaluate --config configs/eval.py --workdir DIR "
+      "--config.eval.checkpoint_dir=TRAIN_WORKDIR (docs/multihost.md)"
+    )
+  if config.data.source != "tfds":
+    raise ValueError(
+      f"config.data.source is {config.data.source!r}; evaluation reads the TFDS split of data.data_dir ('tfds')"
+    )
   workdir = pathlib.Path(workdir)
   checkpoint_dir = pathlib.Path(config.eval.checkpoint_dir or workdir)
   run_config, variables, step = _load_checkpoint(checkpoint_dir)
@@ -204,81 +225,102 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
 
   data_config = config.data.copy_and_resolve_references()
   data_config.batch_size = int(config.eval.batch_size)
-  data_config.ego_kind = 'vehicle'
-  dataset = pipeline.dataset_from_source(source, data_config, seed=config.seed, train=False,
-                                         lidar_range=config.lidar_range, process_index=0, process_count=1)
+  data_config.ego_kind = "vehicle"
+  dataset = pipeline.dataset_from_source(
+    source, data_config, seed=config.seed, train=False, lidar_range=config.lidar_range, process_index=0, process_count=1
+  )
   max_frames = int(config.eval.max_frames) or len(source)
   variables = jax.device_put(variables)
   frames, plot_files = [], []
-  progress = tqdm.tqdm(total=min(max_frames, len(source)), desc=f'eval {config.eval.split}', unit='frame',
-                       file=sys.stdout)
+  progress = tqdm.tqdm(
+    total=min(max_frames, len(source)), desc=f"eval {config.eval.split}", unit="frame", file=sys.stdout
+  )
   for batch in dataset:
     padded, count = _pad_batch(batch, data_config.batch_size)
     detections = jax.device_get(detect(variables, jax.device_put(padded)))
     for i in range(min(count, max_frames - len(frames))):
-      keep = detections['mask'][i]
-      frame = {'pred_boxes': detections['boxes'][i][keep], 'pred_scores': detections['scores'][i][keep],
-               'gt_boxes': batch['gt_boxes'][i][batch['gt_mask'][i]]}
+      keep = detections["mask"][i]
+      frame = {
+        "pred_boxes": detections["boxes"][i][keep],
+        "pred_scores": detections["scores"][i][keep],
+        "gt_boxes": batch["gt_boxes"][i][batch["gt_mask"][i]],
+      }
       if len(frames) < config.eval.num_plot_frames:
-        plot_files += _plot_frame(eval_dir, len(frames), frame, _camera_view(batch, i), _agents(batch, i),
-                             config.lidar_range)
+        plot_files += _plot_frame(
+          eval_dir, len(frames), frame, _camera_view(batch, i), _agents(batch, i), config.lidar_range
+        )
       frames.append(frame)
     progress.update(min(count, progress.total - progress.n))
     if len(frames) >= max_frames:
       break
   progress.close()
   if not frames:
-    raise ValueError(f'split {config.eval.split!r} of {config.data.data_dir} has no frame with a vehicle ego')
+    raise ValueError(f"split {config.eval.split!r} of {config.data.data_dir} has no frame with a vehicle ego")
 
-  sort = 'global' if config.eval.global_sort else 'per_frame'
+  sort = "global" if config.eval.global_sort else "per_frame"
   thresholds = tuple(float(t) for t in config.eval.iou_thresholds)
   curves = {mode: metrics.precision_recall(frames, thresholds, mode=mode, sort=sort) for mode in MODE_NAMES}
   results = {
-      'ap': {mode: {str(t): float(c.ap) for t, c in per_mode.items()} for mode, per_mode in curves.items()},
-      'iou_thresholds': list(thresholds),
-      'split': config.eval.split,
-      'data_dir': str(config.data.data_dir),
-      'num_frames': len(frames),
-      'num_gt': int(sum(len(f['gt_boxes']) for f in frames)),
-      'num_detections': int(sum(len(f['pred_boxes']) for f in frames)),
-      'agents': {'max_vehicles': int(config.data.max_vehicles), 'max_uavs': int(config.data.max_uavs),
-                 'comm_range_m': float(config.data.comm_range), 'ego': 'first vehicle'},
-      'pose_noise': {'pos_std_m': float(config.data.pose_noise_pos_std),
-                     'yaw_std_deg': float(config.data.pose_noise_yaw_std)},
-      'sort': sort,
-      'checkpoint': {'dir': str(checkpoint_dir.absolute()), 'step': step},
-      'postprocess': {'score_threshold': settings.score_threshold, 'nms_threshold': settings.nms_threshold,
-                      'max_extent_m': settings.max_extent, 'range': list(settings.detection_range),
-                      'pre_nms_top_k': settings.top_k, 'max_detections': settings.max_detections},
+    "ap": {mode: {str(t): float(c.ap) for t, c in per_mode.items()} for mode, per_mode in curves.items()},
+    "iou_thresholds": list(thresholds),
+    "split": config.eval.split,
+    "data_dir": str(config.data.data_dir),
+    "num_frames": len(frames),
+    "num_gt": int(sum(len(f["gt_boxes"]) for f in frames)),
+    "num_detections": int(sum(len(f["pred_boxes"]) for f in frames)),
+    "agents": {
+      "max_vehicles": int(config.data.max_vehicles),
+      "max_uavs": int(config.data.max_uavs),
+      "comm_range_m": float(config.data.comm_range),
+      "ego": "first vehicle",
+    },
+    "pose_noise": {
+      "pos_std_m": float(config.data.pose_noise_pos_std),
+      "yaw_std_deg": float(config.data.pose_noise_yaw_std),
+    },
+    "sort": sort,
+    "checkpoint": {"dir": str(checkpoint_dir.absolute()), "step": step},
+    "postprocess": {
+      "score_threshold": settings.score_threshold,
+      "nms_threshold": settings.nms_threshold,
+      "max_extent_m": settings.max_extent,
+      "range": list(settings.detection_range),
+      "pre_nms_top_k": settings.top_k,
+      "max_detections": settings.max_detections,
+    },
   }
   pr_figure = plots.pr_curves_figure(
-      {MODE_NAMES[mode]: {t: (c.recall, c.precision, c.ap) for t, c in per_mode.items()}
-       for mode, per_mode in curves.items()},
-      title=f"{config.eval.split}: {len(frames)} frames, {results['num_gt']} GT boxes")
-  plot_files.append(plots.save_figure(pr_figure, eval_dir / 'pr_curves.png').name)
-  results['plots'] = plot_files
-  (eval_dir / 'results.json').write_text(json.dumps(results, indent=1))
-  (eval_dir / 'results.md').write_text(format_table(results))
+    {
+      MODE_NAMES[mode]: {t: (c.recall, c.precision, c.ap) for t, c in per_mode.items()}
+      for mode, per_mode in curves.items()
+    },
+    title=f"{config.eval.split}: {len(frames)} frames, {results['num_gt']} GT boxes",
+  )
+  plot_files.append(plots.save_figure(pr_figure, eval_dir / "pr_curves.png").name)
+  results["plots"] = plot_files
+  (eval_dir / "results.json").write_text(json.dumps(results, indent=1))
+  (eval_dir / "results.md").write_text(format_table(results))
   return results
 
 
 def main(argv) -> None:
   if len(argv) > 1:
-    raise app.UsageError(f'unexpected arguments: {argv[1:]}')
+    raise app.UsageError(f"unexpected arguments: {argv[1:]}")
   logging.set_verbosity(logging.WARNING)  # orbax / TFDS info lines would bury the table
   try:
     results = evaluate(flags.FLAGS.config, flags.FLAGS.workdir)
   except FileNotFoundError as error:
-    print(f'error: {error}', file=sys.stderr)
+    print(f"error: {error}", file=sys.stderr)
     sys.exit(2)
   print(format_table(results))
-  print(f'wrote {pathlib.Path(flags.FLAGS.workdir) / EVAL_SUBDIR}/results.json, results.md and '
-        f"{len(results['plots'])} plots")
+  print(
+    f"wrote {pathlib.Path(flags.FLAGS.workdir) / EVAL_SUBDIR}/results.json, results.md and "
+    f"{len(results['plots'])} plots"
+  )
 
 
 def define_flags() -> None:
   """The command's flags; only `python -m gair_jax.evaluate` defines them, so importing this module defines none."""
-  config_flags.DEFINE_config_file('config', None, 'eval config file, e.g. configs/eval.py:tiny', lock_config=True)
-  flags.DEFINE_string('workdir', None, 'output folder (and default checkpoint folder)')
-  flags.mark_flags_as_required(['config', 'workdir'])
-
+  config_flags.DEFINE_config_file("config", None, "eval config file, e.g. configs/eval.py:tiny", lock_config=True)
+  flags.DEFINE_string("workdir", None, "output folder (and default checkpoint folder)")
+  flags.mark_flags_as_required(["config", "workdir"])

@@ -82,9 +82,11 @@ def _edge_integral(x_start, y_start, y_from, y_to, slope, inverse_slope, half_l_
 
   value_from, value_first = clipped_x(y_from), clipped_x(kink_first)
   value_second, value_to = clipped_x(kink_second), clipped_x(y_to)
-  return ((kink_first - y_from) * (value_from + value_first)
-          + (kink_second - kink_first) * (value_first + value_second)
-          + (y_to - kink_second) * (value_second + value_to))
+  return (
+    (kink_first - y_from) * (value_from + value_first)
+    + (kink_second - kink_first) * (value_first + value_second)
+    + (y_to - kink_second) * (value_second + value_to)
+  )
 
 
 def _intersection_area(boxes_a, boxes_b):
@@ -108,9 +110,10 @@ def _intersection_area(boxes_a, boxes_b):
   length_x, length_y = half_l_b * cos_rel, half_l_b * sin_rel  # half of B's length axis
   width_x, width_y = -half_w_b * sin_rel, half_w_b * cos_rel  # half of B's width axis
   # Counter-clockwise corners, (+l, +w) first as geometry.box_corners.
-  corners = [(center_x + sign_l * length_x + sign_w * width_x,
-              center_y + sign_l * length_y + sign_w * width_y)
-             for sign_l, sign_w in ((1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0))]
+  corners = [
+    (center_x + sign_l * length_x + sign_w * width_x, center_y + sign_l * length_y + sign_w * width_y)
+    for sign_l, sign_w in ((1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0))
+  ]
   clipped_y = [jnp.clip(y, -half_w_a, half_w_a) for _, y in corners]
   # Edges 0 and 2 run along B's length axis, 1 and 3 along its width axis.
   cot_rel, tan_rel = _safe_quotient(cos_rel, sin_rel), _safe_quotient(sin_rel, cos_rel)
@@ -120,8 +123,8 @@ def _intersection_area(boxes_a, boxes_b):
     x_start, y_start = corners[edge]
     slope, inverse_slope = slopes[edge % 2]
     twice_area = twice_area + _edge_integral(
-        x_start, y_start, clipped_y[edge], clipped_y[(edge + 1) % 4], slope, inverse_slope,
-        half_l_a)
+      x_start, y_start, clipped_y[edge], clipped_y[(edge + 1) % 4], slope, inverse_slope, half_l_a
+    )
 
   radius_a = jnp.sqrt(half_l_a * half_l_a + half_w_a * half_w_a)
   radius_b = jnp.sqrt(half_l_b * half_l_b + half_w_b * half_w_b)
@@ -133,8 +136,9 @@ def _intersection_area(boxes_a, boxes_b):
 def _as_boxes(boxes):
   boxes = jnp.asarray(boxes, dtype=jnp.float32)
   if boxes.shape[-1:] != (7,):
-    raise ValueError('gair_jax/evaluate/iou.py: boxes must have shape (..., 7) (x, y, z, l, w, h, yaw); '
-                     f'got {boxes.shape}')
+    raise ValueError(
+      f"gair_jax/evaluate/iou.py: boxes must have shape (..., 7) (x, y, z, l, w, h, yaw); got {boxes.shape}"
+    )
   return boxes
 
 
@@ -191,8 +195,9 @@ def iou3d_elementwise(boxes_a, boxes_b):
 def _pairwise(elementwise, boxes_a, boxes_b):
   boxes_a, boxes_b = _as_boxes(boxes_a), _as_boxes(boxes_b)
   if boxes_a.ndim != 2 or boxes_b.ndim != 2:
-    raise ValueError('gair_jax/evaluate/iou.py: pairwise IoU needs (N, 7) and (M, 7) boxes; '
-                     f'got {boxes_a.shape}, {boxes_b.shape}')
+    raise ValueError(
+      f"gair_jax/evaluate/iou.py: pairwise IoU needs (N, 7) and (M, 7) boxes; got {boxes_a.shape}, {boxes_b.shape}"
+    )
   return elementwise(boxes_a[:, None, :], boxes_b[None, :, :])
 
 
@@ -208,7 +213,7 @@ def iou3d(boxes_a, boxes_b):
   return _pairwise(iou3d_elementwise, boxes_a, boxes_b)
 
 
-@functools.partial(jax.jit, static_argnames=('max_output', 'top_k'))
+@functools.partial(jax.jit, static_argnames=("max_output", "top_k"))
 def rotated_nms(boxes, scores, iou_threshold, max_output, score_threshold=-jnp.inf, top_k=None):
   """Greedy non-maximum suppression with BEV rotated IoU (HEAL uses ``iou_threshold=0.15``).
 
@@ -234,8 +239,9 @@ def rotated_nms(boxes, scores, iou_threshold, max_output, score_threshold=-jnp.i
   boxes = _as_boxes(boxes)
   scores = jnp.asarray(scores, dtype=jnp.float32)
   if boxes.ndim != 2 or scores.shape != boxes.shape[:1]:
-    raise ValueError('gair_jax/evaluate/iou.py: rotated_nms needs boxes (N, 7) and scores (N,); '
-                     f'got {boxes.shape}, {scores.shape}')
+    raise ValueError(
+      f"gair_jax/evaluate/iou.py: rotated_nms needs boxes (N, 7) and scores (N,); got {boxes.shape}, {scores.shape}"
+    )
   num = boxes.shape[0]
   k = num if top_k is None else min(top_k, num)
   if k == 0:

@@ -33,8 +33,8 @@ import numpy as np
 
 from gair_jax.evaluate import iou
 
-IOU_MODES = ('bev', '3d')
-SORT_MODES = ('global', 'per_frame')
+IOU_MODES = ("bev", "3d")
+SORT_MODES = ("global", "per_frame")
 
 # Box pairs per IoU call; smaller calls are padded to a power of two, so only
 # a handful of shapes are ever compiled.
@@ -55,6 +55,7 @@ class PrecisionRecall:
     recall: ``(D,)`` recall of the top ``d + 1`` detections (0 without ground truth).
     num_gt: number of ground-truth boxes in the set.
   """
+
   iou_threshold: float
   ap: float
   scores: np.ndarray
@@ -113,8 +114,9 @@ def _as_boxes(value, index: int, field: str) -> np.ndarray:
   if boxes.size == 0:
     return boxes.reshape(0, 7)
   if boxes.ndim != 2 or boxes.shape[1] != 7:
-    raise ValueError(f"gair_jax/evaluate/metrics.py: frames[{index}]['{field}'] has shape {boxes.shape}; "
-                     'expected (N, 7)')
+    raise ValueError(
+      f"gair_jax/evaluate/metrics.py: frames[{index}]['{field}'] has shape {boxes.shape}; expected (N, 7)"
+    )
   return boxes
 
 
@@ -123,32 +125,33 @@ def _checked_frame(frame: Mapping, index: int):
 
   Predictions with a NaN score are dropped, the others sorted by descending score.
   """
-  for field in ('pred_boxes', 'pred_scores', 'gt_boxes'):
+  for field in ("pred_boxes", "pred_scores", "gt_boxes"):
     if field not in frame:
-      raise ValueError(f"gair_jax/evaluate/metrics.py: frames[{index}] has no '{field}' "
-                       f'(keys: {sorted(frame)})')
-  pred_boxes = _as_boxes(frame['pred_boxes'], index, 'pred_boxes')
-  gt_boxes = _as_boxes(frame['gt_boxes'], index, 'gt_boxes')
-  scores = np.asarray(frame['pred_scores'], dtype=np.float64).reshape(-1)
+      raise ValueError(f"gair_jax/evaluate/metrics.py: frames[{index}] has no '{field}' (keys: {sorted(frame)})")
+  pred_boxes = _as_boxes(frame["pred_boxes"], index, "pred_boxes")
+  gt_boxes = _as_boxes(frame["gt_boxes"], index, "gt_boxes")
+  scores = np.asarray(frame["pred_scores"], dtype=np.float64).reshape(-1)
   if scores.shape[0] != pred_boxes.shape[0]:
-    raise ValueError(f"gair_jax/evaluate/metrics.py: frames[{index}]['pred_scores'] has {scores.shape[0]} "
-                     f"entries but 'pred_boxes' has {pred_boxes.shape[0]} boxes")
+    raise ValueError(
+      f"gair_jax/evaluate/metrics.py: frames[{index}]['pred_scores'] has {scores.shape[0]} "
+      f"entries but 'pred_boxes' has {pred_boxes.shape[0]} boxes"
+    )
   keep = ~np.isnan(scores)
-  order = np.argsort(-scores[keep], kind='stable')
+  order = np.argsort(-scores[keep], kind="stable")
   return pred_boxes[keep][order], scores[keep][order], gt_boxes
 
 
 def _pair_ious(boxes_a: np.ndarray, boxes_b: np.ndarray, mode: str) -> np.ndarray:
   """Elementwise IoU ``(P,)`` of ``(P, 7)`` pairs, in fixed-size jitted chunks."""
-  elementwise = iou.bev_iou_elementwise if mode == 'bev' else iou.iou3d_elementwise
+  elementwise = iou.bev_iou_elementwise if mode == "bev" else iou.iou3d_elementwise
   out = np.zeros(boxes_a.shape[0], np.float32)
   for start in range(0, boxes_a.shape[0], _PAIR_CHUNK):
-    chunk_a, chunk_b = boxes_a[start:start + _PAIR_CHUNK], boxes_b[start:start + _PAIR_CHUNK]
+    chunk_a, chunk_b = boxes_a[start : start + _PAIR_CHUNK], boxes_b[start : start + _PAIR_CHUNK]
     size = chunk_a.shape[0]
     bucket = max(_MIN_PAIR_BUCKET, 1 << (size - 1).bit_length())
     pad = ((0, bucket - size), (0, 0))
     padded = elementwise(np.pad(chunk_a, pad), np.pad(chunk_b, pad))
-    out[start:start + size] = np.asarray(padded)[:size]
+    out[start : start + size] = np.asarray(padded)[:size]
   return out
 
 
@@ -157,17 +160,21 @@ def _frame_ious(frames, mode: str):
   shapes = [(pred.shape[0], gt.shape[0]) for pred, _, gt in frames]
   pairs_a = [np.repeat(pred, gt.shape[0], axis=0) for pred, _, gt in frames]
   pairs_b = [np.tile(gt, (pred.shape[0], 1)) for pred, _, gt in frames]
-  flat = _pair_ious(np.concatenate(pairs_a + [np.zeros((0, 7), np.float32)]),
-                    np.concatenate(pairs_b + [np.zeros((0, 7), np.float32)]), mode)
+  flat = _pair_ious(
+    np.concatenate(pairs_a + [np.zeros((0, 7), np.float32)]),
+    np.concatenate(pairs_b + [np.zeros((0, 7), np.float32)]),
+    mode,
+  )
   matrices, start = [], 0
   for num_pred, num_gt in shapes:
-    matrices.append(flat[start:start + num_pred * num_gt].reshape(num_pred, num_gt))
+    matrices.append(flat[start : start + num_pred * num_gt].reshape(num_pred, num_gt))
     start += num_pred * num_gt
   return matrices
 
 
-def precision_recall(frames: Sequence[Mapping], iou_thresholds: Sequence[float] = (0.3, 0.5, 0.7),
-                     mode: str = 'bev', sort: str = 'global') -> dict[float, PrecisionRecall]:
+def precision_recall(
+  frames: Sequence[Mapping], iou_thresholds: Sequence[float] = (0.3, 0.5, 0.7), mode: str = "bev", sort: str = "global"
+) -> dict[float, PrecisionRecall]:
   """Precision/recall curves and AP of a detection set, one per IoU threshold.
 
   Args:
@@ -182,13 +189,13 @@ def precision_recall(frames: Sequence[Mapping], iou_thresholds: Sequence[float] 
     ``{threshold: PrecisionRecall}``.
   """
   if mode not in IOU_MODES:
-    raise ValueError(f'gair_jax/evaluate/metrics.py: mode must be one of {IOU_MODES}; got {mode!r}')
+    raise ValueError(f"gair_jax/evaluate/metrics.py: mode must be one of {IOU_MODES}; got {mode!r}")
   if sort not in SORT_MODES:
-    raise ValueError(f'gair_jax/evaluate/metrics.py: sort must be one of {SORT_MODES}; got {sort!r}')
+    raise ValueError(f"gair_jax/evaluate/metrics.py: sort must be one of {SORT_MODES}; got {sort!r}")
   checked = [_checked_frame(frame, index) for index, frame in enumerate(frames)]
   ious = _frame_ious(checked, mode)
   scores = np.concatenate([s for _, s, _ in checked] + [np.zeros(0)])
-  rank = np.argsort(-scores, kind='stable') if sort == 'global' else np.arange(scores.shape[0])
+  rank = np.argsort(-scores, kind="stable") if sort == "global" else np.arange(scores.shape[0])
   num_gt = sum(gt.shape[0] for _, _, gt in checked)
 
   results = {}
@@ -199,15 +206,20 @@ def precision_recall(frames: Sequence[Mapping], iou_thresholds: Sequence[float] 
     precision = tp_count / np.arange(1, true_positive.shape[0] + 1)
     recall = tp_count / num_gt if num_gt else np.zeros(true_positive.shape[0])
     results[threshold] = PrecisionRecall(
-        iou_threshold=threshold, ap=voc_ap(recall, precision) if num_gt else 0.0,
-        scores=scores[rank], true_positive=true_positive, precision=precision, recall=recall,
-        num_gt=num_gt)
+      iou_threshold=threshold,
+      ap=voc_ap(recall, precision) if num_gt else 0.0,
+      scores=scores[rank],
+      true_positive=true_positive,
+      precision=precision,
+      recall=recall,
+      num_gt=num_gt,
+    )
   return results
 
 
-def evaluate_detections(frames: Sequence[Mapping],
-                        iou_thresholds: Sequence[float] = (0.3, 0.5, 0.7),
-                        mode: str = 'bev', sort: str = 'global') -> dict[float, float]:
+def evaluate_detections(
+  frames: Sequence[Mapping], iou_thresholds: Sequence[float] = (0.3, 0.5, 0.7), mode: str = "bev", sort: str = "global"
+) -> dict[float, float]:
   """AP of a detection set at each IoU threshold, ``{threshold: AP}``.
 
   Arguments as ``precision_recall``, which also gives the curves.

@@ -27,17 +27,17 @@ from gair_jax import geometry
 DPI = 100
 
 # The 12 edges of a box as pairs of ``geometry.box_corners`` indices.
-BOX_EDGES = ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4),
-             (0, 4), (1, 5), (2, 6), (3, 7))
+BOX_EDGES = ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7))
 
-GT_COLOR = '#1a9641'
-PRED_COLOR = '#d7191c'
-AGENT_COLORS = {agents.VEHICLE: '#2b83ba', agents.UAV: '#7b3294'}
-AGENT_MARKERS = {agents.VEHICLE: 's', agents.UAV: '^'}
-AGENT_LABELS = {agents.VEHICLE: 'vehicle', agents.UAV: 'UAV'}
+GT_COLOR = "#1a9641"
+PRED_COLOR = "#d7191c"
+AGENT_COLORS = {agents.VEHICLE: "#2b83ba", agents.UAV: "#7b3294"}
+AGENT_MARKERS = {agents.VEHICLE: "s", agents.UAV: "^"}
+AGENT_LABELS = {agents.VEHICLE: "vehicle", agents.UAV: "UAV"}
 
 
 # --------------------------------------------------------------------- geometry
+
 
 def project_boxes(boxes_agent, cam_to_agent, intrinsic, min_depth: float = 0.1):
   """Projects box corners into a pinhole camera.
@@ -86,7 +86,8 @@ def plot_coordinates(points):
 
 # ------------------------------------------------------------------ BEV drawing
 
-def draw_bev_boxes(ax, boxes, color, label=None, scores=None, linestyle='-', linewidth=1.2):
+
+def draw_bev_boxes(ax, boxes, color, label=None, scores=None, linestyle="-", linewidth=1.2):
   """Draws ``(N, 7)`` boxes (plotting frame) as rectangles with a heading tick.
 
   Args:
@@ -102,12 +103,21 @@ def draw_bev_boxes(ax, boxes, color, label=None, scores=None, linestyle='-', lin
   corners = geometry.box_corners(boxes)[:, :4, :2]  # (N, 4, 2) bottom face
   for i, box in enumerate(boxes):
     h, v = plot_coordinates(corners[i])
-    ax.add_patch(patches.Polygon(np.stack([h, v], -1), closed=True, fill=False, edgecolor=color,
-                                 linestyle=linestyle, linewidth=linewidth, label=label if i == 0 else None))
+    ax.add_patch(
+      patches.Polygon(
+        np.stack([h, v], -1),
+        closed=True,
+        fill=False,
+        edgecolor=color,
+        linestyle=linestyle,
+        linewidth=linewidth,
+        label=label if i == 0 else None,
+      )
+    )
     front = 0.5 * (corners[i, 0] + corners[i, 3])
     ax.plot([box[1], front[1]], [box[0], front[0]], color=color, linewidth=linewidth, linestyle=linestyle)
     if scores is not None:
-      ax.text(box[1] + 1.0, box[0] + 1.0, f'{scores[i]:.2f}', color=color, fontsize=6, clip_on=True)
+      ax.text(box[1] + 1.0, box[0] + 1.0, f"{scores[i]:.2f}", color=color, fontsize=6, clip_on=True)
 
 
 def draw_agents(ax, positions, kinds, ids=None, headings=None):
@@ -126,20 +136,40 @@ def draw_agents(ax, positions, kinds, ids=None, headings=None):
     sel = kinds == kind
     if np.any(sel):
       h, v = plot_coordinates(positions[sel])
-      ax.scatter(h, v, marker=AGENT_MARKERS[kind], s=60, color=AGENT_COLORS[kind], edgecolors='k',
-                 linewidths=0.6, zorder=5, label=AGENT_LABELS[kind])
+      ax.scatter(
+        h,
+        v,
+        marker=AGENT_MARKERS[kind],
+        s=60,
+        color=AGENT_COLORS[kind],
+        edgecolors="k",
+        linewidths=0.6,
+        zorder=5,
+        label=AGENT_LABELS[kind],
+      )
   for i in range(len(kinds)):
     if headings is not None:
-      ax.annotate('', xy=(positions[i, 1] + 4 * np.sin(headings[i]), positions[i, 0] + 4 * np.cos(headings[i])),
-                  xytext=(positions[i, 1], positions[i, 0]),
-                  arrowprops=dict(arrowstyle='->', color=AGENT_COLORS[int(kinds[i])], lw=1.2), zorder=5,
-                  annotation_clip=True)
+      ax.annotate(
+        "",
+        xy=(positions[i, 1] + 4 * np.sin(headings[i]), positions[i, 0] + 4 * np.cos(headings[i])),
+        xytext=(positions[i, 1], positions[i, 0]),
+        arrowprops=dict(arrowstyle="->", color=AGENT_COLORS[int(kinds[i])], lw=1.2),
+        zorder=5,
+        annotation_clip=True,
+      )
     if ids is not None:
-      ax.text(positions[i, 1] + 1.5, positions[i, 0] - 3.0, str(ids[i]), fontsize=7,
-              color=AGENT_COLORS[int(kinds[i])], zorder=6, clip_on=True)
+      ax.text(
+        positions[i, 1] + 1.5,
+        positions[i, 0] - 3.0,
+        str(ids[i]),
+        fontsize=7,
+        color=AGENT_COLORS[int(kinds[i])],
+        zorder=6,
+        clip_on=True,
+      )
 
 
-def setup_bev_axes(ax, bev_range, title=''):
+def setup_bev_axes(ax, bev_range, title=""):
   """Fixes limits, aspect and labels of a BEV axes.
 
   Args:
@@ -151,16 +181,25 @@ def setup_bev_axes(ax, bev_range, title=''):
   half = len(bev_range) // 2
   ax.set_xlim(bev_range[1], bev_range[half + 1])
   ax.set_ylim(bev_range[0], bev_range[half])
-  ax.set_aspect('equal')
-  ax.set_xlabel('y (m, right)')
-  ax.set_ylabel('x (m, forward)')
+  ax.set_aspect("equal")
+  ax.set_xlabel("y (m, right)")
+  ax.set_ylabel("x (m, forward)")
   ax.grid(True, linewidth=0.3, alpha=0.5)
   if title:
     ax.set_title(title, fontsize=9)
 
 
-def bev_detections_figure(pred_boxes, pred_scores, gt_boxes, bev_range, agent_positions=None,
-                          agent_kinds=None, agent_ids=None, title='', size: float = 5.5):
+def bev_detections_figure(
+  pred_boxes,
+  pred_scores,
+  gt_boxes,
+  bev_range,
+  agent_positions=None,
+  agent_kinds=None,
+  agent_ids=None,
+  title="",
+  size: float = 5.5,
+):
   """Predictions vs ground truth in the ego frame.
 
   Args:
@@ -179,21 +218,24 @@ def bev_detections_figure(pred_boxes, pred_scores, gt_boxes, bev_range, agent_po
   """
   fig = Figure(figsize=(size, size + 0.5), dpi=DPI)
   ax = fig.add_subplot()
-  draw_bev_boxes(ax, gt_boxes, GT_COLOR, label=f'ground truth ({len(gt_boxes)})', linewidth=1.6)
-  draw_bev_boxes(ax, pred_boxes, PRED_COLOR, label=f'prediction ({len(pred_boxes)})', scores=pred_scores,
-                 linestyle='--')
+  draw_bev_boxes(ax, gt_boxes, GT_COLOR, label=f"ground truth ({len(gt_boxes)})", linewidth=1.6)
+  draw_bev_boxes(
+    ax, pred_boxes, PRED_COLOR, label=f"prediction ({len(pred_boxes)})", scores=pred_scores, linestyle="--"
+  )
   if agent_positions is not None and len(agent_positions):
     draw_agents(ax, agent_positions, agent_kinds, agent_ids)
   setup_bev_axes(ax, bev_range, title)
-  ax.legend(loc='upper center', bbox_to_anchor=(0.5, -0.1), ncol=4, fontsize=7, frameon=False)
+  ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=4, fontsize=7, frameon=False)
   fig.tight_layout()
   return fig
 
 
 # --------------------------------------------------------------- camera drawing
 
-def draw_camera_boxes(ax, image, boxes_agent, cam_to_agent, intrinsic, color=GT_COLOR, scores=None, title='',
-                      image_size=None):
+
+def draw_camera_boxes(
+  ax, image, boxes_agent, cam_to_agent, intrinsic, color=GT_COLOR, scores=None, title="", image_size=None
+):
   """Shows a camera image with boxes drawn as projected wireframes.
 
   Args:
@@ -222,7 +264,7 @@ def draw_camera_boxes(ax, image, boxes_agent, cam_to_agent, intrinsic, color=GT_
       ax.plot(pixels[i, [a, b], 0], pixels[i, [a, b], 1], color=colors[i], linewidth=1.0)
     if scores is not None:
       top = pixels[i, :, 1].argmin()
-      ax.text(pixels[i, top, 0], pixels[i, top, 1] - 3, f'{scores[i]:.2f}', color=colors[i], fontsize=6)
+      ax.text(pixels[i, top, 0], pixels[i, top, 1] - 3, f"{scores[i]:.2f}", color=colors[i], fontsize=6)
   ax.set_xlim(0, image_size[1])
   ax.set_ylim(image_size[0], 0)
   ax.set_axis_off()
@@ -231,8 +273,7 @@ def draw_camera_boxes(ax, image, boxes_agent, cam_to_agent, intrinsic, color=GT_
   return int(drawn.sum())
 
 
-def camera_detections_figure(image, pred_boxes_agent, pred_scores, gt_boxes_agent, cam_to_agent, intrinsic,
-                             title=''):
+def camera_detections_figure(image, pred_boxes_agent, pred_scores, gt_boxes_agent, cam_to_agent, intrinsic, title=""):
   """A camera image with ground-truth (green) and predicted (red, with scores) wireframes.
 
   Args:
@@ -251,15 +292,24 @@ def camera_detections_figure(image, pred_boxes_agent, pred_scores, gt_boxes_agen
   fig = Figure(figsize=(6.0, 6.0 * height / width + 0.3), dpi=DPI)
   ax = fig.add_subplot()
   draw_camera_boxes(ax, image, gt_boxes_agent, cam_to_agent, intrinsic, color=GT_COLOR, title=title)
-  draw_camera_boxes(ax, None, pred_boxes_agent, cam_to_agent, intrinsic, color=PRED_COLOR, scores=pred_scores,
-                    image_size=(height, width))
+  draw_camera_boxes(
+    ax,
+    None,
+    pred_boxes_agent,
+    cam_to_agent,
+    intrinsic,
+    color=PRED_COLOR,
+    scores=pred_scores,
+    image_size=(height, width),
+  )
   fig.tight_layout()
   return fig
 
 
 # ----------------------------------------------------------------------- curves
 
-def pr_curves_figure(curves: Mapping[str, Mapping[float, tuple]], title=''):
+
+def pr_curves_figure(curves: Mapping[str, Mapping[float, tuple]], title=""):
   """Precision-recall curves, one panel per IoU mode and one line per threshold.
 
   Args:
@@ -273,21 +323,21 @@ def pr_curves_figure(curves: Mapping[str, Mapping[float, tuple]], title=''):
   for index, (mode, per_threshold) in enumerate(curves.items()):
     ax = fig.add_subplot(1, len(curves), index + 1)
     for threshold, (recall, precision, ap) in sorted(per_threshold.items()):
-      ax.plot(recall, precision, linewidth=1.5, label=f'IoU {threshold:.1f}: AP {100 * ap:.1f}')
+      ax.plot(recall, precision, linewidth=1.5, label=f"IoU {threshold:.1f}: AP {100 * ap:.1f}")
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1.02)
-    ax.set_xlabel('recall')
-    ax.set_ylabel('precision')
+    ax.set_xlabel("recall")
+    ax.set_ylabel("precision")
     ax.set_title(mode, fontsize=9)
     ax.grid(True, linewidth=0.3, alpha=0.5)
-    ax.legend(loc='lower left', fontsize=7)
+    ax.legend(loc="lower left", fontsize=7)
   if title:
     fig.suptitle(title, fontsize=10)
   fig.tight_layout()
   return fig
 
 
-def feature_map_figure(features, bev_range=None, title='', channels: int = 3):
+def feature_map_figure(features, bev_range=None, title="", channels: int = 3):
   """A BEV feature tensor: the per-cell L2 norm over channels, then its first channels.
 
   Args:
@@ -306,22 +356,22 @@ def feature_map_figure(features, bev_range=None, title='', channels: int = 3):
   if features.ndim == 2:
     features = features[..., None]
   if features.ndim != 3:
-    raise ValueError(f'feature_map_figure: features must be (H, W, C) or (H, W); got {features.shape}')
+    raise ValueError(f"feature_map_figure: features must be (H, W, C) or (H, W); got {features.shape}")
   features = np.swapaxes(features, 0, 1)  # rows along x, columns along y
-  panels = [('L2 norm', np.linalg.norm(features, axis=-1))]
-  panels += [(f'channel {c}', features[..., c]) for c in range(min(channels, features.shape[-1]))]
+  panels = [("L2 norm", np.linalg.norm(features, axis=-1))]
+  panels += [(f"channel {c}", features[..., c]) for c in range(min(channels, features.shape[-1]))]
   if bev_range is not None:
     half = len(bev_range) // 2
     extent = (bev_range[1], bev_range[half + 1], bev_range[0], bev_range[half])
-    xlabel, ylabel = 'y (m, right)', 'x (m, forward)'
+    xlabel, ylabel = "y (m, right)", "x (m, forward)"
   else:
     extent = (0, features.shape[1], 0, features.shape[0])
-    xlabel, ylabel = 'row (y)', 'column (x)'
+    xlabel, ylabel = "row (y)", "column (x)"
   fig = Figure(figsize=(3.0 * len(panels), 3.2), dpi=DPI)
   for index, (name, image) in enumerate(panels):
     ax = fig.add_subplot(1, len(panels), index + 1)
     # origin='lower' puts x_min at the bottom, so x points up.
-    shown = ax.imshow(image, origin='lower', extent=extent, cmap='viridis')
+    shown = ax.imshow(image, origin="lower", extent=extent, cmap="viridis")
     fig.colorbar(shown, ax=ax, fraction=0.046, pad=0.04).ax.tick_params(labelsize=6)
     ax.set_title(name, fontsize=8)
     ax.set_xlabel(xlabel, fontsize=7)

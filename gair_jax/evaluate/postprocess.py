@@ -42,6 +42,7 @@ class PostprocessSettings:
     top_k: number of best-scoring candidates that enter NMS.
     max_detections: static number of output slots per sample.
   """
+
   score_threshold: float
   nms_threshold: float
   max_extent: float
@@ -53,12 +54,13 @@ class PostprocessSettings:
 def settings_from_config(config) -> PostprocessSettings:
   """Reads ``config.eval.*`` and ``config.lidar_range`` into settings."""
   return PostprocessSettings(
-      score_threshold=float(config.eval.score_threshold),
-      nms_threshold=float(config.eval.nms_threshold),
-      max_extent=float(config.eval.max_extent),
-      detection_range=tuple(float(v) for v in config.lidar_range),
-      top_k=int(config.eval.pre_nms_top_k),
-      max_detections=int(config.eval.max_detections))
+    score_threshold=float(config.eval.score_threshold),
+    nms_threshold=float(config.eval.nms_threshold),
+    max_extent=float(config.eval.max_extent),
+    detection_range=tuple(float(v) for v in config.lidar_range),
+    top_k=int(config.eval.pre_nms_top_k),
+    max_detections=int(config.eval.max_detections),
+  )
 
 
 def _bev_extents(boxes):
@@ -71,8 +73,7 @@ def _bev_extents(boxes):
 def _centre_in_bev_range(boxes, detection_range):
   """``(...)`` True where the box centre's x and y lie in the range, bounds included."""
   x_min, y_min, _, x_max, y_max, _ = detection_range
-  return ((boxes[..., 0] >= x_min) & (boxes[..., 0] <= x_max)
-          & (boxes[..., 1] >= y_min) & (boxes[..., 1] <= y_max))
+  return (boxes[..., 0] >= x_min) & (boxes[..., 0] <= x_max) & (boxes[..., 1] >= y_min) & (boxes[..., 1] <= y_max)
 
 
 def _postprocess_sample(cls_logits, reg, dir_logits, anchors, settings):
@@ -81,24 +82,26 @@ def _postprocess_sample(cls_logits, reg, dir_logits, anchors, settings):
   scores = jax.nn.sigmoid(cls_logits).reshape(-1)
   extents = _bev_extents(boxes)
   _, _, z_min, _, _, z_max = settings.detection_range
-  plausible = ((scores > settings.score_threshold)
-               & jnp.all(extents < settings.max_extent, axis=-1)
-               & (boxes[:, 2] - 0.5 * boxes[:, 5] >= z_min)
-               & (boxes[:, 2] + 0.5 * boxes[:, 5] <= z_max))
+  plausible = (
+    (scores > settings.score_threshold)
+    & jnp.all(extents < settings.max_extent, axis=-1)
+    & (boxes[:, 2] - 0.5 * boxes[:, 5] >= z_min)
+    & (boxes[:, 2] + 0.5 * boxes[:, 5] <= z_max)
+  )
   candidate_scores = jnp.where(plausible, scores, -jnp.inf)
   keep, valid = iou.rotated_nms(
-      boxes, candidate_scores, settings.nms_threshold, max_output=settings.max_detections,
-      top_k=settings.top_k)
+    boxes, candidate_scores, settings.nms_threshold, max_output=settings.max_detections, top_k=settings.top_k
+  )
   kept_boxes = boxes[keep]
   valid = valid & _centre_in_bev_range(kept_boxes, settings.detection_range)
   return {
-      'boxes': jnp.where(valid[:, None], kept_boxes, 0.0),
-      'scores': jnp.where(valid, scores[keep], 0.0),
-      'mask': valid,
+    "boxes": jnp.where(valid[:, None], kept_boxes, 0.0),
+    "scores": jnp.where(valid, scores[keep], 0.0),
+    "mask": valid,
   }
 
 
-@functools.partial(jax.jit, static_argnames=('settings',))
+@functools.partial(jax.jit, static_argnames=("settings",))
 def postprocess(outputs, anchors, settings: PostprocessSettings):
   """Final detections of a batch of model outputs.
 
@@ -116,4 +119,5 @@ def postprocess(outputs, anchors, settings: PostprocessSettings):
     come first in descending score order, padding is zeros with mask False.
   """
   return jax.vmap(_postprocess_sample, in_axes=(0, 0, 0, None, None))(
-      outputs['cls_logits'], outputs['reg'], outputs['dir_logits'], anchors, settings)
+    outputs["cls_logits"], outputs["reg"], outputs["dir_logits"], anchors, settings
+  )

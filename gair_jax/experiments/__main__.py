@@ -26,7 +26,7 @@ def main(argv) -> None:
 
 if __name__ == "__main__":
   config_flags.DEFINE_config_file(
-      "config", None, "Experiment config (configs/experiments/NAME.py[:tiny]); default NAME's.",
-      lock_config=True)
+    "config", None, "Experiment config (configs/experiments/NAME.py[:tiny]); default NAME's.", lock_config=True
+  )
   flags.DEFINE_string("workdir", None, "Folder of every run and table of the experiment.", required=True)
   app.run(main)

@@ -92,8 +92,9 @@ class Table2:
     self.ours.run()
     if "opencood_air" not in timings or timings["opencood_air"] is None:
       demo_timings = json.loads(self.ours.timings_path.read_text())
-      timings["opencood_air"] = sum(demo_timings.get(k, {}).get("seconds") or 0.0
-                                    for k in ("stage1", "stage2", "merge"))
+      timings["opencood_air"] = sum(
+        demo_timings.get(k, {}).get("seconds") or 0.0 for k in ("stage1", "stage2", "merge")
+      )
     for name in self.config.methods:
       if name == "opencood_air":
         continue
@@ -118,17 +119,29 @@ class Table2:
       ckpt = self._checkpoint_dir(name)
       _, run_config, _ = checkpoint.load_variables(ckpt)
       params, fusion_params = _parameters(ckpt)
-      steps = (self.config.ours.stage1_steps + self.config.ours.stage2_steps if name == "opencood_air"
-               else self.config.baseline_steps)
-      results = {c: json.loads((self._eval_dir(name, c) / "eval" / "results.json").read_text())
-                 for c in self.config.combinations}
-      rows.append({
-          "method": name, "label": table2_config.PAPER[name]["label"], "params": params,
-          "fusion_params": fusion_params, "fusion": run_config.model.fusion.name,
-          "bytes_per_agent": bytes_per_agent(run_config.model), "steps": steps,
-          "train_seconds": timings.get(name), "ap": {c: results[c]["ap"] for c in results},
-          "num_frames": results["v2v2u"]["num_frames"], "num_gt": results["v2v2u"]["num_gt"],
-      })
+      steps = (
+        self.config.ours.stage1_steps + self.config.ours.stage2_steps
+        if name == "opencood_air"
+        else self.config.baseline_steps
+      )
+      results = {
+        c: json.loads((self._eval_dir(name, c) / "eval" / "results.json").read_text()) for c in self.config.combinations
+      }
+      rows.append(
+        {
+          "method": name,
+          "label": table2_config.PAPER[name]["label"],
+          "params": params,
+          "fusion_params": fusion_params,
+          "fusion": run_config.model.fusion.name,
+          "bytes_per_agent": bytes_per_agent(run_config.model),
+          "steps": steps,
+          "train_seconds": timings.get(name),
+          "ap": {c: results[c]["ap"] for c in results},
+          "num_frames": results["v2v2u"]["num_frames"],
+          "num_gt": results["v2v2u"]["num_gt"],
+        }
+      )
     return rows
 
   def write_table(self, timings: dict) -> pathlib.Path:
@@ -136,27 +149,31 @@ class Table2:
     rows = self.rows(timings)
     frames = {(r["num_frames"], r["num_gt"]) for r in rows}
     lines = [
-        "# Table II: collaborative detection, 3 vehicles + 2 UAVs (gair_jax)", "",
-        f"Config `configs/experiments/table2.py:{self.config.variant}`; synthetic preset "
-        f"`{self.config.ours.preset}`; test frames / GT boxes: {sorted(frames)} (the same for every method). "
-        "Baselines: one stage on 3 V + 2 U samples, UAVs as pseudo-vehicles; OpenCOOD-Air: stage 1 + "
-        "stage 2 + merge. AP in %, VOC all-point, global sort.", "",
-        "| method | fusion | params (M) | fusion params (M) | bytes / agent / frame | steps | train s | "
-        "BEV AP@0.3 | BEV AP@0.5 | BEV AP@0.7 | 3D AP@0.3 | 3D AP@0.5 | 3D AP@0.7 | 3 V only: BEV / 3D AP@0.7 | "
-        "paper BEV / 3D AP@0.7 | paper params (M) |",
-        "|" + "---|" * 16,
+      "# Table II: collaborative detection, 3 vehicles + 2 UAVs (gair_jax)",
+      "",
+      f"Config `configs/experiments/table2.py:{self.config.variant}`; synthetic preset "
+      f"`{self.config.ours.preset}`; test frames / GT boxes: {sorted(frames)} (the same for every method). "
+      "Baselines: one stage on 3 V + 2 U samples, UAVs as pseudo-vehicles; OpenCOOD-Air: stage 1 + "
+      "stage 2 + merge. AP in %, VOC all-point, global sort.",
+      "",
+      "| method | fusion | params (M) | fusion params (M) | bytes / agent / frame | steps | train s | "
+      "BEV AP@0.3 | BEV AP@0.5 | BEV AP@0.7 | 3D AP@0.3 | 3D AP@0.5 | 3D AP@0.7 | 3 V only: BEV / 3D AP@0.7 | "
+      "paper BEV / 3D AP@0.7 | paper params (M) |",
+      "|" + "---|" * 16,
     ]
     for r in rows:
       ap, paper = r["ap"]["v2v2u"], table2_config.PAPER[r["method"]]
       cells = [f"{100 * ap[m][t]:.1f}" for m in ("bev", "3d") for t in THRESHOLDS]
       veh = r["ap"].get("vehicles")
-      vehicles_only = (f"{100 * veh['bev']['0.7']:.1f} / {100 * veh['3d']['0.7']:.1f}" if veh else "not run")
+      vehicles_only = f"{100 * veh['bev']['0.7']:.1f} / {100 * veh['3d']['0.7']:.1f}" if veh else "not run"
       seconds = "?" if r["train_seconds"] is None else f"{r['train_seconds']:.0f}"
       lines.append(
-          f"| {r['label']} | {r['fusion']} | {r['params'] / 1e6:.2f} | {r['fusion_params'] / 1e6:.2f} | "
-          f"{r['bytes_per_agent']:,} | {r['steps']} | {seconds} | " + " | ".join(cells)
-          + f" | {vehicles_only} | {paper['bev']} / {paper['iou3d']}"
-          f" | {paper['params_m']} |")
+        f"| {r['label']} | {r['fusion']} | {r['params'] / 1e6:.2f} | {r['fusion_params'] / 1e6:.2f} | "
+        f"{r['bytes_per_agent']:,} | {r['steps']} | {seconds} | "
+        + " | ".join(cells)
+        + f" | {vehicles_only} | {paper['bev']} / {paper['iou3d']}"
+        f" | {paper['params_m']} |"
+      )
     lines += ["", "![AP@0.7 per method](table2.png)", ""]
     md = self.workdir / "table2.md"
     md.write_text("\n".join(lines))
@@ -170,14 +187,22 @@ def bar_chart(rows: list[dict]) -> Figure:
   fig = Figure(figsize=(9, 4), dpi=plots.DPI)
   ax = fig.add_subplot(1, 1, 1)
   x = np.arange(len(rows))
-  series = [("BEV AP@0.5", lambda r: r["ap"]["v2v2u"]["bev"]["0.5"]),
-            ("BEV AP@0.7", lambda r: r["ap"]["v2v2u"]["bev"]["0.7"]),
-            ("3D AP@0.7", lambda r: r["ap"]["v2v2u"]["3d"]["0.7"]),
-            ("paper BEV AP@0.7", lambda r: table2_config.PAPER[r["method"]]["bev"] / 100)]
+  series = [
+    ("BEV AP@0.5", lambda r: r["ap"]["v2v2u"]["bev"]["0.5"]),
+    ("BEV AP@0.7", lambda r: r["ap"]["v2v2u"]["bev"]["0.7"]),
+    ("3D AP@0.7", lambda r: r["ap"]["v2v2u"]["3d"]["0.7"]),
+    ("paper BEV AP@0.7", lambda r: table2_config.PAPER[r["method"]]["bev"] / 100),
+  ]
   width = 0.8 / len(series)
   for i, (label, value) in enumerate(series):
-    ax.bar(x + (i - (len(series) - 1) / 2) * width, [100 * value(r) for r in rows], width, label=label,
-           hatch="//" if label.startswith("paper") else None, alpha=0.6 if label.startswith("paper") else 1.0)
+    ax.bar(
+      x + (i - (len(series) - 1) / 2) * width,
+      [100 * value(r) for r in rows],
+      width,
+      label=label,
+      hatch="//" if label.startswith("paper") else None,
+      alpha=0.6 if label.startswith("paper") else 1.0,
+    )
   ax.set_xticks(x, [r["label"] for r in rows], rotation=15)
   ax.set_ylabel("AP (%)")
   ax.set_title("Table II: 3 vehicles + 2 UAVs (ours: synthetic data; paper: OPV2V-Air)")
@@ -189,6 +214,8 @@ def bar_chart(rows: list[dict]) -> Figure:
 def run(config: ml_collections.ConfigDict, workdir) -> pathlib.Path:
   """Entry point of `python -m gair_jax.experiments table2`."""
   if any(name not in fusion_lib.NAMES and name not in ("heal", "opencood_air") for name in config.methods):
-    raise ValueError(f"configs/experiments/table2.py: methods {config.methods} must be among "
-                     f"{('opencood_air',) + table2_config.BASELINES}")
+    raise ValueError(
+      f"configs/experiments/table2.py: methods {config.methods} must be among "
+      f"{('opencood_air',) + table2_config.BASELINES}"
+    )
   return Table2(config, workdir).run()

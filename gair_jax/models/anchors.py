@@ -28,10 +28,8 @@ def feature_grid(model_config: ml_collections.ConfigDict):
   stride = int(np.prod(enc.bev.strides)) * int(fusion_stride)
   nx, ny = lift_splat.grid_shape(enc.xbound), lift_splat.grid_shape(enc.ybound)
   if nx % stride or ny % stride:
-    raise ValueError(f"model config: veh_encoder grid {ny}x{nx} is not divisible by the head "
-                     f"stride {stride}")
-  return (ny // stride, nx // stride, enc.xbound[2] * stride, enc.ybound[2] * stride,
-          enc.xbound[0], enc.ybound[0])
+    raise ValueError(f"model config: veh_encoder grid {ny}x{nx} is not divisible by the head stride {stride}")
+  return (ny // stride, nx // stride, enc.xbound[2] * stride, enc.ybound[2] * stride, enc.xbound[0], enc.ybound[0])
 
 
 def make_anchors(model_config: ml_collections.ConfigDict) -> jax.Array:
@@ -52,8 +50,9 @@ def standup_bev(boxes: jax.Array) -> jax.Array:
   c, s = jnp.abs(jnp.cos(boxes[..., 6])), jnp.abs(jnp.sin(boxes[..., 6]))
   half_x = 0.5 * (c * boxes[..., 3] + s * boxes[..., 4])
   half_y = 0.5 * (s * boxes[..., 3] + c * boxes[..., 4])
-  return jnp.stack([boxes[..., 0] - half_x, boxes[..., 1] - half_y,
-                    boxes[..., 0] + half_x, boxes[..., 1] + half_y], axis=-1)
+  return jnp.stack(
+    [boxes[..., 0] - half_x, boxes[..., 1] - half_y, boxes[..., 0] + half_x, boxes[..., 1] + half_y], axis=-1
+  )
 
 
 def standup_iou(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -73,7 +72,8 @@ def encode_boxes(boxes: jax.Array, anchors: jax.Array) -> jax.Array:
   ``(dx/d, dy/d, dz/h_a, log l/l_a, log w/w_a, log h/h_a, dyaw)``, ``d = sqrt(l_a^2 + w_a^2)``.
   """
   diag = jnp.sqrt(anchors[..., 3] ** 2 + anchors[..., 4] ** 2)
-  return jnp.stack([
+  return jnp.stack(
+    [
       (boxes[..., 0] - anchors[..., 0]) / diag,
       (boxes[..., 1] - anchors[..., 1]) / diag,
       (boxes[..., 2] - anchors[..., 2]) / anchors[..., 5],
@@ -81,7 +81,9 @@ def encode_boxes(boxes: jax.Array, anchors: jax.Array) -> jax.Array:
       jnp.log(boxes[..., 4] / anchors[..., 4]),
       jnp.log(boxes[..., 5] / anchors[..., 5]),
       boxes[..., 6] - anchors[..., 6],
-  ], axis=-1)
+    ],
+    axis=-1,
+  )
 
 
 def limit_period(value, offset: float, period: float):
@@ -89,8 +91,7 @@ def limit_period(value, offset: float, period: float):
   return value - jnp.floor(value / period + offset) * period
 
 
-def decode_boxes(reg: jax.Array, anchors: jax.Array, dir_logits=None,
-                 dir_offset: float = 0.7853) -> jax.Array:
+def decode_boxes(reg: jax.Array, anchors: jax.Array, dir_logits=None, dir_offset: float = 0.7853) -> jax.Array:
   """Inverse of `encode_boxes`; with ``dir_logits (..., 2)`` the yaw's half-turn comes from the bin.
 
   With direction bins: ``yaw = limit_period(yaw - off, 0, pi) + off + pi * bin``,
@@ -103,7 +104,8 @@ def decode_boxes(reg: jax.Array, anchors: jax.Array, dir_logits=None,
     label = jnp.argmax(dir_logits, axis=-1).astype(reg.dtype)
     yaw = limit_period(yaw - dir_offset, 0.0, period) + dir_offset + period * label
     yaw = limit_period(yaw, 0.5, 2 * np.pi)
-  return jnp.stack([
+  return jnp.stack(
+    [
       reg[..., 0] * diag + anchors[..., 0],
       reg[..., 1] * diag + anchors[..., 1],
       reg[..., 2] * anchors[..., 5] + anchors[..., 2],
@@ -111,7 +113,9 @@ def decode_boxes(reg: jax.Array, anchors: jax.Array, dir_logits=None,
       jnp.exp(reg[..., 4]) * anchors[..., 4],
       jnp.exp(reg[..., 5]) * anchors[..., 5],
       yaw,
-  ], axis=-1)
+    ],
+    axis=-1,
+  )
 
 
 def direction_bin(yaw: jax.Array, dir_offset: float = 0.7853, num_bins: int = 2) -> jax.Array:
@@ -121,8 +125,9 @@ def direction_bin(yaw: jax.Array, dir_offset: float = 0.7853, num_bins: int = 2)
   return jnp.clip(index, 0, num_bins - 1).astype(jnp.int32)
 
 
-def assign_targets(anchors: jax.Array, gt_boxes: jax.Array, gt_mask: jax.Array,
-                   model_config: ml_collections.ConfigDict) -> dict:
+def assign_targets(
+  anchors: jax.Array, gt_boxes: jax.Array, gt_mask: jax.Array, model_config: ml_collections.ConfigDict
+) -> dict:
   """OpenCOOD's label assignment for one sample.
 
   Args:
@@ -142,8 +147,11 @@ def assign_targets(anchors: jax.Array, gt_boxes: jax.Array, gt_mask: jax.Array,
   flat = anchors.reshape(-1, 7)
   num_anchors, num_gt = flat.shape[0], gt_boxes.shape[0]
   if num_gt == 0:
-    return {"labels": jnp.zeros(grid_shape, jnp.int32), "reg_targets": jnp.zeros(grid_shape + (7,)),
-            "dir_targets": jnp.zeros(grid_shape, jnp.int32)}
+    return {
+      "labels": jnp.zeros(grid_shape, jnp.int32),
+      "reg_targets": jnp.zeros(grid_shape + (7,)),
+      "dir_targets": jnp.zeros(grid_shape, jnp.int32),
+    }
   safe_gt = jnp.where(gt_mask[:, None], gt_boxes, jnp.array([0, 0, 0, 1, 1, 1, 0], gt_boxes.dtype))
   iou = standup_iou(standup_bev(flat), standup_bev(safe_gt))
   iou = jnp.where(gt_mask[None, :], iou, 0.0)
@@ -155,24 +163,23 @@ def assign_targets(anchors: jax.Array, gt_boxes: jax.Array, gt_mask: jax.Array,
   forced_ok = gt_mask & (iou[best_anchor, jnp.arange(num_gt)] > 0)
   forced_index = jnp.where(forced_ok, best_anchor, num_anchors)
   forced = jnp.zeros((num_anchors,), bool).at[forced_index].set(True, mode="drop")
-  forced_gt = jnp.zeros((num_anchors,), jnp.int32).at[forced_index].set(
-      jnp.arange(num_gt, dtype=jnp.int32), mode="drop")
+  forced_gt = (
+    jnp.zeros((num_anchors,), jnp.int32).at[forced_index].set(jnp.arange(num_gt, dtype=jnp.int32), mode="drop")
+  )
   positive = by_threshold | forced
   matched = jnp.where(by_threshold, best_gt, forced_gt)
   matched_boxes = safe_gt[matched]
   labels = jnp.where(positive, 1, jnp.where(negative, 0, -1)).astype(jnp.int32)
   reg = jnp.where(positive[:, None], encode_boxes(matched_boxes, flat), 0.0)
-  direction = jnp.where(
-      positive, direction_bin(matched_boxes[:, 6], t.dir_offset, t.num_dir_bins), 0)
+  direction = jnp.where(positive, direction_bin(matched_boxes[:, 6], t.dir_offset, t.num_dir_bins), 0)
   return {
-      "labels": labels.reshape(grid_shape),
-      "reg_targets": reg.reshape(grid_shape + (7,)),
-      "dir_targets": direction.reshape(grid_shape).astype(jnp.int32),
+    "labels": labels.reshape(grid_shape),
+    "reg_targets": reg.reshape(grid_shape + (7,)),
+    "dir_targets": direction.reshape(grid_shape).astype(jnp.int32),
   }
 
 
-def depth_bin_targets(depth_m: jax.Array, model_config: ml_collections.ConfigDict,
-                      group: str) -> jax.Array:
+def depth_bin_targets(depth_m: jax.Array, model_config: ml_collections.ConfigDict, group: str) -> jax.Array:
   """LID bin targets ``(..., Hd, Wd)`` int32 (-1 = no depth) of ``group`` ('veh' or 'uav').
 
   ``depth_m (..., H, W)`` metres (0 = unknown) is sampled at the frustum's
@@ -182,5 +189,5 @@ def depth_bin_targets(depth_m: jax.Array, model_config: ml_collections.ConfigDic
     raise ValueError(f"depth_bin_targets: group must be 'veh' or 'uav', got {group!r}")
   enc = model_config[f"{group}_encoder"]
   s = int(enc.image.downsample)
-  sampled = depth_m[..., s // 2::s, s // 2::s]
+  sampled = depth_m[..., s // 2 :: s, s // 2 :: s]
   return lift_splat.lid_bin_index(sampled, enc.ddiscr)

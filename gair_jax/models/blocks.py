@@ -28,6 +28,7 @@ def sample_mask(valid: jax.Array, ndim: int) -> jax.Array:
 
 class MaskedBatchNorm(nn.Module):
   """BatchNorm whose batch statistics use only the samples where ``valid``."""
+
   use_running_average: bool
   momentum: float = 0.9
   epsilon: float = 1e-5
@@ -35,13 +36,14 @@ class MaskedBatchNorm(nn.Module):
   @nn.compact
   def __call__(self, x: jax.Array, valid: Optional[jax.Array] = None) -> jax.Array:
     mask = None if valid is None or self.use_running_average else sample_mask(valid, x.ndim)
-    return nn.BatchNorm(use_running_average=self.use_running_average,
-                        momentum=self.momentum, epsilon=self.epsilon,
-                        name="bn")(x, mask=mask)
+    return nn.BatchNorm(
+      use_running_average=self.use_running_average, momentum=self.momentum, epsilon=self.epsilon, name="bn"
+    )(x, mask=mask)
 
 
 class ConvBNReLU(nn.Module):
   """Conv (no bias) -> BatchNorm -> ReLU."""
+
   features: int
   kernel: int = 3
   stride: int = 1
@@ -49,14 +51,21 @@ class ConvBNReLU(nn.Module):
 
   @nn.compact
   def __call__(self, x, valid=None):
-    x = conv.Conv(self.features, (self.kernel, self.kernel), strides=(self.stride, self.stride),
-                padding=self.kernel // 2, use_bias=False, name="conv")(x)
+    x = conv.Conv(
+      self.features,
+      (self.kernel, self.kernel),
+      strides=(self.stride, self.stride),
+      padding=self.kernel // 2,
+      use_bias=False,
+      name="conv",
+    )(x)
     x = MaskedBatchNorm(self.use_running_average, name="norm")(x, valid)
     return nn.relu(x)
 
 
 class BasicBlock(nn.Module):
   """ResNet BasicBlock: two 3x3 convs with BN, identity or 1x1 projection shortcut."""
+
   features: int
   stride: int = 1
   use_running_average: bool = True
@@ -80,6 +89,7 @@ class ResNeXtBottleneck(nn.Module):
   Inner width is ``int(features * width_per_group / 64) * groups``; the 3x3
   conv is grouped and carries the stride.
   """
+
   features: int
   stride: int = 1
   groups: int = 32
@@ -92,8 +102,7 @@ class ResNeXtBottleneck(nn.Module):
     s = (self.stride, self.stride)
     y = conv.Conv(width, (1, 1), use_bias=False, name="conv1")(x)
     y = nn.relu(MaskedBatchNorm(self.use_running_average, name="bn1")(y, valid))
-    y = conv.Conv(width, (3, 3), strides=s, padding=1, feature_group_count=self.groups,
-                use_bias=False, name="conv2")(y)
+    y = conv.Conv(width, (3, 3), strides=s, padding=1, feature_group_count=self.groups, use_bias=False, name="conv2")(y)
     y = nn.relu(MaskedBatchNorm(self.use_running_average, name="bn2")(y, valid))
     y = conv.Conv(self.features, (1, 1), use_bias=False, name="conv3")(y)
     y = MaskedBatchNorm(self.use_running_average, name="bn3")(y, valid)

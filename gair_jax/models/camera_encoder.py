@@ -23,6 +23,7 @@ from gair_jax.models import lift_splat
 
 class UpMerge(nn.Module):
   """Bilinear upsample to the skip's size, concat, [Conv3x3-BN-ReLU] x 2 (HEAL's ``Up``)."""
+
   features: int
   use_running_average: bool
 
@@ -43,6 +44,7 @@ class ImageTrunk(nn.Module):
   Input ``(M, H, W, 3)`` normalised images; returns depth logits
   ``(M, H/s, W/s, D)`` and features ``(M, H/s, W/s, C)``, ``s = downsample``.
   """
+
   config: ml_collections.ConfigDict
 
   @nn.compact
@@ -53,8 +55,7 @@ class ImageTrunk(nn.Module):
     endpoints = []
     for stage, (width, num) in enumerate(zip(cfg.stage_channels, cfg.stage_blocks)):
       for i in range(num):
-        x = blocks.BasicBlock(width, 2 if i == 0 else 1, ura,
-                              name=f"stage{stage}_block{i}")(x, valid)
+        x = blocks.BasicBlock(width, 2 if i == 0 else 1, ura, name=f"stage{stage}_block{i}")(x, valid)
       endpoints.append(x)
     x = UpMerge(cfg.up_channels, ura, name="up1")(endpoints[3], endpoints[2], valid)
     if cfg.downsample == 8:
@@ -78,36 +79,51 @@ class CameraEncoder(nn.Module):
     bev ``(B, N, Yb, Xb, Cb)`` (rows = agent y, cols = agent x; zero for
     masked agents) and depth logits ``(B, N, K, Hd, Wd, D)``.
   """
+
   config: ml_collections.ConfigDict
 
   @nn.compact
-  def __call__(self, images, intrinsics, cam_to_agent, post_rot, post_trans, agent_mask,
-               train: bool, geometry: ml_collections.ConfigDict | None = None):
+  def __call__(
+    self,
+    images,
+    intrinsics,
+    cam_to_agent,
+    post_rot,
+    post_trans,
+    agent_mask,
+    train: bool,
+    geometry: ml_collections.ConfigDict | None = None,
+  ):
     cfg = self.config
     # The grid, depth range and z range may come from another encoder section (a UAV seen
     # through the vehicle encoder's weights); the widths, and so the parameters, stay cfg's.
     geometry = geometry or cfg
     if int(geometry.ddiscr[2]) != int(cfg.ddiscr[2]):
-      raise ValueError(f"model config: {int(geometry.ddiscr[2])} depth bins cannot share an "
-                       f"encoder with {int(cfg.ddiscr[2])}")
+      raise ValueError(
+        f"model config: {int(geometry.ddiscr[2])} depth bins cannot share an encoder with {int(cfg.ddiscr[2])}"
+      )
     b, n, k, h, w, _ = images.shape
     cam_valid = jnp.broadcast_to(agent_mask[:, :, None], (b, n, k))
     trunk_cfg = ml_collections.ConfigDict(dict(cfg.image, num_depth_bins=int(cfg.ddiscr[2])))
     depth_logits, features = ImageTrunk(trunk_cfg, name="image_trunk")(
-        images.reshape(b * n * k, h, w, 3), cam_valid.reshape(-1), train)
+      images.reshape(b * n * k, h, w, 3), cam_valid.reshape(-1), train
+    )
     hd, wd = depth_logits.shape[1:3]
     depth_logits = depth_logits.reshape(b, n, k, hd, wd, -1)
     features = features.reshape(b, n, k, hd, wd, -1)
     lifted = jax.nn.softmax(depth_logits, axis=-1)[..., None] * features[..., None, :]
     depths = lift_splat.lid_depth_bins(geometry.ddiscr)
     points = lift_splat.frustum_to_agent(
-        jnp.asarray(lift_splat.frustum((h, w), cfg.image.downsample, depths)),
-        intrinsics, cam_to_agent, post_rot, post_trans, cam_valid)
-    bev = lift_splat.splat(lifted, points, cam_valid, geometry.xbound, geometry.ybound,
-                           geometry.zbound)
+      jnp.asarray(lift_splat.frustum((h, w), cfg.image.downsample, depths)),
+      intrinsics,
+      cam_to_agent,
+      post_rot,
+      post_trans,
+      cam_valid,
+    )
+    bev = lift_splat.splat(lifted, points, cam_valid, geometry.xbound, geometry.ybound, geometry.zbound)
     _, _, ny, nx, cz = bev.shape
-    backbone = bev_backbone.BEVBackbone(cfg.bev.layer_nums, cfg.bev.strides, cfg.bev.filters,
-                                        name="bev_backbone")
+    backbone = bev_backbone.BEVBackbone(cfg.bev.layer_nums, cfg.bev.strides, cfg.bev.filters, name="bev_backbone")
     bev = backbone(bev.reshape(b * n, ny, nx, cz), agent_mask.reshape(-1), train)
     bev = bev.reshape((b, n) + bev.shape[1:]) * agent_mask[:, :, None, None, None]
     return bev, depth_logits

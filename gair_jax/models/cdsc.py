@@ -16,6 +16,7 @@ class CDSC(nn.Module):
   ``(N, round(H * scale), round(W * scale), out_channels)``, the fusion's
   input space (rows = y, cols = x, same physical extent).
   """
+
   dim: int
   num_blocks: int
   out_channels: int

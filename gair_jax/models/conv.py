@@ -75,14 +75,20 @@ def _taps(padded: jax.Array, kernel_hw, strides, out_hw) -> Iterator[tuple[int, 
   (kh, kw), (sh, sw), (ho, wo) = kernel_hw, strides, out_hw
   for i in range(kh):
     for j in range(kw):
-      yield i, j, lax.slice(padded, (0, i, j, 0),
-                            (padded.shape[0], i + sh * (ho - 1) + 1, j + sw * (wo - 1) + 1,
-                             padded.shape[3]), (1, sh, sw, 1))
+      yield (
+        i,
+        j,
+        lax.slice(
+          padded,
+          (0, i, j, 0),
+          (padded.shape[0], i + sh * (ho - 1) + 1, j + sw * (wo - 1) + 1, padded.shape[3]),
+          (1, sh, sw, 1),
+        ),
+      )
 
 
 def _out_hw(in_hw, kernel_hw, strides, padding):
-  return tuple((size + lo + hi - k) // s + 1
-               for size, k, s, (lo, hi) in zip(in_hw, kernel_hw, strides, padding))
+  return tuple((size + lo + hi - k) // s + 1 for size, k, s, (lo, hi) in zip(in_hw, kernel_hw, strides, padding))
 
 
 def _pad(x: jax.Array, padding) -> jax.Array:
@@ -98,8 +104,9 @@ def block_diagonal(kernel: jax.Array, groups: int) -> jax.Array:
 
 
 def _xla_conv(x, kernel, strides, padding, groups):
-  return lax.conv_general_dilated(x, kernel, strides, padding, feature_group_count=groups,
-                                  dimension_numbers=("NHWC", "HWIO", "NHWC"))
+  return lax.conv_general_dilated(
+    x, kernel, strides, padding, feature_group_count=groups, dimension_numbers=("NHWC", "HWIO", "NHWC")
+  )
 
 
 def _dense_forward(x, kernel, strides, padding, groups):
@@ -151,13 +158,16 @@ _conv_tap_grad.defvjp(_conv_tap_grad_fwd, _conv_tap_grad_bwd)
 
 def _pointwise(x, kernel, strides, padding, groups):
   """1x1 conv as a (grouped) GEMM on the padded, strided input."""
-  x = _pad(x, padding)[:, ::strides[0], ::strides[1], :]
+  x = _pad(x, padding)[:, :: strides[0], :: strides[1], :]
   n, h, w, cin = x.shape
   out = kernel.shape[-1]
   if groups == 1:
     return jnp.einsum("nhwc,co->nhwo", x, kernel[0, 0])
-  y = jnp.einsum("nhwgc,cgo->nhwgo", x.reshape(n, h, w, groups, cin // groups),
-                 kernel[0, 0].reshape(cin // groups, groups, out // groups))
+  y = jnp.einsum(
+    "nhwgc,cgo->nhwgo",
+    x.reshape(n, h, w, groups, cin // groups),
+    kernel[0, 0].reshape(cin // groups, groups, out // groups),
+  )
   return y.reshape(n, h, w, out)
 
 
@@ -171,8 +181,7 @@ def _depthwise(x, kernel, strides, padding):
   return y
 
 
-def gemm_conv(x: jax.Array, kernel: jax.Array, strides: Sequence[int], padding,
-              groups: int = 1) -> jax.Array:
+def gemm_conv(x: jax.Array, kernel: jax.Array, strides: Sequence[int], padding, groups: int = 1) -> jax.Array:
   """The ``"gemm"`` form of ``lax.conv_general_dilated`` (NHWC, HWIO, no dilation).
 
   Args:
@@ -195,12 +204,21 @@ def gemm_conv(x: jax.Array, kernel: jax.Array, strides: Sequence[int], padding,
   return _conv_tap_grad(x, kernel, strides, padding, groups)
 
 
-_NHWC_HWIO = lax.ConvDimensionNumbers(lhs_spec=(0, 3, 1, 2), rhs_spec=(3, 2, 0, 1),
-                                      out_spec=(0, 3, 1, 2))
+_NHWC_HWIO = lax.ConvDimensionNumbers(lhs_spec=(0, 3, 1, 2), rhs_spec=(3, 2, 0, 1), out_spec=(0, 3, 1, 2))
 
 
-def conv_general_dilated(lhs, rhs, window_strides, padding, lhs_dilation=None, rhs_dilation=None,
-                         dimension_numbers=None, feature_group_count=1, precision=None, **kwargs):
+def conv_general_dilated(
+  lhs,
+  rhs,
+  window_strides,
+  padding,
+  lhs_dilation=None,
+  rhs_dilation=None,
+  dimension_numbers=None,
+  feature_group_count=1,
+  precision=None,
+  **kwargs,
+):
   """``lax.conv_general_dilated`` with `gemm_conv` where the implementation is ``"gemm"``.
 
   Only undilated 2-D NHWC / HWIO convolutions take the GEMM form; everything
@@ -208,19 +226,33 @@ def conv_general_dilated(lhs, rhs, window_strides, padding, lhs_dilation=None, r
   """
   dims = lax.conv_dimension_numbers(lhs.shape, rhs.shape, dimension_numbers)
   undilated = all(d == 1 for d in (lhs_dilation or ())) and all(d == 1 for d in (rhs_dilation or ()))
-  if (resolved_implementation() == "gemm" and lhs.ndim == 4 and dims == _NHWC_HWIO and undilated
-      and not kwargs.get("preferred_element_type")):
+  if (
+    resolved_implementation() == "gemm"
+    and lhs.ndim == 4
+    and dims == _NHWC_HWIO
+    and undilated
+    and not kwargs.get("preferred_element_type")
+  ):
     if isinstance(padding, str):
       padding = lax.padtype_to_pads(lhs.shape[1:3], rhs.shape[:2], window_strides, padding)
     return gemm_conv(lhs, rhs, window_strides, padding, feature_group_count)
-  return lax.conv_general_dilated(lhs, rhs, window_strides, padding, lhs_dilation=lhs_dilation,
-                                  rhs_dilation=rhs_dilation, dimension_numbers=dimension_numbers,
-                                  feature_group_count=feature_group_count, precision=precision,
-                                  **kwargs)
+  return lax.conv_general_dilated(
+    lhs,
+    rhs,
+    window_strides,
+    padding,
+    lhs_dilation=lhs_dilation,
+    rhs_dilation=rhs_dilation,
+    dimension_numbers=dimension_numbers,
+    feature_group_count=feature_group_count,
+    precision=precision,
+    **kwargs,
+  )
 
 
 class Conv(nn.Conv):
   """``nn.Conv`` (same fields, parameters and initialisers) through `conv_general_dilated`."""
+
   conv_general_dilated: nn.linear.ConvGeneralDilatedT | None = conv_general_dilated
 
 
@@ -247,19 +279,22 @@ class ConvTranspose(nn.ConvTranspose):
 
   @nn.compact
   def __call__(self, inputs: jax.Array) -> jax.Array:
-    kernel_size = tuple(self.kernel_size) if not isinstance(self.kernel_size, int) else (
-        self.kernel_size,)
+    kernel_size = tuple(self.kernel_size) if not isinstance(self.kernel_size, int) else (self.kernel_size,)
     strides = tuple(self.strides) if self.strides is not None else (1,) * len(kernel_size)
-    gemm_form = (resolved_implementation() == "gemm" and inputs.ndim == 4 and len(kernel_size) == 2
-                 and kernel_size == strides and self.padding in ("SAME", "VALID")
-                 and not self.transpose_kernel and self.mask is None
-                 and all(d == 1 for d in (self.kernel_dilation or (1,))))
+    gemm_form = (
+      resolved_implementation() == "gemm"
+      and inputs.ndim == 4
+      and len(kernel_size) == 2
+      and kernel_size == strides
+      and self.padding in ("SAME", "VALID")
+      and not self.transpose_kernel
+      and self.mask is None
+      and all(d == 1 for d in (self.kernel_dilation or (1,)))
+    )
     if not gemm_form:
       return super().__call__(inputs)
-    kernel = self.param("kernel", self.kernel_init, kernel_size + (inputs.shape[-1], self.features),
-                        self.param_dtype)
-    bias = (self.param("bias", self.bias_init, (self.features,), self.param_dtype)
-            if self.use_bias else None)
+    kernel = self.param("kernel", self.kernel_init, kernel_size + (inputs.shape[-1], self.features), self.param_dtype)
+    bias = self.param("bias", self.bias_init, (self.features,), self.param_dtype) if self.use_bias else None
     inputs, kernel, bias = self.promote_dtype(inputs, kernel, bias, dtype=self.dtype)
     y = depth_to_space_transpose(inputs, kernel)
     return y if bias is None else y + bias

@@ -14,6 +14,7 @@ class ConvNeXtBlock(nn.Module):
 
   ``(N, H, W, C) -> (N, H, W, C)``; layer-scale gamma starts at ``layer_scale_init``.
   """
+
   layer_scale_init: float = 1e-6
 
   @nn.compact
@@ -24,6 +25,5 @@ class ConvNeXtBlock(nn.Module):
     y = nn.Dense(4 * dim, name="pwconv1")(y)
     y = nn.gelu(y, approximate=False)
     y = nn.Dense(dim, name="pwconv2")(y)
-    gamma = self.param("gamma", nn.initializers.constant(self.layer_scale_init), (dim,),
-                       jnp.float32)
+    gamma = self.param("gamma", nn.initializers.constant(self.layer_scale_init), (dim,), jnp.float32)
     return x + gamma * y

@@ -12,6 +12,7 @@ from gair_jax.models import conv
 
 class Shrink(nn.Module):
   """HEAL's ``DownsampleConv``: 3x3 convs with ReLU, ``(B, H, W, C) -> (B, H, W, channels[-1])``."""
+
   channels: Sequence[int]
 
   @nn.compact
@@ -23,6 +24,7 @@ class Shrink(nn.Module):
 
 class AnchorHead(nn.Module):
   """``(B, H, W, C)`` -> cls ``(B, H, W, A)``, reg ``(B, H, W, A, 7)``, dir ``(B, H, W, A, 2)``."""
+
   num_anchors: int
   num_dir_bins: int = 2
 
@@ -31,8 +33,7 @@ class AnchorHead(nn.Module):
     b, h, w, _ = x.shape
     a = self.num_anchors
     return {
-        "cls_logits": conv.Conv(a, (1, 1), name="cls")(x),
-        "reg": conv.Conv(7 * a, (1, 1), name="reg")(x).reshape(b, h, w, a, 7),
-        "dir_logits": conv.Conv(self.num_dir_bins * a, (1, 1), name="dir")(x).reshape(
-            b, h, w, a, self.num_dir_bins),
+      "cls_logits": conv.Conv(a, (1, 1), name="cls")(x),
+      "reg": conv.Conv(7 * a, (1, 1), name="reg")(x).reshape(b, h, w, a, 7),
+      "dir_logits": conv.Conv(self.num_dir_bins * a, (1, 1), name="dir")(x).reshape(b, h, w, a, self.num_dir_bins),
     }

@@ -56,8 +56,7 @@ def frustum(image_hw: Sequence[int], stride: int, depths: np.ndarray) -> np.ndar
   """Frustum points ``(Hd, Wd, D, 3)`` of ``(u, v, depth)`` in augmented-image pixels."""
   h, w = image_hw
   if h % stride or w % stride:
-    raise ValueError(f"image size {tuple(image_hw)} is not a multiple of the feature stride "
-                     f"{stride}")
+    raise ValueError(f"image size {tuple(image_hw)} is not a multiple of the feature stride {stride}")
   us = stride * np.arange(w // stride) + stride // 2
   vs = stride * np.arange(h // stride) + stride // 2
   v, u, d = np.meshgrid(vs, us, depths, indexing="ij")
@@ -110,13 +109,20 @@ def splat(values, points, valid, xbound, ybound, zbound):
   ix = jnp.floor((points[..., 0] - xbound[0]) / xbound[2]).astype(jnp.int32)
   iy = jnp.floor((points[..., 1] - ybound[0]) / ybound[2]).astype(jnp.int32)
   iz = jnp.floor((points[..., 2] - zbound[0]) / zbound[2]).astype(jnp.int32)
-  inside = ((ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny) & (iz >= 0) & (iz < nz)
-            & valid[..., None, None, None] & jnp.all(jnp.isfinite(points), axis=-1))
+  inside = (
+    (ix >= 0)
+    & (ix < nx)
+    & (iy >= 0)
+    & (iy < ny)
+    & (iz >= 0)
+    & (iz < nz)
+    & valid[..., None, None, None]
+    & jnp.all(jnp.isfinite(points), axis=-1)
+  )
   agent = jnp.arange(b * n, dtype=jnp.int32).reshape(b, n, 1, 1, 1, 1)
   num_cells = b * n * nz * ny * nx
   flat = ((agent * nz + iz) * ny + iy) * nx + ix
   flat = jnp.where(inside, flat, num_cells)
-  bev = jnp.zeros((num_cells, c), values.dtype).at[flat.reshape(-1)].add(
-      values.reshape(-1, c), mode="drop")
+  bev = jnp.zeros((num_cells, c), values.dtype).at[flat.reshape(-1)].add(values.reshape(-1, c), mode="drop")
   bev = bev.reshape(b, n, nz, ny, nx, c)
   return jnp.moveaxis(bev, 2, -2).reshape(b, n, ny, nx, nz * c)

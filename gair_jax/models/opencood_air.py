@@ -50,8 +50,7 @@ def group_size(batch: dict, group: str) -> int:
   if images is None:
     return 0
   if images.ndim != 6:
-    raise ValueError(f"batch field {group}_images: expected (B, N, C, H, W, 3), got shape "
-                     f"{images.shape}")
+    raise ValueError(f"batch field {group}_images: expected (B, N, C, H, W, 3), got shape {images.shape}")
   return images.shape[1]
 
 
@@ -59,8 +58,7 @@ def check_grids(model_config: ml_collections.ConfigDict):
   """Raises unless the UAV grid covers the vehicle grid's extent (one warp for all agents)."""
   veh, uav = grid_extent(model_config.veh_encoder), grid_extent(model_config.uav_encoder)
   if veh != uav:
-    raise ValueError(f"model config: uav_encoder grid extent {uav} m differs from "
-                     f"veh_encoder's {veh} m")
+    raise ValueError(f"model config: uav_encoder grid extent {uav} m differs from veh_encoder's {veh} m")
   for name in ("veh_encoder", "uav_encoder"):
     enc = model_config[name]
     if lift_splat.grid_shape(enc.xbound) != lift_splat.grid_shape(enc.ybound):
@@ -74,6 +72,7 @@ class OpenCOODAir(nn.Module):
   BatchNorms among them (those of ``fusion``; ``shrink`` and ``head`` have
   none) run on running averages even with ``train=True`` (HEAL's ``fix_bn``).
   """
+
   config: ml_collections.ConfigDict
   frozen_modules: tuple[str, ...] = ()
 
@@ -104,12 +103,14 @@ class OpenCOODAir(nn.Module):
     bev, depth = self._encode(batch, "uav", train)
     out["depth_logits"]["uav"] = depth
     b, u = bev.shape[:2]
-    converted = cdsc.CDSC(cfg.cdsc.dim, cfg.cdsc.num_blocks, cfg.veh_encoder.bev.filters[-1],
-                          uav_scale(cfg), name="cdsc")(bev.reshape((b * u,) + bev.shape[2:]))
+    converted = cdsc.CDSC(
+      cfg.cdsc.dim, cfg.cdsc.num_blocks, cfg.veh_encoder.bev.filters[-1], uav_scale(cfg), name="cdsc"
+    )(bev.reshape((b * u,) + bev.shape[2:]))
     if cfg.use_sopt:
       s = cfg.sopt
-      offset = sopt.SOPT(s.dim, s.num_layers, s.num_heads, s.mlp_ratio, s.patch, s.clip,
-                         s.output_scale, name="sopt")(converted)
+      offset = sopt.SOPT(s.dim, s.num_layers, s.num_heads, s.mlp_ratio, s.patch, s.clip, s.output_scale, name="sopt")(
+        converted
+      )
       out["offset"] = offset.reshape(b, u, 3)
     converted = converted.reshape((b, u) + converted.shape[1:])
     return converted * batch["uav_mask"][:, :, None, None, None]
@@ -133,20 +134,22 @@ class OpenCOODAir(nn.Module):
       features.append(self._uav_features(batch, train, out, veh_encoder))
       kinds.append(agents.UAV)
     if len({f.shape[2:] for f in features}) > 1:
-      raise ValueError(f"model config: vehicle BEV features {features[0].shape[2:]} and UAV "
-                       f"features {features[-1].shape[2:]} differ; check the encoders' xbound "
-                       "and bev.strides")
+      raise ValueError(
+        f"model config: vehicle BEV features {features[0].shape[2:]} and UAV "
+        f"features {features[-1].shape[2:]} differ; check the encoders' xbound "
+        "and bev.strides"
+      )
     groups = [g for g, n in (("veh", num_veh), ("uav", num_uav)) if n]
     b = features[0].shape[0]
-    agent_kind = jnp.concatenate([jnp.full((b, f.shape[1]), k, jnp.int32)
-                                  for f, k in zip(features, kinds)], axis=1)
+    agent_kind = jnp.concatenate([jnp.full((b, f.shape[1]), k, jnp.int32) for f, k in zip(features, kinds)], axis=1)
     features = jnp.concatenate(features, axis=1)
     mask = jnp.concatenate([batch[f"{g}_mask"] for g in groups], axis=1).astype(bool)
     agent_to_ego = jnp.concatenate([batch[f"{g}_agent_to_ego"] for g in groups], axis=1)
     pairwise_theta = warp.pairwise_affine(agent_to_ego.astype(jnp.float32), grid_extent(cfg.veh_encoder))
     fusion_cls = fusion.get(cfg.fusion.name)
     fused, aux = fusion_cls(cfg.fusion, "fusion" in self.frozen_modules, name="fusion")(
-        features, mask, pairwise_theta, agent_kind, train)
+      features, mask, pairwise_theta, agent_kind, train
+    )
     x = head.Shrink(cfg.shrink.channels, name="shrink")(fused)
     out.update(head.AnchorHead(len(cfg.anchor.yaws_deg), cfg.targets.num_dir_bins, name="head")(x))
     out.update(aux)

@@ -23,20 +23,31 @@ from gair_jax import models
 from gair_jax.data import synthetic
 
 _GROUPS = {
-    "stage 1 (V2V / HEAL-style: veh_encoder + fusion + shrink + head)":
-        ("veh_encoder", "fusion", "shrink", "head"),
-    "stage 2 trainables (uav_encoder + cdsc + sopt)": ("uav_encoder", "cdsc", "sopt"),
-    "merged deployable (stage 1 + uav_encoder + cdsc, SOPT dropped)":
-        ("veh_encoder", "uav_encoder", "cdsc", "fusion", "shrink", "head"),
-    "all trained across both stages (stage 1 + stage 2)":
-        ("veh_encoder", "uav_encoder", "cdsc", "sopt", "fusion", "shrink", "head"),
+  "stage 1 (V2V / HEAL-style: veh_encoder + fusion + shrink + head)": ("veh_encoder", "fusion", "shrink", "head"),
+  "stage 2 trainables (uav_encoder + cdsc + sopt)": ("uav_encoder", "cdsc", "sopt"),
+  "merged deployable (stage 1 + uav_encoder + cdsc, SOPT dropped)": (
+    "veh_encoder",
+    "uav_encoder",
+    "cdsc",
+    "fusion",
+    "shrink",
+    "head",
+  ),
+  "all trained across both stages (stage 1 + stage 2)": (
+    "veh_encoder",
+    "uav_encoder",
+    "cdsc",
+    "sopt",
+    "fusion",
+    "shrink",
+    "head",
+  ),
 }
 
 
 def count_by_group(params) -> dict:
   """Number of parameters under each top-level name."""
-  return {name: int(sum(np.prod(x.shape) for x in jax.tree.leaves(sub)))
-          for name, sub in params.items()}
+  return {name: int(sum(np.prod(x.shape) for x in jax.tree.leaves(sub))) for name, sub in params.items()}
 
 
 def param_counts(config) -> dict:
@@ -57,9 +68,11 @@ def print_methods(variant: str, names) -> None:
     else:
       counts = param_counts(table2.baseline_config(variant, name, steps=1))
     paper = table2.PAPER[name]
-    print(f"  {paper['label']:22s} total {sum(counts.values()) / 1e6:7.2f} / {paper['params_m']:6.2f}   "
-          f"fusion {counts.get('fusion', 0) / 1e6:6.2f}   encoders "
-          f"{(counts.get('veh_encoder', 0) + counts.get('uav_encoder', 0)) / 1e6:6.2f}")
+    print(
+      f"  {paper['label']:22s} total {sum(counts.values()) / 1e6:7.2f} / {paper['params_m']:6.2f}   "
+      f"fusion {counts.get('fusion', 0) / 1e6:6.2f}   encoders "
+      f"{(counts.get('veh_encoder', 0) + counts.get('uav_encoder', 0)) / 1e6:6.2f}"
+    )
 
 
 def main(argv) -> None:
@@ -68,7 +81,7 @@ def main(argv) -> None:
   logging.set_verbosity(logging.WARNING)  # JAX logs its backend search at INFO
   variant = flags.FLAGS.config
   if flags.FLAGS.fusion:
-    names = (("opencood_air",) + table2.BASELINES if flags.FLAGS.fusion == "all" else (flags.FLAGS.fusion,))
+    names = ("opencood_air",) + table2.BASELINES if flags.FLAGS.fusion == "all" else (flags.FLAGS.fusion,)
     print_methods(variant, names)
     return
   counts = param_counts(common.base_config(variant))
@@ -84,8 +97,12 @@ def main(argv) -> None:
 def define_flags() -> None:
   """The command's flags, defined only when this module is the program."""
   flags.DEFINE_enum("config", "full", common.VARIANTS, "Config variant whose model is counted.")
-  flags.DEFINE_enum("fusion", "", ("", "all", "opencood_air") + table2.BASELINES,
-                    "Count Table II's methods (one name, or all) instead of the stage groups.")
+  flags.DEFINE_enum(
+    "fusion",
+    "",
+    ("", "all", "opencood_air") + table2.BASELINES,
+    "Count Table II's methods (one name, or all) instead of the stage groups.",
+  )
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ from gair_jax.models import conv
 
 class EncoderLayer(nn.Module):
   """Pre-LN transformer layer: ``x + MSA(LN(x))`` then ``x + FFN(LN(x))``; ``(N, T, D)``."""
+
   num_heads: int
   mlp_ratio: int
 
@@ -36,6 +37,7 @@ class SOPT(nn.Module):
   metres, so that Adam's per-step parameter moves reach a ~50 m UAV altitude in
   tens of steps instead of thousands.
   """
+
   dim: int
   num_layers: int
   num_heads: int
@@ -51,8 +53,7 @@ class SOPT(nn.Module):
     if h % p or w % p:
       raise ValueError(f"model config: sopt.patch={p} does not divide the CDSC output {h}x{w}")
     x = conv.Conv(self.dim, (p, p), strides=(p, p), padding="VALID", name="proj")(x)
-    pos = self.param("pos_embedding", nn.initializers.normal(0.02), (h // p, w // p, self.dim),
-                     jnp.float32)
+    pos = self.param("pos_embedding", nn.initializers.normal(0.02), (h // p, w // p, self.dim), jnp.float32)
     tokens = (x + pos).reshape(n, -1, self.dim)
     for i in range(self.num_layers):
       tokens = EncoderLayer(self.num_heads, self.mlp_ratio, name=f"layer{i}")(tokens)

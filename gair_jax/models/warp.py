@@ -18,8 +18,7 @@ def rigid_inverse(matrix: jax.Array) -> jax.Array:
   rot_t = jnp.swapaxes(matrix[..., :3, :3], -1, -2)
   trans = -jnp.einsum("...ij,...j->...i", rot_t, matrix[..., :3, 3])
   top = jnp.concatenate([rot_t, trans[..., None]], axis=-1)
-  bottom = jnp.broadcast_to(jnp.array([0.0, 0.0, 0.0, 1.0], matrix.dtype),
-                            matrix.shape[:-2] + (1, 4))
+  bottom = jnp.broadcast_to(jnp.array([0.0, 0.0, 0.0, 1.0], matrix.dtype), matrix.shape[:-2] + (1, 4))
   return jnp.concatenate([top, bottom], axis=-2)
 
 
@@ -32,8 +31,7 @@ def normalized_affine(agent_to_ego: jax.Array, extent_xy) -> jax.Array:
   """
   extent_x, extent_y = float(extent_xy[0]), float(extent_xy[1])
   m = rigid_inverse(agent_to_ego)[..., :2, :][..., [0, 1, 3]]
-  scale = jnp.array([[1.0, extent_y / extent_x, 2.0 / extent_x],
-                     [extent_x / extent_y, 1.0, 2.0 / extent_y]], m.dtype)
+  scale = jnp.array([[1.0, extent_y / extent_x, 2.0 / extent_x], [extent_x / extent_y, 1.0, 2.0 / extent_y]], m.dtype)
   return m * scale
 
 
@@ -65,8 +63,12 @@ def warp_affine(features: jax.Array, theta: jax.Array) -> jax.Array:
     # Weights in the features' dtype, so bfloat16 features (model.dtype) stay bfloat16.
     return value * jnp.where(inside, weight, 0.0).astype(features.dtype)[..., None]
 
-  return (corner(x0, y0, (1 - fx) * (1 - fy)) + corner(x0 + 1, y0, fx * (1 - fy))
-          + corner(x0, y0 + 1, (1 - fx) * fy) + corner(x0 + 1, y0 + 1, fx * fy))
+  return (
+    corner(x0, y0, (1 - fx) * (1 - fy))
+    + corner(x0 + 1, y0, fx * (1 - fy))
+    + corner(x0, y0 + 1, (1 - fx) * fy)
+    + corner(x0 + 1, y0 + 1, fx * fy)
+  )
 
 
 def warp_agents(features: jax.Array, theta: jax.Array) -> jax.Array:

@@ -45,22 +45,28 @@ def config_to_json(config: ml_collections.ConfigDict) -> dict:
 
 def config_from_json(data: dict) -> ml_collections.ConfigDict:
   """Inverse of `config_to_json`; lists come back as tuples (configs use tuples)."""
+
   def to_tuples(value):
     if isinstance(value, dict):
       return {k: to_tuples(v) for k, v in value.items()}
     if isinstance(value, list):
       return tuple(to_tuples(v) for v in value)
     return value
+
   return ml_collections.ConfigDict(to_tuples(data))
 
 
 def save_train_state(manager: ocp.CheckpointManager, state: dict, config: ml_collections.ConfigDict) -> None:
   """Saves a training step (`state['step']` names it) and waits until it is committed."""
   step = int(jax.device_get(state["step"]))
-  manager.save(step, args=ocp.args.Composite(
+  manager.save(
+    step,
+    args=ocp.args.Composite(
       variables=ocp.args.StandardSave({"params": state["params"], "batch_stats": state["batch_stats"]}),
       opt=ocp.args.StandardSave({"opt_state": state["opt_state"], "step": state["step"]}),
-      config=ocp.args.JsonSave(config_to_json(config))))
+      config=ocp.args.JsonSave(config_to_json(config)),
+    ),
+  )
   manager.wait_until_finished()
 
 
@@ -73,17 +79,25 @@ def restore_train_state(manager: ocp.CheckpointManager, abstract_state: dict) ->
       `{'params', 'batch_stats', 'opt_state', 'step'}`.
   """
   a = abstract_state
-  restored = manager.restore(manager.latest_step(), args=ocp.args.Composite(
+  restored = manager.restore(
+    manager.latest_step(),
+    args=ocp.args.Composite(
       variables=ocp.args.StandardRestore({"params": a["params"], "batch_stats": a["batch_stats"]}),
-      opt=ocp.args.StandardRestore({"opt_state": a["opt_state"], "step": a["step"]})))
+      opt=ocp.args.StandardRestore({"opt_state": a["opt_state"], "step": a["step"]}),
+    ),
+  )
   return {**restored["variables"], **restored["opt"]}
 
 
 def save_variables(out_dir, step: int, variables: dict, config: ml_collections.ConfigDict) -> None:
   """Writes a model-only checkpoint (`variables` + `config`) at `out_dir`."""
   manager = make_manager(out_dir, max_to_keep=1)
-  manager.save(step, args=ocp.args.Composite(variables=ocp.args.StandardSave(variables),
-                                             config=ocp.args.JsonSave(config_to_json(config))))
+  manager.save(
+    step,
+    args=ocp.args.Composite(
+      variables=ocp.args.StandardSave(variables), config=ocp.args.JsonSave(config_to_json(config))
+    ),
+  )
   manager.wait_until_finished()
   manager.close()
 
@@ -101,8 +115,9 @@ def load_variables(workdir) -> tuple[dict, ml_collections.ConfigDict, int]:
   step = manager.latest_step()
   if step is None:
     raise FileNotFoundError(f"{directory} holds no finished checkpoint")
-  restored = manager.restore(step, args=ocp.args.Composite(variables=ocp.args.StandardRestore(),
-                                                           config=ocp.args.JsonRestore()))
+  restored = manager.restore(
+    step, args=ocp.args.Composite(variables=ocp.args.StandardRestore(), config=ocp.args.JsonRestore())
+  )
   manager.close()
   variables = jax.device_get(restored["variables"])
   variables.setdefault("batch_stats", {})

@@ -55,7 +55,7 @@ def softmax_focal_loss(logits: Array, targets: Array, alpha: float, gamma: float
   """
   log_prob = jax.nn.log_softmax(logits, axis=-1)
   log_p_t = _pick(log_prob, targets)
-  loss = -alpha * (1.0 - jnp.exp(log_p_t))**gamma * log_p_t
+  loss = -alpha * (1.0 - jnp.exp(log_p_t)) ** gamma * log_p_t
   return jnp.where(targets >= 0, loss, 0.0)
 
 
@@ -108,8 +108,7 @@ def weighted_focal_cls(logits: Array, labels: Array, loss_config: ml_collections
   positives = labels == 1
   negatives = labels == 0
   weights = (loss_config.pos_cls_weight * positives + 1.0 * negatives) / _per_sample_normalizer(positives)
-  loss = sigmoid_focal_loss(logits, positives.astype(logits.dtype), loss_config.focal_alpha,
-                            loss_config.focal_gamma)
+  loss = sigmoid_focal_loss(logits, positives.astype(logits.dtype), loss_config.focal_alpha, loss_config.focal_gamma)
   return jnp.sum(loss * weights)
 
 
@@ -186,8 +185,9 @@ def offset_loss(offset: Array, offset_gt: Array, uav_mask: Array, beta: float) -
 
 
 # -------------------------------------------------------- depth and occupancy
-def depth_loss(depth_logits: Array, depth_targets: Array, agent_mask: Array,
-               loss_config: ml_collections.ConfigDict) -> Array:
+def depth_loss(
+  depth_logits: Array, depth_targets: Array, agent_mask: Array, loss_config: ml_collections.ConfigDict
+) -> Array:
   """Softmax focal loss over the depth bins, mean over pixels with depth.
 
   Args:
@@ -234,8 +234,9 @@ def occupancy_labels(anchor_labels: Array, level_shape: tuple[int, int]) -> Arra
   return jnp.where(occupied, 1, jnp.where(free, 0, -1)).astype(jnp.int32)
 
 
-def occupancy_loss(occupancy: tuple, agent_labels: Array, agent_mask: Array,
-                   loss_config: ml_collections.ConfigDict) -> tuple[Array, ...]:
+def occupancy_loss(
+  occupancy: tuple, agent_labels: Array, agent_mask: Array, loss_config: ml_collections.ConfigDict
+) -> tuple[Array, ...]:
   """HEAL's per-level occupancy loss on single-agent labels.
 
   Args:
@@ -249,8 +250,10 @@ def occupancy_loss(occupancy: tuple, agent_labels: Array, agent_mask: Array,
     (HEAL weighting) summed over agents / max(#valid agents, 1).
   """
   if len(occupancy) != len(loss_config.occ_level_weights):
-    raise ValueError(f"config.loss.occ_level_weights has {len(loss_config.occ_level_weights)} entries "
-                     f"but the model returns {len(occupancy)} occupancy levels")
+    raise ValueError(
+      f"config.loss.occ_level_weights has {len(loss_config.occ_level_weights)} entries "
+      f"but the model returns {len(occupancy)} occupancy levels"
+    )
   num_agents = jnp.maximum(jnp.sum(agent_mask), 1.0)
   terms = []
   for level_weight, logits in zip(loss_config.occ_level_weights, occupancy):
@@ -262,8 +265,9 @@ def occupancy_loss(occupancy: tuple, agent_labels: Array, agent_mask: Array,
   return tuple(terms)
 
 
-def confidence_loss(confidence_logits: Array, agent_labels: Array, agent_mask: Array,
-                    loss_config: ml_collections.ConfigDict) -> Array:
+def confidence_loss(
+  confidence_logits: Array, agent_labels: Array, agent_mask: Array, loss_config: ml_collections.ConfigDict
+) -> Array:
   """Where2comm's confidence maps as detection heads: focal loss on each agent's own anchor labels.
 
   Args:
@@ -276,8 +280,7 @@ def confidence_loss(confidence_logits: Array, agent_labels: Array, agent_mask: A
     Scalar: summed over agents / max(#valid agents, 1), like the occupancy terms.
   """
   if confidence_logits.shape != agent_labels.shape:
-    raise ValueError(f"confidence maps {confidence_logits.shape} are not on the anchor grid "
-                     f"{agent_labels.shape}")
+    raise ValueError(f"confidence maps {confidence_logits.shape} are not on the anchor grid {agent_labels.shape}")
   labels = jnp.where(agent_mask[:, :, None, None, None], agent_labels, -1)
   flat = lambda x: x.reshape((-1,) + x.shape[2:])
   num_agents = jnp.maximum(jnp.sum(agent_mask), 1.0)
@@ -298,8 +301,9 @@ def _agent_groups(batch: dict) -> list[str]:
   return [g for g in agents.GROUPS.values() if batch[f"{g}_mask"].shape[1] > 0]
 
 
-def compute_losses(out: dict, batch: dict, model_config: ml_collections.ConfigDict,
-                   loss_config: ml_collections.ConfigDict) -> dict[str, Array]:
+def compute_losses(
+  out: dict, batch: dict, model_config: ml_collections.ConfigDict, loss_config: ml_collections.ConfigDict
+) -> dict[str, Array]:
   """All loss terms of one batch, each weighted by its `config.loss` field.
 
   Args:
@@ -325,17 +329,17 @@ def compute_losses(out: dict, batch: dict, model_config: ml_collections.ConfigDi
     reg = calibrate_tz(reg, delta_z, anchors)
   det = detection_terms({**out, "reg": reg}, targets, loss_config)
   terms = {
-      "cls": loss_config.cls_weight * det["cls"],
-      "reg": loss_config.reg_weight * det["reg"],
-      "dir": loss_config.dir_weight * det["dir"],
+    "cls": loss_config.cls_weight * det["cls"],
+    "reg": loss_config.reg_weight * det["reg"],
+    "dir": loss_config.dir_weight * det["dir"],
   }
 
   groups = _agent_groups(batch)
   if "occupancy" in out or "confidence_logits" in out:
     # Each agent's anchor labels of its own boxes, in its own frame.
     agent_labels = jnp.concatenate(
-        [_assign(anchors, batch[f"{g}_gt_boxes"], batch[f"{g}_gt_mask"], model_config)["labels"]
-         for g in groups], axis=1)
+      [_assign(anchors, batch[f"{g}_gt_boxes"], batch[f"{g}_gt_mask"], model_config)["labels"] for g in groups], axis=1
+    )
     agent_mask = jnp.concatenate([batch[f"{g}_mask"] for g in groups], axis=1)
   if "occupancy" in out:  # fusions with per-level occupancy heads (Pyramid Fusion)
     occ = occupancy_loss(out["occupancy"], agent_labels, agent_mask, loss_config)
@@ -343,17 +347,21 @@ def compute_losses(out: dict, batch: dict, model_config: ml_collections.ConfigDi
       terms[f"occ_{level}"] = loss_config.occ_weight * term
   if "confidence_logits" in out:  # Where2comm's per-agent detection heads
     terms["confidence"] = loss_config.confidence_weight * confidence_loss(
-        out["confidence_logits"], agent_labels, agent_mask, loss_config)
+      out["confidence_logits"], agent_labels, agent_mask, loss_config
+    )
 
   for g in groups:
     depth_targets = anchor_lib.depth_bin_targets(batch[f"{g}_depth"], model_config, g)
     terms[f"depth_{g}"] = loss_config.depth_weight * depth_loss(
-        out["depth_logits"][g], depth_targets, batch[f"{g}_mask"], loss_config)
+      out["depth_logits"][g], depth_targets, batch[f"{g}_mask"], loss_config
+    )
 
   if with_sopt:
     terms["offset"] = loss_config.offset_weight * offset_loss(
-        out["offset"], batch["uav_offset_gt"], batch["uav_mask"], loss_config.offset_beta)
+      out["offset"], batch["uav_offset_gt"], batch["uav_mask"], loss_config.offset_beta
+    )
     terms["z_align"] = loss_config.z_align_weight * z_align_loss(
-        reg, targets["reg_targets"], targets["labels"], anchors)
+      reg, targets["reg_targets"], targets["labels"], anchors
+    )
   terms["total"] = sum(terms.values())
   return terms

@@ -30,13 +30,16 @@ FROM_STAGE2 = ("uav_encoder", "cdsc")
 SHARED_MODEL_SECTIONS = ("fusion", "shrink", "anchor", "targets", "veh_encoder")
 
 
-def merged_config(config1: ml_collections.ConfigDict, config2: ml_collections.ConfigDict,
-                  stage1_dir: str, stage2_dir: str) -> ml_collections.ConfigDict:
+def merged_config(
+  config1: ml_collections.ConfigDict, config2: ml_collections.ConfigDict, stage1_dir: str, stage2_dir: str
+) -> ml_collections.ConfigDict:
   """The merged model's config: stage 1's model and data, stage 2's UAV path, no SOPT."""
   for section in SHARED_MODEL_SECTIONS:
     if checkpoint.config_to_json(config1.model[section]) != checkpoint.config_to_json(config2.model[section]):
-      raise ValueError(f"{stage2_dir}: config.model.{section} differs from the stage-1 run's in {stage1_dir}; "
-                       f"stage 2 must be trained against the same fusion and head")
+      raise ValueError(
+        f"{stage2_dir}: config.model.{section} differs from the stage-1 run's in {stage1_dir}; "
+        f"stage 2 must be trained against the same fusion and head"
+      )
   config = copy.deepcopy(config1)
   config.unlock()
   config.stage = 3
@@ -55,8 +58,9 @@ def _take(variables: dict, groups: Sequence[str], where) -> dict:
   """The named groups of `variables` (every collection); raises naming `where` if one is missing."""
   missing = [g for g in groups if g not in variables["params"]]
   if missing:
-    raise ValueError(f"{where}: the checkpoint has no parameter group(s) {missing} "
-                     f"(it has {sorted(variables['params'])})")
+    raise ValueError(
+      f"{where}: the checkpoint has no parameter group(s) {missing} (it has {sorted(variables['params'])})"
+    )
   return {c: {g: coll[g] for g in groups if g in coll} for c, coll in variables.items()}
 
 

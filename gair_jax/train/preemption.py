@@ -38,22 +38,31 @@ class TrainingInterrupted(Exception):
     self.step = step
     self.exit_code = 128 + (signal_number or signal.SIGTERM)
     name = signal.Signals(signal_number).name if signal_number else "a signal to another process"
-    super().__init__(f"stopped by {name} after step {step}; saved checkpoint {step} in {checkpoint_dir}. "
-                     f"Run the same command again to resume from it.")
+    super().__init__(
+      f"stopped by {name} after step {step}; saved checkpoint {step} in {checkpoint_dir}. "
+      f"Run the same command again to resume from it."
+    )
 
 
 class PeerFailure(RuntimeError):
   """A step of a multi-host run failed; most often another process died."""
 
   def __init__(self, step: int, error: BaseException, last_checkpoint: int | None, checkpoint_dir):
-    restart = ("start the same command on every host again to resume from it" if last_checkpoint is not None
-               else "start the same command on every host again to start over")
-    saved = (f"The last checkpoint is step {last_checkpoint} in {checkpoint_dir}" if last_checkpoint is not None
-             else f"There is no checkpoint in {checkpoint_dir} yet")
+    restart = (
+      "start the same command on every host again to resume from it"
+      if last_checkpoint is not None
+      else "start the same command on every host again to start over"
+    )
+    saved = (
+      f"The last checkpoint is step {last_checkpoint} in {checkpoint_dir}"
+      if last_checkpoint is not None
+      else f"There is no checkpoint in {checkpoint_dir} yet"
+    )
     super().__init__(
-        f"process {jax.process_index()} of {jax.process_count()}: step {step} failed: "
-        f"{type(error).__name__}: {error}\nIn a multi-host run this usually means another process stopped or lost "
-        f"its connection (its own log says why). {saved}; {restart}.")
+      f"process {jax.process_index()} of {jax.process_count()}: step {step} failed: "
+      f"{type(error).__name__}: {error}\nIn a multi-host run this usually means another process stopped or lost "
+      f"its connection (its own log says why). {saved}; {restart}."
+    )
 
 
 class StopRequests:
@@ -76,8 +85,11 @@ class StopRequests:
     if self.requested:
       raise KeyboardInterrupt(f"second {signal.Signals(signal_number).name}: stopped without saving")
     self.signal_number = signal_number
-    print(f"\n{signal.Signals(signal_number).name}: saving a checkpoint after this step, then stopping "
-          "(send it again to stop at once without saving)", flush=True)
+    print(
+      f"\n{signal.Signals(signal_number).name}: saving a checkpoint after this step, then stopping "
+      "(send it again to stop at once without saving)",
+      flush=True,
+    )
 
   def __enter__(self) -> "StopRequests":
     if threading.current_thread() is threading.main_thread():

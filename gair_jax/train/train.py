@@ -97,8 +97,9 @@ class Compiled:
     def loss_fn(params, batch_stats, batch):
       # Mixed precision (model.dtype): float32 params and stats in, compute in `dtype`, float32 out.
       compute_params, compute_batch = mixed_precision.cast_inputs(params, batch, dtype)
-      out, updates = self.model.apply({"params": compute_params, "batch_stats": batch_stats}, compute_batch,
-                                      train=True, mutable=["batch_stats"])
+      out, updates = self.model.apply(
+        {"params": compute_params, "batch_stats": batch_stats}, compute_batch, train=True, mutable=["batch_stats"]
+      )
       out, new_stats = mixed_precision.outputs_to_float32((out, updates["batch_stats"]))
       terms = losses.compute_losses(out, batch, model_config, loss_config)
       return terms["total"], (terms, new_stats)
@@ -110,8 +111,7 @@ class Compiled:
       batch_stats = {k: (v if k in self.frozen else new_stats[k]) for k, v in state["batch_stats"].items()}
       grad_norm = train_state.trainable_grad_norm(grads, self.frozen)
       finite = jnp.isfinite(terms["total"]) & jnp.isfinite(grad_norm)
-      new_state = {"params": params, "batch_stats": batch_stats, "opt_state": opt_state,
-                   "step": state["step"] + 1}
+      new_state = {"params": params, "batch_stats": batch_stats, "opt_state": opt_state, "step": state["step"] + 1}
       # A non-finite step leaves the state as it was; the host stops the run.
       new_state = train_state.select_state(finite, new_state, state)
       return new_state, {**terms, "grad_norm": grad_norm, "finite": finite}
@@ -122,8 +122,12 @@ class Compiled:
 
     self.init = jax.jit(init, out_shardings=self.replicated)
     self.opt_init = jax.jit(self.tx.init, out_shardings=self.replicated)
-    self.step = jax.jit(step, in_shardings=(self.replicated, self.batch_sharding),
-                        out_shardings=(self.replicated, self.replicated), donate_argnums=0)
+    self.step = jax.jit(
+      step,
+      in_shardings=(self.replicated, self.batch_sharding),
+      out_shardings=(self.replicated, self.replicated),
+      donate_argnums=0,
+    )
     self.forward = jax.jit(forward)
     # The training-mode forward and loss alone (batch statistics, no gradient): the reference
     # of `benchmarks/bench_train_step.py` for the backward's share of a step.
@@ -133,11 +137,21 @@ class Compiled:
 def compiled_for(config: ml_collections.ConfigDict, steps_per_epoch: int, mesh: jax.sharding.Mesh) -> Compiled:
   """The cached `Compiled` of this config's model, loss and optimizer on `mesh`."""
   train = config.train
-  key = json.dumps({
-      "model": checkpoint.config_to_json(config.model), "loss": checkpoint.config_to_json(config.loss),
-      "optimizer": [train.learning_rate, train_state.lr_decay_steps(train, steps_per_epoch), train.lr_decay_factor,
-                    steps_per_epoch, list(train.frozen_modules)],
-      "devices": [d.id for d in mesh.devices.flat]}, sort_keys=True)
+  key = json.dumps(
+    {
+      "model": checkpoint.config_to_json(config.model),
+      "loss": checkpoint.config_to_json(config.loss),
+      "optimizer": [
+        train.learning_rate,
+        train_state.lr_decay_steps(train, steps_per_epoch),
+        train.lr_decay_factor,
+        steps_per_epoch,
+        list(train.frozen_modules),
+      ],
+      "devices": [d.id for d in mesh.devices.flat],
+    },
+    sort_keys=True,
+  )
   if key not in _COMPILED:
     _COMPILED[key] = Compiled(config, steps_per_epoch, mesh)
   return _COMPILED[key]
@@ -173,11 +187,20 @@ def training_dataset(config: ml_collections.ConfigDict, start_step: int = 0):
   index = data_lib.pipeline.build_index(source, config.data.ego_kind, config.data.all_egos_train)
   num_samples = len(index)
   if num_samples == 0:
-    raise ValueError(f"{config.data.data_dir}: the train split has no sample with a "
-                     f"{config.data.ego_kind!r} ego (config.data.ego_kind)")
-  dataset = data_lib.dataset_from_source(source, config.data, seed=config.seed, train=True,
-                                         lidar_range=config.lidar_range, num_epochs=None, index=index,
-                                         start_batch=start_step)
+    raise ValueError(
+      f"{config.data.data_dir}: the train split has no sample with a "
+      f"{config.data.ego_kind!r} ego (config.data.ego_kind)"
+    )
+  dataset = data_lib.dataset_from_source(
+    source,
+    config.data,
+    seed=config.seed,
+    train=True,
+    lidar_range=config.lidar_range,
+    num_epochs=None,
+    index=index,
+    start_batch=start_step,
+  )
   return dataset, num_samples
 
 
@@ -195,15 +218,19 @@ def initialize_distributed(train_config: ml_collections.ConfigDict) -> None:
     return
   jax.config.update("jax_cpu_collectives_implementation", "gloo")
   try:
-    jax.distributed.initialize(coordinator_address=coordinator or None,
-                               num_processes=train_config.num_processes or None, process_id=process_id,
-                               heartbeat_timeout_seconds=train_config.heartbeat_timeout_seconds)
+    jax.distributed.initialize(
+      coordinator_address=coordinator or None,
+      num_processes=train_config.num_processes or None,
+      process_id=process_id,
+      heartbeat_timeout_seconds=train_config.heartbeat_timeout_seconds,
+    )
   except ValueError as e:
     raise ValueError(
-        f"multi-host training: {e} Outside a cluster that JAX detects (SLURM, Open MPI, Kubernetes, TPU), "
-        "give every process --config.train.coordinator_address=HOST:PORT (process 0's host; or set "
-        "JAX_COORDINATOR_ADDRESS), --config.train.num_processes=N and --config.train.process_id=I "
-        "(0 <= I < N); docs/multihost.md") from e
+      f"multi-host training: {e} Outside a cluster that JAX detects (SLURM, Open MPI, Kubernetes, TPU), "
+      "give every process --config.train.coordinator_address=HOST:PORT (process 0's host; or set "
+      "JAX_COORDINATOR_ADDRESS), --config.train.num_processes=N and --config.train.process_id=I "
+      "(0 <= I < N); docs/multihost.md"
+    ) from e
 
 
 def load_stage1(config: ml_collections.ConfigDict):
@@ -215,14 +242,15 @@ def load_stage1(config: ml_collections.ConfigDict):
     variables, _, step = checkpoint.load_variables(stage1_workdir)
   except FileNotFoundError as e:
     raise FileNotFoundError(
-        f"stage 2 needs a stage-1 checkpoint in config.stage1_workdir={stage1_workdir!r} ({e}); make it with "
-        f"`python -m gair_jax.train --config configs/stage1.py:{config.variant} --workdir {stage1_workdir}`"
+      f"stage 2 needs a stage-1 checkpoint in config.stage1_workdir={stage1_workdir!r} ({e}); make it with "
+      f"`python -m gair_jax.train --config configs/stage1.py:{config.variant} --workdir {stage1_workdir}`"
     ) from e
   return variables, step
 
 
-def initial_variables(compiled: Compiled, config: ml_collections.ConfigDict, batch: dict,
-                      stage1=None) -> tuple[dict, dict]:
+def initial_variables(
+  compiled: Compiled, config: ml_collections.ConfigDict, batch: dict, stage1=None
+) -> tuple[dict, dict]:
   """Fresh variables, warm-started from `stage1 = (variables, step)` if given; returns `(variables, report)`."""
   variables = compiled.init(jax.random.key(config.seed), batch)
   variables = {"params": variables["params"], "batch_stats": variables.get("batch_stats", {})}
@@ -236,10 +264,16 @@ def initial_variables(compiled: Compiled, config: ml_collections.ConfigDict, bat
 
 def abstract_state(compiled: Compiled, config: ml_collections.ConfigDict, batch: dict) -> dict:
   """Shapes, dtypes and (replicated) shardings of the train state, without running or compiling init."""
+
   def init_state(rng):
     variables = compiled.model.init({"params": rng}, batch, train=False)
-    return {"params": variables["params"], "batch_stats": variables.get("batch_stats", {}),
-            "opt_state": compiled.tx.init(variables["params"]), "step": jnp.zeros((), jnp.int32)}
+    return {
+      "params": variables["params"],
+      "batch_stats": variables.get("batch_stats", {}),
+      "opt_state": compiled.tx.init(variables["params"]),
+      "step": jnp.zeros((), jnp.int32),
+    }
+
   shapes = jax.eval_shape(init_state, jax.random.key(config.seed))
   return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=compiled.replicated), shapes)
 
@@ -250,14 +284,14 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
   workdir = pathlib.Path(workdir)
   mesh = make_mesh()
   if config.data.batch_size % jax.device_count():
-    raise ValueError(f"config.data.batch_size={config.data.batch_size} is not divisible by the "
-                     f"{jax.device_count()} devices")
+    raise ValueError(
+      f"config.data.batch_size={config.data.batch_size} is not divisible by the {jax.device_count()} devices"
+    )
   manager = checkpoint.make_manager(workdir, config.train.max_to_keep)
   resuming = manager.latest_step() is not None
   stage1 = None if resuming else load_stage1(config)
   dataset, num_samples = training_dataset(config, manager.latest_step() or 0)
-  steps_per_epoch, total_steps = train_state.resolve_schedule_steps(config.train, num_samples,
-                                                                    config.data.batch_size)
+  steps_per_epoch, total_steps = train_state.resolve_schedule_steps(config.train, num_samples, config.data.batch_size)
   compiled = compiled_for(config, steps_per_epoch, mesh)
   data_iter = data_lib.iterate(dataset)
   start_position = data_iter.get_state()
@@ -269,17 +303,23 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
     warm_report = {}
   else:
     variables, warm_report = initial_variables(compiled, config, first_batch, stage1)
-    state = {**variables, "opt_state": compiled.opt_init(variables["params"]),
-             "step": jax.device_put(jnp.zeros((), jnp.int32), compiled.replicated)}
+    state = {
+      **variables,
+      "opt_state": compiled.opt_init(variables["params"]),
+      "step": jax.device_put(jnp.zeros((), jnp.int32), compiled.replicated),
+    }
   start_step = int(state["step"])
   groups = train_state.parameter_groups(state["params"], compiled.frozen)
 
   log = training_logs.TrainingLog(workdir, enabled=jax.process_index() == 0)
   last_metrics, last_saved, started = {}, manager.latest_step(), time.time()
   clock = preemption.CheckpointClock(config.train.checkpoint_minutes)
-  with preemption.StopRequests() as stop, tqdm.tqdm(
-      total=total_steps, initial=start_step, desc=f"stage {config.get('stage', '?')}",
-      disable=jax.process_index() > 0) as progress:
+  with (
+    preemption.StopRequests() as stop,
+    tqdm.tqdm(
+      total=total_steps, initial=start_step, desc=f"stage {config.get('stage', '?')}", disable=jax.process_index() > 0
+    ) as progress,
+  ):
     for step in range(start_step, total_steps):
       try:
         batch = global_batch(next(data_iter), compiled.batch_sharding)
@@ -294,9 +334,10 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
         raise preemption.PeerFailure(step + 1, error, manager.latest_step(), manager.directory) from error
       if not finite:
         raise FloatingPointError(
-            f"non-finite loss or gradient at step {step + 1} "
-            f"({ {k: float(v) for k, v in jax.device_get(metrics).items()} }); stopped without saving it. "
-            f"The last good checkpoint is step {manager.latest_step()} in {manager.directory}.")
+          f"non-finite loss or gradient at step {step + 1} "
+          f"({ {k: float(v) for k, v in jax.device_get(metrics).items()} }); stopped without saving it. "
+          f"The last good checkpoint is step {manager.latest_step()} in {manager.directory}."
+        )
       done = step + 1
       if done % config.train.log_every == 0 or done == total_steps or stopping:
         last_metrics = {k: float(v) for k, v in jax.device_get(metrics).items() if k != "finite"}
@@ -315,10 +356,16 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
   manager.close()
 
   summary = {
-      "stage": config.get("stage"), "variant": config.variant, "steps": int(state["step"]),
-      "steps_per_epoch": steps_per_epoch, "devices": jax.device_count(), "checkpoint_step": last_saved,
-      "wall_seconds": round(time.time() - started, 2), "final_metrics": last_metrics,
-      "parameter_groups": groups, "warm_start": warm_report,
+    "stage": config.get("stage"),
+    "variant": config.variant,
+    "steps": int(state["step"]),
+    "steps_per_epoch": steps_per_epoch,
+    "devices": jax.device_count(),
+    "checkpoint_step": last_saved,
+    "wall_seconds": round(time.time() - started, 2),
+    "final_metrics": last_metrics,
+    "parameter_groups": groups,
+    "warm_start": warm_report,
   }
   log.finish(summary, train_state.format_parameter_groups(groups))
   return summary
@@ -345,8 +392,8 @@ def main(argv):
 
 def define_flags() -> None:
   """The command's flags; only `python -m gair_jax.train` defines them, so importing this module defines none."""
-  config_flags.DEFINE_config_file("config", None, "Training config file (configs/stage1.py or stage2.py).",
-                                  lock_config=True)
+  config_flags.DEFINE_config_file(
+    "config", None, "Training config file (configs/stage1.py or stage2.py).", lock_config=True
+  )
   flags.DEFINE_string("workdir", None, "Run directory: checkpoints, logs, summary.")
   flags.mark_flags_as_required(["config", "workdir"])
-

@@ -20,8 +20,9 @@ TRAINABLE = "trainable"
 FROZEN = "frozen"
 
 
-def resolve_schedule_steps(train_config: ml_collections.ConfigDict, num_train_examples: int,
-                           global_batch_size: int) -> tuple[int, int]:
+def resolve_schedule_steps(
+  train_config: ml_collections.ConfigDict, num_train_examples: int, global_batch_size: int
+) -> tuple[int, int]:
   """`(steps_per_epoch, total_steps)` with the config's 0 = derive rule.
 
   Args:
@@ -71,22 +72,27 @@ def check_frozen_modules(params, frozen_modules) -> None:
   """Raises unless every name in `frozen_modules` is a top-level group of `params`."""
   missing = set(frozen_modules) - set(params)
   if missing:
-    raise ValueError(f"config.train.frozen_modules names {sorted(missing)}, which the model does not have "
-                     f"(its parameter groups: {sorted(params)})")
+    raise ValueError(
+      f"config.train.frozen_modules names {sorted(missing)}, which the model does not have "
+      f"(its parameter groups: {sorted(params)})"
+    )
 
 
 def make_optimizer(train_config: ml_collections.ConfigDict, steps_per_epoch: int) -> optax.GradientTransformation:
   """Adam with the MultiStep schedule on the trainable groups, `set_to_zero` on the frozen ones."""
   adam = optax.adam(learning_rate_schedule(train_config, steps_per_epoch))
   frozen = tuple(train_config.frozen_modules)
-  return optax.multi_transform({TRAINABLE: adam, FROZEN: optax.set_to_zero()},
-                               lambda params: param_labels(params, frozen))
+  return optax.multi_transform(
+    {TRAINABLE: adam, FROZEN: optax.set_to_zero()}, lambda params: param_labels(params, frozen)
+  )
 
 
 def apply_updates(params, updates, frozen_modules):
   """`params + updates` on trainable groups; frozen groups are returned as they are (bit-identical)."""
-  return {name: (group if name in frozen_modules else optax.apply_updates(group, updates[name]))
-          for name, group in params.items()}
+  return {
+    name: (group if name in frozen_modules else optax.apply_updates(group, updates[name]))
+    for name, group in params.items()
+  }
 
 
 def trainable_grad_norm(grads, frozen_modules) -> jax.Array:
@@ -96,10 +102,14 @@ def trainable_grad_norm(grads, frozen_modules) -> jax.Array:
 
 def parameter_groups(params, frozen_modules) -> list[dict]:
   """One row per top-level group: `name`, `count` (scalars), `status`."""
-  return [{"name": name,
-           "count": int(sum(np.prod(x.shape) for x in jax.tree.leaves(group))),
-           "status": FROZEN if name in frozen_modules else TRAINABLE}
-          for name, group in params.items()]
+  return [
+    {
+      "name": name,
+      "count": int(sum(np.prod(x.shape) for x in jax.tree.leaves(group))),
+      "status": FROZEN if name in frozen_modules else TRAINABLE,
+    }
+    for name, group in params.items()
+  ]
 
 
 def format_parameter_groups(rows: list[dict]) -> str:

@@ -48,7 +48,7 @@ def plot_metrics(rows: dict[int, dict[str, float]], png_path) -> None:
     ax.set_title(name, fontsize=9)
     ax.set_xlabel("step", fontsize=8)
     ax.tick_params(labelsize=7)
-  for ax in list(axes.flat)[len(names):]:
+  for ax in list(axes.flat)[len(names) :]:
     ax.axis("off")
   fig.tight_layout()
   fig.savefig(png_path, dpi=110)

@@ -12,8 +12,9 @@ from flax import traverse_util
 COLLECTIONS = ("params", "batch_stats")
 
 
-def copy_group(target: dict, source: dict, target_name: str, source_name: str, *,
-               strict: bool, where: str) -> tuple[dict, list[str]]:
+def copy_group(
+  target: dict, source: dict, target_name: str, source_name: str, *, strict: bool, where: str
+) -> tuple[dict, list[str]]:
   """Copies group `source_name` of `source` over group `target_name` of `target`.
 
   Both are flax variable dicts. With `strict`, every leaf of the target group
@@ -72,8 +73,7 @@ def stage2_from_stage1(variables: dict, stage1_variables: dict, where: str) -> t
   if "uav_encoder" in groups:
     if "veh_encoder" not in stage1_variables["params"]:
       raise ValueError(f"{where}: the stage-1 checkpoint has no 'veh_encoder' to initialise 'uav_encoder' from")
-    variables, kept = copy_group(variables, stage1_variables, "uav_encoder", "veh_encoder", strict=False,
-                                 where=where)
+    variables, kept = copy_group(variables, stage1_variables, "uav_encoder", "veh_encoder", strict=False, where=where)
     report["uav_encoder_from_veh_encoder_kept_init"] = kept
   report["fresh"] = sorted(groups - set(shared) - {"uav_encoder"})
   return variables, report

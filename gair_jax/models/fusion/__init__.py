@@ -16,11 +16,11 @@ import importlib
 
 # name -> (module under gair_jax.models.fusion, class)
 _REGISTRY = {
-    "pyramid": ("pyramid", "PyramidFusion"),
-    "v2vnet": ("v2vnet", "V2VNetFusion"),
-    "v2xvit": ("v2xvit", "V2XViTFusion"),
-    "cobevt": ("cobevt", "CoBEVTFusion"),
-    "where2comm": ("where2comm", "Where2commFusion"),
+  "pyramid": ("pyramid", "PyramidFusion"),
+  "v2vnet": ("v2vnet", "V2VNetFusion"),
+  "v2xvit": ("v2xvit", "V2XViTFusion"),
+  "cobevt": ("cobevt", "CoBEVTFusion"),
+  "where2comm": ("where2comm", "Where2commFusion"),
 }
 NAMES = tuple(_REGISTRY)
 

@@ -29,6 +29,7 @@ def layer_norm(name: str) -> nn.LayerNorm:
 
 class FeedForward(nn.Module):
   """Dense -> GELU (exact) -> dropout -> Dense -> dropout, back to the input width."""
+
   hidden: int
   dropout: float
 

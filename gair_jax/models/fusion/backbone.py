@@ -27,19 +27,26 @@ _BN = dict(momentum=0.99, epsilon=1e-3)
 def deblocked_stride(config: ml_collections.ConfigDict) -> int:
   """Input cells per cell of the deblocked (concatenated) map, checked equal for every level."""
   bb = config.backbone
-  if not len(bb.layer_nums) == len(bb.strides) == len(bb.filters) == len(bb.upsample_strides) \
-      == len(bb.upsample_filters):
-    raise ValueError("configs/fusion.py: backbone.layer_nums / strides / filters / "
-                     "upsample_strides / upsample_filters must have one entry per level")
+  if (
+    not len(bb.layer_nums) == len(bb.strides) == len(bb.filters) == len(bb.upsample_strides) == len(bb.upsample_filters)
+  ):
+    raise ValueError(
+      "configs/fusion.py: backbone.layer_nums / strides / filters / "
+      "upsample_strides / upsample_filters must have one entry per level"
+    )
   strides = set()
   for level_stride, up in zip(np.cumprod(bb.strides), bb.upsample_strides):
     if int(up) < 1 or level_stride % int(up):
-      raise ValueError(f"configs/fusion.py: backbone.upsample_strides {list(bb.upsample_strides)} "
-                       f"do not bring the levels (strides {list(bb.strides)}) to one grid")
+      raise ValueError(
+        f"configs/fusion.py: backbone.upsample_strides {list(bb.upsample_strides)} "
+        f"do not bring the levels (strides {list(bb.strides)}) to one grid"
+      )
     strides.add(int(level_stride) // int(up))
   if len(strides) != 1:
-    raise ValueError(f"configs/fusion.py: backbone.upsample_strides {list(bb.upsample_strides)} "
-                     f"give levels on different grids ({sorted(strides)})")
+    raise ValueError(
+      f"configs/fusion.py: backbone.upsample_strides {list(bb.upsample_strides)} "
+      f"give levels on different grids ({sorted(strides)})"
+    )
   return strides.pop()
 
 
@@ -48,15 +55,16 @@ def output_stride(config: ml_collections.ConfigDict) -> int:
   return deblocked_stride(config) * int(np.prod(config.shrink.strides))
 
 
-def check_grid(config: ml_collections.ConfigDict, height: int, width: int,
-               fused_multiple: int = 1):
+def check_grid(config: ml_collections.ConfigDict, height: int, width: int, fused_multiple: int = 1):
   """Raises unless an ``height x width`` input grid fits the strides and, on the fused grid,
   ``fused_multiple`` (the method's window sizes)."""
   need = int(np.lcm(int(np.prod(config.backbone.strides)), output_stride(config) * fused_multiple))
   if height % need or width % need:
-    raise ValueError(f"configs/fusion.py ({config.name}): input BEV grid {height}x{width} must be a "
-                     f"multiple of {need} (backbone.strides, shrink.strides and the method's "
-                     "window sizes)")
+    raise ValueError(
+      f"configs/fusion.py ({config.name}): input BEV grid {height}x{width} must be a "
+      f"multiple of {need} (backbone.strides, shrink.strides and the method's "
+      "window sizes)"
+    )
 
 
 def mask_absent(features: jax.Array, agent_mask: jax.Array) -> jax.Array:
@@ -67,20 +75,21 @@ def mask_absent(features: jax.Array, agent_mask: jax.Array) -> jax.Array:
 
 class ConvBNReLU(nn.Module):
   """Conv (no bias) -> masked BatchNorm (HEAL's eps / momentum) -> ReLU."""
+
   features: int
   stride: int
   use_running_average: bool
 
   @nn.compact
   def __call__(self, x, valid=None):
-    x = nn.Conv(self.features, (3, 3), strides=(self.stride, self.stride), padding=1,
-                use_bias=False, name="conv")(x)
+    x = nn.Conv(self.features, (3, 3), strides=(self.stride, self.stride), padding=1, use_bias=False, name="conv")(x)
     x = blocks.MaskedBatchNorm(self.use_running_average, **_BN, name="bn")(x, valid)
     return nn.relu(x)
 
 
 class Deblock(nn.Module):
   """Transposed conv (kernel = stride, no bias) -> masked BatchNorm -> ReLU."""
+
   features: int
   stride: int
   use_running_average: bool
@@ -88,14 +97,14 @@ class Deblock(nn.Module):
   @nn.compact
   def __call__(self, x, valid=None):
     s = (self.stride, self.stride)
-    x = nn.ConvTranspose(self.features, s, strides=s, padding="VALID", use_bias=False,
-                         name="deconv")(x)
+    x = nn.ConvTranspose(self.features, s, strides=s, padding="VALID", use_bias=False, name="deconv")(x)
     x = blocks.MaskedBatchNorm(self.use_running_average, **_BN, name="bn")(x, valid)
     return nn.relu(x)
 
 
 class Shrink(nn.Module):
   """HEAL's ``DownsampleConv``: per entry, conv (kernel, stride) + ReLU, conv 3x3 + ReLU (biases)."""
+
   kernels: Sequence[int]
   strides: Sequence[int]
   dims: Sequence[int]
@@ -116,6 +125,7 @@ class BaselineBackbone(nn.Module):
   shrink), ``s`` = `output_stride`; ``__call__`` is both. ``valid`` masks BatchNorm statistics
   (``None``: every sample counts).
   """
+
   config: ml_collections.ConfigDict
   use_running_average: bool
 
@@ -123,12 +133,13 @@ class BaselineBackbone(nn.Module):
     bb, sh = self.config.backbone, self.config.shrink
     ura = self.use_running_average
     self.levels = [
-        [ConvBNReLU(width, stride if i == 0 else 1, ura, name=f"level{lvl}_conv{i}")
-         for i in range(num + 1)]
-        for lvl, (num, stride, width) in enumerate(zip(bb.layer_nums, bb.strides, bb.filters))]
-    self.deblocks = [Deblock(width, up, ura, name=f"deblock{lvl}")
-                     for lvl, (up, width) in enumerate(zip(bb.upsample_strides,
-                                                           bb.upsample_filters))]
+      [ConvBNReLU(width, stride if i == 0 else 1, ura, name=f"level{lvl}_conv{i}") for i in range(num + 1)]
+      for lvl, (num, stride, width) in enumerate(zip(bb.layer_nums, bb.strides, bb.filters))
+    ]
+    self.deblocks = [
+      Deblock(width, up, ura, name=f"deblock{lvl}")
+      for lvl, (up, width) in enumerate(zip(bb.upsample_strides, bb.upsample_filters))
+    ]
     self.shrink = Shrink(sh.kernels, sh.strides, sh.dims, name="shrink")
 
   def encode(self, x: jax.Array, valid: Optional[jax.Array]) -> list:
@@ -153,6 +164,7 @@ class BaselineFusion(nn.Module):
   Subclasses implement ``__call__(features, agent_mask, pairwise_theta,
   agent_kind, train)`` of the `gair_jax.models.fusion` interface.
   """
+
   config: ml_collections.ConfigDict
   frozen_bn: bool = False
 

@@ -46,6 +46,7 @@ class AgentWindowAttention(nn.Module):
 
   ``tokens (G, N, w, w, C)``, ``key_mask (G, N)`` bool -> ``(G, N, w, w, C)``.
   """
+
   dim_head: int
   agent_size: int
   dropout: float
@@ -57,9 +58,10 @@ class AgentWindowAttention(nn.Module):
     x = tokens.reshape(g, n * s * s, c)
     q, k, v = jnp.split(nn.Dense(3 * c, use_bias=False, name="qkv")(x), 3, axis=-1)
     split = lambda y: y.reshape(g, n * s * s, heads, self.dim_head)
-    q, k, v = split(q) * self.dim_head ** -0.5, split(k), split(v)
-    table = self.param("relative_position_bias", nn.initializers.normal(1.0),
-                       ((2 * self.agent_size - 1) * (2 * s - 1) ** 2, heads))
+    q, k, v = split(q) * self.dim_head**-0.5, split(k), split(v)
+    table = self.param(
+      "relative_position_bias", nn.initializers.normal(1.0), ((2 * self.agent_size - 1) * (2 * s - 1) ** 2, heads)
+    )
     bias = table[relative_position_index(n, self.agent_size, s)]  # (L, L, heads)
     logits = jnp.einsum("gimd,gjmd->gmij", q, k) + jnp.transpose(bias, (2, 0, 1))
     mask = jnp.repeat(key_mask, s * s, axis=1)[:, None, None, :]
@@ -99,6 +101,7 @@ def from_grid(t: jax.Array, shape) -> jax.Array:
 
 class SwapFusionBlock(nn.Module):
   """Window attention + FFN, then grid attention + FFN (pre-norm residual), masked keys."""
+
   config: ml_collections.ConfigDict
 
   @nn.compact
@@ -108,14 +111,15 @@ class SwapFusionBlock(nn.Module):
     s = cfg.window
     # Groups are batch-major: sample b's groups are rows [b G, (b + 1) G), G = H/s * W/s.
     groups_mask = jnp.repeat(agent_mask, (h // s) * (w // s), axis=0)
-    for stage, (split, merge) in (("window", (to_windows, from_windows)),
-                                  ("grid", (to_grid, from_grid))):
+    for stage, (split, merge) in (("window", (to_windows, from_windows)), ("grid", (to_grid, from_grid))):
       y = split(attention.layer_norm(f"{stage}_attention_norm")(x), s)
-      y = AgentWindowAttention(cfg.dim_head, cfg.agent_size, cfg.dropout,
-                               name=f"{stage}_attention")(y, groups_mask, train)
+      y = AgentWindowAttention(cfg.dim_head, cfg.agent_size, cfg.dropout, name=f"{stage}_attention")(
+        y, groups_mask, train
+      )
       x = x + merge(y, x.shape)
       x = x + attention.FeedForward(cfg.mlp_dim, cfg.dropout, name=f"{stage}_ffn")(
-          attention.layer_norm(f"{stage}_ffn_norm")(x), train)
+        attention.layer_norm(f"{stage}_ffn_norm")(x), train
+      )
     return x
 
 
@@ -135,16 +139,15 @@ class CoBEVTFusion(backbone.BaselineFusion):
     cfg = self.config
     b, n, height, width, _ = features.shape
     if n > cfg.agent_size:
-      raise ValueError(f"configs/fusion.py (cobevt): {n} agent slots exceed agent_size "
-                       f"{cfg.agent_size}")
+      raise ValueError(f"configs/fusion.py (cobevt): {n} agent slots exceed agent_size {cfg.agent_size}")
     dim = cfg.shrink.dims[-1]
     if dim % cfg.dim_head:
-      raise ValueError(f"configs/fusion.py (cobevt): shrink.dims[-1] {dim} is not a multiple of "
-                       f"dim_head {cfg.dim_head}")
+      raise ValueError(
+        f"configs/fusion.py (cobevt): shrink.dims[-1] {dim} is not a multiple of dim_head {cfg.dim_head}"
+      )
     backbone.check_grid(cfg, height, width, cfg.window)
     features = backbone.mask_absent(features, agent_mask)
-    x = self.agent_backbone(train)(
-        features.reshape((b * n,) + features.shape[2:]), agent_mask.reshape(-1))
+    x = self.agent_backbone(train)(features.reshape((b * n,) + features.shape[2:]), agent_mask.reshape(-1))
     x = warp.warp_agents(x.reshape((b, n) + x.shape[1:]), pairwise_theta[:, 0])
     for block in range(cfg.depth):
       x = SwapFusionBlock(cfg, name=f"block{block}")(x, agent_mask, train)

@@ -43,6 +43,7 @@ class PyramidFusion(nn.Module):
   Returns ``(fused (B, H / s0, W / s0, sum(upsample_filters)), {"occupancy": ...})``,
   occupancy a tuple of ``(B, N, H_l, W_l)`` logits per level in agent frames.
   """
+
   config: ml_collections.ConfigDict
   frozen_bn: bool = False
 
@@ -64,9 +65,9 @@ class PyramidFusion(nn.Module):
     fused_levels, occupancy = [], []
     for level, (num, stride, width) in enumerate(zip(cfg.layer_nums, cfg.strides, cfg.filters)):
       for i in range(num):
-        x = blocks.ResNeXtBottleneck(width, stride if i == 0 else 1, cfg.groups,
-                                     cfg.width_per_group, ura,
-                                     name=f"level{level}_block{i}")(x, valid)
+        x = blocks.ResNeXtBottleneck(
+          width, stride if i == 0 else 1, cfg.groups, cfg.width_per_group, ura, name=f"level{level}_block{i}"
+        )(x, valid)
       occ = conv.Conv(1, (1, 1), name=f"occ_head{level}")(x)
       hl, wl = occ.shape[1:3]
       occupancy.append(occ.reshape(b, n, hl, wl))
@@ -76,9 +77,9 @@ class PyramidFusion(nn.Module):
       weights = occupancy_weights(warped[..., -1:])
       fused = jnp.sum(warped[..., :-1] * weights, axis=1)
       up = int(total_strides[level] // total_strides[0])
-      fused = conv.ConvTranspose(cfg.upsample_filters[level], (up, up), strides=(up, up),
-                               use_bias=False, name=f"deconv{level}")(fused)
-      fused = nn.BatchNorm(use_running_average=ura, momentum=0.99, epsilon=1e-3,
-                           name=f"deconv_bn{level}")(fused)
+      fused = conv.ConvTranspose(
+        cfg.upsample_filters[level], (up, up), strides=(up, up), use_bias=False, name=f"deconv{level}"
+      )(fused)
+      fused = nn.BatchNorm(use_running_average=ura, momentum=0.99, epsilon=1e-3, name=f"deconv_bn{level}")(fused)
       fused_levels.append(nn.relu(fused))
     return jnp.concatenate(fused_levels, axis=-1), {"occupancy": tuple(occupancy)}

@@ -26,17 +26,18 @@ class ConvGRUCell(nn.Module):
 
   ``(x (M, H, W, C_in), h (M, H, W, hidden)) -> h' (M, H, W, hidden)``.
   """
+
   hidden: int
   kernel: int
 
   @nn.compact
   def __call__(self, x: jax.Array, h: jax.Array) -> jax.Array:
     k = (self.kernel, self.kernel)
-    gates = nn.Conv(2 * self.hidden, k, padding=self.kernel // 2, name="conv_gates")(
-        jnp.concatenate([x, h], axis=-1))
+    gates = nn.Conv(2 * self.hidden, k, padding=self.kernel // 2, name="conv_gates")(jnp.concatenate([x, h], axis=-1))
     reset, update = jnp.split(jax.nn.sigmoid(gates), 2, axis=-1)
-    candidate = jnp.tanh(nn.Conv(self.hidden, k, padding=self.kernel // 2, name="conv_candidate")(
-        jnp.concatenate([x, reset * h], axis=-1)))
+    candidate = jnp.tanh(
+      nn.Conv(self.hidden, k, padding=self.kernel // 2, name="conv_candidate")(jnp.concatenate([x, reset * h], axis=-1))
+    )
     return (1.0 - update) * h + update * candidate
 
 
@@ -58,8 +59,7 @@ class V2VNetFusion(backbone.BaselineFusion):
     backbone.check_grid(cfg, height, width)
     features = backbone.mask_absent(features, agent_mask)
     valid = agent_mask.reshape(-1)
-    x = self.agent_backbone(train)(
-        features.reshape((b * n,) + features.shape[2:]), valid)
+    x = self.agent_backbone(train)(features.reshape((b * n,) + features.shape[2:]), valid)
     h_, w_, dim = x.shape[1:]
     nodes = x.reshape(b, n, h_, w_, dim)
     # [b, i, j]: where agent j's warped map has support in frame i, j present.

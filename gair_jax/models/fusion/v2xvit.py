@@ -42,6 +42,7 @@ _TYPED_KERNEL_INIT = nn.initializers.lecun_normal(in_axis=-2, out_axis=-1, batch
 
 class TypedDense(nn.Module):
   """A Dense layer with one kernel / bias per agent kind: ``(B, N, H, W, C) -> (B, N, H, W, features)``."""
+
   features: int
   num_types: int
 
@@ -58,6 +59,7 @@ class HeteroAgentAttention(nn.Module):
   ``x (B, N, H, W, C)`` in the ego frame, ``key_mask (B, N, H, W)`` bool,
   ``kinds (B, N)`` int in ``[0, num_types)`` -> ``(B, N, H, W, C)``.
   """
+
   heads: int
   dim_head: int
   num_types: int
@@ -74,7 +76,7 @@ class HeteroAgentAttention(nn.Module):
     relation_att = self.param("relation_att", _RELATION_INIT, (t * t, m, d, d))
     relation_msg = self.param("relation_msg", _RELATION_INIT, (t * t, m, d, d))
     edge = kinds[:, :, None] * t + kinds[:, None, :]  # (B, N_i, N_j)
-    logits = jnp.einsum("bihwmp,bijmpq,bjhwmq->bhwmij", q, relation_att[edge], k) * d ** -0.5
+    logits = jnp.einsum("bihwmp,bijmpq,bjhwmq->bhwmij", q, relation_att[edge], k) * d**-0.5
     mask = jnp.transpose(key_mask, (0, 2, 3, 1))[:, :, :, None, None, :]
     weights = attention.masked_softmax(logits, mask)
     out = jnp.einsum("bhwmij,bijmpc,bjhwmp->bihwmc", weights, relation_msg[edge], v)
@@ -91,6 +93,7 @@ def relative_index(window: int) -> np.ndarray:
 
 class WindowAttention(nn.Module):
   """Self-attention within non-overlapping ``window x window`` windows of each agent's map."""
+
   heads: int
   dim_head: int
   window: int
@@ -104,10 +107,9 @@ class WindowAttention(nn.Module):
     qkv = nn.Dense(3 * m * d, use_bias=False, name="qkv")(x)
     # (B, N, H/s, s, W/s, s, 3, M, d) -> (3, B, N, M, H/s, W/s, s*s, d)
     qkv = qkv.reshape(b, n, h // s, s, w // s, s, 3, m, d)
-    qkv = jnp.transpose(qkv, (6, 0, 1, 7, 2, 4, 3, 5, 8)).reshape(3, b, n, m, h // s, w // s,
-                                                                 s * s, d)
+    qkv = jnp.transpose(qkv, (6, 0, 1, 7, 2, 4, 3, 5, 8)).reshape(3, b, n, m, h // s, w // s, s * s, d)
     q, k, v = qkv[0], qkv[1], qkv[2]
-    logits = jnp.einsum("bnmxyic,bnmxyjc->bnmxyij", q, k) * d ** -0.5
+    logits = jnp.einsum("bnmxyic,bnmxyjc->bnmxyij", q, k) * d**-0.5
     if self.relative_pos_embedding:
       table = self.param("pos_embedding", nn.initializers.normal(1.0), (2 * s - 1, 2 * s - 1))
       idx = relative_index(s)
@@ -136,15 +138,18 @@ class SplitAttention(nn.Module):
 
 class PyramidWindowAttention(nn.Module):
   """Window attention at every window size, merged by `SplitAttention`."""
+
   config: ml_collections.ConfigDict
 
   @nn.compact
   def __call__(self, x: jax.Array, train: bool) -> jax.Array:
     cfg = self.config
     branches = [
-        WindowAttention(heads, dim_head, window, cfg.relative_pos_embedding, cfg.dropout,
-                        name=f"window{window}")(x, train)
-        for heads, dim_head, window in zip(cfg.heads, cfg.dim_heads, cfg.windows)]
+      WindowAttention(heads, dim_head, window, cfg.relative_pos_embedding, cfg.dropout, name=f"window{window}")(
+        x, train
+      )
+      for heads, dim_head, window in zip(cfg.heads, cfg.dim_heads, cfg.windows)
+    ]
     return SplitAttention(name="split_attention")(branches)
 
 
@@ -163,13 +168,14 @@ class V2XViTFusion(backbone.BaselineFusion):
     cfg = self.config
     wcfg = cfg.window_attention
     if not len(wcfg.heads) == len(wcfg.dim_heads) == len(wcfg.windows) == 3:
-      raise ValueError("configs/fusion.py (v2xvit): window_attention.heads / dim_heads / windows "
-                       "need three entries (split attention merges three window sizes)")
+      raise ValueError(
+        "configs/fusion.py (v2xvit): window_attention.heads / dim_heads / windows "
+        "need three entries (split attention merges three window sizes)"
+      )
     b, n, height, width, _ = features.shape
     backbone.check_grid(cfg, height, width, int(np.lcm.reduce(wcfg.windows)))
     features = backbone.mask_absent(features, agent_mask)
-    x = self.agent_backbone(train)(
-        features.reshape((b * n,) + features.shape[2:]), agent_mask.reshape(-1))
+    x = self.agent_backbone(train)(features.reshape((b * n,) + features.shape[2:]), agent_mask.reshape(-1))
     x = warp.warp_agents(x.reshape((b, n) + x.shape[1:]), pairwise_theta[:, 0])
     key_mask = jnp.broadcast_to(agent_mask[:, :, None, None], x.shape[:4])
     if cfg.use_roi_mask:
@@ -180,11 +186,13 @@ class V2XViTFusion(backbone.BaselineFusion):
     for layer in range(cfg.depth):
       for block in range(cfg.num_blocks):
         name = f"layer{layer}_block{block}"
-        x = x + HeteroAgentAttention(acfg.heads, acfg.dim_head, cfg.num_agent_types, acfg.dropout,
-                                     name=f"{name}_agent_attention")(
-            attention.layer_norm(f"{name}_agent_norm")(x), key_mask, kinds, train)
+        x = x + HeteroAgentAttention(
+          acfg.heads, acfg.dim_head, cfg.num_agent_types, acfg.dropout, name=f"{name}_agent_attention"
+        )(attention.layer_norm(f"{name}_agent_norm")(x), key_mask, kinds, train)
         x = x + PyramidWindowAttention(wcfg, name=f"{name}_window_attention")(
-            attention.layer_norm(f"{name}_window_norm")(x), train)
+          attention.layer_norm(f"{name}_window_norm")(x), train
+        )
       x = x + attention.FeedForward(fcfg.mlp_dim, fcfg.dropout, name=f"layer{layer}_ffn")(
-          attention.layer_norm(f"layer{layer}_ffn_norm")(x), train)
+        attention.layer_norm(f"layer{layer}_ffn_norm")(x), train
+      )
     return x[:, 0], {}

@@ -36,7 +36,7 @@ def gaussian_kernel(size: int, sigma: float) -> np.ndarray:
   """HEAL's smoothing kernel ``exp(-(x^2 + y^2) / (2 sigma^2)) / (2 pi sigma)`` (not renormalised)."""
   offsets = np.arange(size) - size // 2
   x, y = np.meshgrid(offsets, offsets, indexing="ij")
-  return np.exp(-(x ** 2 + y ** 2) / (2.0 * sigma ** 2)) / (2.0 * np.pi * sigma)
+  return np.exp(-(x**2 + y**2) / (2.0 * sigma**2)) / (2.0 * np.pi * sigma)
 
 
 def smoothed_confidence(confidence_logits: jax.Array, size: int, sigma: float) -> jax.Array:
@@ -45,13 +45,15 @@ def smoothed_confidence(confidence_logits: jax.Array, size: int, sigma: float) -
   confidence = jnp.max(jax.nn.sigmoid(confidence_logits), axis=-1).reshape(b * n, h, w, 1)
   kernel = jnp.asarray(gaussian_kernel(size, sigma), confidence.dtype)[:, :, None, None]
   pad = (size - 1) // 2
-  smoothed = jax.lax.conv_general_dilated(confidence, kernel, (1, 1), ((pad, pad), (pad, pad)),
-                                          dimension_numbers=("NHWC", "HWIO", "NHWC"))
+  smoothed = jax.lax.conv_general_dilated(
+    confidence, kernel, (1, 1), ((pad, pad), (pad, pad)), dimension_numbers=("NHWC", "HWIO", "NHWC")
+  )
   return smoothed.reshape(b, n, h, w)
 
 
-def select_cells(confidence: jax.Array, agent_mask: jax.Array, threshold: float,
-                 keep_fraction: Optional[jax.Array] = None) -> jax.Array:
+def select_cells(
+  confidence: jax.Array, agent_mask: jax.Array, threshold: float, keep_fraction: Optional[jax.Array] = None
+) -> jax.Array:
   """Which cells each agent sends: ``(B, N, H, W)`` float 0 / 1.
 
   Args:
@@ -85,8 +87,10 @@ def mask_on_grid(mask: jax.Array, height: int, width: int) -> jax.Array:
   if h % height == 0 and w % width == 0 and h // height == w // width:
     r = h // height
     return jnp.max(mask.reshape(b, n, height, r, width, r), axis=(3, 5))
-  raise ValueError(f"configs/fusion.py (where2comm): backbone level grid {height}x{width} is not "
-                   f"an integer scaling of the confidence grid {h}x{w}")
+  raise ValueError(
+    f"configs/fusion.py (where2comm): backbone level grid {height}x{width} is not "
+    f"an integer scaling of the confidence grid {h}x{w}"
+  )
 
 
 def ego_attention(warped: jax.Array, agent_mask: jax.Array) -> jax.Array:
@@ -129,8 +133,12 @@ class Where2commFusion(backbone.BaselineFusion):
     levels = net.encode(features.reshape((b * n,) + features.shape[2:]), valid)
     single = net.decode(levels, valid)
     prior = float(cfg.confidence_prior)
-    logits = nn.Conv(cfg.num_anchors, (1, 1), name="confidence_head",
-                     bias_init=nn.initializers.constant(-np.log((1.0 - prior) / prior)))(single)
+    logits = nn.Conv(
+      cfg.num_anchors,
+      (1, 1),
+      name="confidence_head",
+      bias_init=nn.initializers.constant(-np.log((1.0 - prior) / prior)),
+    )(single)
     logits = logits.reshape((b, n) + logits.shape[1:])
     confidence = smoothed_confidence(logits, cfg.smooth_kernel, cfg.smooth_sigma)
     keep_fraction = None
@@ -143,13 +151,12 @@ class Where2commFusion(backbone.BaselineFusion):
       level_mask = mask_on_grid(mask, hl, wl)
       sent_per_level.append(jnp.sum(level_mask[:, 1:], axis=(1, 2, 3)))
       masked = level.reshape(b, n, hl, wl, cl) * level_mask[..., None]
-      fused_levels.append(ego_attention(warp.warp_agents(masked, pairwise_theta[:, 0]),
-                                        agent_mask))
+      fused_levels.append(ego_attention(warp.warp_agents(masked, pairwise_theta[:, 0]), agent_mask))
     fused = net.decode(fused_levels, None)
     aux = {
-        "confidence_logits": logits,
-        "communication_mask": mask,
-        "sent_cells": jnp.sum(mask[:, 1:], axis=(1, 2, 3)),
-        "sent_cells_per_level": jnp.stack(sent_per_level, axis=1),
+      "confidence_logits": logits,
+      "communication_mask": mask,
+      "sent_cells": jnp.sum(mask[:, 1:], axis=(1, 2, 3)),
+      "sent_cells_per_level": jnp.stack(sent_per_level, axis=1),
     }
     return fused, aux
