@@ -18,7 +18,7 @@ import pytest
 
 from configs import fusion as fusion_configs
 from gair_jax.models import warp
-from gair_jax.models import fusion
+from gair_jax.models import fusion as fusion_registry
 from gair_jax.models.fusion import where2comm
 
 B, N, GRID, CHANNELS = 2, 3, 32, 16
@@ -66,7 +66,7 @@ def without_dropout(config):
 @functools.lru_cache(maxsize=None)
 def initial_variables(name: str):
   """Parameters and BatchNorm state of ``name``'s tiny module (they do not depend on dropout)."""
-  module = fusion.get(name)(fusion_configs.fusion_config(name, "tiny"))
+  module = fusion_registry.get(name)(fusion_configs.fusion_config(name, "tiny"))
   return jax.jit(lambda key: module.init({"params": key}, *default_inputs(), train=False))(jax.random.key(0))
 
 
@@ -78,7 +78,7 @@ def build(name: str, dropout: bool = False, random_topk: bool = False):
     config.random_topk_in_training = True
   if not dropout:
     config = without_dropout(config)
-  module = fusion.get(name)(config)
+  module = fusion_registry.get(name)(config)
   apply_eval = jax.jit(lambda v, *args: module.apply(v, *args, train=False))
 
   @jax.jit
