@@ -163,7 +163,7 @@ def main_pair() -> None:
   batch_hook, _calls[0] = die_in_step_2, 0
   # The command line of docs/multihost.md (config_flags reads the overrides from sys.argv).
   sys.argv = [
-    "gair_jax/train.py",
+    "gair_jax/train",
     f"--config={REPO_ROOT / 'configs' / 'stage1.py'}:tiny",
     f"--workdir={OUT / 'pair_dies'}",
     f"--config.data.data_dir={DATA_DIR}",
@@ -172,7 +172,7 @@ def main_pair() -> None:
     "--config.train.num_processes=2",
     f"--config.train.process_id={PROCESS_ID}",
   ]
-  train._define_flags()  # pylint: disable=protected-access
+  train.define_flags()
   train.main(flags.FLAGS(sys.argv))
   result["main_returned"] = True
 

@@ -16,7 +16,7 @@ from configs import stage2 as stage2_config_lib
 from gair_jax.train import checkpoint
 from gair_jax.train import train
 
-FROZEN = ("head", "fusion", "shrink")
+FROZEN = ("fusion", "head", "shrink")
 
 
 def _synthetic(config_lib, missing_data_dir):

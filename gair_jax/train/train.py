@@ -94,18 +94,27 @@ class Compiled:
     def init(rng, batch):
       return self.model.init({"params": rng}, batch, train=False)
 
-    def loss_fn(params, batch_stats, batch):
+    dropout_key = jax.random.key(config.seed)
+
+    def loss_fn(params, batch_stats, batch, step):
       # Mixed precision (model.dtype): float32 params and stats in, compute in `dtype`, float32 out.
       compute_params, compute_batch = mixed_precision.cast_inputs(params, batch, dtype)
+      # Dropout (the transformer baselines) draws from the seed folded with the step: resumes are exact.
       out, updates = self.model.apply(
-        {"params": compute_params, "batch_stats": batch_stats}, compute_batch, train=True, mutable=["batch_stats"]
+        {"params": compute_params, "batch_stats": batch_stats},
+        compute_batch,
+        train=True,
+        mutable=["batch_stats"],
+        rngs={"dropout": jax.random.fold_in(dropout_key, step)},
       )
       out, new_stats = mixed_precision.outputs_to_float32((out, updates["batch_stats"]))
       terms = losses.compute_losses(out, batch, model_config, loss_config)
       return terms["total"], (terms, new_stats)
 
     def step(state, batch):
-      grads, (terms, new_stats) = jax.grad(loss_fn, has_aux=True)(state["params"], state["batch_stats"], batch)
+      grads, (terms, new_stats) = jax.grad(loss_fn, has_aux=True)(
+        state["params"], state["batch_stats"], batch, state["step"]
+      )
       updates, opt_state = self.tx.update(grads, state["opt_state"], state["params"])
       params = train_state.apply_updates(state["params"], updates, self.frozen)
       batch_stats = {k: (v if k in self.frozen else new_stats[k]) for k, v in state["batch_stats"].items()}
@@ -131,7 +140,7 @@ class Compiled:
     self.forward = jax.jit(forward)
     # The training-mode forward and loss alone (batch statistics, no gradient): the reference
     # of `benchmarks/bench_train_step.py` for the backward's share of a step.
-    self.loss = jax.jit(lambda variables, batch: loss_fn(variables["params"], variables["batch_stats"], batch)[0])
+    self.loss = jax.jit(lambda variables, batch: loss_fn(variables["params"], variables["batch_stats"], batch, 0)[0])
 
 
 def compiled_for(config: ml_collections.ConfigDict, steps_per_epoch: int, mesh: jax.sharding.Mesh) -> Compiled:
@@ -141,6 +150,7 @@ def compiled_for(config: ml_collections.ConfigDict, steps_per_epoch: int, mesh: 
     {
       "model": checkpoint.config_to_json(config.model),
       "loss": checkpoint.config_to_json(config.loss),
+      "seed": config.seed,
       "optimizer": [
         train.learning_rate,
         train_state.lr_decay_steps(train, steps_per_epoch),
