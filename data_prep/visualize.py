@@ -1,6 +1,6 @@
 r"""A BEV plot of one raw frame beside its camera images: the way to check a dataset's calibration.
 
-  python -m data_prep.visualize scene RAW --split test --scenario 2021_08_20_21_10_24 \\
+  python -m data_prep.visualize scene RAW --split test --scenario 2021_08_20_21_10_24 \
       --timestamp 000068 [--ego 641] [--range 51.2] --out scene.png
 
 (`python -m gair_jax.visualize scene ...` runs the same command.) The ego is
