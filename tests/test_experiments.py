@@ -4,26 +4,17 @@ from __future__ import annotations
 
 import json
 
-import jax
-import pytest
-
 from configs.experiments import table2 as table2_config
 from gair_jax.experiments import table2
 
 
-@pytest.fixture
-def fast_compile():
-  """XLA's optimisations off: a few steps per method, where compiling costs far more than running."""
-  jax.config.update("jax_disable_most_optimizations", True)
-  yield
-  jax.config.update("jax_disable_most_optimizations", False)
-
-
-def test_table2_tiny_runs_every_method_and_resumes(tiny_tfds, tmp_path, fast_compile):
+def test_table2_tiny_runs_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
+  """The session's `tiny_table2` run (conftest) wrote a row per method; a rerun on a copy trains nothing."""
+  workdir = copy_tiny_table2
   config = table2_config.get_config("tiny")
   config.ours.data_dir = str(tiny_tfds)
-  markdown = table2.run(config, tmp_path)
-  rows = json.loads((tmp_path / "table2.json").read_text())
+  markdown = workdir / "table2.md"
+  rows = json.loads((workdir / "table2.json").read_text())
   assert [r["method"] for r in rows] == list(config.methods)
   assert {r["fusion"] for r in rows} == {"pyramid", "v2vnet", "v2xvit", "cobevt", "where2comm"}
   # The same test frames and boxes for every method.
@@ -36,9 +27,9 @@ def test_table2_tiny_runs_every_method_and_resumes(tiny_tfds, tmp_path, fast_com
   text = markdown.read_text()
   for label in ("OpenCOOD-Air (ours)", "HEAL", "V2VNet", "V2X-ViT", "CoBEVT", "Where2comm"):
     assert f"| {label} |" in text
-  assert (tmp_path / "table2.png").stat().st_size > 1000
+  assert (workdir / "table2.png").stat().st_size > 1000
   # A second run trains nothing: every checkpoint stays as it was.
-  stamps = {p: p.stat().st_mtime_ns for p in tmp_path.glob("**/summary.json")}
+  stamps = {p: p.stat().st_mtime_ns for p in workdir.glob("**/summary.json")}
   assert len(stamps) == 2 + len(table2_config.BASELINES)
-  table2.run(config, tmp_path)
-  assert {p: p.stat().st_mtime_ns for p in tmp_path.glob("**/summary.json")} == stamps
+  table2.run(config, workdir)
+  assert {p: p.stat().st_mtime_ns for p in workdir.glob("**/summary.json")} == stamps
