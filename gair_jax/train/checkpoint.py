@@ -56,6 +56,33 @@ def config_from_json(data: dict) -> ml_collections.ConfigDict:
   return ml_collections.ConfigDict(to_tuples(data))
 
 
+def _fill_missing(data: dict, defaults: dict) -> dict:
+  """`data` with every key of `defaults` it lacks added (recursively); present keys keep their values."""
+  out = dict(data)
+  for key, value in defaults.items():
+    if key not in out:
+      out[key] = value
+    elif isinstance(value, dict) and isinstance(out[key], dict):
+      out[key] = _fill_missing(out[key], value)
+  return out
+
+
+def with_model_defaults(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+  """A checkpoint's config with the model fields added since it was written, at today's defaults.
+
+  Model options added later (each off by default) then rebuild an older run's
+  model unchanged; fields the checkpoint has are never touched. `model.fusion`
+  is left as written: its fields are the named fusion method's own.
+  """
+  from configs import model as model_configs  # configs import nothing of gair_jax
+
+  defaults = config_to_json(model_configs.model_config(config.get("variant", "full")))
+  data = config_to_json(config)
+  defaults.pop("fusion")
+  data["model"] = _fill_missing(data.get("model", {}), defaults)
+  return config_from_json(data)
+
+
 def save_train_state(manager: ocp.CheckpointManager, state: dict, config: ml_collections.ConfigDict) -> None:
   """Saves a training step (`state['step']` names it) and waits until it is committed."""
   step = int(jax.device_get(state["step"]))
@@ -121,7 +148,7 @@ def load_variables(workdir) -> tuple[dict, ml_collections.ConfigDict, int]:
   manager.close()
   variables = jax.device_get(restored["variables"])
   variables.setdefault("batch_stats", {})
-  return variables, config_from_json(restored["config"]), step
+  return variables, with_model_defaults(config_from_json(restored["config"])), step
 
 
 def load_model(workdir):
