@@ -3,21 +3,37 @@
 `tiny_raw` is an OPV2V-layout folder written by the synthetic generator;
 `tiny_tfds` is the `opv2v_air` TFDS build of it. Both are made once per
 pytest session and shared read-only by every test that asks for them.
+
+While developing, `GAIR_TEST_CACHE=DIR pytest ...` keeps `tiny_raw`, `tiny_tfds`
+and `tiny_table2` in DIR and reuses them in later sessions (delete DIR after
+changing the generator, the model or the training); CI never sets it.
 """
 
 from __future__ import annotations
 
+import os
 import pathlib
 
 import pytest
+
+
+def _cached(name: str, tmp_path_factory) -> tuple[pathlib.Path, bool]:
+  """`(folder for fixture `name`, whether it already holds a finished build)`."""
+  cache = os.environ.get("GAIR_TEST_CACHE")
+  if not cache:
+    return tmp_path_factory.mktemp(name), False
+  folder = pathlib.Path(cache) / name
+  return folder, (folder / ".done").exists()
 
 
 @pytest.fixture(scope="session")
 def tiny_raw(tmp_path_factory) -> pathlib.Path:
   from data_prep import synth
 
-  out = tmp_path_factory.mktemp("tiny_raw")
-  synth.generate(preset="tiny", out_dir=out, seed=0)
+  out, done = _cached("tiny_raw", tmp_path_factory)
+  if not done:
+    synth.generate(preset="tiny", out_dir=out, seed=0)
+    (out / ".done").touch()
   return out
 
 
@@ -25,8 +41,10 @@ def tiny_raw(tmp_path_factory) -> pathlib.Path:
 def tiny_tfds(tiny_raw, tmp_path_factory) -> pathlib.Path:
   from data_prep import build
 
-  data_dir = tmp_path_factory.mktemp("tiny_tfds")
-  build.build_dataset(raw_dir=tiny_raw, data_dir=data_dir)
+  data_dir, done = _cached("tiny_tfds", tmp_path_factory)
+  if not done:
+    build.build_dataset(raw_dir=tiny_raw, data_dir=data_dir)
+    (data_dir / ".done").touch()
   return data_dir
 
 
@@ -47,12 +65,15 @@ def tiny_table2(tiny_tfds, tmp_path_factory) -> pathlib.Path:
 
   config = table2_config.get_config("tiny")
   config.ours.data_dir = str(tiny_tfds)
-  workdir = tmp_path_factory.mktemp("table2_tiny")
+  workdir, done = _cached("table2_tiny", tmp_path_factory)
+  if done:
+    return workdir
   jax.config.update("jax_disable_most_optimizations", True)
   try:
     table2.run(config, workdir)
   finally:
     jax.config.update("jax_disable_most_optimizations", False)
+  (workdir / ".done").touch()
   return workdir
 
 
