@@ -2,13 +2,15 @@ r"""Evaluation of a trained (merged, or any stage's) model: AP tables and plots.
 
   python -m gair_jax.evaluate --config configs/eval.py[:tiny|:small] --workdir DIR \
       [--config.eval.split=validate] [--config.data.max_uavs=0] \
-      [--config.data.pose_noise_pos_std=0.2 --config.data.pose_noise_yaw_std=0.2]
+      [--config.data.pose_noise_pos_std=0.2 --config.data.pose_noise_yaw_std=0.2 --config.seed=1] \
+      [--config.eval.require_agents='(3, 2)' --config.eval.senders='(1, 2)']
 
 The model and its anchors come from the checkpoint (`eval.checkpoint_dir`,
 default DIR); this config chooses the data, the agent combination
 (`data.max_vehicles`, `data.max_uavs`; the ego is each frame's default ego,
-the first vehicle in OpenCOOD's order), the pose noise and the post-processing (HEAL's values). Results go
-to DIR/eval/.
+the first vehicle in OpenCOOD's order), which frames (`eval.require_agents`) and which agents send
+features (`eval.senders`), the pose noise (seeded by `seed`) and the post-processing (HEAL's values).
+Results go to DIR/eval/.
 """
 
 from __future__ import annotations
@@ -31,6 +33,15 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   c.eval.split = "test"
   # 0 = every frame of the split.
   c.eval.max_frames = 0
+  # (V, U): evaluate only the frames whose default ego has at least V vehicles (itself counted) and U UAVs
+  # within data.comm_range, applied before max_frames; () = every frame. With (V, U) = (data.max_vehicles,
+  # data.max_uavs) every sample has all its slots filled (Table III: (3, 2)). Recorded in results.json 'frames'.
+  c.eval.require_agents = ()
+  # (v, u): only the first v vehicle slots (the ego first) and the first u UAV slots (nearest first) send
+  # features; the other agents stay in the sample masked out, so the labels (boxes visible to any agent of
+  # the sample) and the batch shapes, i.e. one compile, stay the same for every team. v = 0 keeps the ego
+  # vehicle's frame with UAV features only. () = every agent of the sample sends (data.max_vehicles / max_uavs).
+  c.eval.senders = ()
   c.eval.batch_size = c.data.batch_size
   # Post-processing (HEAL voxel_postprocessor): score > 0.2, x/y extent < 6 m,
   # z inside lidar_range, rotated NMS at BEV IoU 0.15.

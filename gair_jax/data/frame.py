@@ -155,3 +155,14 @@ def select_agents(
     members += [i for i in nearby if frame.agent_kinds[i] == kind]
     groups.append(np.asarray(members[:limit], np.int64))
   return groups[0], groups[1]
+
+
+def agents_in_range(frame: Frame, ego_index: int, comm_range: float) -> tuple[int, int]:
+  """`(vehicles, uavs)` within `comm_range` (2-D) of agent `ego_index`, the ego counted in its kind.
+
+  The agents `select_agents` could pick with no maximum: a sample of this ego
+  with `max_vehicles <= vehicles` and `max_uavs <= uavs` fills every slot.
+  """
+  count = len(frame.agent_ids)
+  vehicles, uavs = select_agents(frame, ego_index, comm_range=comm_range, max_vehicles=count, max_uavs=count)
+  return len(vehicles), len(uavs)

@@ -31,7 +31,7 @@ import grain
 import numpy as np
 import tensorflow_datasets as tfds
 
-from gair_jax.data.frame import ego_candidates, parse_example
+from gair_jax.data.frame import agents_in_range, ego_candidates, parse_example
 from gair_jax.data.sample import make_sample
 
 DATASET_NAME = "opv2v_air"
@@ -89,6 +89,22 @@ def build_index(source: Sequence[Any], ego_kind: str, all_egos: bool) -> np.ndar
     for ego in ego_candidates(source[i]["agent_ids"], source[i]["agent_kinds"], ego_kind, all_egos)
   ]
   return np.asarray(pairs, np.int64).reshape(-1, 2)
+
+
+def require_agents(source: Sequence[Any], index: np.ndarray, comm_range: float, vehicles: int, uavs: int) -> np.ndarray:
+  """The pairs of `index` whose ego has at least `vehicles` vehicles and `uavs` UAVs within `comm_range`.
+
+  The ego counts in its own kind (`frame.agents_in_range`); the order of
+  `index` is kept. Evaluation's `eval.require_agents`: on the frames kept, a
+  team of up to that many agents is always complete.
+  """
+  index = np.asarray(index, np.int64).reshape(-1, 2)
+
+  def complete(example: int, ego: int) -> bool:
+    have = agents_in_range(parse_example(source[int(example)]), int(ego), comm_range)
+    return have[0] >= vehicles and have[1] >= uavs
+
+  return index[np.array([complete(*pair) for pair in index], bool).reshape(-1)]
 
 
 class _SampleTransform:

@@ -1,7 +1,8 @@
 r"""Evaluates a checkpoint on a split: BEV and 3D AP tables, PR curves and BEV plots.
 
   python -m gair_jax.evaluate --config configs/eval.py[:tiny] --workdir DIR \
-      [--config.eval.checkpoint_dir=OTHER_WORKDIR] [--config.data.max_uavs=0] ...
+      [--config.eval.checkpoint_dir=OTHER_WORKDIR] [--config.data.max_uavs=0] \
+      [--config.eval.require_agents='(3, 2)' --config.eval.senders='(1, 1)'] ...
 
 Runs the model of `eval.checkpoint_dir` (default DIR; a merged model or any
 stage's checkpoint) on `eval.split` with the config's agent combination (ego =
@@ -10,6 +11,15 @@ each frame's default ego, the first vehicle in OpenCOOD's order as
 `data.comm_range`, at most `data.max_vehicles` / `data.max_uavs`) and pose
 noise, post-processes (`gair_jax.evaluate.postprocess`) and computes AP at
 `eval.iou_thresholds` with `gair_jax.evaluate.metrics` for BEV (2D) and 3D IoU.
+
+Two options fix the frames and boxes while the team changes (Table III):
+`eval.require_agents = (V, U)` keeps only the frames whose ego has at least V
+vehicles (itself counted) and U UAVs within `data.comm_range`
+(`select_frames`); `eval.senders = (v, u)` lets only the first v vehicle and u
+UAV slots of each sample send features (`mask_senders`), the other agents
+staying in the batch, masked out: they still define the labels (boxes visible
+to any agent of the sample) and the batch shapes, so one compile serves every
+team. `v = 0` keeps the ego vehicle's frame but none of its features.
 
 Writes into DIR/eval/: `results.json` (all numbers as fractions in [0, 1],
 plus the agent combination, noise, split, frame count and checkpoint step),
@@ -22,6 +32,7 @@ with both box sets projected).
 from __future__ import annotations
 
 import functools
+import hashlib
 import json
 import pathlib
 import sys
@@ -95,6 +106,125 @@ def _detector(model_config_json: str, settings: postprocess.PostprocessSettings)
   return detect
 
 
+def select_frames(config: ml_collections.ConfigDict, source) -> tuple[np.ndarray, dict[str, Any]]:
+  """The ``(example, ego)`` pairs to evaluate, in file order, and how they were chosen.
+
+  Every frame's default ego (a vehicle, `gair_jax.agents.default_ego`); with
+  ``eval.require_agents = (V, U)`` only the frames whose ego has at least V
+  vehicles (itself counted) and U UAVs within ``data.comm_range``; then the
+  first ``eval.max_frames`` (0 = all).
+
+  Returns:
+    ``(index (F, 2) int64, record)``; the record (``results['frames']``) holds
+    the counts ``in_split``, ``with_vehicle_ego``, ``qualifying`` (after the
+    agent requirement), ``evaluated``, the ``require_agents`` used (``[]`` for
+    none) and the evaluated ``examples`` (indices into the split).
+
+  Raises:
+    ValueError: ``eval.require_agents`` is not ``()`` or two counts >= 0, or
+      no frame is left.
+  """
+  index = pipeline.build_index(source, "vehicle", False)
+  with_ego = len(index)
+  require = tuple(int(n) for n in config.eval.require_agents)
+  if require and (len(require) != 2 or min(require) < 0):
+    raise ValueError(
+      f"config field eval.require_agents is {tuple(config.eval.require_agents)}; expected () or "
+      "(vehicles, uavs), counts >= 0, the ego counted among the vehicles"
+    )
+  if require:
+    index = pipeline.require_agents(source, index, float(config.data.comm_range), *require)
+  qualifying = len(index)
+  if int(config.eval.max_frames):
+    index = index[: int(config.eval.max_frames)]
+  if not len(index):
+    reason = (
+      f"with at least {require[0]} vehicles and {require[1]} UAVs within data.comm_range="
+      f"{config.data.comm_range} m of the ego (config field eval.require_agents)"
+      if require and with_ego
+      else "with a vehicle ego"
+    )
+    raise ValueError(f"split {config.eval.split!r} of {config.data.data_dir} has no frame {reason}")
+  record = {
+    "in_split": len(source),
+    "with_vehicle_ego": with_ego,
+    "require_agents": list(require),
+    "qualifying": qualifying,
+    "evaluated": len(index),
+    "examples": [int(i) for i in index[:, 0]],
+  }
+  return index, record
+
+
+def senders(config: ml_collections.ConfigDict) -> tuple[int, int]:
+  """``(vehicles, uavs)`` whose features the model gets: ``eval.senders``, or every slot when it is ``()``.
+
+  Raises:
+    ValueError: naming ``eval.senders``, for counts outside ``[0, data.max_*]``
+      or no sender at all.
+  """
+  slots = (int(config.data.max_vehicles), int(config.data.max_uavs))
+  chosen = tuple(int(n) for n in config.eval.senders) or slots
+  if len(chosen) != 2 or not all(0 <= n <= m for n, m in zip(chosen, slots)) or sum(chosen) == 0:
+    raise ValueError(
+      f"config field eval.senders is {tuple(config.eval.senders)}; expected () or (vehicles, uavs) with "
+      f"0 <= vehicles <= data.max_vehicles={slots[0]}, 0 <= uavs <= data.max_uavs={slots[1]} and one sender at least"
+    )
+  return chosen
+
+
+def mask_senders(batch: dict[str, np.ndarray], vehicles: int, uavs: int) -> dict[str, np.ndarray]:
+  """``batch`` with only the first ``vehicles`` vehicle and ``uavs`` UAV slots sending features.
+
+  The other slots stay: their mask turns False and their images zero, so the
+  fusion ignores them (a masked slot is a removed one), while the labels they
+  helped select and the batch shapes stay. With ``vehicles = 0`` slot 0 is
+  still the ego's frame (its identity ``agent_to_ego``, into which the fusion
+  warps), without its features.
+  """
+  out = dict(batch)
+  for group, count in (("veh", vehicles), ("uav", uavs)):
+    if batch[f"{group}_mask"].shape[1] <= count:
+      continue
+    mask = np.array(batch[f"{group}_mask"])
+    mask[:, count:] = False
+    images = np.array(batch[f"{group}_images"])
+    images[:, count:] = 0.0
+    out[f"{group}_mask"], out[f"{group}_images"] = mask, images
+  return out
+
+
+def eval_dataset(config: ml_collections.ConfigDict, source, index: np.ndarray):
+  """``(batch size, grain dataset)`` of the ``index`` samples as `evaluate` reads them (before `mask_senders`).
+
+  No augmentation and no shuffle, so ``config.seed`` only seeds the pose
+  noise: each sample's generator comes from the seed and the sample's position
+  in ``index`` (`gair_jax.data.pipeline`), whatever model is evaluated.
+  """
+  data_config = config.data.copy_and_resolve_references()
+  data_config.batch_size = int(config.eval.batch_size)
+  data_config.ego_kind = "vehicle"
+  dataset = pipeline.dataset_from_source(
+    source,
+    data_config,
+    seed=config.seed,
+    train=False,
+    lidar_range=config.lidar_range,
+    process_index=0,
+    process_count=1,
+    index=index,
+  )
+  return data_config.batch_size, dataset
+
+
+def _update_digests(digests: dict, batch: dict[str, np.ndarray]) -> None:
+  """Feeds a batch's ``{g}_agent_to_ego`` (noisy, as the model sees them) and labels into ``digests``."""
+  for group in agents.GROUPS.values():
+    digests["agent_to_ego"].update(np.ascontiguousarray(batch[f"{group}_agent_to_ego"], np.float32).tobytes())
+  boxes = np.where(batch["gt_mask"][..., None], batch["gt_boxes"], 0.0)
+  digests["gt_boxes"].update(np.ascontiguousarray(boxes, np.float32).tobytes())
+
+
 def _pad_batch(batch: dict[str, np.ndarray], batch_size: int) -> tuple[dict[str, np.ndarray], int]:
   """Pads a short last batch to ``batch_size`` by repeating its last sample; returns it and the real count."""
   count = len(batch["gt_mask"])
@@ -159,6 +289,22 @@ def _plot_frame(eval_dir, number, frame, view, agents, bev_range) -> list[str]:
   return names
 
 
+def _senders_note(results: dict[str, Any]) -> str:
+  """What `format_table` adds for `eval.senders` and `eval.require_agents` (nothing when unused)."""
+  team, frames = results["agents"], results.get("frames", {})
+  note = ""
+  if team.get("senders", [team["max_vehicles"], team["max_uavs"]]) != [team["max_vehicles"], team["max_uavs"]]:
+    vehicles, uavs = team["senders"]
+    note += f", of which {vehicles} vehicles + {uavs} UAVs send features"
+  if frames.get("require_agents"):
+    vehicles, uavs = frames["require_agents"]
+    note += (
+      f"; frames whose ego has >= {vehicles} vehicles + {uavs} UAVs within {team['comm_range_m']} m: "
+      f"{frames['qualifying']} of {frames['with_vehicle_ego']}"
+    )
+  return note
+
+
 def _percent(value: float) -> str:
   return f"{100.0 * value:.2f}"
 
@@ -170,7 +316,9 @@ def format_table(results: dict[str, Any]) -> str:
   lines = [
     f"Split `{results['split']}`, {results['num_frames']} frames, {results['num_gt']} GT boxes, "
     f"{results['num_detections']} detections; checkpoint step {results['checkpoint']['step']}; "
-    f"agents: up to {team['max_vehicles']} vehicles + {team['max_uavs']} UAVs (ego: first vehicle); "
+    f"agents: up to {team['max_vehicles']} vehicles + {team['max_uavs']} UAVs (ego: first vehicle)"
+    + _senders_note(results)
+    + "; "
     f"pose noise σp = {noise['pos_std_m']} m, σr = {noise['yaw_std_deg']}°; "
     f"{results['sort']} sort.",
     "",
@@ -193,12 +341,17 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
   Returns:
     The ``results.json`` dict: ``ap`` = ``{'bev' | '3d': {str(threshold): AP}}``
     (fractions), ``split``, ``num_frames``, ``num_gt``, ``num_detections``,
-    ``agents``, ``pose_noise``, ``sort``, ``checkpoint`` (``dir``, ``step``),
-    ``postprocess`` settings and ``plots`` (file names under ``eval/``).
+    ``agents`` (with the ``senders``), ``frames`` (`select_frames`' record),
+    ``pose_noise``, ``seed`` (the noise's), ``inputs_sha256`` (digests of the
+    ``agent_to_ego`` the model saw and of the labels: equal digests, equal
+    inputs), ``sort``, ``checkpoint`` (``dir``, ``step``), ``postprocess``
+    settings and ``plots`` (file names under ``eval/``).
 
   Raises:
     FileNotFoundError: no checkpoint or no dataset, naming the command that
       makes it.
+    ValueError: no frame to evaluate, or a bad ``eval.require_agents`` /
+      ``eval.senders``.
     RuntimeError: in a multi-process (multi-host) JAX run; evaluation runs
       in one process.
   """
@@ -218,25 +371,24 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
   run_config, variables, step = _load_checkpoint(checkpoint_dir)
   _check_matches_training(config, run_config, checkpoint_dir)
   source = pipeline.open_split(config.data.data_dir, config.eval.split)
+  team = senders(config)
+  index, frame_record = select_frames(config, source)
   eval_dir = workdir / EVAL_SUBDIR
   eval_dir.mkdir(parents=True, exist_ok=True)
   settings = postprocess.settings_from_config(config)
   detect = _detector(json.dumps(checkpoint.config_to_json(run_config.model), sort_keys=True), settings)
 
-  data_config = config.data.copy_and_resolve_references()
-  data_config.batch_size = int(config.eval.batch_size)
-  data_config.ego_kind = "vehicle"
-  dataset = pipeline.dataset_from_source(
-    source, data_config, seed=config.seed, train=False, lidar_range=config.lidar_range, process_index=0, process_count=1
-  )
-  max_frames = int(config.eval.max_frames) or len(source)
+  batch_size, dataset = eval_dataset(config, source, index)
+  max_frames = len(index)
   variables = jax.device_put(variables)
   frames, plot_files = [], []
-  progress = tqdm.tqdm(
-    total=min(max_frames, len(source)), desc=f"eval {config.eval.split}", unit="frame", file=sys.stdout
-  )
+  # What the model saw and what it was scored on: equal digests = the same poses / boxes.
+  digests = {"agent_to_ego": hashlib.sha256(), "gt_boxes": hashlib.sha256()}
+  progress = tqdm.tqdm(total=max_frames, desc=f"eval {config.eval.split}", unit="frame", file=sys.stdout)
   for batch in dataset:
-    padded, count = _pad_batch(batch, data_config.batch_size)
+    _update_digests(digests, batch)
+    batch = mask_senders(batch, *team)
+    padded, count = _pad_batch(batch, batch_size)
     detections = jax.device_get(detect(variables, jax.device_put(padded)))
     for i in range(min(count, max_frames - len(frames))):
       keep = detections["mask"][i]
@@ -254,8 +406,6 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
     if len(frames) >= max_frames:
       break
   progress.close()
-  if not frames:
-    raise ValueError(f"split {config.eval.split!r} of {config.data.data_dir} has no frame with a vehicle ego")
 
   sort = "global" if config.eval.global_sort else "per_frame"
   thresholds = tuple(float(t) for t in config.eval.iou_thresholds)
@@ -273,11 +423,16 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
       "max_uavs": int(config.data.max_uavs),
       "comm_range_m": float(config.data.comm_range),
       "ego": "first vehicle",
+      "senders": list(team),
     },
+    "frames": frame_record,
     "pose_noise": {
       "pos_std_m": float(config.data.pose_noise_pos_std),
       "yaw_std_deg": float(config.data.pose_noise_yaw_std),
     },
+    # Seeds the pose noise only (no augmentation in evaluation).
+    "seed": int(config.seed),
+    "inputs_sha256": {name: digest.hexdigest() for name, digest in digests.items()},
     "sort": sort,
     "checkpoint": {"dir": str(checkpoint_dir.absolute()), "step": step},
     "postprocess": {

@@ -1,9 +1,16 @@
 """The paper's comparisons, one resumable command each: `python -m gair_jax.experiments NAME --workdir DIR`.
 
 `table2` (`gair_jax.experiments.table2`): OpenCOOD-Air against the five V2V
-baselines with UAVs as pseudo-vehicles. Every experiment skips the runs whose
-outputs already exist, writes `NAME.md` (our numbers beside the paper's) and
-a PNG, and takes its config from `configs/experiments/NAME.py[:tiny]`.
+baselines with UAVs as pseudo-vehicles.
+`agents` (`gair_jax.experiments.agents`): Table III, the merged model with 1-3 vehicles x 0-2 UAVs.
+`pose_noise` (`gair_jax.experiments.pose_noise`): every Table II method's AP against pose noise sigma.
+Every experiment skips the runs whose outputs already exist, writes `NAME.md`
+(our numbers beside the paper's) and a PNG, and takes its config from
+`configs/experiments/NAME.py[:tiny]`.
 """
 
-EXPERIMENTS = ("table2",)
+EXPERIMENTS = (
+  "table2",
+  "agents",
+  "pose_noise",
+)

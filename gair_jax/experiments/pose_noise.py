@@ -1,0 +1,305 @@
+"""The pose-noise study: every Table II method evaluated under Gaussian pose noise, several seeds per level.
+
+Layout: Table II's runs (`gair_jax.experiments.table2.Table2`: ours in the
+workdir root, baselines in `baselines/NAME/train`), then
+`pose_noise/METHOD/sigma{S}_seed{K}/eval/` per evaluation (sigma 0 once, as
+`sigma0.00_seed{first seed}`: without noise no draw is made and every seed
+gives the same inputs), and `pose_noise.md`, `pose_noise.json`,
+`pose_noise.png`. An evaluation whose `results.json` exists is skipped.
+
+The same draws for every method: evaluation neither shuffles nor augments, so
+a sample's generator depends only on the eval config's `seed` and the
+sample's position among the evaluated frames (`gair_jax.data.pipeline`), and
+the eval configs of two methods differ only in `eval.checkpoint_dir`. Each
+evaluation records a digest of the `agent_to_ego` its model saw; the table
+checks that they agree across methods at each (sigma, seed) and that the
+labels' digest never changes.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import ml_collections
+import numpy as np
+import tqdm
+from matplotlib.figure import Figure
+
+from configs.experiments import pose_noise as pose_noise_config
+from configs.experiments import table2 as table2_config
+from gair_jax.evaluate import evaluate as evaluate_lib
+from gair_jax.evaluate import plots
+from gair_jax.experiments import table2 as table2_lib
+from gair_jax.demo import write_json
+
+NAME = "pose_noise"
+METRICS = (("bev", "0.5"), ("bev", "0.7"), ("3d", "0.5"), ("3d", "0.7"))
+MODE_LABELS = {"bev": "BEV", "3d": "3D"}
+
+
+def check_config(config: ml_collections.ConfigDict) -> None:
+  """Raises ValueError naming the field for an unusable sweep."""
+  where = "configs/experiments/pose_noise.py: field"
+  sigmas = [float(s) for s in config.sigmas]
+  if not sigmas or min(sigmas) < 0 or len(set(sigmas)) != len(sigmas):
+    raise ValueError(f"{where} sigmas is {tuple(config.sigmas)}; expected distinct noise levels >= 0")
+  if 0.0 not in sigmas:
+    raise ValueError(
+      f"{where} sigmas is {tuple(config.sigmas)}; it needs 0 (the clean AP the retention is relative to)"
+    )
+  if not config.seeds or len(set(int(s) for s in config.seeds)) != len(config.seeds):
+    raise ValueError(f"{where} seeds is {tuple(config.seeds)}; expected distinct integers")
+  if len(config.require_agents) not in (0, 2):
+    raise ValueError(f"{where} require_agents is {tuple(config.require_agents)}; expected () or (vehicles, uavs)")
+  if "opencood_air" not in config.methods:
+    raise ValueError(f"{where} methods is {tuple(config.methods)}; the study compares the others to 'opencood_air'")
+
+
+class PoseNoise:
+  """The evaluations of the pose-noise study over one workdir; `run()` does the missing ones and the table."""
+
+  def __init__(self, config: ml_collections.ConfigDict, workdir):
+    check_config(config)
+    self.config = config
+    self.workdir = pathlib.Path(workdir)
+    self.table2 = table2_lib.Table2(config, self.workdir)
+    self.dir = self.workdir / NAME
+    self.sigmas = sorted(float(s) for s in config.sigmas)
+    self.seeds = [int(s) for s in config.seeds]
+
+  def runs(self) -> list[tuple[str, float, int]]:
+    """``(method, sigma, seed)`` of every evaluation, method by method (one detector compile each)."""
+    return [
+      (method, sigma, seed)
+      for method in self.config.methods
+      for sigma in self.sigmas
+      for seed in (self.seeds[:1] if sigma == 0.0 else self.seeds)
+    ]
+
+  def run_dir(self, method: str, sigma: float, seed: int) -> pathlib.Path:
+    if sigma == 0.0:
+      seed = self.seeds[0]
+    return self.dir / method / f"sigma{sigma:.2f}_seed{seed}"
+
+  def results_path(self, method: str, sigma: float, seed: int) -> pathlib.Path:
+    return self.run_dir(method, sigma, seed) / evaluate_lib.EVAL_SUBDIR / "results.json"
+
+  def eval_config(self, method: str, sigma: float, seed: int) -> ml_collections.ConfigDict:
+    """Method ``method``'s eval config at ``(sigma, seed)``: Table II's 3 V + 2 U one, noisy poses.
+
+    Two methods' configs differ only in ``eval.checkpoint_dir``.
+    """
+    c = self.table2.ours.eval_config("v2v2u")
+    c.eval.checkpoint_dir = str(self.table2._checkpoint_dir(method))  # pylint: disable=protected-access
+    c.eval.require_agents = tuple(int(n) for n in self.config.require_agents)
+    c.eval.num_plot_frames = 0
+    c.data.pose_noise_pos_std = float(sigma)
+    c.data.pose_noise_yaw_std = float(sigma)
+    c.seed = int(seed)
+    return c
+
+  def run(self) -> pathlib.Path:
+    """Trains / evaluates Table II where unfinished, runs the missing evaluations, writes the table."""
+    self.workdir.mkdir(parents=True, exist_ok=True)
+    self.table2.run()
+    todo = [r for r in self.runs() if not self.results_path(*r).exists()]
+    print(f"[{NAME}] {len(self.runs()) - len(todo)} evaluations done, {len(todo)} to run", flush=True)
+    for method, sigma, seed in tqdm.tqdm(todo, desc=f"[{NAME}] evaluations", unit="eval"):
+      print(f"[{NAME}] {method}: sigma {sigma:g}, seed {seed}", flush=True)
+      evaluate_lib.evaluate(self.eval_config(method, sigma, seed), self.run_dir(method, sigma, seed))
+    return self.write_table()
+
+  def results(self) -> dict[tuple[str, float, int], dict]:
+    return {r: json.loads(self.results_path(*r).read_text()) for r in self.runs()}
+
+  def checks(self, results: dict[tuple[str, float, int], dict]) -> dict:
+    """The study's invariants from the recorded digests; RuntimeError where one fails.
+
+    Same noisy ``agent_to_ego`` for every method at each (sigma, seed);
+    different ones for different seeds at sigma > 0; the same frames and
+    labels everywhere.
+    """
+    poses: dict[tuple[float, int], set] = {}
+    for (_, sigma, seed), r in results.items():
+      poses.setdefault((sigma, seed), set()).add(r["inputs_sha256"]["agent_to_ego"])
+    shared = [key for key, digests in poses.items() if len(digests) != 1]
+    if shared:
+      raise RuntimeError(f"[{NAME}] the methods saw different noisy poses at (sigma, seed) = {shared}")
+    labels = {(tuple(r["frames"]["examples"]), r["inputs_sha256"]["gt_boxes"]) for r in results.values()}
+    if len(labels) != 1:
+      raise RuntimeError(f"[{NAME}] the evaluations differ in frames or labels; delete {self.dir} and run again")
+    per_sigma = {}
+    for (sigma, _), digests in poses.items():
+      per_sigma.setdefault(sigma, set()).update(digests)
+    seeds_differ = all(len(per_sigma[s]) == len(self.seeds) for s in self.sigmas if s > 0)
+    return {
+      "same_poses_for_every_method": True,
+      "seeds_give_different_poses": seeds_differ,
+      "same_frames_and_labels": True,
+    }
+
+  def summary(self, results: dict[tuple[str, float, int], dict]) -> dict:
+    """Mean and sample std over seeds of every AP, per method and sigma, and the % retained at the top sigma."""
+    methods = {}
+    top = self.sigmas[-1]
+    for method in self.config.methods:
+      curves = {}
+      for mode, threshold in METRICS:
+        key = f"{mode}@{threshold}"
+        values = {
+          sigma: [100.0 * results[(method, sigma, seed)]["ap"][mode][threshold] for seed in self._seeds_of(sigma)]
+          for sigma in self.sigmas
+        }
+        clean = values[0.0][0]
+        retained = 100.0 * float(np.mean(values[top])) / clean if clean > 0 else None
+        curves[key] = {
+          "sigma": self.sigmas,
+          "mean": [float(np.mean(values[s])) for s in self.sigmas],
+          "std": [float(np.std(values[s], ddof=1)) if len(values[s]) > 1 else 0.0 for s in self.sigmas],
+          "per_seed": [values[s] for s in self.sigmas],
+          "retained_percent": retained,
+        }
+      methods[method] = {"label": table2_config.PAPER[method]["label"], "curves": curves}
+    return methods
+
+  def _seeds_of(self, sigma: float) -> list[int]:
+    return self.seeds[:1] if sigma == 0.0 else self.seeds
+
+  def write_table(self) -> pathlib.Path:
+    """Writes pose_noise.md, pose_noise.json and pose_noise.png; returns the .md path."""
+    results = self.results()
+    checks = self.checks(results)
+    methods = self.summary(results)
+    first = next(iter(results.values()))
+    statements = claims(methods, self.sigmas)
+    data = {
+      "config": f"configs/experiments/pose_noise.py:{self.config.variant}",
+      "sigmas": self.sigmas,
+      "seeds": self.seeds,
+      "frames": first["frames"],
+      "num_frames": first["num_frames"],
+      "num_gt": first["num_gt"],
+      "checks": checks,
+      "methods": methods,
+      "claims": statements,
+      "paper": {"retained_percent_at_0.6": f"> {pose_noise_config.PAPER_RETAINED_PERCENT:g}", "ours_best": True},
+    }
+    write_json(self.workdir / f"{NAME}.json", data)
+    plots.save_figure(curves_figure(methods, self.seeds), self.workdir / f"{NAME}.png")
+    md = self.workdir / f"{NAME}.md"
+    md.write_text(self.markdown(data))
+    return md
+
+  def markdown(self, data: dict) -> str:
+    """pose_noise.md: one table per metric (rows method, columns sigma), retention, the paper's statements."""
+    frames, top = data["frames"], self.sigmas[-1]
+    v_req, u_req = (list(self.config.require_agents) or [None, None])[:2]
+    frame_text = (
+      f"the {frames['qualifying']} of {frames['with_vehicle_ego']} test frames whose default ego has at least "
+      f"{v_req} vehicles and {u_req} UAVs in range"
+      if frames["require_agents"]
+      else f"{frames['with_vehicle_ego']} test frames"
+    )
+    if frames["evaluated"] < frames["qualifying"]:
+      frame_text += f", the first {frames['evaluated']} evaluated"
+    lines = [
+      "# Robustness to pose errors (gair_jax)",
+      "",
+      f"Config `{data['config']}`; synthetic preset `{self.config.ours.preset}`; every method (Table II's runs) "
+      f"with 3 V + 2 U on {frame_text}: {data['num_frames']} frames, {data['num_gt']} GT boxes, the same for "
+      "every evaluation. Noise N(0, σ²) on x and y (m) and on yaw (°) of every collaborator's pose the model "
+      "sees (the ego's own pose and the labels stay clean), σ the same number for both as in the paper; "
+      f"seeds {self.seeds} (σ = 0: one evaluation, nothing is drawn). The same draws for every method at a "
+      f"given (σ, seed): {'verified' if data['checks']['same_poses_for_every_method'] else 'NOT verified'} "
+      "from the digests of the poses each model saw; seeds give different draws: "
+      f"{'yes' if data['checks']['seeds_give_different_poses'] else 'NO'}. AP in %, mean ± sample std over "
+      "the seeds, VOC all-point, global sort.",
+      "",
+    ]
+    header = "| method | " + " | ".join(f"σ = {s:g}" for s in self.sigmas) + f" | retained at σ = {top:g} |"
+    for mode, threshold in METRICS:
+      key = f"{mode}@{threshold}"
+      lines += [f"## {MODE_LABELS[mode]} AP@{threshold}", "", header, "|---|" + "---|" * (len(self.sigmas) + 1)]
+      for method in self.config.methods:
+        curve = data["methods"][method]["curves"][key]
+        cells = [
+          f"{m:.1f}" if s == 0.0 else f"{m:.1f} ± {d:.1f}" for s, m, d in zip(self.sigmas, curve["mean"], curve["std"])
+        ]
+        retained = "n/a (AP 0 at σ = 0)" if curve["retained_percent"] is None else f"{curve['retained_percent']:.0f} %"
+        lines.append(f"| {data['methods'][method]['label']} | " + " | ".join(cells) + f" | {retained} |")
+      lines.append("")
+    lines += ["## The paper's statements, on ours", "", "| statement | metric | ours | paper | holds |"]
+    lines.append("|---|---|---|---|---|")
+    for claim in data["claims"]:
+      lines.append(
+        f"| {claim['claim']} | {claim['metric']} | {claim['ours']} | {claim['paper']} | "
+        f"{'yes' if claim['holds'] else 'no'} |"
+      )
+    lines += ["", f"![AP vs pose noise]({NAME}.png)", ""]
+    return "\n".join(lines)
+
+
+def claims(methods: dict, sigmas: list[float]) -> list[dict]:
+  """The paper's two statements checked on ours: > 90 % retained at the top sigma; above every baseline."""
+  out = []
+  ours = methods["opencood_air"]["curves"]
+  baselines = [m for m in methods if m != "opencood_air"]
+  for key in ("bev@0.7", "3d@0.7", "bev@0.5", "3d@0.5"):
+    mode, threshold = key.split("@")
+    metric = f"{MODE_LABELS[mode]} AP@{threshold}"
+    retained = ours[key]["retained_percent"]
+    out.append(
+      {
+        "claim": f"ours keeps over {pose_noise_config.PAPER_RETAINED_PERCENT:g} % of its AP at σ = {sigmas[-1]:g}",
+        "metric": metric,
+        "ours": "n/a" if retained is None else f"{retained:.0f} %",
+        "paper": f"> {pose_noise_config.PAPER_RETAINED_PERCENT:g} % (AP@0.7)",
+        "holds": retained is not None and retained > pose_noise_config.PAPER_RETAINED_PERCENT,
+      }
+    )
+    if baselines:
+      beaten = [
+        f"{methods[b]['label']} at σ = {s:g}"
+        for b in baselines
+        for s, mine, theirs in zip(sigmas, ours[key]["mean"], methods[b]["curves"][key]["mean"])
+        if not mine > theirs
+      ]
+      out.append(
+        {
+          "claim": "ours above every baseline at every σ (means)",
+          "metric": metric,
+          "ours": "yes" if not beaten else "not above " + ", ".join(beaten),
+          "paper": "yes",
+          "holds": not beaten,
+        }
+      )
+  return out
+
+
+def curves_figure(methods: dict, seeds: list[int]) -> Figure:
+  """BEV and 3D AP@0.5 / @0.7 against sigma, one line per method, the seeds' mean ± std as a band."""
+  fig = Figure(figsize=(11, 8), dpi=plots.DPI)
+  for i, (mode, threshold) in enumerate(METRICS):
+    ax = fig.add_subplot(2, 2, i + 1)
+    for method, entry in methods.items():
+      curve = entry["curves"][f"{mode}@{threshold}"]
+      sigma, mean, std = (np.asarray(curve[k], float) for k in ("sigma", "mean", "std"))
+      ours = method == "opencood_air"
+      (line,) = ax.plot(sigma, mean, marker="o", markersize=3, linewidth=2.2 if ours else 1.2, label=entry["label"])
+      ax.fill_between(sigma, mean - std, mean + std, color=line.get_color(), alpha=0.2, linewidth=0)
+    ax.set_xlabel("σ (m on x, y; ° on yaw)")
+    ax.set_ylabel("AP (%)")
+    ax.set_title(f"{MODE_LABELS[mode]} AP@{threshold}")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    if i == 0:
+      ax.legend(fontsize=8)
+  fig.suptitle(f"AP vs pose noise (3 V + 2 U; bands: mean ± std over seeds {seeds}; ours: synthetic data)")
+  fig.tight_layout()
+  return fig
+
+
+def run(config: ml_collections.ConfigDict, workdir) -> pathlib.Path:
+  """Entry point of `python -m gair_jax.experiments pose_noise`."""
+  return PoseNoise(config, workdir).run()
