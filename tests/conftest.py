@@ -11,29 +11,40 @@ changing the generator, the model or the training); CI never sets it.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
 import pathlib
 
 import pytest
 
 
-def _cached(name: str, tmp_path_factory) -> tuple[pathlib.Path, bool]:
-  """`(folder for fixture `name`, whether it already holds a finished build)`."""
+@contextlib.contextmanager
+def _cached(name: str, tmp_path_factory):
+  """Yields `(folder for fixture `name`, whether it already holds a finished build)`.
+
+  With GAIR_TEST_CACHE the folder is locked while the fixture checks and builds
+  it, so pytest runs started side by side wait for one build instead of racing.
+  """
   cache = os.environ.get("GAIR_TEST_CACHE")
   if not cache:
-    return tmp_path_factory.mktemp(name), False
+    yield tmp_path_factory.mktemp(name), False
+    return
   folder = pathlib.Path(cache) / name
-  return folder, (folder / ".done").exists()
+  folder.parent.mkdir(parents=True, exist_ok=True)
+  with open(folder.parent / f"{name}.lock", "w") as lock:
+    fcntl.flock(lock, fcntl.LOCK_EX)
+    yield folder, (folder / ".done").exists()
 
 
 @pytest.fixture(scope="session")
 def tiny_raw(tmp_path_factory) -> pathlib.Path:
   from data_prep import synth
 
-  out, done = _cached("tiny_raw", tmp_path_factory)
-  if not done:
-    synth.generate(preset="tiny", out_dir=out, seed=0)
-    (out / ".done").touch()
+  with _cached("tiny_raw", tmp_path_factory) as (out, done):
+    if not done:
+      synth.generate(preset="tiny", out_dir=out, seed=0)
+      (out / ".done").touch()
   return out
 
 
@@ -41,10 +52,10 @@ def tiny_raw(tmp_path_factory) -> pathlib.Path:
 def tiny_tfds(tiny_raw, tmp_path_factory) -> pathlib.Path:
   from data_prep import build
 
-  data_dir, done = _cached("tiny_tfds", tmp_path_factory)
-  if not done:
-    build.build_dataset(raw_dir=tiny_raw, data_dir=data_dir)
-    (data_dir / ".done").touch()
+  with _cached("tiny_tfds", tmp_path_factory) as (data_dir, done):
+    if not done:
+      build.build_dataset(raw_dir=tiny_raw, data_dir=data_dir)
+      (data_dir / ".done").touch()
   return data_dir
 
 
@@ -65,15 +76,14 @@ def tiny_table2(tiny_tfds, tmp_path_factory) -> pathlib.Path:
 
   config = table2_config.get_config("tiny")
   config.ours.data_dir = str(tiny_tfds)
-  workdir, done = _cached("table2_tiny", tmp_path_factory)
-  if done:
-    return workdir
-  jax.config.update("jax_disable_most_optimizations", True)
-  try:
-    table2.run(config, workdir)
-  finally:
-    jax.config.update("jax_disable_most_optimizations", False)
-  (workdir / ".done").touch()
+  with _cached("table2_tiny", tmp_path_factory) as (workdir, done):
+    if not done:
+      jax.config.update("jax_disable_most_optimizations", True)
+      try:
+        table2.run(config, workdir)
+      finally:
+        jax.config.update("jax_disable_most_optimizations", False)
+      (workdir / ".done").touch()
   return workdir
 
 

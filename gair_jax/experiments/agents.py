@@ -248,7 +248,7 @@ def heatmaps(results: dict[tuple[int, int], dict], config: ml_collections.Config
     for r in range(len(rows)):
       for c in range(len(columns)):
         text = "—" if np.isnan(grid[r, c]) else f"{grid[r, c]:.1f}"
-        dark = not np.isnan(grid[r, c]) and grid[r, c] < 0.6 * top  # viridis: dark at the low end
+        dark = not np.isnan(grid[r, c]) and grid[r, c] <= 0.6 * top  # viridis: dark at the low end
         ax.text(c, r, text, ha="center", va="center", color="white" if dark else "black", fontsize=9)
     ax.set_xticks(range(len(columns)), [str(u) for u in columns])
     ax.set_yticks(range(len(rows)), [str(v) for v in rows])

@@ -259,17 +259,18 @@ def claims(methods: dict, sigmas: list[float]) -> list[dict]:
       }
     )
     if baselines:
-      beaten = [
-        f"{methods[b]['label']} at σ = {s:g}"
-        for b in baselines
-        for s, mine, theirs in zip(sigmas, ours[key]["mean"], methods[b]["curves"][key]["mean"])
-        if not mine > theirs
-      ]
+      beaten = {}
+      for b in baselines:
+        for s, mine, theirs in zip(sigmas, ours[key]["mean"], methods[b]["curves"][key]["mean"]):
+          if not mine > theirs:
+            beaten.setdefault(methods[b]["label"], []).append(f"{s:g}")
       out.append(
         {
           "claim": "ours above every baseline at every σ (means)",
           "metric": metric,
-          "ours": "yes" if not beaten else "not above " + ", ".join(beaten),
+          "ours": "yes"
+          if not beaten
+          else "not above " + "; ".join(f"{label} at σ = {', '.join(at)}" for label, at in beaten.items()),
           "paper": "yes",
           "holds": not beaten,
         }
