@@ -127,6 +127,10 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
   m.anchor = dict(l=3.9, w=1.6, h=1.56, z=-1.0, yaws_deg=[0.0, 90.0])
   m.targets = dict(pos_threshold=0.6, neg_threshold=0.45, dir_offset=0.7853, num_dir_bins=2)
   m.use_sopt = True
+  # CDSC on the UAV path (Table V's ablation switch): False sends the UAV encoder's BEV map to the
+  # fusion directly, bilinearly resampled onto the vehicle grid where the cell sizes differ (lambda);
+  # it needs uav_encoder.bev.filters[-1] == veh_encoder.bev.filters[-1] (true in every variant).
+  m.use_cdsc = True
   # How UAV agents enter the fusion: "cdsc" (OpenCOOD-Air: their own `uav_encoder`, then CDSC;
   # trained in stage 2) or "pseudo_vehicle" (the baselines: the vehicle encoder's weights on the
   # UAV's images, with the UAV grid, depth and z range of `uav_encoder`; no CDSC, no SOPT).

@@ -9,6 +9,10 @@ BatchNorm on running averages), `uav_encoder` starts as a copy of its
 `veh_encoder` (every leaf whose shape matches), `cdsc` and `sopt` start fresh.
 Samples have a UAV as ego and no vehicles (`max_vehicles = 0`, `max_uavs = 1`);
 losses add the paper's L_offset and L_z_align with the calibrated t_z.
+Table V's switches (`python -m gair_jax.experiments ablation`): `model.use_sopt =
+False` drops SOPT and with it L_offset, L_z_align and the t_z calibration (the
+labels stay in the UAV's frame); `model.use_cdsc = False` drops CDSC (the UAV
+encoder's map goes to the fusion resampled to the vehicle grid).
 """
 
 from __future__ import annotations

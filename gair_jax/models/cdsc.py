@@ -9,6 +9,17 @@ from gair_jax.models import conv
 from gair_jax.models import convnext
 
 
+def rescale(x: jax.Array, scale: float) -> jax.Array:
+  """CDSC's first step alone: ``(N, H, W, C)`` bilinearly resampled to ``(N, round(H * scale), round(W * scale), C)``.
+
+  The extent stays the same (half-pixel centres, as ``jax.image.resize``), so
+  cell centres keep their metric positions; ``scale = 1`` returns ``x``.
+  """
+  n, h, w, c = x.shape
+  size = (n, int(round(h * scale)), int(round(w * scale)), c)
+  return x if size == x.shape else jax.image.resize(x, size, method="bilinear")
+
+
 class CDSC(nn.Module):
   """Bilinear rescale by ``scale`` (lambda) -> 1x1 conv -> ConvNeXt blocks -> 1x1 conv.
 
@@ -24,10 +35,7 @@ class CDSC(nn.Module):
 
   @nn.compact
   def __call__(self, x: jax.Array) -> jax.Array:
-    n, h, w, c = x.shape
-    size = (n, int(round(h * self.scale)), int(round(w * self.scale)), c)
-    if size != x.shape:
-      x = jax.image.resize(x, size, method="bilinear")
+    x = rescale(x, self.scale)
     x = conv.Conv(self.dim, (1, 1), name="proj_in")(x)
     for i in range(self.num_blocks):
       x = convnext.ConvNeXtBlock(name=f"block{i}")(x)

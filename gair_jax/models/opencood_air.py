@@ -1,8 +1,9 @@
 """The OpenCOOD-Air model: vehicle and UAV camera paths, Pyramid Fusion, anchor head.
 
 Which paths run is fixed by the batch shapes (see docs/model_interface.md):
-vehicles when ``veh_images`` has ``V > 0`` agents, UAVs (encoder -> CDSC) when
-``U > 0``, SOPT when ``use_sopt`` and ``U > 0``. Agents are concatenated
+vehicles when ``veh_images`` has ``V > 0`` agents, UAVs (encoder -> CDSC, or
+without CDSC when ``use_cdsc`` is off) when ``U > 0``, SOPT when ``use_sopt``
+and ``U > 0``. Agents are concatenated
 vehicles first, warped into the ego frame with ``{g}_agent_to_ego`` and fused.
 """
 
@@ -90,7 +91,13 @@ class OpenCOODAir(nn.Module):
       return self._forward(batch, train)
 
   def _uav_features(self, batch, train, out, veh_encoder):
-    """UAV BEV features on the fusion's grid: through CDSC (ours) or as pseudo-vehicles."""
+    """UAV BEV features on the fusion's grid: through CDSC (ours) or as pseudo-vehicles.
+
+    With ``use_cdsc = False`` (Table V's ablation) the UAV encoder's BEV map goes
+    to the fusion as it is, only bilinearly resampled by lambda (`uav_scale`) onto
+    the vehicle grid (CDSC's first step without its convolutions); SOPT, when on,
+    reads that map instead of CDSC's output.
+    """
     cfg = self.config
     if cfg.uav_path == "pseudo_vehicle":
       if veh_encoder is None:
@@ -103,9 +110,18 @@ class OpenCOODAir(nn.Module):
     bev, depth = self._encode(batch, "uav", train)
     out["depth_logits"]["uav"] = depth
     b, u = bev.shape[:2]
-    converted = cdsc.CDSC(
-      cfg.cdsc.dim, cfg.cdsc.num_blocks, cfg.veh_encoder.bev.filters[-1], uav_scale(cfg), name="cdsc"
-    )(bev.reshape((b * u,) + bev.shape[2:]))
+    flat = bev.reshape((b * u,) + bev.shape[2:])
+    fusion_channels = cfg.veh_encoder.bev.filters[-1]
+    if cfg.use_cdsc:
+      converted = cdsc.CDSC(cfg.cdsc.dim, cfg.cdsc.num_blocks, fusion_channels, uav_scale(cfg), name="cdsc")(flat)
+    else:  # the ablation without CDSC: the encoder's map itself, on the vehicle grid
+      if flat.shape[-1] != fusion_channels:
+        raise ValueError(
+          f"model config: use_cdsc=False feeds the UAV encoder's {flat.shape[-1]}-channel BEV map "
+          f"(uav_encoder.bev.filters[-1]) to the fusion, which takes {fusion_channels} channels "
+          "(veh_encoder.bev.filters[-1]); make them equal or set use_cdsc=True"
+        )
+      converted = cdsc.rescale(flat, uav_scale(cfg))
     if cfg.use_sopt:
       s = cfg.sopt
       offset = sopt.SOPT(s.dim, s.num_layers, s.num_heads, s.mlp_ratio, s.patch, s.clip, s.output_scale, name="sopt")(

@@ -3,8 +3,8 @@ r"""Stage 3: the deployable ground-air model from a stage-1 and a stage-2 run.
   python -m gair_jax.merge --stage1 runs/stage1 --stage2 runs/stage2 --out runs/merged
 
 The vehicle path (`veh_encoder`) and the fusion (`fusion`, `shrink`, `head`)
-come from stage 1, the UAV path (`uav_encoder`, `cdsc`) from stage 2; SOPT
-(training only) is dropped. DIR3 gets a model-only orbax checkpoint and its
+come from stage 1, the UAV path (`uav_encoder`, and `cdsc` unless stage 2 ran
+with `model.use_cdsc = False`) from stage 2; SOPT (training only) is dropped. DIR3 gets a model-only orbax checkpoint and its
 config (`use_sopt = False`; data: vehicles as ego with `data.max_uavs` UAVs,
 the paper's V = 3, U = 2 by default), loaded with
 `gair_jax.train.checkpoint.load_model(DIR3)`; its forward fuses both agent kinds.
@@ -25,9 +25,14 @@ from configs import common
 from gair_jax.train import checkpoint
 
 FROM_STAGE1 = ("veh_encoder", "fusion", "shrink", "head")
-FROM_STAGE2 = ("uav_encoder", "cdsc")
+FROM_STAGE2 = ("uav_encoder", "cdsc")  # `cdsc` only where stage 2 ran with it (`stage2_groups`)
 # Model-config sections the stage-2 run must share with stage 1 (it trained against them).
 SHARED_MODEL_SECTIONS = ("fusion", "shrink", "anchor", "targets", "veh_encoder")
+
+
+def stage2_groups(model_config: ml_collections.ConfigDict) -> tuple[str, ...]:
+  """The groups the merge takes from a stage-2 run of `model_config`: FROM_STAGE2, less `cdsc` when it ran without."""
+  return tuple(g for g in FROM_STAGE2 if g != "cdsc" or model_config.use_cdsc)
 
 
 def merged_config(
@@ -46,6 +51,7 @@ def merged_config(
   config.merged_from = {"stage1": str(stage1_dir), "stage2": str(stage2_dir)}
   config.model.uav_encoder = copy.deepcopy(config2.model.uav_encoder)
   config.model.cdsc = copy.deepcopy(config2.model.cdsc)
+  config.model.use_cdsc = config2.model.use_cdsc
   config.model.use_sopt = False
   config.data.ego_kind = "vehicle"
   config.data.max_uavs = common.base_config(config1.variant).data.max_uavs
@@ -69,11 +75,12 @@ def merge(stage1_dir, stage2_dir, out_dir) -> dict:
   variables1, config1, _ = checkpoint.load_variables(stage1_dir)
   variables2, config2, step2 = checkpoint.load_variables(stage2_dir)
   part1 = _take(variables1, FROM_STAGE1, stage1_dir)
-  part2 = _take(variables2, FROM_STAGE2, stage2_dir)
+  groups2 = stage2_groups(config2.model)
+  part2 = _take(variables2, groups2, stage2_dir)
   variables = {c: {**part1.get(c, {}), **part2.get(c, {})} for c in ("params", "batch_stats")}
   config = merged_config(config1, config2, stage1_dir, stage2_dir)
   checkpoint.save_variables(out_dir, step2, variables, config)
-  sources = {**{g: str(stage1_dir) for g in FROM_STAGE1}, **{g: str(stage2_dir) for g in FROM_STAGE2}}
+  sources = {**{g: str(stage1_dir) for g in FROM_STAGE1}, **{g: str(stage2_dir) for g in groups2}}
   return {"groups": sources, "config": config}
 
 

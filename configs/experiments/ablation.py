@@ -1,0 +1,69 @@
+r"""Table V: the ablation of CDSC and SOPT, and the paper's figure of UAV BEV features before / after CDSC.
+
+  python -m gair_jax.experiments ablation --workdir runs/experiments [--config configs/experiments/ablation.py[:tiny]]
+
+Stage 2 from OpenCOOD-Air's stage-1 checkpoint (`WORKDIR/stage1`) with CDSC
+on / off x SOPT on / off, each with ours' stage-2 config (steps, batch, Adam
+rate and decays, loss weights), then merged and evaluated with 3 V + 2 U on
+ours' test frames. CDSC on + SOPT on is ours' stage 2 itself (`WORKDIR/stage2`,
+never retrained); the other cells live in `WORKDIR/ablation/CELL/`. Built on
+`configs/experiments/table2.py`'s `ours` block, so one workdir serves Table II
+and this study and the main job runs once.
+"""
+
+from __future__ import annotations
+
+import ml_collections
+
+from configs.experiments import table2 as table2_config
+
+# The cells of Table V, named by their switches (`model.use_cdsc`, `model.use_sopt`), in the paper's row order.
+CELLS = ("cdsc0_sopt0", "cdsc0_sopt1", "cdsc1_sopt0", "cdsc1_sopt1")
+OURS = "cdsc1_sopt1"  # OpenCOOD-Air's own stage 2 (WORKDIR/stage2)
+
+# The paper's Table V (OPV2V-Air, 3 V + 2 U): 2D (BEV) and 3D AP (%) at IoU 0.5 and 0.7.
+PAPER = {
+  "cdsc0_sopt0": {"bev": {"0.5": 78, "0.7": 67}, "3d": {"0.5": 71, "0.7": 44}},
+  "cdsc0_sopt1": {"bev": {"0.5": 78, "0.7": 69}, "3d": {"0.5": 72, "0.7": 55}},
+  "cdsc1_sopt0": {"bev": {"0.5": 83, "0.7": 71}, "3d": {"0.5": 75, "0.7": 44}},
+  "cdsc1_sopt1": {"bev": {"0.5": 83, "0.7": 71}, "3d": {"0.5": 76, "0.7": 57}},
+}
+
+
+def cell_name(use_cdsc: bool, use_sopt: bool) -> str:
+  """`cdsc{0,1}_sopt{0,1}` of a pair of switches."""
+  return f"cdsc{int(bool(use_cdsc))}_sopt{int(bool(use_sopt))}"
+
+
+def parse_cell(name: str) -> tuple[bool, bool]:
+  """`(use_cdsc, use_sopt)` of a cell name; ValueError naming `config.cells` for anything else."""
+  if name not in CELLS:
+    raise ValueError(f"configs/experiments/ablation.py: cell {name!r} (config.cells) is not one of {CELLS}")
+  return name[4] == "1", name[-1] == "1"
+
+
+def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
+  """`arg` is the variant: `small` (default) or `tiny` (CI: ours' tiny run, 2 stage-2 steps a cell, 2 frames)."""
+  variant = arg or "small"
+  c = ml_collections.ConfigDict()
+  c.variant = variant
+  # OpenCOOD-Air's main job (`configs/demo.py` through Table II's config): its stage 1 is every
+  # cell's start, its stage-2 config (with `stage2_steps`) every cell's schedule, its `eval`
+  # config with 3 V + 2 U (`vehicles_and_uavs`) every cell's test frames.
+  c.ours = table2_config.get_config(variant).ours
+  # The cells to run, of CELLS; OURS is ours' stage 2 and is never trained here.
+  c.cells = CELLS
+  # The figure (WORKDIR/ablation_features.png): for the first `num_frames` test frames with UAV
+  # slot `uav_slot` in range, the ego vehicle's BEV map, that UAV's encoder map (before CDSC) and
+  # CDSC's output (ours' merged model), and the UAV map the fusion gets in cell `cdsc_off_cell`
+  # ('' = leave that column out), all warped into the ego frame. `mode`: 'norm' (per-cell L2
+  # norm over channels, each panel scaled to its 99th percentile) or 'pca' (the first 3
+  # principal components of a frame's panels, one basis shared by them, as RGB).
+  c.figure = ml_collections.ConfigDict()
+  c.figure.num_frames = 3
+  c.figure.uav_slot = 0
+  c.figure.cdsc_off_cell = "cdsc0_sopt0"
+  c.figure.mode = "norm"
+  if variant == "tiny":
+    c.figure.num_frames = 1
+  return c

@@ -1,0 +1,417 @@
+"""Table V: stage 2 with CDSC on / off x SOPT on / off from one stage-1 checkpoint, and the CDSC feature figure.
+
+Layout of the workdir (the Table II one, `gair_jax.experiments.table2`): ours'
+main job in the root (`stage1/` is every cell's start; `stage2/`, `merged/`,
+`eval_v2v2u/` are the CDSC + SOPT cell), then for every other cell
+`ablation/cdsc{0,1}_sopt{0,1}/{stage2,merged,eval_v2v2u}/`, and
+`ablation/timings.json`, `ablation/features.npz` (the figure's maps);
+`ablation.md`, `ablation.json`, `ablation.png` (AP per cell beside the paper)
+and `ablation_features.png` (the paper's figure of UAV BEV features before /
+after CDSC). Every run whose output exists is skipped, so the command resumes.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import time
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+from matplotlib.figure import Figure
+
+from configs.experiments import ablation as ablation_config
+from gair_jax import agents
+from gair_jax import demo as demo_lib
+from gair_jax import geometry
+from gair_jax.data import pipeline
+from gair_jax.evaluate import evaluate as evaluate_lib
+from gair_jax.evaluate import feature_plots
+from gair_jax.evaluate import plots
+from gair_jax.models import cdsc as cdsc_lib
+from gair_jax.models import opencood_air
+from gair_jax.models import warp
+from gair_jax.train import checkpoint
+from gair_jax.train import merge as merge_lib
+from gair_jax.train import train as train_lib
+
+COMBINATION = "v2v2u"  # every cell is evaluated with ours' 3 V + 2 U
+METRICS = (("bev", "0.5"), ("bev", "0.7"), ("3d", "0.5"), ("3d", "0.7"))
+_CAPTURED = (("veh_encoder",), ("uav_encoder",), ("cdsc",))
+
+
+def _trained_steps(workdir: pathlib.Path):
+  summary = workdir / "summary.json"
+  return json.loads(summary.read_text()).get("steps") if summary.exists() else None
+
+
+def _mark(cell: str, switch: str) -> str:
+  return "✓" if ablation_config.parse_cell(cell)[("cdsc", "sopt").index(switch)] else "−"
+
+
+# ------------------------------------------------------------------ features
+def feature_maps_fn(model, uav_slot: int):
+  """Jitted ``(variables, batch) -> maps``: the figure's BEV maps of every sample of a vehicle-ego batch, ego frame.
+
+  ``maps``: ``veh`` ``(B, H, W, C)`` (the ego vehicle's encoder map, slot 0),
+  ``uav_encoder`` ``(B, H_u, W_u, C_u)`` (UAV ``uav_slot``'s encoder map, before
+  CDSC) and ``uav_fused`` ``(B, H, W, C)`` (what the fusion receives from that
+  UAV: CDSC's output, or without CDSC the encoder map resampled to the vehicle
+  grid); both UAV maps are warped into the ego frame with the fusion's warp.
+  The maps are the modules' outputs, captured from one forward of the model.
+  """
+  config = model.config
+  extent = opencood_air.grid_extent(config.veh_encoder)
+
+  def capture(module, method_name):
+    return method_name == "__call__" and tuple(module.path) in _CAPTURED
+
+  def run(variables, batch):
+    _, state = model.apply(variables, batch, train=False, capture_intermediates=capture)
+    found = state["intermediates"]
+    veh = found["veh_encoder"]["__call__"][0][0][:, 0]
+    raw = found["uav_encoder"]["__call__"][0][0][:, uav_slot]
+    if config.use_cdsc:
+      b, u = batch["uav_images"].shape[:2]
+      fused = found["cdsc"]["__call__"][0].reshape((b, u) + veh.shape[1:])[:, uav_slot]
+    else:
+      fused = cdsc_lib.rescale(raw, opencood_air.uav_scale(config))
+    theta = warp.normalized_affine(batch["uav_agent_to_ego"][:, uav_slot].astype(jnp.float32), extent)
+    to_ego = jax.vmap(warp.warp_affine)
+    return {"veh": veh, "uav_encoder": to_ego(raw, theta), "uav_fused": to_ego(fused, theta)}
+
+  return jax.jit(run)
+
+
+def _agents_in_ego(batch: dict, index: int) -> tuple[np.ndarray, np.ndarray]:
+  """``(positions (N, 3), kinds (N,))`` of a sample's agents in its ego frame."""
+  positions, kinds = [], []
+  for kind, group in agents.GROUPS.items():
+    for slot in np.flatnonzero(batch[f"{group}_mask"][index]):
+      pose = batch[f"{group}_pose"][index, slot]
+      positions.append(geometry.relative_transform(pose, batch["ego_pose"][index])[:3, 3])
+      kinds.append(kind)
+  return np.reshape(positions, (-1, 3)).astype(np.float32), np.asarray(kinds, np.int32)
+
+
+class Ablation:
+  """The runs of Table V over one workdir; `run()` does those not yet done and writes the table and figures."""
+
+  def __init__(self, config: ml_collections.ConfigDict, workdir):
+    self.config = config
+    self.workdir = pathlib.Path(workdir)
+    self.ours = demo_lib.Demo(config.ours, self.workdir)
+    self.root = self.workdir / "ablation"
+    self.timings_path = self.root / "timings.json"
+    self.features_path = self.root / "features.npz"
+
+  # ------------------------------------------------------------------ cells
+  def cell_dirs(self, cell: str) -> dict[str, pathlib.Path]:
+    """``stage2``, ``merged`` and ``eval`` folders of a cell (ours' own for OURS)."""
+    if cell == ablation_config.OURS:
+      return {"stage2": self.ours.stage2_dir, "merged": self.ours.merged_dir, "eval": self.ours.eval_dirs[COMBINATION]}
+    base = self.root / cell
+    return {"stage2": base / "stage2", "merged": base / "merged", "eval": base / f"eval_{COMBINATION}"}
+
+  def stage2_config(self, cell: str) -> ml_collections.ConfigDict:
+    """Ours' stage-2 config (its steps, schedule, data) from ours' stage 1, with the cell's two switches."""
+    use_cdsc, use_sopt = ablation_config.parse_cell(cell)
+    c = ml_collections.ConfigDict(self.config.ours.stage2.to_dict())
+    c.data.data_dir = str(self.ours.tfds)
+    c.train.steps = self.config.ours.stage2_steps
+    c.stage1_workdir = str(self.ours.stage1_dir)
+    c.model.use_cdsc = use_cdsc
+    c.model.use_sopt = use_sopt
+    return c
+
+  def eval_config(self, merged_dir: pathlib.Path) -> ml_collections.ConfigDict:
+    """Ours' 3 V + 2 U evaluation (same split, frames and post-processing) of a merged model."""
+    c = self.ours.eval_config(COMBINATION)
+    c.eval.checkpoint_dir = str(merged_dir)
+    return c
+
+  def run_cell(self, cell: str, timings: dict) -> None:
+    """Stage 2, merge and evaluation of one cell, each skipped when its output exists."""
+    dirs = self.cell_dirs(cell)
+    steps = self.config.ours.stage2_steps
+    record = timings.setdefault(cell, {})
+    if _trained_steps(dirs["stage2"]) != steps:
+      print(f"[ablation] {cell}: stage 2, {steps} steps from {self.ours.stage1_dir}", flush=True)
+      begin = time.perf_counter()
+      train_lib.train(self.stage2_config(cell), dirs["stage2"])
+      record["stage2_seconds"] = round(time.perf_counter() - begin, 1)
+      demo_lib.write_json(self.timings_path, timings)
+    else:
+      print(f"[ablation] {cell}: stage 2 already done, skipped")
+    if not (dirs["merged"] / "merge_done.json").exists():
+      print(f"[ablation] {cell}: merging", flush=True)
+      merge_lib.merge(self.ours.stage1_dir, dirs["stage2"], dirs["merged"])
+      demo_lib.write_json(
+        dirs["merged"] / "merge_done.json", {"stage1": str(self.ours.stage1_dir), "stage2": str(dirs["stage2"])}
+      )
+    if not (dirs["eval"] / "eval" / "results.json").exists():
+      print(f"[ablation] {cell}: evaluating 3 V + 2 U", flush=True)
+      begin = time.perf_counter()
+      evaluate_lib.evaluate(self.eval_config(dirs["merged"]), dirs["eval"])
+      record["eval_seconds"] = round(time.perf_counter() - begin, 1)
+      demo_lib.write_json(self.timings_path, timings)
+
+  def check(self) -> None:
+    """Raises naming the config field when the config cannot describe Table V."""
+    for cell in self.config.cells:
+      ablation_config.parse_cell(cell)
+    model = self.config.ours.stage2.model
+    if not (model.use_cdsc and model.use_sopt):
+      raise ValueError(
+        "configs/experiments/ablation.py: config.ours.stage2.model must have use_cdsc and use_sopt on "
+        f"(ours' stage 2 is Table V's {ablation_config.OURS} cell), got "
+        f"use_cdsc={model.use_cdsc}, use_sopt={model.use_sopt}"
+      )
+    off = self.config.figure.cdsc_off_cell
+    if off and (off not in self.config.cells or ablation_config.parse_cell(off)[0]):
+      raise ValueError(
+        f"configs/experiments/ablation.py: config.figure.cdsc_off_cell={off!r} must be '' or one of "
+        f"config.cells with CDSC off ({[c for c in self.config.cells if not ablation_config.parse_cell(c)[0]]})"
+      )
+    if self.config.figure.mode not in feature_plots.MODES:
+      raise ValueError(
+        f"configs/experiments/ablation.py: config.figure.mode must be one of {feature_plots.MODES}, "
+        f"got {self.config.figure.mode!r}"
+      )
+
+  def run(self) -> pathlib.Path:
+    """Runs what is missing (ours through the main job's steps), then writes the table and figures."""
+    self.check()
+    self.root.mkdir(parents=True, exist_ok=True)
+    timings = json.loads(self.timings_path.read_text()) if self.timings_path.exists() else {}
+    self.ours.run()
+    for cell in self.config.cells:
+      if cell != ablation_config.OURS:
+        self.run_cell(cell, timings)
+    demo_lib.write_json(self.timings_path, timings)
+    if self.config.figure.num_frames > 0:
+      if not self.features_path.exists():
+        print(f"[ablation] feature maps of {self.config.figure.num_frames} test frame(s)", flush=True)
+        self.save_features()
+      plots.save_figure(self.features_figure(), self.workdir / "ablation_features.png")
+    return self.write_table(timings)
+
+  # ---------------------------------------------------------------- figure
+  def save_features(self) -> None:
+    """Writes `ablation/features.npz`: the figure's maps of the first test frames with the UAV slot filled."""
+    figure = self.config.figure
+    slot = int(figure.uav_slot)
+    c = self.eval_config(self.ours.merged_dir)
+    data_config = c.data.copy_and_resolve_references()
+    data_config.batch_size = int(c.eval.batch_size)
+    data_config.ego_kind = "vehicle"
+    source = pipeline.open_split(c.data.data_dir, c.eval.split)
+    dataset = pipeline.dataset_from_source(
+      source, data_config, seed=c.seed, train=False, lidar_range=c.lidar_range, process_index=0, process_count=1
+    )
+    if slot >= data_config.max_uavs:
+      raise ValueError(
+        f"configs/experiments/ablation.py: config.figure.uav_slot={slot} but the evaluation has "
+        f"{data_config.max_uavs} UAV slots"
+      )
+    models = {"ours": self.ours.merged_dir}
+    if figure.cdsc_off_cell:
+      models["cdsc_off"] = self.cell_dirs(figure.cdsc_off_cell)["merged"]
+    loaded = {}
+    for key, folder in models.items():
+      model, variables, _ = checkpoint.load_model(folder)
+      loaded[key] = (feature_maps_fn(model, slot), variables)
+    kept: dict[str, list] = {"frame": [], "gt_boxes": [], "agent_positions": [], "agent_kinds": []}
+    frame = 0
+    for batch in dataset:
+      batch, count = evaluate_lib._pad_batch(batch, data_config.batch_size)  # pylint: disable=protected-access
+      wanted = [i for i in range(count) if batch["uav_mask"][i, slot]]
+      if wanted:
+        maps = {k: jax.device_get(fn(variables, batch)) for k, (fn, variables) in loaded.items()}
+        for i in wanted[: figure.num_frames - len(kept["frame"])]:
+          for name, value in (
+            ("veh", maps["ours"]["veh"][i]),
+            ("uav_encoder", maps["ours"]["uav_encoder"][i]),
+            ("uav_cdsc", maps["ours"]["uav_fused"][i]),
+          ) + ((("uav_cdsc_off", maps["cdsc_off"]["uav_fused"][i]),) if "cdsc_off" in maps else ()):
+            kept.setdefault(name, []).append(value)
+          kept["frame"].append(frame + i)
+          kept["gt_boxes"].append(batch["gt_boxes"][i][batch["gt_mask"][i]])
+          positions, kinds = _agents_in_ego(batch, i)
+          kept["agent_positions"].append(positions)
+          kept["agent_kinds"].append(kinds)
+      frame += count
+      if len(kept["frame"]) >= figure.num_frames:
+        break
+    if not kept["frame"]:
+      raise ValueError(f"the {c.eval.split!r} split has no frame with UAV slot {slot} (config.figure.uav_slot) filled")
+    arrays = {k: np.stack(v) for k, v in kept.items() if k not in ("gt_boxes", "agent_positions", "agent_kinds")}
+    for name in ("gt_boxes", "agent_positions", "agent_kinds"):  # ragged: one array per frame
+      arrays.update({f"{name}_{j}": v for j, v in enumerate(kept[name])})
+    tmp = self.features_path.with_suffix(".tmp.npz")
+    np.savez_compressed(tmp, **arrays)
+    tmp.replace(self.features_path)
+
+  def features_figure(self) -> Figure:
+    """The paper's figure of UAV features before / after CDSC, from `ablation/features.npz`."""
+    data = dict(np.load(self.features_path))
+    off = self.config.figure.cdsc_off_cell
+    columns = [
+      ("veh", "ego vehicle: veh_encoder BEV"),
+      ("uav_encoder", "UAV: uav_encoder BEV (before CDSC)"),
+      ("uav_cdsc", "UAV: CDSC output (into the fusion)"),
+      ("uav_cdsc_off", f"UAV into the fusion without CDSC ({off})"),
+    ]
+    rows = []
+    for j, frame in enumerate(data["frame"]):
+      rows.append(
+        {
+          "title": f"test frame {int(frame)}",
+          "panels": [(title, data[key][j]) for key, title in columns if key in data],
+          "gt_boxes": data[f"gt_boxes_{j}"],
+          "agents": (data[f"agent_positions_{j}"], data[f"agent_kinds_{j}"]),
+        }
+      )
+    encoder = self.config.ours.stage1.model.veh_encoder  # every map covers the vehicle grid
+    bev_range = (encoder.xbound[0], encoder.ybound[0], encoder.xbound[1], encoder.ybound[1])
+    return feature_plots.feature_panels_figure(
+      rows,
+      bev_range,
+      mode=self.config.figure.mode,
+      title="UAV BEV features before / after CDSC, ego frame",
+    )
+
+  # ----------------------------------------------------------------- table
+  def rows(self, timings: dict) -> list[dict]:
+    """One dict per cell: switches, AP (3 V + 2 U), frames, stage-2 steps / seconds / trainables / final losses."""
+    demo_timings = json.loads(self.ours.timings_path.read_text()) if self.ours.timings_path.exists() else {}
+    rows = []
+    for cell in self.config.cells:
+      dirs = self.cell_dirs(cell)
+      use_cdsc, use_sopt = ablation_config.parse_cell(cell)
+      results = json.loads((dirs["eval"] / "eval" / "results.json").read_text())
+      summary = json.loads((dirs["stage2"] / "summary.json").read_text())
+      seconds = (
+        demo_timings.get("stage2", {}).get("seconds")
+        if cell == ablation_config.OURS
+        else timings.get(cell, {}).get("stage2_seconds")
+      )
+      rows.append(
+        {
+          "cell": cell,
+          "use_cdsc": use_cdsc,
+          "use_sopt": use_sopt,
+          "ap": results["ap"],
+          "num_frames": results["num_frames"],
+          "num_gt": results["num_gt"],
+          "paper": ablation_config.PAPER[cell],
+          "stage2_steps": summary["steps"],
+          "stage2_seconds": seconds,
+          "stage2_trainable_params": sum(g["count"] for g in summary["parameter_groups"] if g["status"] == "trainable"),
+          "stage2_final_metrics": summary["final_metrics"],
+          "dirs": {k: str(v) for k, v in dirs.items()},
+        }
+      )
+    return rows
+
+  def write_table(self, timings: dict) -> pathlib.Path:
+    """Writes ablation.md, ablation.json and ablation.png; returns the .md path."""
+    rows = self.rows(timings)
+    frames = sorted({(r["num_frames"], r["num_gt"]) for r in rows})
+    vehicles_path = self.ours.eval_dirs["vehicles"] / "eval" / "results.json"
+    vehicles = json.loads(vehicles_path.read_text()) if vehicles_path.exists() else None
+    stage1_steps = _trained_steps(self.ours.stage1_dir)
+    c2 = self.config.ours.stage2.train
+    decays = (
+      f"fractions {tuple(c2.lr_decay_fractions)} of the run"
+      if c2.lr_decay_fractions
+      else f"epochs {tuple(c2.lr_decay_epochs)}"
+    )
+    lines = [
+      "# Table V: ablation of CDSC and SOPT (gair_jax)",
+      "",
+      f"Config `configs/experiments/ablation.py:{self.config.variant}`; synthetic preset `{self.config.ours.preset}`. "
+      f"Every cell: stage 2 from ours' stage 1 (`stage1/`, {stage1_steps} steps), {self.config.ours.stage2_steps} "
+      f"steps of ours' stage-2 schedule (Adam {c2.learning_rate:g}, x{c2.lr_decay_factor:g} at {decays}, "
+      f"batch {self.config.ours.stage2.data.batch_size}), "
+      "merged, evaluated with 3 V + 2 U on the same test frames: "
+      + ", ".join(f"{n} frames / {g} GT boxes" for n, g in frames)
+      + ". CDSC ✓ + SOPT ✓ is ours' own stage 2 (`stage2/`). CDSC −: the UAV encoder's BEV map goes to the frozen "
+      "fusion as it is, bilinearly resampled onto the vehicle grid (no 1×1 convs, no ConvNeXt blocks). SOPT −: no SOPT, "
+      "no L_offset, no L_z_align, no t_z calibration. AP in %, VOC all-point, global sort; paper: OPV2V-Air.",
+      "",
+      (
+        "| CDSC | SOPT | BEV AP@0.5 | BEV AP@0.7 | 3D AP@0.5 | 3D AP@0.7 | paper 2D AP@0.5 / @0.7 | "
+        "paper 3D AP@0.5 / @0.7 | BEV AP@0.3 | 3D AP@0.3 | stage-2 trainable params | stage-2 s |"
+      ),
+      "|" + "---|" * 12,
+    ]
+    for r in rows:
+      cells = [f"{100 * r['ap'][m][t]:.1f}" for m, t in METRICS]
+      paper = r["paper"]
+      seconds = "?" if r["stage2_seconds"] is None else f"{r['stage2_seconds']:.0f}"
+      lines.append(
+        f"| {_mark(r['cell'], 'cdsc')} | {_mark(r['cell'], 'sopt')} | "
+        + " | ".join(cells)
+        + f" | {paper['bev']['0.5']} / {paper['bev']['0.7']} | {paper['3d']['0.5']} / {paper['3d']['0.7']}"
+        f" | {100 * r['ap']['bev']['0.3']:.1f} | {100 * r['ap']['3d']['0.3']:.1f}"
+        f" | {r['stage2_trainable_params']:,} | {seconds} |"
+      )
+    if vehicles is not None:
+      cells = [f"{100 * vehicles['ap'][m][t]:.1f}" for m, t in METRICS]
+      lines.append(
+        "| 3 V only, no UAV | (stage 1) | "
+        + " | ".join(cells)
+        + f" | | | {100 * vehicles['ap']['bev']['0.3']:.1f} | {100 * vehicles['ap']['3d']['0.3']:.1f} | | |"
+      )
+    lines += [
+      "",
+      "The last row, for reference, is the merged model without UAVs (= ours' stage 1) on the same frames.",
+      "",
+      "![AP per cell](ablation.png)",
+      "",
+    ]
+    if (self.workdir / "ablation_features.png").exists():
+      lines += ["## UAV BEV features before / after CDSC", "", "![features](ablation_features.png)", ""]
+    md = self.workdir / "ablation.md"
+    md.write_text("\n".join(lines))
+    demo_lib.write_json(self.workdir / "ablation.json", {"frames": frames, "rows": rows, "vehicles_only": vehicles})
+    plots.save_figure(bar_chart(rows), self.workdir / "ablation.png")
+    return md
+
+
+def bar_chart(rows: list[dict]) -> Figure:
+  """BEV and 3D AP@0.5 / @0.7 per cell, ours (solid) beside the paper's (hatched)."""
+  fig = Figure(figsize=(9, 4), dpi=plots.DPI)
+  ax = fig.add_subplot(1, 1, 1)
+  x = np.arange(len(rows))
+  width = 0.8 / (2 * len(METRICS))
+  colors = ("#2b83ba", "#abdda4", "#d7191c", "#fdae61")
+  for i, (mode, t) in enumerate(METRICS):
+    label = f"{'BEV' if mode == 'bev' else '3D'} AP@{t}"
+    ours = [100 * r["ap"][mode][t] for r in rows]
+    paper = [r["paper"][mode][t] for r in rows]
+    for j, (who, heights) in enumerate((("ours", ours), ("paper", paper))):
+      ax.bar(
+        x + (2 * i + j - (2 * len(METRICS) - 1) / 2) * width,
+        heights,
+        width,
+        color=colors[i],
+        label=f"{label} ({who})",
+        hatch="//" if who == "paper" else None,
+        alpha=0.55 if who == "paper" else 1.0,
+      )
+  names = [f"CDSC {_mark(r['cell'], 'cdsc')} SOPT {_mark(r['cell'], 'sopt')}" for r in rows]
+  ax.set_xticks(x, names)
+  ax.set_ylabel("AP (%)")
+  ax.set_title("Table V: 3 vehicles + 2 UAVs (ours: synthetic data; paper: OPV2V-Air)")
+  ax.legend(fontsize=7, ncol=4)
+  fig.tight_layout()
+  return fig
+
+
+def run(config: ml_collections.ConfigDict, workdir) -> pathlib.Path:
+  """Entry point of `python -m gair_jax.experiments ablation`."""
+  return Ablation(config, workdir).run()
