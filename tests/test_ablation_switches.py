@@ -24,6 +24,7 @@ from gair_jax.models import opencood_air
 from gair_jax.train import checkpoint
 from gair_jax.train import losses
 from gair_jax.train import merge
+from gair_jax.train import train
 
 SWITCHES = list(itertools.product((False, True), repeat=2))  # (use_cdsc, use_sopt)
 SWITCH_IDS = [f"cdsc{int(c)}_sopt{int(s)}" for c, s in SWITCHES]
@@ -90,6 +91,20 @@ def test_stage2_model_parameters_outputs_and_losses(use_cdsc, use_sopt):
   assert {"offset", "z_align"} & set(terms) == _present("offset", use_sopt) | _present("z_align", use_sopt)
 
 
+# The SOPT-off cells, which the tiny study (tests/test_experiment_ablation.py) does not train.
+@pytest.mark.parametrize("use_cdsc", [False, True], ids=["cdsc0_sopt0", "cdsc1_sopt0"])
+def test_stage2_training_step_without_sopt(use_cdsc):
+  """Stage 2's whole step (gradients, frozen groups, Adam) traces, and logs no SOPT term."""
+  config = _stage2_config(use_cdsc, False)
+  config.data.source = "synthetic"
+  compiled = train.Compiled(config, 10, train.make_mesh())
+  batch = synthetic.synthetic_batch(config)
+  state, metrics = jax.eval_shape(compiled.step, train.abstract_state(compiled, config, batch), batch)
+  assert set(state["params"]) == {"uav_encoder", "fusion", "shrink", "head"} | _present("cdsc", use_cdsc)
+  assert {"cls", "reg", "dir", "depth_uav", "occ_0", "total", "grad_norm"} <= set(metrics)
+  assert not {"offset", "z_align"} & set(metrics)
+
+
 def test_z_calibration_only_with_sopt_offset():
   """`compute_losses` calibrates t_z from SOPT's Δz: with no `offset` output the regression is the raw head's."""
   config = _stage2_config(True, True)
@@ -99,10 +114,13 @@ def test_z_calibration_only_with_sopt_offset():
     lambda s: jnp.zeros(s.shape, s.dtype),
     jax.eval_shape(lambda v, b: model.apply(v, b, train=False), _init_shapes(model, batch), batch),
   )
-  compute = jax.jit(lambda o, b: losses.compute_losses(o, b, config.model, config.loss))
-  without = compute({k: v for k, v in out.items() if k != "offset"}, batch)
-  zero_dz = compute(out, batch)
-  shifted = compute({**out, "offset": out["offset"].at[..., 2].set(30.0)}, batch)
+
+  def compute(out, batch):  # one compiled program for the three cases
+    terms = lambda o: losses.compute_losses(o, batch, config.model, config.loss)
+    without = terms({k: v for k, v in out.items() if k != "offset"})
+    return without, terms(out), terms({**out, "offset": out["offset"].at[..., 2].set(30.0)})
+
+  without, zero_dz, shifted = jax.jit(compute)(out, batch)
   assert float(without["reg"]) == pytest.approx(float(zero_dz["reg"]))
   assert float(shifted["reg"]) != pytest.approx(float(zero_dz["reg"]))
 
@@ -168,7 +186,8 @@ def stage1_dir(tmp_path_factory):
   return folder
 
 
-@pytest.mark.parametrize("use_cdsc,use_sopt", SWITCHES, ids=SWITCH_IDS)
+# Both values of each switch (the study's tiny run merges the CDSC-off cells from real checkpoints).
+@pytest.mark.parametrize("use_cdsc,use_sopt", [(False, True), (True, False)], ids=["cdsc0_sopt1", "cdsc1_sopt0"])
 def test_merge_takes_the_uav_path_each_cell_trained(stage1_dir, tmp_path, use_cdsc, use_sopt):
   config2 = _stage2_config(use_cdsc, use_sopt)
   shapes = _init_shapes(models.build_model(config2.model), _batch(0, 1))

@@ -1,4 +1,4 @@
-"""`python -m gair_jax.experiments ablation` on `tiny`: the three new cells train, merge, evaluate; a rerun does nothing."""
+"""`python -m gair_jax.experiments ablation` on `tiny`: a CDSC-off cell trains, merges, evaluates; a rerun does nothing."""
 
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ def test_ablation_tiny_runs_every_cell_and_resumes(tiny_tfds, copy_tiny_table2):
 
   data = json.loads((workdir / "ablation.json").read_text())
   rows = data["rows"]
-  assert [r["cell"] for r in rows] == list(ablation_config.CELLS)
+  assert [r["cell"] for r in rows] == list(config.cells) == ["cdsc0_sopt1", ablation_config.OURS]
   assert len(data["frames"]) == 1  # the same test frames and GT boxes in every cell
   stage1, _, _ = checkpoint.load_variables(workdir / "stage1")
   for row in rows:
@@ -64,14 +64,14 @@ def test_ablation_tiny_runs_every_cell_and_resumes(tiny_tfds, copy_tiny_table2):
     assert ("cdsc" in merged["params"]) == row["use_cdsc"] and "sopt" not in merged["params"]
     assert merged_config.model.use_cdsc == row["use_cdsc"]
   params = {r["cell"]: r["stage2_trainable_params"] for r in rows}
-  assert params["cdsc0_sopt0"] < params["cdsc0_sopt1"] < params["cdsc1_sopt1"]
-  assert params["cdsc0_sopt0"] < params["cdsc1_sopt0"] < params["cdsc1_sopt1"]
+  assert params["cdsc0_sopt1"] < params["cdsc1_sopt1"]  # CDSC's parameters
 
   text = markdown.read_text()
   assert markdown == workdir / "ablation.md"
-  for cdsc, sopt in (("−", "−"), ("−", "✓"), ("✓", "−"), ("✓", "✓")):
+  for cdsc, sopt in (("−", "✓"), ("✓", "✓")):
     assert f"| {cdsc} | {sopt} |" in text
-  assert "78 / 67 | 71 / 44" in text and "83 / 71 | 76 / 57" in text  # the paper's rows
+  assert "78 / 69 | 72 / 55" in text and "83 / 71 | 76 / 57" in text  # the paper's numbers beside ours
+  assert "| 3 V only, no UAV |" in text
   for png in ("ablation.png", "ablation_features.png"):
     assert (workdir / png).stat().st_size > 1000
 

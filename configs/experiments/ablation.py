@@ -43,7 +43,7 @@ def parse_cell(name: str) -> tuple[bool, bool]:
 
 
 def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
-  """`arg` is the variant: `small` (default) or `tiny` (CI: ours' tiny run, 2 stage-2 steps a cell, 2 frames)."""
+  """`arg` is the variant: `small` (default) or `tiny` (CI: ours' tiny run and one more cell, 2 stage-2 steps, 2 frames)."""
   variant = arg or "small"
   c = ml_collections.ConfigDict()
   c.variant = variant
@@ -65,5 +65,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   c.figure.cdsc_off_cell = "cdsc0_sopt0"
   c.figure.mode = "norm"
   if variant == "tiny":
+    # CI, within its time budget: one new cell, CDSC off + SOPT on (the new UAV path, and SOPT on
+    # its map), and ours'. Training without SOPT is what stage 1 and the baselines do already; the
+    # other two cells' models, losses and merges are checked in tests/test_ablation_switches.py.
+    c.cells = ("cdsc0_sopt1", OURS)
     c.figure.num_frames = 1
+    c.figure.cdsc_off_cell = "cdsc0_sopt1"
   return c

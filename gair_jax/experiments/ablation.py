@@ -216,11 +216,11 @@ class Ablation:
         f"configs/experiments/ablation.py: config.figure.uav_slot={slot} but the evaluation has "
         f"{data_config.max_uavs} UAV slots"
       )
-    models = {"ours": self.ours.merged_dir}
+    merged_dirs = {"ours": self.ours.merged_dir}
     if figure.cdsc_off_cell:
-      models["cdsc_off"] = self.cell_dirs(figure.cdsc_off_cell)["merged"]
+      merged_dirs["cdsc_off"] = self.cell_dirs(figure.cdsc_off_cell)["merged"]
     loaded = {}
-    for key, folder in models.items():
+    for key, folder in merged_dirs.items():
       model, variables, _ = checkpoint.load_model(folder)
       loaded[key] = (feature_maps_fn(model, slot), variables)
     kept: dict[str, list] = {"frame": [], "gt_boxes": [], "agent_positions": [], "agent_kinds": []}
@@ -406,8 +406,9 @@ def bar_chart(rows: list[dict]) -> Figure:
   names = [f"CDSC {_mark(r['cell'], 'cdsc')} SOPT {_mark(r['cell'], 'sopt')}" for r in rows]
   ax.set_xticks(x, names)
   ax.set_ylabel("AP (%)")
-  ax.set_title("Table V: 3 vehicles + 2 UAVs (ours: synthetic data; paper: OPV2V-Air)")
-  ax.legend(fontsize=7, ncol=4)
+  ax.set_ylim(0, 100)
+  ax.set_title("Table V: 3 vehicles + 2 UAVs (ours: synthetic data, solid; paper: OPV2V-Air, hatched)", fontsize=10)
+  ax.legend(fontsize=7, ncol=4, loc="upper center", bbox_to_anchor=(0.5, -0.1))
   fig.tight_layout()
   return fig
 
