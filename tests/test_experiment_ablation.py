@@ -6,6 +6,7 @@ import json
 
 import jax
 import numpy as np
+import pytest
 
 from configs.experiments import ablation as ablation_config
 from gair_jax.experiments import ablation
@@ -47,6 +48,9 @@ def test_ablation_tiny_runs_every_cell_and_resumes(tiny_tfds, copy_tiny_table2):
   rows = data["rows"]
   assert [r["cell"] for r in rows] == list(config.cells) == ["cdsc0_sopt1", ablation_config.OURS]
   assert len(data["frames"]) == 1  # the same test frames and GT boxes in every cell
+  ablation.check_same_frames(rows)
+  with pytest.raises(ValueError, match="different frames"):
+    ablation.check_same_frames([rows[0], {**rows[1], "num_gt": rows[1]["num_gt"] + 1}])
   stage1, _, _ = checkpoint.load_variables(workdir / "stage1")
   for row in rows:
     assert row["stage2_steps"] == config.ours.stage2_steps

@@ -204,18 +204,15 @@ class Ablation:
     figure = self.config.figure
     slot = int(figure.uav_slot)
     c = self.eval_config(self.ours.merged_dir)
-    data_config = c.data.copy_and_resolve_references()
-    data_config.batch_size = int(c.eval.batch_size)
-    data_config.ego_kind = "vehicle"
-    source = pipeline.open_split(c.data.data_dir, c.eval.split)
-    dataset = pipeline.dataset_from_source(
-      source, data_config, seed=c.seed, train=False, lidar_range=c.lidar_range, process_index=0, process_count=1
-    )
-    if slot >= data_config.max_uavs:
+    if slot >= c.data.max_uavs:
       raise ValueError(
         f"configs/experiments/ablation.py: config.figure.uav_slot={slot} but the evaluation has "
-        f"{data_config.max_uavs} UAV slots"
+        f"{c.data.max_uavs} UAV slots"
       )
+    # The evaluation's own frames, in its order (`evaluate.select_frames`, `evaluate.eval_dataset`).
+    source = pipeline.open_split(c.data.data_dir, c.eval.split)
+    index, _ = evaluate_lib.select_frames(c, source)
+    batch_size, dataset = evaluate_lib.eval_dataset(c, source, index)
     merged_dirs = {"ours": self.ours.merged_dir}
     if figure.cdsc_off_cell:
       merged_dirs["cdsc_off"] = self.cell_dirs(figure.cdsc_off_cell)["merged"]
@@ -226,7 +223,7 @@ class Ablation:
     kept: dict[str, list] = {"frame": [], "gt_boxes": [], "agent_positions": [], "agent_kinds": []}
     frame = 0
     for batch in dataset:
-      batch, count = evaluate_lib._pad_batch(batch, data_config.batch_size)  # pylint: disable=protected-access
+      batch, count = evaluate_lib._pad_batch(batch, batch_size)  # pylint: disable=protected-access
       wanted = [i for i in range(count) if batch["uav_mask"][i, slot]]
       if wanted:
         maps = {k: jax.device_get(fn(variables, batch)) for k, (fn, variables) in loaded.items()}
@@ -237,7 +234,7 @@ class Ablation:
             ("uav_cdsc", maps["ours"]["uav_fused"][i]),
           ) + ((("uav_cdsc_off", maps["cdsc_off"]["uav_fused"][i]),) if "cdsc_off" in maps else ()):
             kept.setdefault(name, []).append(value)
-          kept["frame"].append(frame + i)
+          kept["frame"].append(int(index[frame + i, 0]))  # the example's index in the split
           kept["gt_boxes"].append(batch["gt_boxes"][i][batch["gt_mask"][i]])
           positions, kinds = _agents_in_ego(batch, i)
           kept["agent_positions"].append(positions)
@@ -268,7 +265,7 @@ class Ablation:
     for j, frame in enumerate(data["frame"]):
       rows.append(
         {
-          "title": f"test frame {int(frame)}",
+          "title": f"{self.config.ours.eval.eval.split} example {int(frame)}",
           "panels": [(title, data[key][j]) for key, title in columns if key in data],
           "gt_boxes": data[f"gt_boxes_{j}"],
           "agents": (data[f"agent_positions_{j}"], data[f"agent_kinds_{j}"]),
@@ -306,6 +303,9 @@ class Ablation:
           "ap": results["ap"],
           "num_frames": results["num_frames"],
           "num_gt": results["num_gt"],
+          # Which examples and labels were scored (evaluations written before these fields lack them).
+          "examples": results.get("frames", {}).get("examples"),
+          "gt_sha256": results.get("inputs_sha256", {}).get("gt_boxes"),
           "paper": ablation_config.PAPER[cell],
           "stage2_steps": summary["steps"],
           "stage2_seconds": seconds,
@@ -319,6 +319,7 @@ class Ablation:
   def write_table(self, timings: dict) -> pathlib.Path:
     """Writes ablation.md, ablation.json and ablation.png; returns the .md path."""
     rows = self.rows(timings)
+    check_same_frames(rows)
     frames = sorted({(r["num_frames"], r["num_gt"]) for r in rows})
     vehicles_path = self.ours.eval_dirs["vehicles"] / "eval" / "results.json"
     vehicles = json.loads(vehicles_path.read_text()) if vehicles_path.exists() else None
@@ -338,6 +339,7 @@ class Ablation:
       f"batch {self.config.ours.stage2.data.batch_size}), "
       "merged, evaluated with 3 V + 2 U on the same test frames: "
       + ", ".join(f"{n} frames / {g} GT boxes" for n, g in frames)
+      + " (`check_same_frames`: the same counts, and example lists and label digests where recorded)"
       + ". CDSC ✓ + SOPT ✓ is ours' own stage 2 (`stage2/`). CDSC −: the UAV encoder's BEV map goes to the frozen "
       "fusion as it is, bilinearly resampled onto the vehicle grid (no 1×1 convs, no ConvNeXt blocks). SOPT −: no SOPT, "
       "no L_offset, no L_z_align, no t_z calibration. AP in %, VOC all-point, global sort; paper: OPV2V-Air.",
@@ -380,6 +382,17 @@ class Ablation:
     demo_lib.write_json(self.workdir / "ablation.json", {"frames": frames, "rows": rows, "vehicles_only": vehicles})
     plots.save_figure(bar_chart(rows), self.workdir / "ablation.png")
     return md
+
+
+def check_same_frames(rows: list[dict]) -> None:
+  """Raises unless every cell was scored on the same frames (counts, and example lists / label digests where known)."""
+  for key in ("num_frames", "num_gt", "examples", "gt_sha256"):
+    seen = {json.dumps(r[key]): r["dirs"]["eval"] for r in rows if r[key] is not None}
+    if len(seen) > 1:
+      raise ValueError(
+        f"Table V's cells were evaluated on different frames ({key} differs between {sorted(seen.values())}); "
+        "delete the stale eval folders (config.ours.eval changed since?) and run again to re-evaluate them"
+      )
 
 
 def bar_chart(rows: list[dict]) -> Figure:
