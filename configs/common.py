@@ -108,8 +108,12 @@ def base_config(variant: str = "full") -> ml_collections.ConfigDict:
   # Also a checkpoint once this much wall time has passed since the last one; 0 = off.
   c.train.checkpoint_minutes = 5.0
   c.train.max_to_keep = 2
-  # Top-level parameter groups whose params get zero updates (stage 2).
+  # Top-level parameter groups whose params get zero updates (stage 2); they get no gradient either.
   c.train.frozen_modules = ()
+  # Start from this finished run's variables instead of a fresh init: every parameter group the
+  # model shares with it is copied, the others start fresh (gair_jax.train.warm_start.from_run;
+  # Table IV's compressor on the merged model). '' = fresh; only for a run that does not resume.
+  c.train.init_workdir = ""
   # Multi-host (docs/multihost.md): any of these set calls jax.distributed.initialize
   # with them; what is unset comes from the cluster (SLURM, Open MPI, ...) where JAX detects one.
   c.train.multihost = False

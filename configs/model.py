@@ -131,6 +131,13 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
   # trained in stage 2) or "pseudo_vehicle" (the baselines: the vehicle encoder's weights on the
   # UAV's images, with the UAV grid, depth and z range of `uav_encoder`; no CDSC, no SOPT).
   m.uav_path = "cdsc"
+  # Table IV (gair_jax/models/compressor.py): every non-ego agent's BEV map is compressed this many
+  # times before it is sent (HEAL's naive compressor: 3x3 convs down to C / ratio channels, back up at
+  # the receiver; parameter group `compressor`); 1 = nothing compressed, no `compressor` group.
+  # C x compression_stride^2 must be a multiple of the ratio.
+  m.compression_ratio = 1
+  # Also send the map at 1 / stride of its resolution (for ratios beyond C); used only when compression_ratio > 1.
+  m.compression_stride = 1
   # Convolutions (gair_jax.models.conv): "gemm" = GEMM-gradient forms for XLA:CPU, "xla" =
   # plain lax convolutions (cuDNN / TPU), "auto" = "gemm" on the CPU backend, else "xla".
   m.conv_impl = "auto"

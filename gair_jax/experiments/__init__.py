@@ -4,6 +4,8 @@
 baselines with UAVs as pseudo-vehicles.
 `agents` (`gair_jax.experiments.agents`): Table III, the merged model with 1-3 vehicles x 0-2 UAVs.
 `pose_noise` (`gair_jax.experiments.pose_noise`): every Table II method's AP against pose noise sigma.
+`compression` (`gair_jax.experiments.compression`): Table IV, AP when what each collaborator sends is
+compressed 4x to 64x (HEAL's naive compressor).
 Every experiment skips the runs whose outputs already exist, writes `NAME.md`
 (our numbers beside the paper's) and a PNG, and takes its config from
 `configs/experiments/NAME.py[:tiny]`.
@@ -13,4 +15,5 @@ EXPERIMENTS = (
   "table2",
   "agents",
   "pose_noise",
+  "compression",
 )

@@ -15,6 +15,7 @@ import ml_collections
 from gair_jax import agents
 from gair_jax.models import camera_encoder
 from gair_jax.models import cdsc
+from gair_jax.models import compressor
 from gair_jax.models import conv
 from gair_jax.models import fusion
 from gair_jax.models import head
@@ -69,8 +70,13 @@ class OpenCOODAir(nn.Module):
   """``apply(variables, batch, train)`` -> the output dict of docs/model_interface.md.
 
   ``frozen_modules`` names the top-level groups that training keeps fixed; the
-  BatchNorms among them (those of ``fusion``; ``shrink`` and ``head`` have
-  none) run on running averages even with ``train=True`` (HEAL's ``fix_bn``).
+  BatchNorms among them (those of ``fusion``, of a frozen ``veh_encoder`` or
+  ``uav_encoder``; ``shrink`` and ``head`` have none) run on running averages
+  even with ``train=True`` (HEAL's ``fix_bn``).
+
+  ``model.compression_ratio > 1`` adds the ``compressor`` group
+  (`gair_jax.models.compressor`): what every non-ego agent sends to the fusion
+  is compressed and restored; the ego's own map is untouched.
   """
 
   config: ml_collections.ConfigDict
@@ -124,14 +130,17 @@ class OpenCOODAir(nn.Module):
     out = {"depth_logits": {}}
     features, masks, to_ego, kinds = [], [], [], []
     veh_encoder = None
+    # A frozen encoder runs its BatchNorms on running averages (it trains nothing, so it sees what it sees at test).
+    veh_train = train and "veh_encoder" not in self.frozen_modules
+    uav_group = "veh_encoder" if cfg.uav_path == "pseudo_vehicle" else "uav_encoder"
     if num_veh:
       veh_encoder = camera_encoder.CameraEncoder(cfg.veh_encoder, name="veh_encoder")
-      bev, depth = veh_encoder(*[batch[f"veh_{f}"] for f in _CAMERA_FIELDS], train=train)
+      bev, depth = veh_encoder(*[batch[f"veh_{f}"] for f in _CAMERA_FIELDS], train=veh_train)
       out["depth_logits"]["veh"] = depth
       features.append(bev)
       kinds.append(agents.VEHICLE)
     if num_uav:
-      features.append(self._uav_features(batch, train, out, veh_encoder))
+      features.append(self._uav_features(batch, train and uav_group not in self.frozen_modules, out, veh_encoder))
       kinds.append(agents.UAV)
     if len({f.shape[2:] for f in features}) > 1:
       raise ValueError(
@@ -144,6 +153,16 @@ class OpenCOODAir(nn.Module):
     agent_kind = jnp.concatenate([jnp.full((b, f.shape[1]), k, jnp.int32) for f, k in zip(features, kinds)], axis=1)
     features = jnp.concatenate(features, axis=1)
     mask = jnp.concatenate([batch[f"{g}_mask"] for g in groups], axis=1).astype(bool)
+    ratio = cfg.get("compression_ratio", 1)
+    if ratio != 1:
+      # What each collaborator sends: compressed before it leaves the agent, restored at the receiver.
+      send = mask & ~compressor.ego_slots(batch["ego_kind"], num_veh, num_uav)
+      features = compressor.NaiveCompressor(
+        ratio,
+        cfg.get("compression_stride", 1),
+        not train or "compressor" in self.frozen_modules,
+        name="compressor",
+      )(features, send)
     agent_to_ego = jnp.concatenate([batch[f"{g}_agent_to_ego"] for g in groups], axis=1)
     pairwise_theta = warp.pairwise_affine(agent_to_ego.astype(jnp.float32), grid_extent(cfg.veh_encoder))
     fusion_cls = fusion.get(cfg.fusion.name)

@@ -3,9 +3,17 @@ r"""Training of both stages: `python -m gair_jax.train --config configs/stage{1,
 Stage 1 (`configs/stage1.py`) trains the vehicle-only detector from scratch.
 Stage 2 (`configs/stage2.py`) starts from the checkpoint in
 `config.stage1_workdir` (`gair_jax.train.warm_start.stage2_from_stage1`), freezes
-`config.train.frozen_modules` and trains the UAV path. A run resumes from
-`DIR/checkpoints` first, so re-running the same command after a crash goes on
-where the last checkpoint left off (model, optimizer, step and data position).
+`config.train.frozen_modules` and trains the UAV path. Any run can instead start
+from a finished run's variables, `config.train.init_workdir`
+(`warm_start.from_run`: every group both models have is copied, the others
+start fresh), as Table IV's compressor does from the merged model. A run
+resumes from `DIR/checkpoints` first, so re-running the same command after a
+crash goes on where the last checkpoint left off (model, optimizer, step and
+data position).
+
+Gradients are taken with respect to the trainable groups only: frozen groups
+get no weight gradient, and a frozen group upstream of every trainable one
+(e.g. the encoders when only the compressor trains) gets no backward pass at all.
 
 Outputs in DIR: `checkpoints/` (orbax), `tb/` (TensorBoard: every loss term,
 lr, grad_norm), `metrics.jsonl`, `loss_curves.png` and `summary.json` (final
@@ -111,10 +119,11 @@ class Compiled:
       terms = losses.compute_losses(out, batch, model_config, loss_config)
       return terms["total"], (terms, new_stats)
 
+    self.loss_fn = loss_fn
+    grad_fn = train_state.grad_of_trainable(loss_fn, self.frozen)
+
     def step(state, batch):
-      grads, (terms, new_stats) = jax.grad(loss_fn, has_aux=True)(
-        state["params"], state["batch_stats"], batch, state["step"]
-      )
+      grads, (terms, new_stats) = grad_fn(state["params"], state["batch_stats"], batch, state["step"])
       updates, opt_state = self.tx.update(grads, state["opt_state"], state["params"])
       params = train_state.apply_updates(state["params"], updates, self.frozen)
       batch_stats = {k: (v if k in self.frozen else new_stats[k]) for k, v in state["batch_stats"].items()}
@@ -258,13 +267,40 @@ def load_stage1(config: ml_collections.ConfigDict):
   return variables, step
 
 
+def load_init(config: ml_collections.ConfigDict):
+  """`(variables, step)` of `config.train.init_workdir`'s checkpoint, or None when the field is unset or ''."""
+  init_workdir = config.train.get("init_workdir")
+  if not init_workdir:
+    return None
+  if config.get("stage1_workdir"):
+    raise ValueError(
+      f"config.train.init_workdir={init_workdir!r} and config.stage1_workdir={config.stage1_workdir!r} are both "
+      "set; a run starts from one of them"
+    )
+  try:
+    variables, _, step = checkpoint.load_variables(init_workdir)
+  except FileNotFoundError as e:
+    raise FileNotFoundError(
+      f"config.train.init_workdir={init_workdir!r} holds no finished run to start from ({e})"
+    ) from e
+  return variables, step
+
+
 def initial_variables(
-  compiled: Compiled, config: ml_collections.ConfigDict, batch: dict, stage1=None
+  compiled: Compiled, config: ml_collections.ConfigDict, batch: dict, stage1=None, init=None
 ) -> tuple[dict, dict]:
-  """Fresh variables, warm-started from `stage1 = (variables, step)` if given; returns `(variables, report)`."""
+  """Fresh variables, warm-started from `stage1` or `init` (`(variables, step)`) if given; returns `(variables, report)`.
+
+  `stage1` is stage 2's start (`config.stage1_workdir`); `init` is
+  `config.train.init_workdir`'s (`load_init`).
+  """
   variables = compiled.init(jax.random.key(config.seed), batch)
   variables = {"params": variables["params"], "batch_stats": variables.get("batch_stats", {})}
   train_state.check_frozen_modules(variables["params"], compiled.frozen)
+  if init is not None:
+    variables, report = warm_start.from_run(jax.device_get(variables), init[0], config.train.init_workdir)
+    report["init_workdir"], report["init_step"] = str(config.train.init_workdir), init[1]
+    return jax.device_put(variables, compiled.replicated), report
   if stage1 is None:
     return variables, {}
   variables, report = warm_start.stage2_from_stage1(jax.device_get(variables), stage1[0], config.stage1_workdir)
@@ -299,6 +335,7 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
     )
   manager = checkpoint.make_manager(workdir, config.train.max_to_keep)
   resuming = manager.latest_step() is not None
+  init = None if resuming else load_init(config)
   stage1 = None if resuming else load_stage1(config)
   dataset, num_samples = training_dataset(config, manager.latest_step() or 0)
   steps_per_epoch, total_steps = train_state.resolve_schedule_steps(config.train, num_samples, config.data.batch_size)
@@ -312,7 +349,7 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
     state = checkpoint.restore_train_state(manager, abstract_state(compiled, config, first_batch))
     warm_report = {}
   else:
-    variables, warm_report = initial_variables(compiled, config, first_batch, stage1)
+    variables, warm_report = initial_variables(compiled, config, first_batch, stage1, init)
     state = {
       **variables,
       "opt_state": compiled.opt_init(variables["params"]),

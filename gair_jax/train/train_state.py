@@ -87,6 +87,27 @@ def make_optimizer(train_config: ml_collections.ConfigDict, steps_per_epoch: int
   )
 
 
+def grad_of_trainable(loss_fn, frozen_modules):
+  """`jax.grad(loss_fn, has_aux=True)` taken over the trainable groups of `params` only.
+
+  `loss_fn(params, *args) -> (loss, aux)`; the returned function has the same
+  arguments and returns `(grads, aux)` with the tree of `params`, the frozen
+  groups' gradients zeros (which `set_to_zero` ignores). Frozen parameters
+  are constants of the differentiation: their weight gradients are never
+  formed, and the part of the forward that depends on no trainable parameter
+  (a frozen encoder feeding a trainable compressor) has no backward at all.
+  """
+  frozen = set(frozen_modules)
+
+  def grad_fn(params, *args):
+    fixed = {k: v for k, v in params.items() if k in frozen}
+    trainable = {k: v for k, v in params.items() if k not in frozen}
+    grads, aux = jax.grad(lambda t: loss_fn({**fixed, **t}, *args), has_aux=True)(trainable)
+    return {k: grads[k] if k in grads else jax.tree.map(jnp.zeros_like, v) for k, v in params.items()}, aux
+
+  return grad_fn
+
+
 def apply_updates(params, updates, frozen_modules):
   """`params + updates` on trainable groups; frozen groups are returned as they are (bit-identical)."""
   return {

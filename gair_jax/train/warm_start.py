@@ -1,4 +1,4 @@
-"""Copying trained parameter groups between runs: stage 2's start and the merge.
+"""Copying trained parameter groups between runs: stage 2's start, `train.init_workdir`'s start, the merge.
 
 Variables are flax dicts `{'params': {group: ...}, 'batch_stats': {group: ...}}`
 with the top-level groups of `docs/model_interface.md`.
@@ -77,3 +77,27 @@ def stage2_from_stage1(variables: dict, stage1_variables: dict, where: str) -> t
     report["uav_encoder_from_veh_encoder_kept_init"] = kept
   report["fresh"] = sorted(groups - set(shared) - {"uav_encoder"})
   return variables, report
+
+
+def from_run(variables: dict, run_variables: dict, where: str) -> tuple[dict, dict]:
+  """A fresh model's variables with every group it shares with a finished run copied from that run.
+
+  `config.train.init_workdir`'s start (e.g. the compressor of Table IV trained on
+  the merged model): groups of both, by name, are copied exactly (params and
+  batch_stats); a leaf whose shape differs raises; the model's other groups
+  keep their fresh initialisation, and the run's groups that the model lacks
+  are left out.
+
+  Args:
+    variables: the model's initial variables.
+    run_variables: variables of the finished run's checkpoint.
+    where: that run's workdir, for error messages.
+
+  Returns:
+    `(variables, report)`; the report names the copied and fresh groups.
+  """
+  groups = set(variables["params"])
+  shared = sorted(groups & set(run_variables["params"]))
+  for name in shared:
+    variables, _ = copy_group(variables, run_variables, name, name, strict=True, where=where)
+  return variables, {"copied_from_init_workdir": shared, "fresh": sorted(groups - set(shared))}

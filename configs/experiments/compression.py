@@ -1,0 +1,57 @@
+r"""Table IV: AP of OpenCOOD-Air when what every collaborator sends is compressed 4x to 64x.
+
+  python -m gair_jax.experiments compression --workdir runs/experiments \
+      [--config configs/experiments/compression.py[:tiny]]
+
+OpenCOOD-Air's main job (`ours`, the Table II one, so the same workdir serves
+both and nothing trains twice) gives the merged model; that model as it is is
+the 1x row (no compressor). For every other ratio HEAL's naive compressor
+(`gair_jax/models/compressor.py`) is trained on the merged model's data (vehicle
+ego, 3 V + 2 U) with every other parameter group frozen, for `steps` steps of
+the same schedule, starting from `WORKDIR/merged`; then each is evaluated
+exactly as the 1x row (3 V + 2 U, the same test frames).
+"""
+
+from __future__ import annotations
+
+import ml_collections
+
+from configs.experiments import table2 as table2_config
+
+# The paper's Table IV: AP@0.7 (%) in BEV ("2D Eval.") and 3D per compression rate (1 = "Original").
+PAPER = {
+  1: dict(bev=71, iou3d=57),
+  4: dict(bev=67, iou3d=51),
+  8: dict(bev=66, iou3d=50),
+  16: dict(bev=64, iou3d=45),
+  64: dict(bev=42, iou3d=24),
+}
+
+
+def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
+  """`arg` is the variant: `small` (default) or `tiny` (CI: two steps per ratio, two test frames)."""
+  variant = arg or "small"
+  if variant not in ("small", "tiny"):
+    raise ValueError(f"configs/experiments/compression.py has variants 'small' and 'tiny', not {variant!r}")
+  c = ml_collections.ConfigDict()
+  c.variant = variant
+  # OpenCOOD-Air's main job, exactly Table II's (its finished steps are skipped).
+  c.ours = table2_config.get_config(variant).ours
+  # Compression ratios of the table; 1 = the merged model as it is. A ratio beyond the C BEV
+  # channels (C = 32 in `small`, 16 in `tiny`) is also sent at half (or less) resolution: the
+  # smallest `model.compression_stride` that makes C x stride^2 / ratio whole channels.
+  c.ratios = (1, 4, 8, 16, 64)
+  # Training of each compressor (ratio > 1): the same steps, batch and schedule for every ratio.
+  # `small`: 500 steps (about 11 min per ratio on this 2-core CPU; docs/experiments/compression.md).
+  c.steps = 500
+  c.learning_rate = 2e-3  # Adam, as stage 2 of `small`
+  c.lr_decay_fractions = (0.7, 0.9)  # x0.1 at 70 % and 90 % of the steps
+  c.batch_size = c.ours.stage1.data.batch_size
+  # Agents of the training samples (vehicles, UAVs; the ego is the first vehicle), as in evaluation.
+  c.train_agents = tuple(c.ours.vehicles_and_uavs)
+  c.checkpoint_every = 250
+  if variant == "tiny":
+    c.steps = 2
+    c.checkpoint_every = 2
+    c.ratios = (1, 4, 64)  # channel-only and channel + stride 2: both compressor forms, two compiles
+  return c
