@@ -51,7 +51,8 @@ def main() -> None:
     "every_group": jax.jit(train_state.grad_of_trainable(compiled.loss_fn, ())),
   }
   executables = {name: fn.lower(params, stats, batch, step0).compile() for name, fn in grads.items()}
-  state = {**variables, "opt_state": compiled.opt_init(params), "step": step0}
+  # The step donates its state: give it copies, so `params` and `stats` stay alive for the gradients.
+  state = jax.tree.map(jnp.copy, {**variables, "opt_state": compiled.opt_init(params), "step": step0})
   step_exe = compiled.step.lower(state, batch).compile()
   times = {name: [] for name in (*executables, "train_step")}
   for name, exe in executables.items():  # warm-up

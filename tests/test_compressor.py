@@ -66,9 +66,10 @@ def test_compressor_restores_sent_maps_and_passes_the_rest_through(ratio, stride
   features = _features()
   send = jnp.array([[False, True, False], [False, True, True]])  # slot 0: ego; (0, 2): padded
   module = compressor.NaiveCompressor(ratio, stride, use_running_average=False)
-  variables = module.init(jax.random.key(1), features, send)
+  variables = jax.jit(module.init)(jax.random.key(1), features, send)
   assert variables["params"]["encoder"]["conv"]["kernel"].shape == (3, 3, 16, message[2])
-  out, state = module.apply(variables, features, send, mutable=["batch_stats", "intermediates"])
+  apply = jax.jit(lambda v, x: module.apply(v, x, send, mutable=["batch_stats", "intermediates"]))
+  out, state = apply(variables, features)
   assert out.shape == features.shape
   (sent,) = state["intermediates"]["message"]
   assert sent.shape == (2 * 3,) + message
@@ -79,7 +80,7 @@ def test_compressor_restores_sent_maps_and_passes_the_rest_through(ratio, stride
 
   # Batch statistics come from the sent maps only: what the ego or a padded slot holds changes nothing.
   other = features.at[:, 0].set(100.0).at[0, 2].set(-50.0)
-  out_other, state_other = module.apply(variables, other, send, mutable=["batch_stats", "intermediates"])
+  out_other, state_other = apply(variables, other)
   np.testing.assert_allclose(np.asarray(out_other)[np.asarray(send)], np.asarray(out)[np.asarray(send)], atol=1e-5)
   jax.tree.map(
     lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6),

@@ -255,9 +255,10 @@ def ap_figure(rows: list[dict]) -> Figure:
   fig = Figure(figsize=(11, 4), dpi=plots.DPI)
   left, right = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
   sent = [r["bytes_float32"] for r in rows]
-  for mode, name in (("bev", "BEV"), ("3d", "3D")):
+  for color, (mode, name) in enumerate((("bev", "BEV"), ("3d", "3D"))):
     for t, style in zip(THRESHOLDS, ("--", "-")):
-      left.plot(sent, [100 * r["ap"][mode][t] for r in rows], style, marker="o", label=f"{name} AP@{t}")
+      values = [100 * r["ap"][mode][t] for r in rows]
+      left.plot(sent, values, style, marker="o", color=f"C{color}", label=f"{name} AP@{t}")
   for r in rows:
     left.annotate(f"{r['ratio']}x", (r["bytes_float32"], 100 * r["ap"]["bev"]["0.7"]), fontsize=7)
   left.set_xscale("log")
@@ -267,20 +268,23 @@ def ap_figure(rows: list[dict]) -> Figure:
   left.legend(fontsize=8)
   ratios = [r["ratio"] for r in rows]
   paper = [r for r in rows if r["ratio"] in compression_config.PAPER]
-  for mode, key, name in (("bev", "bev", "BEV"), ("3d", "iou3d", "3D")):
-    right.plot(ratios, [100 * r["ap"][mode]["0.7"] for r in rows], "-", marker="o", label=f"ours {name} AP@0.7")
+  for color, (mode, key, name) in enumerate((("bev", "bev", "BEV"), ("3d", "iou3d", "3D"))):
+    right.plot(
+      ratios, [100 * r["ap"][mode]["0.7"] for r in rows], "-", marker="o", color=f"C{color}", label=f"ours {name}"
+    )
     right.plot(
       [r["ratio"] for r in paper],
       [compression_config.PAPER[r["ratio"]][key] for r in paper],
       ":",
       marker="s",
-      label=f"paper {name} AP@0.7",
+      color=f"C{color}",
+      label=f"paper {name}",
     )
   right.set_xscale("log")
   right.set_xticks(ratios, [f"{r}x" for r in ratios])
   right.set_xlabel("compression ratio (log scale)")
   right.set_ylabel("AP@0.7 (%)")
-  right.set_title("AP@0.7 against compression: ours (synthetic) vs paper (OPV2V-Air)")
+  right.set_title("AP@0.7: ours (synthetic data) vs paper (OPV2V-Air)")
   right.legend(fontsize=8)
   fig.tight_layout()
   return fig
