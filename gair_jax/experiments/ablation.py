@@ -36,6 +36,7 @@ from gair_jax.models import warp
 from gair_jax.train import checkpoint
 from gair_jax.train import merge as merge_lib
 from gair_jax.train import train as train_lib
+from gair_jax.experiments import outputs
 
 COMBINATION = "v2v2u"  # every cell is evaluated with ours' 3 V + 2 U
 METRICS = (("bev", "0.5"), ("bev", "0.7"), ("3d", "0.5"), ("3d", "0.7"))
@@ -377,11 +378,8 @@ class Ablation:
     ]
     if (self.workdir / "ablation_features.png").exists():
       lines += ["## UAV BEV features before / after CDSC", "", "![features](ablation_features.png)", ""]
-    md = self.workdir / "ablation.md"
-    md.write_text("\n".join(lines))
-    demo_lib.write_json(self.workdir / "ablation.json", {"frames": frames, "rows": rows, "vehicles_only": vehicles})
-    plots.save_figure(bar_chart(rows), self.workdir / "ablation.png")
-    return md
+    data = {"frames": frames, "rows": rows, "vehicles_only": vehicles}
+    return outputs.write_study(self.workdir, "ablation", "\n".join(lines), data, bar_chart(rows))
 
 
 def check_same_frames(rows: list[dict]) -> None:

@@ -24,6 +24,7 @@ from configs.experiments import agents as agents_config
 from gair_jax import demo as demo_lib
 from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.evaluate import plots
+from gair_jax.experiments import outputs
 
 NAME = "agents"
 # (mode, IoU threshold) of the tables, the paper's (BEV AP@0.7) first.
@@ -131,11 +132,9 @@ class Agents:
       },
     }
     summary["claims"] = claims(results)
-    demo_lib.write_json(self.workdir / f"{NAME}.json", summary)
-    plots.save_figure(heatmaps(results, self.config), self.workdir / f"{NAME}.png")
-    md = self.workdir / f"{NAME}.md"
-    md.write_text(markdown(results, summary, self.config))
-    return md
+    return outputs.write_study(
+      self.workdir, NAME, markdown(results, summary, self.config), summary, heatmaps(results, self.config)
+    )
 
 
 def _ap(results: dict, cell: tuple[int, int], mode: str, threshold: str) -> float | None:

@@ -27,6 +27,7 @@ from gair_jax.experiments import table2
 from gair_jax.models import compressor
 from gair_jax.train import checkpoint
 from gair_jax.train import train as train_lib
+from gair_jax.experiments import outputs
 
 COMBINATION = "v2v2u"
 THRESHOLDS = ("0.5", "0.7")
@@ -243,11 +244,7 @@ class Compression:
     if trained and all(s is not None for s in seconds):
       lines += ["", f"Compressor training took {', '.join(f'{s:.0f} s' for s in seconds)} (this machine, this run)."]
     lines += ["", "![AP against bytes sent](compression.png)", ""]
-    md = self.workdir / "compression.md"
-    md.write_text("\n".join(lines))
-    demo_lib.write_json(self.workdir / "compression.json", rows)
-    plots.save_figure(ap_figure(rows), self.workdir / "compression.png")
-    return md
+    return outputs.write_study(self.workdir, "compression", "\n".join(lines), rows, ap_figure(rows))
 
 
 def ap_figure(rows: list[dict]) -> Figure:

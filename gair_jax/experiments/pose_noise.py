@@ -31,7 +31,7 @@ from configs.experiments import table2 as table2_config
 from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.evaluate import plots
 from gair_jax.experiments import table2 as table2_lib
-from gair_jax.demo import write_json
+from gair_jax.experiments import outputs
 
 NAME = "pose_noise"
 METRICS = (("bev", "0.5"), ("bev", "0.7"), ("3d", "0.5"), ("3d", "0.7"))
@@ -182,11 +182,7 @@ class PoseNoise:
       "claims": statements,
       "paper": {"retained_percent_at_0.6": f"> {pose_noise_config.PAPER_RETAINED_PERCENT:g}", "ours_best": True},
     }
-    write_json(self.workdir / f"{NAME}.json", data)
-    plots.save_figure(curves_figure(methods, self.seeds), self.workdir / f"{NAME}.png")
-    md = self.workdir / f"{NAME}.md"
-    md.write_text(self.markdown(data))
-    return md
+    return outputs.write_study(self.workdir, NAME, self.markdown(data), data, curves_figure(methods, self.seeds))
 
   def markdown(self, data: dict) -> str:
     """pose_noise.md: one table per metric (rows method, columns sigma), retention, the paper's statements."""

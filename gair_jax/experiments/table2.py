@@ -25,6 +25,7 @@ from gair_jax.evaluate import plots
 from gair_jax.models import fusion as fusion_lib
 from gair_jax.train import checkpoint
 from gair_jax.train import train as train_lib
+from gair_jax.experiments import outputs
 
 THRESHOLDS = ("0.3", "0.5", "0.7")
 
@@ -175,11 +176,7 @@ class Table2:
         f" | {paper['params_m']} |"
       )
     lines += ["", "![AP@0.7 per method](table2.png)", ""]
-    md = self.workdir / "table2.md"
-    md.write_text("\n".join(lines))
-    demo_lib.write_json(self.workdir / "table2.json", rows)
-    plots.save_figure(bar_chart(rows), self.workdir / "table2.png")
-    return md
+    return outputs.write_study(self.workdir, "table2", "\n".join(lines), rows, bar_chart(rows))
 
 
 def bar_chart(rows: list[dict]) -> Figure:

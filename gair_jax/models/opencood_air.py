@@ -144,7 +144,7 @@ class OpenCOODAir(nn.Module):
     if num_veh + num_uav == 0:
       raise ValueError("batch: neither veh_images nor uav_images has any agent slot")
     out = {"depth_logits": {}}
-    features, masks, to_ego, kinds = [], [], [], []
+    features, kinds = [], []
     veh_encoder = None
     # A frozen encoder runs its BatchNorms on running averages (it trains nothing, so it sees what it sees at test).
     veh_train = train and "veh_encoder" not in self.frozen_modules
