@@ -37,6 +37,23 @@ def _cached(name: str, tmp_path_factory):
     yield folder, (folder / ".done").exists()
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+  """Drops every compiled XLA program when a test module ends (the next module compiles its own).
+
+  Each XLA:CPU executable holds memory mappings (one small training + evaluation process holds about
+  8,800), and the kernel allows 65,530 per process (vm.max_map_count): a whole-suite session that keeps
+  every program it compiled got an abort inside an XLA compile after about 250 tests.
+  """
+  yield
+  import gc
+
+  import jax
+
+  jax.clear_caches()
+  gc.collect()
+
+
 @pytest.fixture(scope="session")
 def tiny_raw(tmp_path_factory) -> pathlib.Path:
   from data_prep import synth
