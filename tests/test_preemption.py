@@ -72,12 +72,13 @@ def test_checkpoints_by_wall_time(uninterrupted):
 
 def test_sigterm_saves_the_current_step_and_resume_matches(uninterrupted, tiny_tfds, tmp_path, monkeypatch):
   config = _tiny(tiny_tfds)
+  before = signal.getsignal(signal.SIGTERM)  # what the session had (other tests' libraries may set one)
   _signal_at_call(monkeypatch, signal.SIGTERM, call=3)  # during step 2
   with pytest.raises(preemption.TrainingInterrupted, match=r"SIGTERM after step 2; saved checkpoint 2") as info:
     train.train(config, tmp_path)
   assert info.value.step == 2 and info.value.exit_code == 128 + signal.SIGTERM
   assert _checkpoint_steps(tmp_path) == [2]
-  assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL  # the handler is gone with the run
+  assert signal.getsignal(signal.SIGTERM) == before  # the run's handler is gone with the run
   assert not (tmp_path / "summary.json").exists()
 
   monkeypatch.undo()
@@ -95,12 +96,13 @@ def test_sigterm_saves_the_current_step_and_resume_matches(uninterrupted, tiny_t
 
 
 def test_sigint_saves_the_current_step(tiny_tfds, tmp_path, monkeypatch):
+  before = signal.getsignal(signal.SIGINT)  # what the session had (other tests' libraries may set one)
   _signal_at_call(monkeypatch, signal.SIGINT, call=2)  # during step 1
   with pytest.raises(preemption.TrainingInterrupted, match=r"SIGINT after step 1") as info:
     train.train(_tiny(tiny_tfds), tmp_path)
   assert info.value.exit_code == 128 + signal.SIGINT
   assert _checkpoint_steps(tmp_path) == [1]
-  assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+  assert signal.getsignal(signal.SIGINT) == before  # the run's handler is gone with the run
   assert [r["step"] for r in _losses(tmp_path)] == [1]
 
 
