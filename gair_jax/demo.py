@@ -43,6 +43,7 @@ from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.train import merge as merge_lib
 from gair_jax.train import preemption
 from gair_jax.train import train as train_lib
+from gair_jax.train import training_logs
 
 
 class Demo:
@@ -126,8 +127,7 @@ class Demo:
     evaluate_lib.evaluate(self.eval_config(combination), self.eval_dirs[combination])
 
   def _trained(self, workdir: pathlib.Path, steps: int) -> bool:
-    summary = workdir / "summary.json"
-    return summary.exists() and json.loads(summary.read_text()).get("steps") == steps
+    return training_logs.trained_steps(workdir) == steps
 
   def _evaluated(self, combination: str) -> bool:
     return (self.eval_dirs[combination] / "eval" / "results.json").exists()

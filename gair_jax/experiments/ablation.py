@@ -36,16 +36,12 @@ from gair_jax.models import warp
 from gair_jax.train import checkpoint
 from gair_jax.train import merge as merge_lib
 from gair_jax.train import train as train_lib
+from gair_jax.train import training_logs
 from gair_jax.experiments import outputs
 
 COMBINATION = "v2v2u"  # every cell is evaluated with ours' 3 V + 2 U
 METRICS = (("bev", "0.5"), ("bev", "0.7"), ("3d", "0.5"), ("3d", "0.7"))
 _CAPTURED = (("veh_encoder",), ("uav_encoder",), ("cdsc",))
-
-
-def _trained_steps(workdir: pathlib.Path):
-  summary = workdir / "summary.json"
-  return json.loads(summary.read_text()).get("steps") if summary.exists() else None
 
 
 def _mark(cell: str, switch: str) -> str:
@@ -138,7 +134,7 @@ class Ablation:
     dirs = self.cell_dirs(cell)
     steps = self.config.ours.stage2_steps
     record = timings.setdefault(cell, {})
-    if _trained_steps(dirs["stage2"]) != steps:
+    if training_logs.trained_steps(dirs["stage2"]) != steps:
       print(f"[ablation] {cell}: stage 2, {steps} steps from {self.ours.stage1_dir}", flush=True)
       begin = time.perf_counter()
       train_lib.train(self.stage2_config(cell), dirs["stage2"])
@@ -324,7 +320,7 @@ class Ablation:
     frames = sorted({(r["num_frames"], r["num_gt"]) for r in rows})
     vehicles_path = self.ours.eval_dirs["vehicles"] / "eval" / "results.json"
     vehicles = json.loads(vehicles_path.read_text()) if vehicles_path.exists() else None
-    stage1_steps = _trained_steps(self.ours.stage1_dir)
+    stage1_steps = training_logs.trained_steps(self.ours.stage1_dir)
     c2 = self.config.ours.stage2.train
     decays = (
       f"fractions {tuple(c2.lr_decay_fractions)} of the run"

@@ -27,6 +27,7 @@ from gair_jax.experiments import table2
 from gair_jax.models import compressor
 from gair_jax.train import checkpoint
 from gair_jax.train import train as train_lib
+from gair_jax.train import training_logs
 from gair_jax.experiments import outputs
 
 COMBINATION = "v2v2u"
@@ -65,8 +66,7 @@ class Compression:
     return self.ours.eval_dirs[COMBINATION] if ratio == 1 else self.root / f"ratio_{ratio}" / f"eval_{COMBINATION}"
 
   def _trained(self, ratio: int) -> bool:
-    summary = self.train_dir(ratio) / "summary.json"
-    return summary.exists() and json.loads(summary.read_text()).get("steps") == self.config.steps
+    return training_logs.trained_steps(self.train_dir(ratio)) == self.config.steps
 
   def _evaluated(self, ratio: int) -> bool:
     return (self.eval_dir(ratio) / "eval" / "results.json").exists()
@@ -173,7 +173,7 @@ class Compression:
           "stride": stride,
           "bytes_float32": 4 * values,
           "bytes_float16": 2 * values,
-          "steps": 0 if ratio == 1 else json.loads((self.train_dir(ratio) / "summary.json").read_text())["steps"],
+          "steps": 0 if ratio == 1 else training_logs.trained_steps(self.train_dir(ratio)),
           "ap": results["ap"],
           "num_frames": results["num_frames"],
           "num_gt": results["num_gt"],

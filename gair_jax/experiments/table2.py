@@ -25,14 +25,10 @@ from gair_jax.evaluate import plots
 from gair_jax.models import fusion as fusion_lib
 from gair_jax.train import checkpoint
 from gair_jax.train import train as train_lib
+from gair_jax.train import training_logs
 from gair_jax.experiments import outputs
 
 THRESHOLDS = ("0.3", "0.5", "0.7")
-
-
-def _trained_steps(workdir: pathlib.Path):
-  summary = workdir / "summary.json"
-  return json.loads(summary.read_text()).get("steps") if summary.exists() else None
 
 
 def _parameters(checkpoint_dir: pathlib.Path) -> tuple[int, int]:
@@ -100,7 +96,7 @@ class Table2:
       if name == "opencood_air":
         continue
       train_dir = self._baseline_dir(name) / "train"
-      if _trained_steps(train_dir) != self.config.baseline_steps:
+      if training_logs.trained_steps(train_dir) != self.config.baseline_steps:
         print(f"[table2] {name}: training {self.config.baseline_steps} steps", flush=True)
         begin = time.perf_counter()
         self.train_baseline(name)

@@ -268,8 +268,8 @@ def load_stage1(config: ml_collections.ConfigDict):
 
 
 def load_init(config: ml_collections.ConfigDict):
-  """`(variables, step)` of `config.train.init_workdir`'s checkpoint, or None when the field is unset or ''."""
-  init_workdir = config.train.get("init_workdir")
+  """`(variables, step)` of `config.train.init_workdir`'s checkpoint, or None when the field is ''."""
+  init_workdir = config.train.init_workdir
   if not init_workdir:
     return None
   if config.get("stage1_workdir"):

@@ -96,3 +96,9 @@ class TrainingLog:
     if final:
       print("final: " + ", ".join(f"{k}={v:.4g}" for k, v in final.items()))
     print(f"wrote {self.workdir / 'summary.json'}")
+
+
+def trained_steps(workdir) -> int | None:
+  """The step count of the finished run in `workdir` (its summary.json), or None while it has none."""
+  summary = pathlib.Path(workdir) / "summary.json"
+  return json.loads(summary.read_text()).get("steps") if summary.exists() else None

@@ -49,6 +49,14 @@ def copy_group(
   return new_target, kept
 
 
+def _copy_shared_groups(variables: dict, source: dict, where: str) -> tuple[dict, list[str]]:
+  """`variables` with every group `source` also has (by name) copied exactly; returns them and those names."""
+  shared = sorted(set(variables["params"]) & set(source["params"]))
+  for name in shared:
+    variables, _ = copy_group(variables, source, name, name, strict=True, where=where)
+  return variables, shared
+
+
 def stage2_from_stage1(variables: dict, stage1_variables: dict, where: str) -> tuple[dict, dict]:
   """Stage 2's initial variables from a freshly initialised stage-2 model and stage 1.
 
@@ -66,9 +74,7 @@ def stage2_from_stage1(variables: dict, stage1_variables: dict, where: str) -> t
     lists the `uav_encoder` leaves that kept their initialisation.
   """
   groups = set(variables["params"])
-  shared = sorted(groups & set(stage1_variables["params"]))
-  for name in shared:
-    variables, _ = copy_group(variables, stage1_variables, name, name, strict=True, where=where)
+  variables, shared = _copy_shared_groups(variables, stage1_variables, where)
   report = {"copied_from_stage1": shared}
   if "uav_encoder" in groups:
     if "veh_encoder" not in stage1_variables["params"]:
@@ -96,8 +102,6 @@ def from_run(variables: dict, run_variables: dict, where: str) -> tuple[dict, di
   Returns:
     `(variables, report)`; the report names the copied and fresh groups.
   """
+  variables, shared = _copy_shared_groups(variables, run_variables, where)
   groups = set(variables["params"])
-  shared = sorted(groups & set(run_variables["params"]))
-  for name in shared:
-    variables, _ = copy_group(variables, run_variables, name, name, strict=True, where=where)
   return variables, {"copied_from_init_workdir": shared, "fresh": sorted(groups - set(shared))}
