@@ -7,26 +7,66 @@ pytest session and shared read-only by every test that asks for them.
 While developing, `GAIR_TEST_CACHE=DIR pytest ...` keeps `tiny_raw`, `tiny_tfds`
 and `tiny_table2` in DIR and reuses them in later sessions (delete DIR after
 changing the generator, the model or the training); CI never sets it.
+
+The suite runs on several workers (pytest-xdist, `pyproject.toml`): every test
+module on one worker, and every test of the tiny Table II workdir on one, as one
+group; the shared fixtures are built once, by the first worker that needs them,
+in a folder all workers see (the others wait on its lock).
+
+Every XLA program the session compiles (in this process and in the CLI
+subprocesses it starts) goes to one persistent compilation cache, so a program
+that a later module, a subprocess or the module after `jax.clear_caches()`
+needs again is loaded instead of compiled: `DIR/xla` with GAIR_TEST_CACHE, a
+temporary folder otherwise, or the caller's own JAX_COMPILATION_CACHE_DIR.
 """
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import fcntl
 import os
 import pathlib
+import shutil
+import tempfile
 
 import pytest
+
+
+def _use_a_session_compilation_cache() -> None:
+  """Points JAX (here and in child processes, through the environment) at one compilation cache.
+
+  Runs at import of this file, before any test module imports jax, which reads
+  these variables when it is imported.
+  """
+  if "JAX_COMPILATION_CACHE_DIR" in os.environ:
+    return
+  cache = os.environ.get("GAIR_TEST_CACHE")
+  if cache:
+    folder = pathlib.Path(cache) / "xla"
+    folder.mkdir(parents=True, exist_ok=True)
+  else:
+    folder = pathlib.Path(tempfile.mkdtemp(prefix="gair_xla_cache_"))
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+  os.environ["JAX_COMPILATION_CACHE_DIR"] = str(folder)
+  # Cache every program that took a tenth of a second or more to compile (JAX's default: 1 s).
+  os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
+
+
+_use_a_session_compilation_cache()
 
 
 @contextlib.contextmanager
 def _cached(name: str, tmp_path_factory):
   """Yields `(folder for fixture `name`, whether it already holds a finished build)`.
 
-  With GAIR_TEST_CACHE the folder is locked while the fixture checks and builds
-  it, so pytest runs started side by side wait for one build instead of racing.
+  With GAIR_TEST_CACHE, or on a pytest-xdist worker, the folder is shared and
+  locked while the fixture checks and builds it, so runs and workers side by side
+  wait for one build instead of racing.
   """
   cache = os.environ.get("GAIR_TEST_CACHE")
+  if not cache and "PYTEST_XDIST_WORKER" in os.environ:
+    cache = tmp_path_factory.getbasetemp().parent / "shared"  # each worker's base folder sits in the session's
   if not cache:
     yield tmp_path_factory.mktemp(name), False
     return
@@ -35,6 +75,28 @@ def _cached(name: str, tmp_path_factory):
   with open(folder.parent / f"{name}.lock", "w") as lock:
     fcntl.flock(lock, fcntl.LOCK_EX)
     yield folder, (folder / ".done").exists()
+
+
+_TINY_TABLE2_GROUP = "tiny_table2"
+
+
+def pytest_collection_modifyitems(config, items):
+  """Groups the tests for pytest-xdist's `loadgroup`: one group per module, one for the tiny Table II's users.
+
+  A module's tests stay on one worker, so its module fixtures are built once;
+  the tiny Table II group goes first, being the longest (its fixture trains
+  every method), so the other workers take the rest meanwhile.
+  """
+  del config
+  table2_modules = {
+    item.module.__name__
+    for item in items
+    if {"tiny_table2", "copy_tiny_table2"} & set(getattr(item, "fixturenames", ()))
+  }
+  for item in items:
+    module = item.module.__name__
+    item.add_marker(pytest.mark.xdist_group(_TINY_TABLE2_GROUP if module in table2_modules else module))
+  items.sort(key=lambda item: _TINY_TABLE2_GROUP not in [m.args[0] for m in item.iter_markers("xdist_group")])
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -107,6 +169,4 @@ def tiny_table2(tiny_tfds, tmp_path_factory) -> pathlib.Path:
 @pytest.fixture
 def copy_tiny_table2(tiny_table2, tmp_path) -> pathlib.Path:
   """A private, writable copy of the `tiny_table2` workdir (checkpoints, evaluations, table)."""
-  import shutil
-
   return pathlib.Path(shutil.copytree(tiny_table2, tmp_path / "experiments"))

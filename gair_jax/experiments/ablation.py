@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import pathlib
-import time
 
 import jax
 import jax.numpy as jnp
@@ -34,10 +33,9 @@ from gair_jax.models import cdsc as cdsc_lib
 from gair_jax.models import opencood_air
 from gair_jax.models import warp
 from gair_jax.train import checkpoint
-from gair_jax.train import merge as merge_lib
-from gair_jax.train import train as train_lib
 from gair_jax.train import training_logs
 from gair_jax.experiments import outputs
+from gair_jax.experiments import stage2_runs
 
 COMBINATION = "v2v2u"  # every cell is evaluated with ours' 3 V + 2 U
 METRICS = (("bev", "0.5"), ("bev", "0.7"), ("3d", "0.5"), ("3d", "0.7"))
@@ -109,18 +107,12 @@ class Ablation:
     """``stage2``, ``merged`` and ``eval`` folders of a cell (ours' own for OURS)."""
     if cell == ablation_config.OURS:
       return {"stage2": self.ours.stage2_dir, "merged": self.ours.merged_dir, "eval": self.ours.eval_dirs[COMBINATION]}
-    base = self.root / cell
-    return {"stage2": base / "stage2", "merged": base / "merged", "eval": base / f"eval_{COMBINATION}"}
+    return stage2_runs.run_dirs(self.root / cell, COMBINATION)
 
   def stage2_config(self, cell: str) -> ml_collections.ConfigDict:
     """Ours' stage-2 config (its steps, schedule, data) from ours' stage 1, with the cell's two switches."""
-    use_cdsc, use_sopt = ablation_config.parse_cell(cell)
-    c = ml_collections.ConfigDict(self.config.ours.stage2.to_dict())
-    c.data.data_dir = str(self.ours.tfds)
-    c.train.steps = self.config.ours.stage2_steps
-    c.stage1_workdir = str(self.ours.stage1_dir)
-    c.model.use_cdsc = use_cdsc
-    c.model.use_sopt = use_sopt
+    c = stage2_runs.ours_stage2_config(self.ours)
+    c.model.use_cdsc, c.model.use_sopt = ablation_config.parse_cell(cell)
     return c
 
   def eval_config(self, merged_dir: pathlib.Path) -> ml_collections.ConfigDict:
@@ -132,28 +124,14 @@ class Ablation:
   def run_cell(self, cell: str, timings: dict) -> None:
     """Stage 2, merge and evaluation of one cell, each skipped when its output exists."""
     dirs = self.cell_dirs(cell)
-    steps = self.config.ours.stage2_steps
-    record = timings.setdefault(cell, {})
-    if training_logs.trained_steps(dirs["stage2"]) != steps:
-      print(f"[ablation] {cell}: stage 2, {steps} steps from {self.ours.stage1_dir}", flush=True)
-      begin = time.perf_counter()
-      train_lib.train(self.stage2_config(cell), dirs["stage2"])
-      record["stage2_seconds"] = round(time.perf_counter() - begin, 1)
-      demo_lib.write_json(self.timings_path, timings)
-    else:
-      print(f"[ablation] {cell}: stage 2 already done, skipped")
-    if not (dirs["merged"] / "merge_done.json").exists():
-      print(f"[ablation] {cell}: merging", flush=True)
-      merge_lib.merge(self.ours.stage1_dir, dirs["stage2"], dirs["merged"])
-      demo_lib.write_json(
-        dirs["merged"] / "merge_done.json", {"stage1": str(self.ours.stage1_dir), "stage2": str(dirs["stage2"])}
-      )
-    if not (dirs["eval"] / "eval" / "results.json").exists():
-      print(f"[ablation] {cell}: evaluating 3 V + 2 U", flush=True)
-      begin = time.perf_counter()
-      evaluate_lib.evaluate(self.eval_config(dirs["merged"]), dirs["eval"])
-      record["eval_seconds"] = round(time.perf_counter() - begin, 1)
-      demo_lib.write_json(self.timings_path, timings)
+    stage2_runs.train_merge_evaluate(
+      f"ablation] [{cell}",
+      self.stage2_config(cell),
+      dirs,
+      self.eval_config(dirs["merged"]),
+      timings.setdefault(cell, {}),
+      lambda: demo_lib.write_json(self.timings_path, timings),
+    )
 
   def check(self) -> None:
     """Raises naming the config field when the config cannot describe Table V."""

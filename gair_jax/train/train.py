@@ -57,6 +57,7 @@ import os
 import pathlib
 import sys
 import time
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -84,6 +85,21 @@ from gair_jax.train import warm_start
 # Compiled init / train-step / forward functions, shared by every run of one
 # process with the same model, loss, optimizer and devices (tests, benchmarks).
 _COMPILED: dict[str, "Compiled"] = {}
+
+
+# XLA options for a program a run executes once (the variables' init): the optimisation passes cost far more
+# than they save there (the tiny model's init compiles in 22 s with them, 5.6 s without, on 2 CPU cores).
+RUN_ONCE_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+
+
+def compile_without_optimizations(fn: Callable, **jit_kwargs) -> Callable:
+  """``fn`` jitted with ``jit_kwargs`` and compiled for each call's arguments with `RUN_ONCE_COMPILER_OPTIONS`."""
+  jitted = jax.jit(fn, **jit_kwargs)
+
+  def run(*args):
+    return jitted.lower(*args).compile(compiler_options=RUN_ONCE_COMPILER_OPTIONS)(*args)
+
+  return run
 
 
 class Compiled:
@@ -138,7 +154,7 @@ class Compiled:
       params, batch = mixed_precision.cast_inputs(variables["params"], batch, dtype)
       return mixed_precision.outputs_to_float32(self.model.apply({**variables, "params": params}, batch, train=False))
 
-    self.init = jax.jit(init, out_shardings=self.replicated)
+    self.init = compile_without_optimizations(init, out_shardings=self.replicated)
     self.opt_init = jax.jit(self.tx.init, out_shardings=self.replicated)
     self.step = jax.jit(
       step,

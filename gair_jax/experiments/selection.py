@@ -1,0 +1,204 @@
+"""Model selection on the validate split: stage-2 candidates from ours' stage 1, scored on `validate`, the best kept.
+
+Layout of the workdir (the Table II one, `gair_jax.experiments.table2`): ours'
+main job in the root (`stage1/` is every candidate's start, `stage2/` and
+`merged/` the `default` candidate's model), then `selection/NAME/{stage2,
+merged,eval_validate}/` per candidate (`default` has only its evaluation
+there), `selection/timings.json`, and `selection.md`, `selection.json`,
+`selection.png` in the root. Every run whose output exists is skipped, so the
+command resumes. Nothing here reads the test split.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import ml_collections
+import numpy as np
+from matplotlib.figure import Figure
+
+from configs.experiments import selection as selection_config
+from gair_jax import demo as demo_lib
+from gair_jax.evaluate import plots
+from gair_jax.experiments import outputs, stage2_runs
+
+COMBINATION = "v2v2u"  # every candidate is scored with ours' 3 V + 2 U
+THRESHOLDS = ("0.3", "0.5", "0.7")
+
+
+def apply_overrides(config: ml_collections.ConfigDict, overrides, where: str) -> None:
+  """Sets every leaf of the nested mapping `overrides` in `config`; ValueError naming `where` for an unknown field."""
+  for key, value in overrides.items():
+    if key not in config:
+      raise ValueError(f"{where}.{key} is not a field of ours' stage-2 config")
+    if isinstance(value, (dict, ml_collections.ConfigDict)):
+      apply_overrides(config[key], value, f"{where}.{key}")
+    else:
+      config[key] = value
+
+
+def flatten(overrides, prefix: str = "") -> dict:
+  """``{'train.steps': 800, ...}`` of a nested override mapping."""
+  flat = {}
+  for key, value in overrides.items():
+    if isinstance(value, (dict, ml_collections.ConfigDict)):
+      flat.update(flatten(value, f"{prefix}{key}."))
+    else:
+      flat[f"{prefix}{key}"] = value
+  return flat
+
+
+def criterion(ap: dict) -> float:
+  """The selection score of an evaluation's `ap` (fractions): the mean of `selection_config.CRITERION`'s APs."""
+  return float(np.mean([ap[mode][t] for mode, t in selection_config.CRITERION]))
+
+
+class Selection:
+  """The candidates of one workdir; `run()` trains and scores those not yet done and writes the table."""
+
+  def __init__(self, config: ml_collections.ConfigDict, workdir):
+    self.config = config
+    self.workdir = pathlib.Path(workdir)
+    self.ours = demo_lib.Demo(config.ours, self.workdir)
+    self.root = self.workdir / "selection"
+    self.timings_path = self.root / "timings.json"
+
+  def dirs(self, name: str) -> dict[str, pathlib.Path]:
+    """``stage2``, ``merged`` and ``eval`` folders of a candidate (ours' models for the default)."""
+    dirs = stage2_runs.run_dirs(self.root / name, self.config.split)
+    if name == selection_config.DEFAULT:
+      dirs.update(stage2=self.ours.stage2_dir, merged=self.ours.merged_dir)
+    return dirs
+
+  def stage2_config(self, name: str) -> ml_collections.ConfigDict:
+    """Ours' stage-2 config from ours' stage 1 with the candidate's fields changed."""
+    c = stage2_runs.ours_stage2_config(self.ours)
+    apply_overrides(c, self.config.candidates[name], f"configs/experiments/selection.py: config.candidates.{name}")
+    return c
+
+  def eval_config(self, merged_dir: pathlib.Path) -> ml_collections.ConfigDict:
+    """Ours' 3 V + 2 U evaluation (frames rule, post-processing) on the selection split."""
+    c = self.ours.eval_config(COMBINATION)
+    c.eval.split = self.config.split
+    c.eval.checkpoint_dir = str(merged_dir)
+    return c
+
+  def check(self) -> None:
+    """Raises naming the config field when the config cannot select anything honestly."""
+    where = "configs/experiments/selection.py"
+    if self.config.split == "test":
+      raise ValueError(f"{where}: config.split is 'test'; choosing settings on the split they are reported on")
+    if selection_config.DEFAULT not in self.config.candidates or self.config.candidates[selection_config.DEFAULT]:
+      raise ValueError(f"{where}: config.candidates needs {selection_config.DEFAULT!r} with no changes (ours' stage 2)")
+    for name in self.config.candidates:
+      self.stage2_config(name)  # unknown fields fail here, before any training
+
+  def run(self) -> pathlib.Path:
+    """Runs what is missing (ours through the main job's steps), then writes the table."""
+    self.check()
+    self.root.mkdir(parents=True, exist_ok=True)
+    timings = json.loads(self.timings_path.read_text()) if self.timings_path.exists() else {}
+    self.ours.run()
+    for name in self.config.candidates:
+      dirs = self.dirs(name)
+      stage2_runs.train_merge_evaluate(
+        f"selection] [{name}",
+        self.stage2_config(name),
+        dirs,
+        self.eval_config(dirs["merged"]),
+        timings.setdefault(name, {}),
+        lambda: demo_lib.write_json(self.timings_path, timings),
+      )
+    demo_lib.write_json(self.timings_path, timings)
+    return self.write_table(timings)
+
+  def rows(self, timings: dict) -> list[dict]:
+    """One dict per candidate: its changes, validate AP, score, frames, stage-2 steps and seconds."""
+    demo_timings = json.loads(self.ours.timings_path.read_text()) if self.ours.timings_path.exists() else {}
+    rows = []
+    for name, overrides in self.config.candidates.items():
+      dirs = self.dirs(name)
+      results = json.loads((dirs["eval"] / "eval" / "results.json").read_text())
+      if results.get("split", self.config.split) != self.config.split:
+        raise ValueError(f"{dirs['eval']} holds an evaluation of split {results['split']!r}, not {self.config.split!r}")
+      summary = json.loads((dirs["stage2"] / "summary.json").read_text())
+      seconds = (
+        demo_timings.get("stage2", {}).get("seconds")
+        if name == selection_config.DEFAULT
+        else timings.get(name, {}).get("stage2_seconds")
+      )
+      rows.append(
+        {
+          "name": name,
+          "changes": flatten(overrides),
+          "ap": results["ap"],
+          "score": criterion(results["ap"]),
+          "num_frames": results["num_frames"],
+          "num_gt": results["num_gt"],
+          "stage2_steps": summary["steps"],
+          "stage2_seconds": seconds,
+          "dirs": {k: str(v) for k, v in dirs.items()},
+        }
+      )
+    frames = {(r["num_frames"], r["num_gt"]) for r in rows}
+    if len(frames) > 1:
+      raise ValueError(f"the candidates were scored on different frames / boxes {sorted(frames)}; delete their evals")
+    return rows
+
+  def write_table(self, timings: dict) -> pathlib.Path:
+    """Writes selection.md, selection.json and selection.png; returns the .md path."""
+    rows = self.rows(timings)
+    best = max(rows, key=lambda r: r["score"])
+    default = next(r for r in rows if r["name"] == selection_config.DEFAULT)
+    crit = " ".join(f"{'BEV' if m == 'bev' else '3D'} AP@{t}" for m, t in selection_config.CRITERION)
+    lines = [
+      "# Model selection on the validate split (gair_jax)",
+      "",
+      f"Config `configs/experiments/selection.py:{self.config.variant}`; synthetic preset `{self.config.ours.preset}`. "
+      f"Every candidate: ours' stage 2 from ours' stage 1 with the changes listed, merged, evaluated with 3 V + 2 U "
+      f"on the `{self.config.split}` split ({rows[0]['num_frames']} frames, {rows[0]['num_gt']} GT boxes, the same for "
+      f"every candidate). Score = mean of {crit} (fixed before any run). The test split is not read. AP in %.",
+      "",
+      "| candidate | changes | stage-2 steps | BEV AP@0.3 | BEV AP@0.5 | BEV AP@0.7 | 3D AP@0.3 | 3D AP@0.5 | "
+      "3D AP@0.7 | score | stage-2 s |",
+      "|" + "---|" * 11,
+    ]
+    for r in rows:
+      changes = ", ".join(f"`{k}={v}`" for k, v in r["changes"].items()) or "none (ours' stage 2)"
+      aps = [f"{100 * r['ap'][m][t]:.1f}" for m in ("bev", "3d") for t in THRESHOLDS]
+      seconds = "?" if r["stage2_seconds"] is None else f"{r['stage2_seconds']:.0f}"
+      mark = " **(best)**" if r is best else ""
+      lines.append(
+        f"| {r['name']}{mark} | {changes} | {r['stage2_steps']} | "
+        + " | ".join(aps)
+        + f" | {100 * r['score']:.1f} | {seconds} |"
+      )
+    verdict = (
+      f"The validate split keeps the defaults: `{selection_config.DEFAULT}` scores highest."
+      if best is default
+      else f"The validate split prefers `{best['name']}` ({', '.join(f'{k}={v}' for k, v in best['changes'].items())}) "
+      f"over the defaults ({100 * best['score']:.1f} vs {100 * default['score']:.1f})."
+    )
+    lines += ["", verdict, "", "![score per candidate](selection.png)", ""]
+    data = {"split": self.config.split, "criterion": selection_config.CRITERION, "best": best["name"], "rows": rows}
+    return outputs.write_study(self.workdir, "selection", "\n".join(lines), data, bar_chart(rows, best["name"]))
+
+
+def bar_chart(rows: list[dict], best: str) -> Figure:
+  """The validate score of every candidate, the best one highlighted."""
+  fig = Figure(figsize=(max(4, 1.6 * len(rows)), 3.4), dpi=plots.DPI)
+  ax = fig.add_subplot(1, 1, 1)
+  x = np.arange(len(rows))
+  colors = ["#d7191c" if r["name"] == best else "#2b83ba" for r in rows]
+  ax.bar(x, [100 * r["score"] for r in rows], color=colors)
+  ax.set_xticks(x, [r["name"] for r in rows], fontsize=8)
+  ax.set_ylabel("mean AP (%), validate")
+  ax.set_title("Stage-2 candidates on the validate split (best in red)", fontsize=10)
+  fig.tight_layout()
+  return fig
+
+
+def run(config: ml_collections.ConfigDict, workdir) -> pathlib.Path:
+  """Entry point of `python -m gair_jax.experiments selection`."""
+  return Selection(config, workdir).run()

@@ -1,0 +1,59 @@
+"""`python -m gair_jax.experiments selection` on `tiny`: a candidate trains, every one is scored on validate, a rerun does nothing."""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import pytest
+
+from configs.experiments import selection as selection_config
+from gair_jax.experiments import selection
+
+OUTPUTS = ("**/summary.json", "**/merge_done.json", "**/eval/results.json")
+
+
+def _stamps(workdir) -> dict:
+  return {p: p.stat().st_mtime_ns for pattern in OUTPUTS for p in workdir.glob(pattern)}
+
+
+def test_selection_tiny_scores_every_candidate_on_validate_and_resumes(tiny_tfds, copy_tiny_table2):
+  workdir = copy_tiny_table2
+  config = selection_config.get_config("tiny")
+  config.ours.data_dir = str(tiny_tfds)
+  ours_before = _stamps(workdir)
+  jax.config.update("jax_disable_most_optimizations", True)  # a few steps: compiling dominates
+  try:
+    markdown = selection.run(config, workdir)
+    after_first = _stamps(workdir)
+    selection.run(config, workdir)
+  finally:
+    jax.config.update("jax_disable_most_optimizations", False)
+
+  assert all(after_first[p] == t for p, t in ours_before.items())  # ours' runs reused, never redone
+  assert _stamps(workdir) == after_first  # a second run redoes nothing
+  data = json.loads((workdir / "selection.json").read_text())
+  rows = {r["name"]: r for r in data["rows"]}
+  assert list(rows) == [selection_config.DEFAULT, "steps_3"]
+  assert rows[selection_config.DEFAULT]["stage2_steps"] == config.ours.stage2_steps
+  assert rows["steps_3"]["stage2_steps"] == 3 and rows["steps_3"]["changes"] == {"train.steps": 3}
+  assert not (workdir / "selection" / selection_config.DEFAULT / "stage2").exists()  # ours' stage 2 is the default
+  for row in rows.values():
+    results = json.loads((workdir / "selection" / row["name"] / "eval_validate" / "eval" / "results.json").read_text())
+    assert results["split"] == "validate"
+    assert row["score"] == pytest.approx(selection.criterion(results["ap"]))
+  assert data["best"] == max(rows.values(), key=lambda r: r["score"])["name"]
+  text = markdown.read_text()
+  assert "`train.steps=3`" in text and "**(best)**" in text and "The test split is not read" in text
+  assert (workdir / "selection.png").stat().st_size > 1000
+
+
+def test_selection_refuses_the_test_split_and_unknown_fields(tmp_path):
+  config = selection_config.get_config("tiny")
+  config.split = "test"
+  with pytest.raises(ValueError, match="config.split is 'test'"):
+    selection.Selection(config, tmp_path).check()
+  config = selection_config.get_config("tiny")
+  config.candidates = {selection_config.DEFAULT: {}, "bad": {"train": {"stepz": 3}}}
+  with pytest.raises(ValueError, match=r"config.candidates.bad.train.stepz is not a field"):
+    selection.Selection(config, tmp_path).check()
