@@ -78,6 +78,18 @@ def _cached(name: str, tmp_path_factory):
 
 
 _TINY_TABLE2_GROUP = "tiny_table2"
+# Modules that compile whole-model trainings (one to four minutes each on 2 cores), longest first: they start
+# right after the tiny Table II group, so that no worker gets one of them last while the others idle.
+_LONG_MODULES = (
+  "test_demo",
+  "test_conv",
+  "test_multihost",
+  "test_train_step_dtype",
+  "test_train",
+  "test_train_synthetic",
+  "test_preemption",
+  "test_compressor",
+)
 
 
 def pytest_collection_modifyitems(config, items):
@@ -85,7 +97,7 @@ def pytest_collection_modifyitems(config, items):
 
   A module's tests stay on one worker, so its module fixtures are built once;
   the tiny Table II group goes first, being the longest (its fixture trains
-  every method), so the other workers take the rest meanwhile.
+  every method), then `_LONG_MODULES`, then the rest in file order.
   """
   del config
   table2_modules = {
@@ -96,7 +108,14 @@ def pytest_collection_modifyitems(config, items):
   for item in items:
     module = item.module.__name__
     item.add_marker(pytest.mark.xdist_group(_TINY_TABLE2_GROUP if module in table2_modules else module))
-  items.sort(key=lambda item: _TINY_TABLE2_GROUP not in [m.args[0] for m in item.iter_markers("xdist_group")])
+
+  def rank(item) -> int:
+    module = item.module.__name__
+    if module in table2_modules:
+      return -1
+    return _LONG_MODULES.index(module) if module in _LONG_MODULES else len(_LONG_MODULES)
+
+  items.sort(key=rank)
 
 
 @pytest.fixture(autouse=True, scope="module")
