@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from configs.experiments import ablation as ablation_config
-from gair_jax.experiments import ablation
+from gair_jax.experiments import ablation, stage2_runs
 from gair_jax.train import checkpoint
 
 # What a finished run leaves per sub-run; a second run must touch none of them.
@@ -48,9 +48,9 @@ def test_ablation_tiny_runs_every_cell_and_resumes(tiny_tfds, copy_tiny_table2):
   rows = data["rows"]
   assert [r["cell"] for r in rows] == list(config.cells) == ["cdsc0_sopt1", ablation_config.OURS]
   assert len(data["frames"]) == 1  # the same test frames and GT boxes in every cell
-  ablation.check_same_frames(rows)
+  stage2_runs.check_same_frames(rows, "Table V's cells")
   with pytest.raises(ValueError, match="different frames"):
-    ablation.check_same_frames([rows[0], {**rows[1], "num_gt": rows[1]["num_gt"] + 1}])
+    stage2_runs.check_same_frames([rows[0], {**rows[1], "num_gt": rows[1]["num_gt"] + 1}], "Table V's cells")
   stage1, _, _ = checkpoint.load_variables(workdir / "stage1")
   for row in rows:
     assert row["stage2_steps"] == config.ours.stage2_steps

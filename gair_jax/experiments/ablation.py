@@ -294,7 +294,7 @@ class Ablation:
   def write_table(self, timings: dict) -> pathlib.Path:
     """Writes ablation.md, ablation.json and ablation.png; returns the .md path."""
     rows = self.rows(timings)
-    check_same_frames(rows)
+    stage2_runs.check_same_frames(rows, "Table V's cells")
     frames = sorted({(r["num_frames"], r["num_gt"]) for r in rows})
     vehicles_path = self.ours.eval_dirs["vehicles"] / "eval" / "results.json"
     vehicles = json.loads(vehicles_path.read_text()) if vehicles_path.exists() else None
@@ -354,17 +354,6 @@ class Ablation:
       lines += ["## UAV BEV features before / after CDSC", "", "![features](ablation_features.png)", ""]
     data = {"frames": frames, "rows": rows, "vehicles_only": vehicles}
     return outputs.write_study(self.workdir, "ablation", "\n".join(lines), data, bar_chart(rows))
-
-
-def check_same_frames(rows: list[dict]) -> None:
-  """Raises unless every cell was scored on the same frames (counts, and example lists / label digests where known)."""
-  for key in ("num_frames", "num_gt", "examples", "gt_sha256"):
-    seen = {json.dumps(r[key]): r["dirs"]["eval"] for r in rows if r[key] is not None}
-    if len(seen) > 1:
-      raise ValueError(
-        f"Table V's cells were evaluated on different frames ({key} differs between {sorted(seen.values())}); "
-        "delete the stale eval folders (config.ours.eval changed since?) and run again to re-evaluate them"
-      )
 
 
 def bar_chart(rows: list[dict]) -> Figure:

@@ -120,7 +120,7 @@ class Selection:
     for name, overrides in self.config.candidates.items():
       dirs = self.dirs(name)
       results = json.loads((dirs["eval"] / "eval" / "results.json").read_text())
-      if results.get("split", self.config.split) != self.config.split:
+      if results["split"] != self.config.split:
         raise ValueError(f"{dirs['eval']} holds an evaluation of split {results['split']!r}, not {self.config.split!r}")
       summary = json.loads((dirs["stage2"] / "summary.json").read_text())
       seconds = (
@@ -136,14 +136,14 @@ class Selection:
           "score": criterion(results["ap"]),
           "num_frames": results["num_frames"],
           "num_gt": results["num_gt"],
+          "examples": results.get("frames", {}).get("examples"),
+          "gt_sha256": results.get("inputs_sha256", {}).get("gt_boxes"),
           "stage2_steps": summary["steps"],
           "stage2_seconds": seconds,
           "dirs": {k: str(v) for k, v in dirs.items()},
         }
       )
-    frames = {(r["num_frames"], r["num_gt"]) for r in rows}
-    if len(frames) > 1:
-      raise ValueError(f"the candidates were scored on different frames / boxes {sorted(frames)}; delete their evals")
+    stage2_runs.check_same_frames(rows, "the selection's candidates")
     return rows
 
   def write_table(self, timings: dict) -> pathlib.Path:

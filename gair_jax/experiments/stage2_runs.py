@@ -7,6 +7,7 @@ of such variants beside ours' own stage 2.
 
 from __future__ import annotations
 
+import json
 import pathlib
 import time
 from collections.abc import Callable
@@ -69,3 +70,18 @@ def train_merge_evaluate(
     evaluate_lib.evaluate(eval_config, dirs["eval"])
     record["eval_seconds"] = round(time.perf_counter() - begin, 1)
     save_record()
+
+
+def check_same_frames(rows: list[dict], what: str) -> None:
+  """Raises unless every row was scored on the same frames (counts, and example lists / label digests where known).
+
+  Each row has ``num_frames``, ``num_gt``, ``examples``, ``gt_sha256`` (None where
+  the evaluation did not record it) and ``dirs['eval']``; `what` names the rows.
+  """
+  for key in ("num_frames", "num_gt", "examples", "gt_sha256"):
+    seen = {json.dumps(r[key]): r["dirs"]["eval"] for r in rows if r[key] is not None}
+    if len(seen) > 1:
+      raise ValueError(
+        f"{what} were evaluated on different frames ({key} differs between {sorted(seen.values())}); "
+        "delete the stale eval folders (config.ours.eval changed since?) and run again to re-evaluate them"
+      )

@@ -88,7 +88,7 @@ _COMPILED: dict[str, "Compiled"] = {}
 
 
 # XLA options for a program a run executes once (the variables' init): the optimisation passes cost far more
-# than they save there (the tiny model's init compiles in 22 s with them, 5.6 s without, on 2 CPU cores).
+# than they save there (the tiny model's init compiles in 22 s with them, 4.8 s without, on 2 CPU cores).
 RUN_ONCE_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
 
 
