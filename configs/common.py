@@ -104,6 +104,9 @@ def base_config(variant: str = "full") -> ml_collections.ConfigDict:
   # Total steps; 0 = epochs * steps_per_epoch.
   c.train.steps = 0
   c.train.log_every = 20
+  # False: the train step is compiled with XLA's optimisation passes off (about half the compile
+  # time, about twice the step time on CPU): for runs of a few steps, such as CI's tiny studies.
+  c.train.xla_optimizations = True
   c.train.checkpoint_every = 1000
   # Also a checkpoint once this much wall time has passed since the last one; 0 = off.
   c.train.checkpoint_minutes = 5.0

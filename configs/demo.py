@@ -3,9 +3,11 @@ r"""The main job: synthetic scenes -> TFDS -> stage 1 -> stage 2 -> merge -> eva
   python -m gair_jax.demo --workdir runs/demo [--config configs/demo.py[:tiny]] \
       [--config.stage1_steps=N] [--config.stage2_steps=N]
 
-`small` (default) trains on the `small` synthetic preset and is sized to end
-within about 40 minutes on a 2-core CPU; `tiny` is the few-minute version CI
-runs. Scale up by raising the step counts or `preset` (`full` is the paper's
+`small` (default) trains on the `small` synthetic preset and is sized for a
+2-core CPU: about 45 minutes with the machine to itself (stage 1's 1,700 steps
+took 1,402 s there; stage 2 took 668 s at 1,200 steps, so about 890 s at
+today's 1,600, the length chosen on the validate split); `tiny` is the
+few-minute version CI runs. Scale up by raising the step counts or `preset` (`full` is the paper's
 sensor setup and needs an accelerator).
 """
 
@@ -31,6 +33,8 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   c.stage1 = stage1.get_config(variant)
   c.stage2 = stage2.get_config(variant)
   c.eval = eval_config.get_config(variant)
+  if variant == "tiny":  # a few dozen steps a stage: compiling the train step is most of the time
+    c.stage1.train.xla_optimizations = c.stage2.train.xla_optimizations = False
   c.stage1_steps = c.stage1.train.steps
   c.stage2_steps = c.stage2.train.steps
   # Agent combinations of the report: the paper's "Ours (Vehicles)" row and V2V2U.

@@ -56,8 +56,12 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   c.eval.global_sort = True
   # BEV / camera plots of the first frames.
   c.eval.num_plot_frames = 3
+  # False: the detector is compiled with XLA's optimisation passes off (`train.xla_optimizations`):
+  # for evaluations of a few frames, where compiling is most of the time.
+  c.eval.xla_optimizations = True
 
   if variant == "tiny":
     c.eval.pre_nms_top_k = 256
     c.eval.max_detections = 64
+    c.eval.xla_optimizations = False
   return c

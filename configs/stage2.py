@@ -42,12 +42,12 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   elif variant == "small":
     c.stage1_workdir = "runs/small_stage1"
     # SOPT has to learn the ~48 m UAV-above-vehicle offset from scratch (Adam moves its
-    # output a few cm per step), hence the higher rate for this short schedule. 1,200 steps:
-    # on the 1,700-step stage 1, V2V2U's AP@0.7 (BEV and 3D) rose with the stage-2 length
-    # (3D 3.5 / 4.4 / 5.0 % at 800 / 1,000 / 1,200 steps, vehicles-only 4.4 %).
+    # output a few cm per step), hence the higher rate for this short schedule. 1,600 steps:
+    # chosen on the validate split (`python -m gair_jax.experiments selection`, the mean of BEV
+    # and 3D AP@0.5/0.7 with 3 V + 2 U: 22.5 / 26.5 / 27.7 % at 800 / 1,200 / 1,600 steps).
     c.train.learning_rate = 2e-3
     c.train.lr_decay_fractions = (0.7, 0.9)
-    c.train.steps = 1200
+    c.train.steps = 1600
     c.train.checkpoint_every = 200
     # The x, y part of L_offset (the UAV's offset from the ego vehicle, up to ~25 m here)
     # cannot be read from a nadir view and stays ~7 m, the largest term of the total at

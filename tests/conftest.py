@@ -81,9 +81,11 @@ _TINY_TABLE2_GROUP = "tiny_table2"
 # Modules that compile whole-model trainings (one to four minutes each on 2 cores), longest first: they start
 # right after the tiny Table II group, so that no worker gets one of them last while the others idle.
 _LONG_MODULES = (
-  "test_demo",
   "test_conv",
   "test_multihost",
+  # After the two above: by then the tiny Table II fixture has compiled ours' tiny programs, which the
+  # demo's CLI run (the same tiny configs) loads from the session's compilation cache.
+  "test_demo",
   "test_train_step_dtype",
   "test_train",
   "test_train_synthetic",
@@ -164,11 +166,10 @@ def tiny_table2(tiny_tfds, tmp_path_factory) -> pathlib.Path:
   It holds ours' main job (stage 1, stage 2, merged, its evaluations) and every
   baseline's one-stage run (`baselines/NAME/train`), all on `tiny_tfds`.
   Read-only: a test that runs an experiment copies it (`copy_tiny_table2`).
-  Compiled with XLA's optimisations off: a few steps per method, where
-  compiling costs far more than running.
+  The tiny configs compile their train steps and detectors with XLA's
+  optimisations off (`train.xla_optimizations`, `eval.xla_optimizations`): a
+  few steps per method, where compiling costs far more than running.
   """
-  import jax
-
   from configs.experiments import table2 as table2_config
   from gair_jax.experiments import table2
 
@@ -176,11 +177,7 @@ def tiny_table2(tiny_tfds, tmp_path_factory) -> pathlib.Path:
   config.ours.data_dir = str(tiny_tfds)
   with _cached("table2_tiny", tmp_path_factory) as (workdir, done):
     if not done:
-      jax.config.update("jax_disable_most_optimizations", True)
-      try:
-        table2.run(config, workdir)
-      finally:
-        jax.config.update("jax_disable_most_optimizations", False)
+      table2.run(config, workdir)
       (workdir / ".done").touch()
   return workdir
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import jax
+import ml_collections
 import numpy as np
 import pytest
 
@@ -43,6 +44,15 @@ def test_ablation_tiny_runs_every_cell_and_resumes(tiny_tfds, copy_tiny_table2):
   assert _stamps(workdir) == after_first
   runner = ablation.Ablation(config, workdir)
   assert runner.cell_dirs(ablation_config.OURS)["stage2"] == workdir / "stage2"
+  # A Table V length other than ours' stage 2's trains the CDSC + SOPT cell too, in ablation/.
+  longer = ml_collections.ConfigDict(config.to_dict())
+  longer.stage2_steps = config.ours.stage2_steps + 1
+  own = ablation.Ablation(longer, workdir)
+  assert own.cell_dirs(ablation_config.OURS)["stage2"] == workdir / "ablation" / ablation_config.OURS / "stage2"
+  assert own.stage2_config(ablation_config.OURS).train.steps == config.ours.stage2_steps + 1
+  longer.cells = ("cdsc0_sopt1",)
+  with pytest.raises(ValueError, match="config.cells must include cdsc1_sopt1"):
+    ablation.Ablation(longer, workdir).check()
 
   data = json.loads((workdir / "ablation.json").read_text())
   rows = data["rows"]

@@ -20,11 +20,13 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import shutil
 import subprocess
 import sys
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 import numpy as np
 import optax
 import pytest
@@ -359,3 +361,26 @@ def test_lr_decay_fractions_place_the_decays_at_fractions_of_the_run():
   config.lr_decay_fractions = (0.7, 1.0)
   with pytest.raises(ValueError, match="lr_decay_fractions"):
     train_state.lr_decay_steps(config, steps_per_epoch=50)
+
+
+def test_schedule_check_allows_lengthening_before_a_decay_and_refuses_a_moved_decay():
+  saved = stage1_config_lib.get_config("tiny").train
+  saved.learning_rate, saved.lr_decay_factor, saved.steps, saved.lr_decay_fractions = 1e-3, 0.1, 100, (0.7, 0.9)
+  longer = ml_collections.ConfigDict(saved.to_dict())
+  longer.steps = 200  # decays move from 70 / 90 to 140 / 180
+  train_state.check_schedule_matches(saved, 10, longer, 10, done_steps=70, where="ckpt")
+  with pytest.raises(ValueError, match=r"ckpt: cannot resume at step 71.*differs from the saved run's at step 70"):
+    train_state.check_schedule_matches(saved, 10, longer, 10, done_steps=71, where="ckpt")
+  by_epochs = ml_collections.ConfigDict(saved.to_dict())
+  by_epochs.lr_decay_fractions, by_epochs.lr_decay_epochs = (), (5,)  # decay at step 50
+  with pytest.raises(ValueError, match="at step 50"):
+    train_state.check_schedule_matches(saved, 10, by_epochs, 10, done_steps=60, where="ckpt")
+
+
+def test_resuming_with_a_schedule_that_moved_a_taken_decay_is_refused(stage1_run, tmp_path):
+  config, workdir, _ = stage1_run
+  shutil.copytree(workdir / "checkpoints", tmp_path / "checkpoints")
+  moved = _tiny(stage1_config_lib, config.data.data_dir, steps=2 * STAGE1_STEPS, lr_decay_fractions=(0.25,))
+  with pytest.raises(ValueError, match=rf"{tmp_path}.*cannot resume at step {STAGE1_STEPS}.*learning-rate schedule"):
+    train.train(moved, tmp_path)
+  assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir() if p.name.isdigit()) == ["2", "4"]

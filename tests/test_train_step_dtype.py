@@ -21,6 +21,7 @@ def _tiny_config(dtype: str):
   config.data.batch_size = 1
   config.data.max_vehicles = 1
   config.model.dtype = dtype
+  config.train.xla_optimizations = False  # one step each: compiling is the cost (the rounding is what is tested)
   return config
 
 

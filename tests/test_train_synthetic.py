@@ -48,3 +48,14 @@ def test_two_steps_of_each_stage_without_a_dataset(tmp_path):
     for a, b in zip(jax.tree.leaves(v1["params"][group]), jax.tree.leaves(v2["params"][group])):
       np.testing.assert_array_equal(a, b)
   assert not missing.exists()
+
+
+def test_train_step_without_xla_optimizations_gives_the_same_loss_and_gradient_norm(tmp_path):
+  runs = {}
+  for optimized in (True, False):  # False: what CI's tiny studies use
+    config = _synthetic(stage1_config_lib, tmp_path / "no_dataset")
+    config.train.steps = config.train.checkpoint_every = 1  # one step's metrics: the initial variables'
+    config.train.xla_optimizations = optimized
+    runs[optimized] = train.train(config, tmp_path / str(optimized))["final_metrics"]
+  for name, value in runs[True].items():
+    np.testing.assert_allclose(runs[False][name], value, rtol=2e-5, atol=1e-6, err_msg=name)

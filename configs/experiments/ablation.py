@@ -3,10 +3,11 @@ r"""Table V: the ablation of CDSC and SOPT, and the paper's figure of UAV BEV fe
   python -m gair_jax.experiments ablation --workdir runs/experiments [--config configs/experiments/ablation.py[:tiny]]
 
 Stage 2 from OpenCOOD-Air's stage-1 checkpoint (`WORKDIR/stage1`) with CDSC
-on / off x SOPT on / off, each with ours' stage-2 config (steps, batch, Adam
-rate and decays, loss weights), then merged and evaluated with 3 V + 2 U on
-ours' test frames. CDSC on + SOPT on is ours' stage 2 itself (`WORKDIR/stage2`,
-never retrained); the other cells live in `WORKDIR/ablation/CELL/`. Built on
+on / off x SOPT on / off, each with ours' stage-2 config (batch, Adam rate and
+decays, loss weights) and `stage2_steps` steps, then merged and evaluated with
+3 V + 2 U on ours' test frames. When `stage2_steps` is ours' stage-2 length,
+CDSC on + SOPT on is ours' stage 2 itself (`WORKDIR/stage2`, never
+retrained); the other cells live in `WORKDIR/ablation/CELL/`. Built on
 `configs/experiments/table2.py`'s `ours` block, so one workdir serves Table II
 and this study and the main job runs once.
 """
@@ -51,8 +52,15 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   # cell's start, its stage-2 config (with `stage2_steps`) every cell's schedule, its `eval`
   # config with 3 V + 2 U (`vehicles_and_uavs`) every cell's test frames.
   c.ours = table2_config.get_config(variant).ours
-  # The cells to run, of CELLS; OURS is ours' stage 2 and is never trained here.
+  # The cells to run, of CELLS.
   c.cells = CELLS
+  # Stage-2 steps of every cell; 0 = ours' (`ours.stage2_steps`), and then OURS is ours' own stage 2,
+  # never trained here. Any other length trains OURS too, in WORKDIR/ablation/cdsc1_sopt1.
+  c.stage2_steps = 0
+  if variant == "small":
+    # Table V was run at 1,200 steps, the main job's stage-2 length until the validate-split selection
+    # (`configs/experiments/selection.py`) chose 1,600; its four cells keep that equal budget.
+    c.stage2_steps = 1200
   # The figure (WORKDIR/ablation_features.png): for the first `num_frames` test frames with UAV
   # slot `uav_slot` in range, the ego vehicle's BEV map, that UAV's encoder map (before CDSC) and
   # CDSC's output (ours' merged model), and the UAV map the fusion gets in cell `cdsc_off_cell`

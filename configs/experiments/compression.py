@@ -50,8 +50,11 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   # Agents of the training samples (vehicles, UAVs; the ego is the first vehicle), as in evaluation.
   c.train_agents = tuple(c.ours.vehicles_and_uavs)
   c.checkpoint_every = 250
+  # XLA's optimisation passes for the compressors' train step (`train.xla_optimizations`).
+  c.xla_optimizations = True
   if variant == "tiny":
     c.steps = 2
+    c.xla_optimizations = False
     c.checkpoint_every = 2
     c.ratios = (1, 4, 64)  # channel-only and channel + stride 2: both compressor forms, two compiles
   return c

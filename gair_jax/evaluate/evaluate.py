@@ -53,6 +53,7 @@ from gair_jax.data import augment, pipeline
 from gair_jax.evaluate import metrics, postprocess
 from gair_jax.evaluate import plots
 from gair_jax.train import checkpoint
+from gair_jax.train import train as train_lib
 
 EVAL_SUBDIR = "eval"
 MODE_NAMES = {"bev": "BEV (2D)", "3d": "3D"}
@@ -93,13 +94,16 @@ def _check_matches_training(config, run_config, checkpoint_dir) -> None:
 
 
 @functools.lru_cache(maxsize=4)
-def _detector(model_config_json: str, settings: postprocess.PostprocessSettings):
-  """Jitted ``(variables, batch) -> detections`` of a model config (cached, so repeated runs share compiles)."""
+def _detector(model_config_json: str, settings: postprocess.PostprocessSettings, xla_optimizations: bool = True):
+  """Jitted ``(variables, batch) -> detections`` of a model config (cached, so repeated runs share compiles).
+
+  Without `xla_optimizations` it is compiled with `train.RUN_ONCE_COMPILER_OPTIONS`.
+  """
   model_config = checkpoint.config_from_json(json.loads(model_config_json))
   model = models.build_model(model_config)
   anchors = models.anchors.make_anchors(model_config)
 
-  @jax.jit
+  @functools.partial(jax.jit, compiler_options=None if xla_optimizations else train_lib.RUN_ONCE_COMPILER_OPTIONS)
   def detect(variables, batch):
     return postprocess.postprocess(model.apply(variables, batch, train=False), anchors, settings)
 
@@ -376,7 +380,11 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
   eval_dir = workdir / EVAL_SUBDIR
   eval_dir.mkdir(parents=True, exist_ok=True)
   settings = postprocess.settings_from_config(config)
-  detect = _detector(json.dumps(checkpoint.config_to_json(run_config.model), sort_keys=True), settings)
+  detect = _detector(
+    json.dumps(checkpoint.config_to_json(run_config.model), sort_keys=True),
+    settings,
+    bool(config.eval.get("xla_optimizations", True)),
+  )
 
   batch_size, dataset = eval_dataset(config, source, index)
   max_frames = len(index)

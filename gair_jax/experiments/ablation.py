@@ -2,7 +2,8 @@
 
 Layout of the workdir (the Table II one, `gair_jax.experiments.table2`): ours'
 main job in the root (`stage1/` is every cell's start; `stage2/`, `merged/`,
-`eval_v2v2u/` are the CDSC + SOPT cell), then for every other cell
+`eval_v2v2u/` are the CDSC + SOPT cell when `config.stage2_steps` is ours'
+stage-2 length), then for every other cell
 `ablation/cdsc{0,1}_sopt{0,1}/{stage2,merged,eval_v2v2u}/`, and
 `ablation/timings.json`, `ablation/features.npz` (the figure's maps);
 `ablation.md`, `ablation.json`, `ablation.png` (AP per cell beside the paper)
@@ -99,19 +100,23 @@ class Ablation:
     self.workdir = pathlib.Path(workdir)
     self.ours = demo_lib.Demo(config.ours, self.workdir)
     self.root = self.workdir / "ablation"
+    # Every cell's stage-2 length; when it is ours' own, the CDSC + SOPT cell is ours' stage 2 itself.
+    self.steps = int(config.stage2_steps or config.ours.stage2_steps)
+    self.ours_is_a_cell = self.steps == int(config.ours.stage2_steps)
     self.timings_path = self.root / "timings.json"
     self.features_path = self.root / "features.npz"
 
   # ------------------------------------------------------------------ cells
   def cell_dirs(self, cell: str) -> dict[str, pathlib.Path]:
-    """``stage2``, ``merged`` and ``eval`` folders of a cell (ours' own for OURS)."""
-    if cell == ablation_config.OURS:
+    """``stage2``, ``merged`` and ``eval`` folders of a cell (ours' own for OURS when it has Table V's length)."""
+    if cell == ablation_config.OURS and self.ours_is_a_cell:
       return {"stage2": self.ours.stage2_dir, "merged": self.ours.merged_dir, "eval": self.ours.eval_dirs[COMBINATION]}
     return stage2_runs.run_dirs(self.root / cell, COMBINATION)
 
   def stage2_config(self, cell: str) -> ml_collections.ConfigDict:
-    """Ours' stage-2 config (its steps, schedule, data) from ours' stage 1, with the cell's two switches."""
+    """Ours' stage-2 config (its schedule, data) from ours' stage 1, Table V's steps, the cell's two switches."""
     c = stage2_runs.ours_stage2_config(self.ours)
+    c.train.steps = self.steps
     c.model.use_cdsc, c.model.use_sopt = ablation_config.parse_cell(cell)
     return c
 
@@ -137,6 +142,12 @@ class Ablation:
     """Raises naming the config field when the config cannot describe Table V."""
     for cell in self.config.cells:
       ablation_config.parse_cell(cell)
+    if not self.ours_is_a_cell and ablation_config.OURS not in self.config.cells:
+      raise ValueError(
+        f"configs/experiments/ablation.py: config.cells must include {ablation_config.OURS} when "
+        f"config.stage2_steps={self.steps} differs from ours' stage 2 ({self.config.ours.stage2_steps} steps): "
+        "it is then trained here, and the figure reads it"
+      )
     model = self.config.ours.stage2.model
     if not (model.use_cdsc and model.use_sopt):
       raise ValueError(
@@ -163,7 +174,7 @@ class Ablation:
     timings = json.loads(self.timings_path.read_text()) if self.timings_path.exists() else {}
     self.ours.run()
     for cell in self.config.cells:
-      if cell != ablation_config.OURS:
+      if self.cell_dirs(cell)["stage2"] != self.ours.stage2_dir:
         self.run_cell(cell, timings)
     demo_lib.write_json(self.timings_path, timings)
     if self.config.figure.num_frames > 0:
@@ -178,7 +189,7 @@ class Ablation:
     """Writes `ablation/features.npz`: the figure's maps of the first test frames with the UAV slot filled."""
     figure = self.config.figure
     slot = int(figure.uav_slot)
-    c = self.eval_config(self.ours.merged_dir)
+    c = self.eval_config(self.cell_dirs(ablation_config.OURS)["merged"])
     if slot >= c.data.max_uavs:
       raise ValueError(
         f"configs/experiments/ablation.py: config.figure.uav_slot={slot} but the evaluation has "
@@ -188,7 +199,7 @@ class Ablation:
     source = pipeline.open_split(c.data.data_dir, c.eval.split)
     index, _ = evaluate_lib.select_frames(c, source)
     batch_size, dataset = evaluate_lib.eval_dataset(c, source, index)
-    merged_dirs = {"ours": self.ours.merged_dir}
+    merged_dirs = {"ours": self.cell_dirs(ablation_config.OURS)["merged"]}
     if figure.cdsc_off_cell:
       merged_dirs["cdsc_off"] = self.cell_dirs(figure.cdsc_off_cell)["merged"]
     loaded = {}
@@ -267,7 +278,7 @@ class Ablation:
       summary = json.loads((dirs["stage2"] / "summary.json").read_text())
       seconds = (
         demo_timings.get("stage2", {}).get("seconds")
-        if cell == ablation_config.OURS
+        if dirs["stage2"] == self.ours.stage2_dir
         else timings.get(cell, {}).get("stage2_seconds")
       )
       rows.append(
@@ -305,17 +316,23 @@ class Ablation:
       if c2.lr_decay_fractions
       else f"epochs {tuple(c2.lr_decay_epochs)}"
     )
+    ours_cell = (
+      "CDSC ✓ + SOPT ✓ is ours' own stage 2 (`stage2/`)."
+      if self.ours_is_a_cell
+      else f"CDSC ✓ + SOPT ✓ is trained here like the other cells (`ablation/{ablation_config.OURS}/`): Table V's "
+      f"length (`config.stage2_steps`) is not ours' stage 2's ({self.config.ours.stage2_steps} steps)."
+    )
     lines = [
       "# Table V: ablation of CDSC and SOPT (gair_jax)",
       "",
       f"Config `configs/experiments/ablation.py:{self.config.variant}`; synthetic preset `{self.config.ours.preset}`. "
-      f"Every cell: stage 2 from ours' stage 1 (`stage1/`, {stage1_steps} steps), {self.config.ours.stage2_steps} "
+      f"Every cell: stage 2 from ours' stage 1 (`stage1/`, {stage1_steps} steps), {self.steps} "
       f"steps of ours' stage-2 schedule (Adam {c2.learning_rate:g}, x{c2.lr_decay_factor:g} at {decays}, "
       f"batch {self.config.ours.stage2.data.batch_size}), "
       "merged, evaluated with 3 V + 2 U on the same test frames: "
       + ", ".join(f"{n} frames / {g} GT boxes" for n, g in frames)
       + " (`check_same_frames`: the same counts, and example lists and label digests where recorded)"
-      + ". CDSC ✓ + SOPT ✓ is ours' own stage 2 (`stage2/`). CDSC −: the UAV encoder's BEV map goes to the frozen "
+      + f". {ours_cell} CDSC −: the UAV encoder's BEV map goes to the frozen "
       "fusion as it is, bilinearly resampled onto the vehicle grid (no 1×1 convs, no ConvNeXt blocks). SOPT −: no SOPT, "
       "no L_offset, no L_z_align, no t_z calibration. AP in %, VOC all-point, global sort; paper: OPV2V-Air.",
       "",

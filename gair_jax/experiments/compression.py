@@ -107,6 +107,7 @@ class Compression:
     c.train.learning_rate = float(cfg.learning_rate)
     c.train.lr_decay_fractions = tuple(cfg.lr_decay_fractions)
     c.train.checkpoint_every = int(cfg.checkpoint_every)
+    c.train.xla_optimizations = bool(cfg.xla_optimizations)
     return c
 
   def evaluate(self, ratio: int) -> None:

@@ -116,6 +116,12 @@ def restore_train_state(manager: ocp.CheckpointManager, abstract_state: dict) ->
   return {**restored["variables"], **restored["opt"]}
 
 
+def saved_config(manager: ocp.CheckpointManager) -> ml_collections.ConfigDict:
+  """The config saved with the manager's latest step (as written, without model defaults filled in)."""
+  restored = manager.restore(manager.latest_step(), args=ocp.args.Composite(config=ocp.args.JsonRestore()))
+  return config_from_json(restored["config"])
+
+
 def save_variables(out_dir, step: int, variables: dict, config: ml_collections.ConfigDict) -> None:
   """Writes a model-only checkpoint (`variables` + `config`) at `out_dir`."""
   manager = make_manager(out_dir, max_to_keep=1)

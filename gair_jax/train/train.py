@@ -57,7 +57,6 @@ import os
 import pathlib
 import sys
 import time
-from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -87,19 +86,11 @@ from gair_jax.train import warm_start
 _COMPILED: dict[str, "Compiled"] = {}
 
 
-# XLA options for a program a run executes once (the variables' init): the optimisation passes cost far more
-# than they save there (the tiny model's init compiles in 22 s with them, 4.8 s without, on 2 CPU cores).
+# XLA options for a program a run executes once or a few times (the variables' init; the train step when
+# `train.xla_optimizations` is off): the optimisation passes cost far more than they save there. On 2 CPU
+# cores the tiny model's init compiles in 22 s with them, 4.8 s without; its stage-1 train step in 27.5 s
+# with them (0.18 s a step), 13.8 s without (0.38 s a step), both with another job beside them.
 RUN_ONCE_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
-
-
-def compile_without_optimizations(fn: Callable, **jit_kwargs) -> Callable:
-  """``fn`` jitted with ``jit_kwargs`` and compiled for each call's arguments with `RUN_ONCE_COMPILER_OPTIONS`."""
-  jitted = jax.jit(fn, **jit_kwargs)
-
-  def run(*args):
-    return jitted.lower(*args).compile(compiler_options=RUN_ONCE_COMPILER_OPTIONS)(*args)
-
-  return run
 
 
 class Compiled:
@@ -154,13 +145,14 @@ class Compiled:
       params, batch = mixed_precision.cast_inputs(variables["params"], batch, dtype)
       return mixed_precision.outputs_to_float32(self.model.apply({**variables, "params": params}, batch, train=False))
 
-    self.init = compile_without_optimizations(init, out_shardings=self.replicated)
+    self.init = jax.jit(init, out_shardings=self.replicated, compiler_options=RUN_ONCE_COMPILER_OPTIONS)
     self.opt_init = jax.jit(self.tx.init, out_shardings=self.replicated)
     self.step = jax.jit(
       step,
       in_shardings=(self.replicated, self.batch_sharding),
       out_shardings=(self.replicated, self.replicated),
       donate_argnums=0,
+      compiler_options=None if config.train.get("xla_optimizations", True) else RUN_ONCE_COMPILER_OPTIONS,
     )
     self.forward = jax.jit(forward)
     # The training-mode forward and loss alone (batch statistics, no gradient): the reference
@@ -183,6 +175,7 @@ def compiled_for(config: ml_collections.ConfigDict, steps_per_epoch: int, mesh: 
         steps_per_epoch,
         list(train.frozen_modules),
       ],
+      "xla_optimizations": bool(train.get("xla_optimizations", True)),
       "devices": [d.id for d in mesh.devices.flat],
     },
     sort_keys=True,
@@ -362,6 +355,11 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
   data_iter.set_state(start_position)
 
   if resuming:
+    saved = checkpoint.saved_config(manager)
+    saved_steps_per_epoch, _ = train_state.resolve_schedule_steps(saved.train, num_samples, saved.data.batch_size)
+    train_state.check_schedule_matches(
+      saved.train, saved_steps_per_epoch, config.train, steps_per_epoch, manager.latest_step(), manager.directory
+    )
     state = checkpoint.restore_train_state(manager, abstract_state(compiled, config, first_batch))
     warm_report = {}
   else:

@@ -62,6 +62,43 @@ def learning_rate_schedule(train_config: ml_collections.ConfigDict, steps_per_ep
   return optax.piecewise_constant_schedule(train_config.learning_rate, boundaries)
 
 
+def check_schedule_matches(
+  saved_train: ml_collections.ConfigDict,
+  saved_steps_per_epoch: int,
+  train_config: ml_collections.ConfigDict,
+  steps_per_epoch: int,
+  done_steps: int,
+  where: str,
+) -> None:
+  """Raises unless the saved run's rate equals this config's at every step it already took.
+
+  A resumed run then equals a fresh run of the new config: a run may be
+  lengthened (more `train.steps` or epochs) while its decays still lie ahead,
+  but not once a decay it took would move. Both schedules are evaluated at
+  steps `0 .. done_steps - 1`.
+
+  Args:
+    saved_train / saved_steps_per_epoch: `config.train` of the checkpoint being resumed, and its epoch length.
+    train_config / steps_per_epoch: the same of the config resuming it.
+    done_steps: the checkpoint's step.
+    where: the checkpoint folder, for the message.
+  """
+  steps = np.arange(done_steps)
+  saved = np.asarray(learning_rate_schedule(saved_train, saved_steps_per_epoch)(steps))
+  now = np.asarray(learning_rate_schedule(train_config, steps_per_epoch)(steps))
+  differ = np.flatnonzero(~np.isclose(saved, now, rtol=1e-6, atol=0.0))
+  if differ.size:
+    first = int(differ[0])
+    raise ValueError(
+      f"{where}: cannot resume at step {done_steps}: config.train's learning-rate schedule differs from the "
+      f"saved run's at step {first} ({now[first]:g} now, {saved[first]:g} when it was trained; saved "
+      f"learning_rate={saved_train.learning_rate}, steps={saved_train.steps}, epochs={saved_train.get('epochs')}, "
+      f"decays at steps {lr_decay_steps(saved_train, saved_steps_per_epoch)} vs now "
+      f"{lr_decay_steps(train_config, steps_per_epoch)}). Train in a fresh workdir, or resume with the saved "
+      "run's train.steps / lr_decay_* / learning_rate."
+    )
+
+
 def param_labels(params, frozen_modules) -> dict:
   """`'frozen'` / `'trainable'` label per leaf of `params`, from its top-level name."""
   frozen = set(frozen_modules)
