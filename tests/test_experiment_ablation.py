@@ -31,13 +31,9 @@ def test_ablation_tiny_runs_every_cell_and_resumes(tiny_tfds, copy_tiny_table2):
   config = ablation_config.get_config("tiny")
   config.ours.data_dir = str(tiny_tfds)
   ours_before = _stamps(workdir)
-  jax.config.update("jax_disable_most_optimizations", True)  # a few steps per cell: compiling dominates
-  try:
-    markdown = ablation.run(config, workdir)
-    after_first = _stamps(workdir)
-    ablation.run(config, workdir)
-  finally:
-    jax.config.update("jax_disable_most_optimizations", False)
+  markdown = ablation.run(config, workdir)
+  after_first = _stamps(workdir)
+  ablation.run(config, workdir)
 
   # Ours' runs (the CDSC + SOPT cell) are reused, never redone; a second run redoes nothing.
   assert all(after_first[p] == t for p, t in ours_before.items())

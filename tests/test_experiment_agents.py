@@ -104,55 +104,50 @@ def test_agents_tiny_same_frames_every_cell_and_resumes(tiny_tfds, copy_tiny_tab
   config = agents_config.get_config("tiny")
   config.ours.data_dir = str(tiny_tfds)
   study = agents_lib.Agents(config, workdir)
-  jax.config.update("jax_disable_most_optimizations", True)
-  try:
-    markdown = agents_lib.run(config, workdir)
-    cells = agents_lib.cells(config)
-    assert len(cells) == 2 + 9
-    results = {cell: json.loads(study.results_path(*cell).read_text()) for cell in cells}
-    assert (
-      len({(tuple(r["frames"]["examples"]), r["num_gt"], r["inputs_sha256"]["gt_boxes"]) for r in results.values()})
-      == 1
-    )
-    for (vehicles, uavs), r in results.items():
-      assert r["agents"]["senders"] == [vehicles, uavs]
-      assert r["agents"]["max_vehicles"] == 3 and r["agents"]["max_uavs"] == 2
-      assert r["frames"]["require_agents"] == [3, 2] and r["num_frames"] == 2
-      for mode in ("bev", "3d"):
-        assert all(0.0 <= ap <= 1.0 for ap in r["ap"][mode].values())
-    summary = json.loads((workdir / "agents.json").read_text())
-    assert len(summary["cells"]) == len(cells) and summary["num_gt"] == results[(3, 2)]["num_gt"] > 0
-    text = markdown.read_text()
-    assert text.count("| V \\ U | 0 | 1 | 2 |") == len(agents_lib.METRICS)
-    for row in ("| 0 | — |", "| 1 |", "| 2 |", "| 3 |"):
-      assert row in text
-    assert "(63)" in text and "(39)" in text  # the paper's 1 V + 2 U and 3 V + 0 U beside ours
-    assert (workdir / "agents.png").stat().st_size > 1000
+  markdown = agents_lib.run(config, workdir)
+  cells = agents_lib.cells(config)
+  assert len(cells) == 2 + 9
+  results = {cell: json.loads(study.results_path(*cell).read_text()) for cell in cells}
+  assert (
+    len({(tuple(r["frames"]["examples"]), r["num_gt"], r["inputs_sha256"]["gt_boxes"]) for r in results.values()}) == 1
+  )
+  for (vehicles, uavs), r in results.items():
+    assert r["agents"]["senders"] == [vehicles, uavs]
+    assert r["agents"]["max_vehicles"] == 3 and r["agents"]["max_uavs"] == 2
+    assert r["frames"]["require_agents"] == [3, 2] and r["num_frames"] == 2
+    for mode in ("bev", "3d"):
+      assert all(0.0 <= ap <= 1.0 for ap in r["ap"][mode].values())
+  summary = json.loads((workdir / "agents.json").read_text())
+  assert len(summary["cells"]) == len(cells) and summary["num_gt"] == results[(3, 2)]["num_gt"] > 0
+  text = markdown.read_text()
+  assert text.count("| V \\ U | 0 | 1 | 2 |") == len(agents_lib.METRICS)
+  for row in ("| 0 | — |", "| 1 |", "| 2 |", "| 3 |"):
+    assert row in text
+  assert "(63)" in text and "(39)" in text  # the paper's 1 V + 2 U and 3 V + 0 U beside ours
+  assert (workdir / "agents.png").stat().st_size > 1000
 
-    # A masked slot is a removed one: the 1 V + 1 U cell's detections equal those of a 1 + 1 slot batch.
-    cell_config = study.eval_config(1, 1)
-    source = pipeline.open_split(tiny_tfds, "test")
-    index, _ = evaluate.select_frames(cell_config, source)
-    _, dataset = evaluate.eval_dataset(cell_config, source, index)
-    batch = next(iter(dataset))
-    run_config, variables, _ = evaluate._load_checkpoint(workdir / "merged")
-    settings = evaluate.postprocess.settings_from_config(cell_config)
-    detect = evaluate._detector(
-      json.dumps(evaluate.checkpoint.config_to_json(run_config.model), sort_keys=True), settings
+  # A masked slot is a removed one: the 1 V + 1 U cell's detections equal those of a 1 + 1 slot batch.
+  cell_config = study.eval_config(1, 1)
+  source = pipeline.open_split(tiny_tfds, "test")
+  index, _ = evaluate.select_frames(cell_config, source)
+  _, dataset = evaluate.eval_dataset(cell_config, source, index)
+  batch = next(iter(dataset))
+  run_config, variables, _ = evaluate._load_checkpoint(workdir / "merged")
+  settings = evaluate.postprocess.settings_from_config(cell_config)
+  detect = evaluate._detector(
+    json.dumps(evaluate.checkpoint.config_to_json(run_config.model), sort_keys=True), settings
+  )
+  masked = jax.device_get(detect(variables, evaluate.mask_senders(batch, 1, 1)))
+  removed = {k: v[:, :1] if k.startswith(("veh_", "uav_")) else v for k, v in batch.items()}  # agent axis 1
+  removed = jax.device_get(detect(variables, removed))
+  np.testing.assert_array_equal(masked["mask"].sum(-1), removed["mask"].sum(-1))
+  for i in range(len(masked["mask"])):
+    np.testing.assert_allclose(
+      np.sort(masked["scores"][i][masked["mask"][i]]), np.sort(removed["scores"][i][removed["mask"][i]]), atol=1e-5
     )
-    masked = jax.device_get(detect(variables, evaluate.mask_senders(batch, 1, 1)))
-    removed = {k: v[:, :1] if k.startswith(("veh_", "uav_")) else v for k, v in batch.items()}  # agent axis 1
-    removed = jax.device_get(detect(variables, removed))
-    np.testing.assert_array_equal(masked["mask"].sum(-1), removed["mask"].sum(-1))
-    for i in range(len(masked["mask"])):
-      np.testing.assert_allclose(
-        np.sort(masked["scores"][i][masked["mask"][i]]), np.sort(removed["scores"][i][removed["mask"][i]]), atol=1e-5
-      )
 
-    # A second run evaluates nothing.
-    stamps = {p: p.stat().st_mtime_ns for p in workdir.glob("**/results.json")}
-    stamps.update({p: p.stat().st_mtime_ns for p in workdir.glob("**/summary.json")})
-    agents_lib.run(config, workdir)
-    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
-  finally:
-    jax.config.update("jax_disable_most_optimizations", False)
+  # A second run evaluates nothing.
+  stamps = {p: p.stat().st_mtime_ns for p in workdir.glob("**/results.json")}
+  stamps.update({p: p.stat().st_mtime_ns for p in workdir.glob("**/summary.json")})
+  agents_lib.run(config, workdir)
+  assert {p: p.stat().st_mtime_ns for p in stamps} == stamps

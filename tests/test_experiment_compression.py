@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 
-import jax
 import numpy as np
 import pytest
 from flax import traverse_util
@@ -24,11 +23,7 @@ from gair_jax.train import checkpoint
 def study(tiny_tfds, copy_tiny_table2):
   config = compression_config.get_config("tiny")
   config.ours.data_dir = str(tiny_tfds)
-  jax.config.update("jax_disable_most_optimizations", True)
-  try:
-    yield config, copy_tiny_table2, compression.run(config, copy_tiny_table2)
-  finally:
-    jax.config.update("jax_disable_most_optimizations", False)
+  yield config, copy_tiny_table2, compression.run(config, copy_tiny_table2)
 
 
 def _flat(tree) -> dict:

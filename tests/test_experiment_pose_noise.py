@@ -100,35 +100,30 @@ def test_runs_evaluate_sigma_zero_once_and_config_checks_name_the_field(tmp_path
 
 def test_pose_noise_tiny_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
   """Every method at every (sigma, seed), the draws shared, a table, a plot; a rerun evaluates nothing."""
-  import jax
 
   workdir = copy_tiny_table2
   config = pose_noise_config.get_config("tiny")
   config.ours.data_dir = str(tiny_tfds)
-  jax.config.update("jax_disable_most_optimizations", True)
-  try:
-    markdown = pose_noise_lib.run(config, workdir)
-    data = json.loads((workdir / "pose_noise.json").read_text())
-    assert data["checks"] == {
-      "same_poses_for_every_method": True,
-      "seeds_give_different_poses": True,
-      "same_frames_and_labels": True,
-    }
-    assert list(data["methods"]) == list(config.methods) and data["num_frames"] == 2 and data["num_gt"] > 0
-    for entry in data["methods"].values():
-      for curve in entry["curves"].values():
-        assert curve["sigma"] == [0.0, 0.6]
-        assert all(0.0 <= ap <= 100.0 for per_seed in curve["per_seed"] for ap in per_seed)
-        assert [len(v) for v in curve["per_seed"]] == [1, 2] and curve["std"][0] == 0.0
-    text = markdown.read_text()
-    for label in ("OpenCOOD-Air (ours)", "HEAL", "V2VNet", "V2X-ViT", "CoBEVT", "Where2comm"):
-      assert text.count(f"| {label} |") == len(pose_noise_lib.METRICS)
-    assert "| σ = 0 | σ = 0.6 | retained at σ = 0.6 |" in text
-    assert (workdir / "pose_noise.png").stat().st_size > 1000
-    stamps = {p: p.stat().st_mtime_ns for p in workdir.glob("**/results.json")}
-    stamps.update({p: p.stat().st_mtime_ns for p in workdir.glob("**/summary.json")})
-    assert len(list((workdir / "pose_noise").glob("*/*/eval/results.json"))) == len(config.methods) * 3
-    pose_noise_lib.run(config, workdir)
-    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
-  finally:
-    jax.config.update("jax_disable_most_optimizations", False)
+  markdown = pose_noise_lib.run(config, workdir)
+  data = json.loads((workdir / "pose_noise.json").read_text())
+  assert data["checks"] == {
+    "same_poses_for_every_method": True,
+    "seeds_give_different_poses": True,
+    "same_frames_and_labels": True,
+  }
+  assert list(data["methods"]) == list(config.methods) and data["num_frames"] == 2 and data["num_gt"] > 0
+  for entry in data["methods"].values():
+    for curve in entry["curves"].values():
+      assert curve["sigma"] == [0.0, 0.6]
+      assert all(0.0 <= ap <= 100.0 for per_seed in curve["per_seed"] for ap in per_seed)
+      assert [len(v) for v in curve["per_seed"]] == [1, 2] and curve["std"][0] == 0.0
+  text = markdown.read_text()
+  for label in ("OpenCOOD-Air (ours)", "HEAL", "V2VNet", "V2X-ViT", "CoBEVT", "Where2comm"):
+    assert text.count(f"| {label} |") == len(pose_noise_lib.METRICS)
+  assert "| σ = 0 | σ = 0.6 | retained at σ = 0.6 |" in text
+  assert (workdir / "pose_noise.png").stat().st_size > 1000
+  stamps = {p: p.stat().st_mtime_ns for p in workdir.glob("**/results.json")}
+  stamps.update({p: p.stat().st_mtime_ns for p in workdir.glob("**/summary.json")})
+  assert len(list((workdir / "pose_noise").glob("*/*/eval/results.json"))) == len(config.methods) * 3
+  pose_noise_lib.run(config, workdir)
+  assert {p: p.stat().st_mtime_ns for p in stamps} == stamps

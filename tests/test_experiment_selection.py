@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 
-import jax
 import pytest
 
 from configs.experiments import selection as selection_config
@@ -22,13 +21,9 @@ def test_selection_tiny_scores_every_candidate_on_validate_and_resumes(tiny_tfds
   config = selection_config.get_config("tiny")
   config.ours.data_dir = str(tiny_tfds)
   ours_before = _stamps(workdir)
-  jax.config.update("jax_disable_most_optimizations", True)  # a few steps: compiling dominates
-  try:
-    markdown = selection.run(config, workdir)
-    after_first = _stamps(workdir)
-    selection.run(config, workdir)
-  finally:
-    jax.config.update("jax_disable_most_optimizations", False)
+  markdown = selection.run(config, workdir)
+  after_first = _stamps(workdir)
+  selection.run(config, workdir)
 
   assert all(after_first[p] == t for p, t in ours_before.items())  # ours' runs reused, never redone
   assert _stamps(workdir) == after_first  # a second run redoes nothing
