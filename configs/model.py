@@ -142,6 +142,9 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
   m.compression_ratio = 1
   # Also send the map at 1 / stride of its resolution (for ratios beyond C); used only when compression_ratio > 1.
   m.compression_stride = 1
+  # Build the compressor even at compression_ratio = 1 (all C channels sent, full resolution): Table IV's
+  # control row, the same trained adapter in front of the frozen fusion with nothing compressed.
+  m.compressor_at_ratio_1 = False
   # Convolutions (gair_jax.models.conv): "gemm" = GEMM-gradient forms for XLA:CPU, "xla" =
   # plain lax convolutions (cuDNN / TPU), "auto" = "gemm" on the CPU backend, else "xla".
   m.conv_impl = "auto"

@@ -25,10 +25,11 @@ from gair_jax.train import checkpoint
 from gair_jax.train import losses
 from gair_jax.train import merge
 from gair_jax.train import train
+from gair_jax import xla_options
 
 SWITCHES = list(itertools.product((False, True), repeat=2))  # (use_cdsc, use_sopt)
 SWITCH_IDS = [f"cdsc{int(c)}_sopt{int(s)}" for c, s in SWITCHES]
-FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+FAST_COMPILE = xla_options.RUN_ONCE_COMPILER_OPTIONS
 
 
 def _stage2_config(use_cdsc: bool, use_sopt: bool):

@@ -24,8 +24,9 @@ from gair_jax.train import losses
 from gair_jax.train import train
 from gair_jax.train import train_state
 from gair_jax.train import warm_start
+from gair_jax import xla_options
 
-FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+FAST_COMPILE = xla_options.RUN_ONCE_COMPILER_OPTIONS
 MERGED_GROUPS = ("veh_encoder", "uav_encoder", "cdsc", "fusion", "shrink", "head")
 
 
@@ -138,6 +139,10 @@ def test_compressor_group_and_errors_name_the_field():
   assert _param_shapes(_model_config(64, 2), batch)["params"]["compressor"]["decoder_up"]["kernel"] == (2, 2, 1, 16)
   with pytest.raises(ValueError, match=r"compression_ratio=64 with compression_stride=1"):
     _param_shapes(_model_config(64), batch)
+  # Table IV's control: the compressor at ratio 1 sends all C channels at full resolution.
+  control = _model_config()
+  control.compressor_at_ratio_1 = True
+  assert _param_shapes(control, batch)["params"]["compressor"]["encoder"]["conv"]["kernel"] == (3, 3, 16, 16)
 
 
 def test_model_compresses_collaborators_only():

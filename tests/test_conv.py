@@ -16,9 +16,10 @@ from gair_jax import models
 from gair_jax.data import synthetic
 from gair_jax.models import conv
 from gair_jax.train import losses
+from gair_jax import xla_options
 
 # XLA's backend optimisations off: compiles ~3x faster; these tests check values, not speed.
-FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+FAST_COMPILE = xla_options.RUN_ONCE_COMPILER_OPTIONS
 
 # (kernel, C_in, C_out, groups, stride, padding): dense, grouped, depthwise and 1x1 forms.
 CONV_CASES = [

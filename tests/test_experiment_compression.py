@@ -1,7 +1,8 @@
 """`python -m gair_jax.experiments compression` on `tiny`, from a copy of the session's tiny Table II workdir.
 
-The merged model there is the 1x row; each other ratio trains only its
-compressor (two steps) from it and is evaluated on the same two test frames.
+The merged model there is the 1x row; the 1x control and each other ratio
+train only their compressor (two steps) from it and are evaluated on the same
+two test frames.
 Compiled with XLA's optimisations off, as conftest's `tiny_table2`.
 """
 
@@ -34,7 +35,8 @@ def test_compression_tiny_writes_table_iv_and_resumes(study):
   config, workdir, markdown = study
   assert markdown == workdir / "compression.md"
   rows = json.loads((workdir / "compression.json").read_text())
-  assert [r["ratio"] for r in rows] == list(config.ratios) == [1, 4, 64]
+  assert list(config.ratios) == [1, 64] and config.trained_ratio_1
+  assert [(r["ratio"], r["trained"]) for r in rows] == [(1, False), (1, True), (64, True)]
   # The same test frames and boxes in every row; APs are fractions.
   assert len({(r["num_frames"], r["num_gt"]) for r in rows}) == 1
   assert rows[0]["num_frames"] == config.ours.eval.eval.max_frames
@@ -47,26 +49,31 @@ def test_compression_tiny_writes_table_iv_and_resumes(study):
   for row in rows:
     assert row["bytes_float32"] * row["ratio"] == rows[0]["bytes_float32"]
     assert row["bytes_float16"] * 2 == row["bytes_float32"]
-  assert rows[1]["message_shape"] == [32, 32, 4] and rows[1]["stride"] == 1
+  assert rows[1]["message_shape"] == [32, 32, 16] and rows[1]["stride"] == 1
   assert rows[2]["message_shape"] == [16, 16, 1] and rows[2]["stride"] == 2
-  # 1x is the merged model itself; every other ratio trained the same number of steps.
+  # 1x is the merged model itself; the control and every other ratio trained the same number of steps.
   assert rows[0]["checkpoint"] == str(workdir / "merged") and rows[0]["steps"] == 0
   assert [r["steps"] for r in rows[1:]] == [config.steps] * 2
 
   text = markdown.read_text()
-  for label in ("| 1x (original) |", "| 4x |", "| 64x (1/2 resolution) |", "| 71 / 57 |", "| 67 / 51 |", "| 42 / 24 |"):
+  for label in ("| 1x (original) |", "| 1x (trained, not compressed) |", "| 64x (1/2 resolution) |", "| 42 / 24 |"):
     assert label in text
-  for line in text.splitlines():
-    if line.startswith("| ") and not line.startswith("| compression"):
-      assert line.count("|") == 13 and "nan" not in line, line
+  assert "kept (% of 1x (original)) | kept (% of 1x (trained, not compressed)) |" in text
+  table = [line for line in text.splitlines() if line.startswith("| ") and not line.startswith("| compression")]
+  assert len(table) == 3
+  for line in table:
+    assert line.count("|") == 14 and "nan" not in line, line
+  # The paper has no control row: its paper cells are empty; the original's are the paper's 1x.
+  assert table[0].endswith("| 71 / 57 | 100 / 100 |") and table[1].endswith("| — | — |")
   assert (workdir / "compression.png").stat().st_size > 1000
 
   # Only the compressor trained: every merged group is bit-identical, params and batch statistics.
   merged, _, _ = checkpoint.load_variables(workdir / "merged")
-  for ratio in (4, 64):
-    train_dir = workdir / "compression" / f"ratio_{ratio}" / "train"
+  for ratio, folder in ((1, "ratio_1_trained"), (64, "ratio_64")):
+    train_dir = workdir / "compression" / folder / "train"
     trained, run_config, _ = checkpoint.load_variables(train_dir)
     assert run_config.model.compression_ratio == ratio
+    assert run_config.model.compressor_at_ratio_1 == (ratio == 1)
     assert (run_config.data.max_vehicles, run_config.data.max_uavs) == tuple(config.train_agents)
     assert set(trained["params"]) == set(merged["params"]) | {"compressor"}
     for collection in ("params", "batch_stats"):

@@ -25,9 +25,10 @@ from gair_jax.models import lift_splat
 from gair_jax.models import fusion
 from gair_jax.models import sopt
 from gair_jax.models import warp
+from gair_jax import xla_options
 
 IMAGE_HW = (96, 128)
-FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+FAST_COMPILE = xla_options.RUN_ONCE_COMPILER_OPTIONS
 # Camera looking along the agent's +x axis: OpenCV x -> agent -y, y -> -z, z -> +x.
 FORWARD_CAMERA = np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], np.float32)
 

@@ -5,7 +5,8 @@ r"""Table IV: AP of OpenCOOD-Air when what every collaborator sends is compresse
 
 OpenCOOD-Air's main job (`ours`, the Table II one, so the same workdir serves
 both and nothing trains twice) gives the merged model; that model as it is is
-the 1x row (no compressor). For every other ratio HEAL's naive compressor
+the 1x row (no compressor). For every other ratio, and for ratio 1 itself as
+the control row (`trained_ratio_1`), HEAL's naive compressor
 (`gair_jax/models/compressor.py`) is trained on the merged model's data (vehicle
 ego, 3 V + 2 U) with every other parameter group frozen, for `steps` steps of
 the same schedule, starting from `WORKDIR/merged`; then each is evaluated
@@ -41,6 +42,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   # channels (C = 32 in `small`, 16 in `tiny`) is also sent at half (or less) resolution: the
   # smallest `model.compression_stride` that makes C x stride^2 / ratio whole channels.
   c.ratios = (1, 4, 8, 16, 64)
+  # The control row `1x (trained, not compressed)`: the compressor at ratio 1 (all C channels sent, full
+  # resolution; `model.compressor_at_ratio_1`) trained exactly as every ratio. It tells what compression
+  # costs from what the compressors' extra collaborative training (an adapter before the frozen fusion) buys.
+  c.trained_ratio_1 = True
   # Training of each compressor (ratio > 1): the same steps, batch and schedule for every ratio.
   # `small`: 500 steps (about 11 min per ratio on this 2-core CPU; docs/experiments/compression.md).
   c.steps = 500
@@ -56,5 +61,6 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c.steps = 2
     c.xla_optimizations = False
     c.checkpoint_every = 2
-    c.ratios = (1, 4, 64)  # channel-only and channel + stride 2: both compressor forms, two compiles
+    # The trained 1x control (channel-only form) and 64x (channel + stride 2): both compressor forms, two compiles.
+    c.ratios = (1, 64)
   return c

@@ -48,12 +48,11 @@ from absl import flags
 from absl import logging
 from ml_collections import config_flags
 
-from gair_jax import agents, geometry, models
+from gair_jax import agents, geometry, models, xla_options
 from gair_jax.data import augment, pipeline
 from gair_jax.evaluate import metrics, postprocess
 from gair_jax.evaluate import plots
 from gair_jax.train import checkpoint
-from gair_jax.train import train as train_lib
 
 EVAL_SUBDIR = "eval"
 MODE_NAMES = {"bev": "BEV (2D)", "3d": "3D"}
@@ -97,13 +96,13 @@ def _check_matches_training(config, run_config, checkpoint_dir) -> None:
 def _detector(model_config_json: str, settings: postprocess.PostprocessSettings, xla_optimizations: bool = True):
   """Jitted ``(variables, batch) -> detections`` of a model config (cached, so repeated runs share compiles).
 
-  Without `xla_optimizations` it is compiled with `train.RUN_ONCE_COMPILER_OPTIONS`.
+  Without `xla_optimizations` it is compiled with `xla_options.RUN_ONCE_COMPILER_OPTIONS`.
   """
   model_config = checkpoint.config_from_json(json.loads(model_config_json))
   model = models.build_model(model_config)
   anchors = models.anchors.make_anchors(model_config)
 
-  @functools.partial(jax.jit, compiler_options=None if xla_optimizations else train_lib.RUN_ONCE_COMPILER_OPTIONS)
+  @functools.partial(jax.jit, compiler_options=xla_options.compiler_options(xla_optimizations))
   def detect(variables, batch):
     return postprocess.postprocess(model.apply(variables, batch, train=False), anchors, settings)
 

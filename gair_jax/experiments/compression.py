@@ -4,8 +4,10 @@ Layout of the workdir: OpenCOOD-Air's main job in the root (`gair_jax.demo.Demo`
 `merged/`, `eval_v2v2u/`, ...), shared with Table II; then
 `compression/ratio_R/{train,eval_v2v2u}/` for every ratio R > 1, and
 `compression.md`, `compression.json`, `compression.png`. The 1x row is the
-merged model as it is (`merged/`, `eval_v2v2u/`): it has no compressor. Every
-run whose output exists is skipped, so the command resumes.
+merged model as it is (`merged/`, `eval_v2v2u/`): it has no compressor. With
+`trained_ratio_1` the control row, a compressor at ratio 1 trained exactly as
+the others (it sends all C channels), is in `compression/ratio_1_trained/`.
+Every run whose output exists is skipped, so the command resumes.
 """
 
 from __future__ import annotations
@@ -33,6 +35,10 @@ from gair_jax.experiments import outputs
 COMBINATION = "v2v2u"
 THRESHOLDS = ("0.5", "0.7")
 
+# A row of the table: (ratio, trained). (1, False) is the merged model as it is; every other row trains a
+# compressor at that ratio, (1, True) being the control that compresses nothing.
+Row = tuple[int, bool]
+
 
 def map_shape(model_config: ml_collections.ConfigDict) -> tuple[int, int, int]:
   """``(H, W, C)`` of the BEV map an agent sends uncompressed (the one `table2.bytes_per_agent` counts)."""
@@ -59,23 +65,34 @@ class Compression:
     self.root = self.workdir / "compression"
     self.timings_path = self.root / "timings.json"
 
-  def train_dir(self, ratio: int) -> pathlib.Path:
-    return self.ours.merged_dir if ratio == 1 else self.root / f"ratio_{ratio}" / "train"
+  def table_rows(self) -> list[Row]:
+    """The rows in table order: `ratios`, with the trained 1x control after the 1x row when asked for."""
+    rows = [(int(r), r > 1) for r in self.config.ratios]
+    if self.config.trained_ratio_1:
+      rows.insert(1 if (1, False) in rows else 0, (1, True))
+    return rows
 
-  def eval_dir(self, ratio: int) -> pathlib.Path:
-    return self.ours.eval_dirs[COMBINATION] if ratio == 1 else self.root / f"ratio_{ratio}" / f"eval_{COMBINATION}"
+  def _run_dir(self, row: Row) -> pathlib.Path:
+    ratio, _ = row
+    return self.root / ("ratio_1_trained" if ratio == 1 else f"ratio_{ratio}")
 
-  def _trained(self, ratio: int) -> bool:
-    return training_logs.trained_steps(self.train_dir(ratio)) == self.config.steps
+  def train_dir(self, row: Row) -> pathlib.Path:
+    return self._run_dir(row) / "train" if row[1] else self.ours.merged_dir
 
-  def _evaluated(self, ratio: int) -> bool:
-    return (self.eval_dir(ratio) / "eval" / "results.json").exists()
+  def eval_dir(self, row: Row) -> pathlib.Path:
+    return self._run_dir(row) / f"eval_{COMBINATION}" if row[1] else self.ours.eval_dirs[COMBINATION]
+
+  def _trained(self, row: Row) -> bool:
+    return training_logs.trained_steps(self.train_dir(row)) == self.config.steps
+
+  def _evaluated(self, row: Row) -> bool:
+    return (self.eval_dir(row) / "eval" / "results.json").exists()
 
   def train_config(self, ratio: int, merged_config: ml_collections.ConfigDict, groups) -> ml_collections.ConfigDict:
     """The compressor's training config: the merged model's model, data and loss; only `compressor` trains.
 
     Args:
-      ratio: the compression ratio (> 1).
+      ratio: the compression ratio (1 builds the compressor anyway: the control row).
       merged_config: the merged run's config (`checkpoint.load_variables`).
       groups: the merged model's parameter groups, all frozen.
     """
@@ -96,6 +113,7 @@ class Compression:
     c.stage = f"compression {ratio}x"
     c.model.compression_ratio = int(ratio)
     c.model.compression_stride = int(stride)
+    c.model.compressor_at_ratio_1 = ratio == 1
     c.model.use_sopt = False
     c.data.data_dir = str(self.ours.tfds)
     c.data.ego_kind = "vehicle"
@@ -110,10 +128,10 @@ class Compression:
     c.train.xla_optimizations = bool(cfg.xla_optimizations)
     return c
 
-  def evaluate(self, ratio: int) -> None:
-    c = self.ours.eval_config(COMBINATION)  # the 1x row's evaluation, on this ratio's checkpoint
-    c.eval.checkpoint_dir = str(self.train_dir(ratio))
-    evaluate_lib.evaluate(c, self.eval_dir(ratio))
+  def evaluate(self, row: Row) -> None:
+    c = self.ours.eval_config(COMBINATION)  # the 1x row's evaluation, on this row's checkpoint
+    c.eval.checkpoint_dir = str(self.train_dir(row))
+    evaluate_lib.evaluate(c, self.eval_dir(row))
 
   def run(self) -> pathlib.Path:
     """Runs what is missing (ours through the main job's steps), then writes the table; returns its path."""
@@ -122,63 +140,70 @@ class Compression:
     self.root.mkdir(parents=True, exist_ok=True)
     timings = json.loads(self.timings_path.read_text()) if self.timings_path.exists() else {}
     merged = None
-    for ratio in self.config.ratios:
-      if ratio == 1:
-        print("[compression] 1x: the merged model as it is (no compressor, not retrained)", flush=True)
+    for row in self.table_rows():
+      ratio, trained = row
+      name = label(row)
+      if not trained:
+        print(f"[compression] {name}: the merged model as it is (no compressor, not retrained)", flush=True)
         continue
-      if self._trained(ratio):
-        print(f"[compression] {ratio}x: trained, skipped", flush=True)
+      if self._trained(row):
+        print(f"[compression] {name}: trained, skipped", flush=True)
       else:
         if merged is None:
           variables, merged_config, _ = checkpoint.load_variables(self.ours.merged_dir)
           merged = (merged_config, sorted(variables["params"]))
         config = self.train_config(ratio, *merged)
         print(
-          f"[compression] {ratio}x: training the compressor (stride {config.model.compression_stride}) "
+          f"[compression] {name}: training the compressor (stride {config.model.compression_stride}) "
           f"{self.config.steps} steps from {self.ours.merged_dir}",
           flush=True,
         )
         begin = time.perf_counter()
-        train_lib.train(config, self.train_dir(ratio))
-        timings[f"train_{ratio}"] = round(time.perf_counter() - begin, 1)
+        train_lib.train(config, self.train_dir(row))
+        timings[f"train_{_key(row)}"] = round(time.perf_counter() - begin, 1)
         demo_lib.write_json(self.timings_path, timings)
-      if self._evaluated(ratio):
-        print(f"[compression] {ratio}x: evaluated, skipped", flush=True)
+      if self._evaluated(row):
+        print(f"[compression] {name}: evaluated, skipped", flush=True)
       else:
-        print(f"[compression] {ratio}x: evaluating {COMBINATION}", flush=True)
+        print(f"[compression] {name}: evaluating {COMBINATION}", flush=True)
         begin = time.perf_counter()
-        self.evaluate(ratio)
-        timings[f"eval_{ratio}"] = round(time.perf_counter() - begin, 1)
+        self.evaluate(row)
+        timings[f"eval_{_key(row)}"] = round(time.perf_counter() - begin, 1)
         demo_lib.write_json(self.timings_path, timings)
     return self.write_table(timings)
 
   def rows(self) -> list[dict]:
-    """One dict per ratio: message shape, bytes sent (float32 / float16), steps, AP, frames."""
+    """One dict per table row: message shape, bytes sent (float32 / float16), steps, AP, frames."""
     rows = []
-    for ratio in self.config.ratios:
-      _, run_config, _ = checkpoint.load_variables(self.train_dir(ratio))
+    for row in self.table_rows():
+      ratio, trained = row
+      _, run_config, _ = checkpoint.load_variables(self.train_dir(row))
       model = run_config.model
-      if int(model.compression_ratio) != ratio:
+      has_compressor = int(model.compression_ratio) > 1 or bool(model.compressor_at_ratio_1)
+      if int(model.compression_ratio) != ratio or has_compressor != trained:
         raise ValueError(
-          f"{self.train_dir(ratio)}: its model.compression_ratio is {model.compression_ratio}, the table's row is {ratio}"
+          f"{self.train_dir(row)}: its model has compression_ratio {model.compression_ratio} and "
+          f"compressor_at_ratio_1 {model.compressor_at_ratio_1}; the table's row is {label(row)}"
         )
-      stride = int(model.compression_stride) if ratio > 1 else 1
+      stride = int(model.compression_stride) if trained else 1
       full = map_shape(model)
-      message = compressor.message_shape(*full, ratio, stride) if ratio > 1 else full
+      message = compressor.message_shape(*full, ratio, stride)
       values = int(np.prod(message))
-      results = json.loads((self.eval_dir(ratio) / "eval" / "results.json").read_text())
+      results = json.loads((self.eval_dir(row) / "eval" / "results.json").read_text())
       rows.append(
         {
           "ratio": ratio,
+          "trained": trained,
+          "label": label(row),
           "message_shape": list(message),
           "stride": stride,
           "bytes_float32": 4 * values,
           "bytes_float16": 2 * values,
-          "steps": 0 if ratio == 1 else training_logs.trained_steps(self.train_dir(ratio)),
+          "steps": training_logs.trained_steps(self.train_dir(row)) if trained else 0,
           "ap": results["ap"],
           "num_frames": results["num_frames"],
           "num_gt": results["num_gt"],
-          "checkpoint": str(self.train_dir(ratio)),
+          "checkpoint": str(self.train_dir(row)),
         }
       )
     return rows
@@ -187,35 +212,47 @@ class Compression:
     """Writes compression.md, compression.json and compression.png; returns the .md path."""
     rows = self.rows()
     frames = sorted({(r["num_frames"], r["num_gt"]) for r in rows})
-    base = {m: rows[0]["ap"][m]["0.7"] for m in ("bev", "3d")} if rows[0]["ratio"] == 1 else None
-    trained = [r for r in rows if r["ratio"] > 1]
+    references = [r for r in rows if r["ratio"] == 1]  # the 1x original, then the trained control
+    trained = [r for r in rows if r["trained"]]
+    control = (
+      f" `1x (trained, not compressed)` is the control: the same compressor at ratio 1 (all C channels sent, full "
+      f"resolution) trained exactly as the others, so a compressed row below the control is what compression "
+      f"costs, and the control above the original is what the extra {self.config.steps} collaborative steps buy."
+      if any(r["trained"] for r in references)
+      else ""
+    )
     lines = [
       "# Table IV: compression of what each collaborator sends, 3 vehicles + 2 UAVs (gair_jax)",
       "",
       f"Config `configs/experiments/compression.py:{self.config.variant}`; synthetic preset "
       f"`{self.config.ours.preset}`; test frames / GT boxes: "
       + ", ".join(f"{n} frames, {g} boxes" for n, g in frames)
-      + " (the same for every row). 1x is the merged model as it is (no compressor, not retrained); every "
-      f"other row is HEAL's naive compressor trained {self.config.steps} steps from `merged/` "
+      + " (the same for every row). 1x (original) is the merged model as it is (no compressor, not retrained); "
+      f"every trained row is HEAL's naive compressor trained {self.config.steps} steps from `merged/` "
       f"(Adam {self.config.learning_rate}, x0.1 at {list(self.config.lr_decay_fractions)} of the steps, batch "
       f"{self.config.batch_size}, {self.config.train_agents[0]} V + {self.config.train_agents[1]} U vehicle-ego "
-      "samples) with every other group frozen. Only non-ego agents' maps are compressed. Bytes: one agent's "
-      "message per frame (H x W x C / ratio values); float16 is that message cast to float16 (the evaluation "
-      "runs it in float32). AP in %, VOC all-point, global sort.",
+      f"samples) with every other group frozen.{control} Only non-ego agents' maps are compressed. Bytes: one "
+      "agent's message per frame (H x W x C / ratio values); float16 is that message cast to float16 (the "
+      "evaluation runs it in float32). AP in %, VOC all-point, global sort. Kept: BEV / 3D AP@0.7 as % of "
+      "each 1x row.",
       "",
       "| compression | message H x W x C | bytes / agent / frame (float32) | (float16) | steps | "
-      "BEV AP@0.5 | BEV AP@0.7 | 3D AP@0.5 | 3D AP@0.7 | BEV / 3D AP@0.7 kept (% of 1x) | "
-      "paper 2D / 3D AP@0.7 | paper kept (% of original) |",
-      "|" + "---|" * 12,
+      "BEV AP@0.5 | BEV AP@0.7 | 3D AP@0.5 | 3D AP@0.7 | "
+      + "".join(f"kept (% of {r['label']}) | " for r in references)
+      + "paper 2D / 3D AP@0.7 | paper kept (% of original) |",
+      "|" + "---|" * (11 + len(references)),
     ]
     for r in rows:
-      ap, paper = r["ap"], compression_config.PAPER.get(r["ratio"])
+      ap = r["ap"]
+      paper = compression_config.PAPER.get(r["ratio"]) if r["ratio"] > 1 or not r["trained"] else None
       cells = [f"{100 * ap[m][t]:.1f}" for m in ("bev", "3d") for t in THRESHOLDS]
-      kept = (
-        " / ".join(f"{100 * ap[m]['0.7'] / base[m]:.0f}" if base and base[m] > 0 else "n/a" for m in ("bev", "3d"))
-        if base
-        else "n/a"
-      )
+      for ref in references:
+        cells.append(
+          " / ".join(
+            f"{100 * ap[m]['0.7'] / ref['ap'][m]['0.7']:.0f}" if ref["ap"][m]["0.7"] > 0 else "n/a"
+            for m in ("bev", "3d")
+          )
+        )
       paper_cells = f"{paper['bev']} / {paper['iou3d']}" if paper else "—"
       paper_kept = (
         f"{100 * paper['bev'] / compression_config.PAPER[1]['bev']:.0f} / "
@@ -223,12 +260,10 @@ class Compression:
         if paper
         else "—"
       )
-      label = "1x (original)" if r["ratio"] == 1 else f"{r['ratio']}x"
-      if r["stride"] > 1:
-        label += f" (1/{r['stride']} resolution)"
+      name = r["label"] + (f" (1/{r['stride']} resolution)" if r["stride"] > 1 else "")
       lines.append(
-        f"| {label} | {' x '.join(str(d) for d in r['message_shape'])} | {r['bytes_float32']:,} | "
-        f"{r['bytes_float16']:,} | {r['steps']} | " + " | ".join(cells) + f" | {kept} | {paper_cells} | {paper_kept} |"
+        f"| {name} | {' x '.join(str(d) for d in r['message_shape'])} | {r['bytes_float32']:,} | "
+        f"{r['bytes_float16']:,} | {r['steps']} | " + " | ".join(cells) + f" | {paper_cells} | {paper_kept} |"
       )
     strided = [r for r in trained if r["stride"] > 1]
     if strided:
@@ -241,38 +276,70 @@ class Compression:
         + " (a strided encoder conv, a transposed conv at the receiver; the paper's HEAL-sized C = 64 reaches "
         "64x with one full-resolution channel).",
       ]
-    seconds = [timings.get(f"train_{r['ratio']}") for r in trained]
+    seconds = [timings.get(f"train_{_key((r['ratio'], True))}") for r in trained]
     if trained and all(s is not None for s in seconds):
-      lines += ["", f"Compressor training took {', '.join(f'{s:.0f} s' for s in seconds)} (this machine, this run)."]
+      lines += [
+        "",
+        "Compressor training took "
+        + ", ".join(f"{s:.0f} s ({r['label']})" for s, r in zip(seconds, trained))
+        + " (this machine, this run).",
+      ]
     lines += ["", "![AP against bytes sent](compression.png)", ""]
     return outputs.write_study(self.workdir, "compression", "\n".join(lines), rows, ap_figure(rows))
 
 
+def label(row: Row) -> str:
+  """The row's name in the table: `1x (original)`, `1x (trained, not compressed)`, `4x`, ..."""
+  ratio, trained = row
+  if ratio == 1:
+    return "1x (trained, not compressed)" if trained else "1x (original)"
+  return f"{ratio}x"
+
+
+def _key(row: Row) -> str:
+  """The row's key in timings.json: `1`, `1_trained`, `4`, ..."""
+  return "1_trained" if row == (1, True) else str(row[0])
+
+
 def ap_figure(rows: list[dict]) -> Figure:
-  """Left: our BEV / 3D AP@0.5 and @0.7 against float32 bytes per agent (log x). Right: AP@0.7 vs ratio, ours and the paper's."""
+  """Left: our BEV / 3D AP@0.5 and @0.7 against float32 bytes per agent (log x). Right: AP@0.7 vs ratio, ours and the paper's.
+
+  Lines join the rows of one model family: the untrained 1x original alone (stars), the trained compressors
+  (the 1x control, when there is one, and every compressed ratio; circles).
+  """
   fig = Figure(figsize=(11, 4), dpi=plots.DPI)
   left, right = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
-  sent = [r["bytes_float32"] for r in rows]
-  for color, (mode, name) in enumerate((("bev", "BEV"), ("3d", "3D"))):
-    for t, style in zip(THRESHOLDS, ("--", "-")):
-      values = [100 * r["ap"][mode][t] for r in rows]
-      left.plot(sent, values, style, marker="o", color=f"C{color}", label=f"{name} AP@{t}")
+  families = [(False, "*", " (1x original)"), (True, "o", "")]
+  for trained, marker, suffix in families:
+    family = [r for r in rows if r["trained"] == trained]
+    if not family:
+      continue
+    sent = [r["bytes_float32"] for r in family]
+    for color, (mode, name) in enumerate((("bev", "BEV"), ("3d", "3D"))):
+      for t, style in zip(THRESHOLDS, ("--", "-")):
+        values = [100 * r["ap"][mode][t] for r in family]
+        left.plot(sent, values, style, marker=marker, color=f"C{color}", label=f"{name} AP@{t}{suffix}")
+      right.plot(
+        [r["ratio"] for r in family],
+        [100 * r["ap"][mode]["0.7"] for r in family],
+        "-",
+        marker=marker,
+        color=f"C{color}",
+        label=f"ours {name}{suffix}",
+      )
   for r in rows:
-    left.annotate(f"{r['ratio']}x", (r["bytes_float32"], 100 * r["ap"]["bev"]["0.7"]), fontsize=7)
+    left.annotate(r["label"].split(" (")[0], (r["bytes_float32"], 100 * r["ap"]["bev"]["0.7"]), fontsize=7)
   left.set_xscale("log")
   left.set_xlabel("bytes one agent sends per frame (float32, log scale)")
   left.set_ylabel("AP (%)")
   left.set_title("ours: AP against bytes sent (3 V + 2 U)")
-  left.legend(fontsize=8)
-  ratios = [r["ratio"] for r in rows]
-  paper = [r for r in rows if r["ratio"] in compression_config.PAPER]
-  for color, (mode, key, name) in enumerate((("bev", "bev", "BEV"), ("3d", "iou3d", "3D"))):
+  left.legend(fontsize=7)
+  ratios = sorted({r["ratio"] for r in rows})
+  paper = [r for r in ratios if r in compression_config.PAPER]
+  for color, (key, name) in enumerate((("bev", "BEV"), ("iou3d", "3D"))):
     right.plot(
-      ratios, [100 * r["ap"][mode]["0.7"] for r in rows], "-", marker="o", color=f"C{color}", label=f"ours {name}"
-    )
-    right.plot(
-      [r["ratio"] for r in paper],
-      [compression_config.PAPER[r["ratio"]][key] for r in paper],
+      paper,
+      [compression_config.PAPER[r][key] for r in paper],
       ":",
       marker="s",
       color=f"C{color}",
@@ -283,7 +350,7 @@ def ap_figure(rows: list[dict]) -> Figure:
   right.set_xlabel("compression ratio (log scale)")
   right.set_ylabel("AP@0.7 (%)")
   right.set_title("AP@0.7: ours (synthetic data) vs paper (OPV2V-Air)")
-  right.legend(fontsize=8)
+  right.legend(fontsize=7)
   fig.tight_layout()
   return fig
 

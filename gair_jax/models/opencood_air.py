@@ -75,9 +75,10 @@ class OpenCOODAir(nn.Module):
   ``uav_encoder``; ``shrink`` and ``head`` have none) run on running averages
   even with ``train=True`` (HEAL's ``fix_bn``).
 
-  ``model.compression_ratio > 1`` adds the ``compressor`` group
-  (`gair_jax.models.compressor`): what every non-ego agent sends to the fusion
-  is compressed and restored; the ego's own map is untouched.
+  ``model.compression_ratio > 1`` (or ``model.compressor_at_ratio_1``) adds
+  the ``compressor`` group (`gair_jax.models.compressor`): what every non-ego
+  agent sends to the fusion is compressed and restored; the ego's own map is
+  untouched.
   """
 
   config: ml_collections.ConfigDict
@@ -170,7 +171,7 @@ class OpenCOODAir(nn.Module):
     features = jnp.concatenate(features, axis=1)
     mask = jnp.concatenate([batch[f"{g}_mask"] for g in groups], axis=1).astype(bool)
     ratio = cfg.compression_ratio
-    if ratio != 1:
+    if ratio != 1 or cfg.compressor_at_ratio_1:
       # What each collaborator sends: compressed before it leaves the agent, restored at the receiver.
       send = mask & ~compressor.ego_slots(batch["ego_kind"], num_veh, num_uav)
       features = compressor.NaiveCompressor(

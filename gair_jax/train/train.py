@@ -72,6 +72,7 @@ from ml_collections import config_flags
 
 from gair_jax import data as data_lib
 from gair_jax import models
+from gair_jax import xla_options
 from gair_jax.data import synthetic
 from gair_jax.train import checkpoint
 from gair_jax.train import losses
@@ -84,13 +85,6 @@ from gair_jax.train import warm_start
 # Compiled init / train-step / forward functions, shared by every run of one
 # process with the same model, loss, optimizer and devices (tests, benchmarks).
 _COMPILED: dict[str, "Compiled"] = {}
-
-
-# XLA options for a program a run executes once or a few times (the variables' init; the train step when
-# `train.xla_optimizations` is off): the optimisation passes cost far more than they save there. On 2 CPU
-# cores the tiny model's init compiles in 22 s with them, 4.8 s without; its stage-1 train step in 27.5 s
-# with them (0.18 s a step), 13.8 s without (0.38 s a step), both with another job beside them.
-RUN_ONCE_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
 
 
 class Compiled:
@@ -145,14 +139,14 @@ class Compiled:
       params, batch = mixed_precision.cast_inputs(variables["params"], batch, dtype)
       return mixed_precision.outputs_to_float32(self.model.apply({**variables, "params": params}, batch, train=False))
 
-    self.init = jax.jit(init, out_shardings=self.replicated, compiler_options=RUN_ONCE_COMPILER_OPTIONS)
+    self.init = jax.jit(init, out_shardings=self.replicated, compiler_options=xla_options.RUN_ONCE_COMPILER_OPTIONS)
     self.opt_init = jax.jit(self.tx.init, out_shardings=self.replicated)
     self.step = jax.jit(
       step,
       in_shardings=(self.replicated, self.batch_sharding),
       out_shardings=(self.replicated, self.replicated),
       donate_argnums=0,
-      compiler_options=None if config.train.get("xla_optimizations", True) else RUN_ONCE_COMPILER_OPTIONS,
+      compiler_options=xla_options.compiler_options(config.train.get("xla_optimizations", True)),
     )
     self.forward = jax.jit(forward)
     # The training-mode forward and loss alone (batch statistics, no gradient): the reference
