@@ -4,11 +4,16 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import ml_collections
+import numpy as np
 import pytest
+from flax import traverse_util
 
 from configs.experiments import table2
 from gair_jax import models
+from gair_jax import xla_options
 from gair_jax.data import synthetic
+from gair_jax.models import camera_encoder
 from gair_jax.train import losses
 
 
@@ -32,3 +37,54 @@ def test_baseline_model_and_losses_trace_with_uavs_as_pseudo_vehicles(name):
   assert ("occ_0" in terms) == (name == "heal")
   assert ("confidence" in terms) == (name == "where2comm")
   assert terms["total"].shape == ()
+
+
+def test_pseudo_vehicles_share_the_vehicle_encoders_batch_statistics():
+  """Vehicles and UAVs go through the vehicle encoder in one pass: one set of BatchNorm statistics.
+
+  At test the grouped pass equals one pass per group (running averages); in training the image trunk's
+  statistics are those of every valid camera image of both groups together, updated once.
+  """
+  config = table2.baseline_config("tiny", "heal", steps=2)
+  batch = jax.tree.map(jnp.asarray, synthetic.synthetic_batch(config, 1))
+  batch["uav_mask"] = batch["uav_mask"].at[0, 1].set(False)
+  names = ("images", "intrinsics", "cam_to_agent", "post_rot", "post_trans", "mask")
+  groups = [[batch[f"{g}_{f}"] for f in names] for g in ("veh", "uav")]
+  cfg = config.model
+  encoder = camera_encoder.CameraEncoder(cfg.veh_encoder)
+  geometry = (cfg.veh_encoder, cfg.uav_encoder)
+  trunk = camera_encoder.ImageTrunk(
+    ml_collections.ConfigDict(dict(cfg.veh_encoder.image, num_depth_bins=int(cfg.veh_encoder.ddiscr[2])))
+  )
+  grouped_fields = [tuple(f) for f in zip(*groups)]
+
+  def run(variables):
+    grouped, _ = encoder.apply(variables, *grouped_fields, train=False, geometry=geometry)
+    separate = [encoder.apply(variables, *fields, train=False, geometry=g)[0] for fields, g in zip(groups, geometry)]
+    _, updated = encoder.apply(variables, *grouped_fields, train=True, geometry=geometry, mutable=["batch_stats"])
+    images = jnp.concatenate([f[0].reshape((-1,) + f[0].shape[3:]) for f in groups])
+    valid = jnp.concatenate([jnp.broadcast_to(f[5][:, :, None], f[0].shape[:3]).reshape(-1) for f in groups])
+    trunk_vars = {c: v["image_trunk"] for c, v in variables.items()}
+    _, trunk_updated = trunk.apply(trunk_vars, images, valid, True, mutable=["batch_stats"])
+    return grouped, separate, updated["batch_stats"]["image_trunk"], trunk_updated["batch_stats"]
+
+  variables = (
+    jax.jit(lambda f: encoder.init(jax.random.key(0), *f, train=False, geometry=geometry))
+    .lower(grouped_fields)
+    .compile(xla_options.RUN_ONCE_COMPILER_OPTIONS)(grouped_fields)
+  )
+  grouped, separate, encoder_stats, trunk_stats = (
+    jax.jit(run).lower(variables).compile(xla_options.RUN_ONCE_COMPILER_OPTIONS)(variables)
+  )
+  assert [g.shape for g in grouped] == [(1, 3, 32, 32, 16), (1, 2, 32, 32, 16)]
+  for got, want in zip(grouped, separate):
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-5, atol=1e-5)
+  assert not np.any(np.asarray(grouped[1][0, 1]))  # the masked UAV sends nothing
+  flat = lambda tree: traverse_util.flatten_dict(tree, sep="/")
+  want = flat(trunk_stats)
+  assert flat(encoder_stats).keys() == want.keys()
+  for path, value in flat(encoder_stats).items():
+    np.testing.assert_allclose(np.asarray(value), np.asarray(want[path]), rtol=1e-5, atol=1e-6, err_msg=path)
+  # The update moved the statistics away from their initial values (mean 0, var 1): it was a real update.
+  stem_mean = next(value for path, value in want.items() if path.startswith("stem/") and path.endswith("mean"))
+  assert not np.allclose(np.asarray(stem_mean), 0.0)

@@ -10,6 +10,8 @@ pretrained network into its layout can replace that params subtree.
 
 from __future__ import annotations
 
+import itertools
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
@@ -73,11 +75,24 @@ class CameraEncoder(nn.Module):
   Args of ``__call__`` (leading ``B``, ``N`` agents, ``K`` cameras):
     images ``(B, N, K, H, W, 3)``; intrinsics ``(B, N, K, 3, 3)``;
     cam_to_agent ``(B, N, K, 4, 4)``; post_rot ``(B, N, K, 3, 3)``;
-    post_trans ``(B, N, K, 3)``; agent_mask ``(B, N)`` bool; train.
+    post_trans ``(B, N, K, 3)``; agent_mask ``(B, N)`` bool; train;
+    geometry: the encoder section whose grid, depth range and z range lift
+    these agents (default the encoder's own config; a UAV seen through the
+    vehicle encoder's weights brings `model.uav_encoder`).
 
   Returns:
     bev ``(B, N, Yb, Xb, Cb)`` (rows = agent y, cols = agent x; zero for
     masked agents) and depth logits ``(B, N, K, Hd, Wd, D)``.
+
+  Several agent groups in one pass: every field a tuple with one array per
+  group (their own ``N`` and ``K``; the same ``H, W``) and ``geometry`` a
+  tuple with one section per group; the outputs are then tuples too. The image
+  trunk and the BEV backbone run once over all groups' agents, so their
+  BatchNorms normalise with (and keep running averages of) the statistics of
+  every group together, in training as at test. This is how a V2V framework
+  encodes UAVs as pseudo-vehicles (OpenCOOD stacks every agent's cameras into
+  one batch); two separate calls would train each group on its own batch
+  statistics but test both on running averages of the mix.
   """
 
   config: ml_collections.ConfigDict
@@ -92,38 +107,70 @@ class CameraEncoder(nn.Module):
     post_trans,
     agent_mask,
     train: bool,
-    geometry: ml_collections.ConfigDict | None = None,
+    geometry: ml_collections.ConfigDict | tuple[ml_collections.ConfigDict, ...] | None = None,
   ):
     cfg = self.config
-    # The grid, depth range and z range may come from another encoder section (a UAV seen
-    # through the vehicle encoder's weights); the widths, and so the parameters, stay cfg's.
-    geometry = geometry or cfg
-    if int(geometry.ddiscr[2]) != int(cfg.ddiscr[2]):
+    grouped = isinstance(images, (tuple, list))
+    fields = (images, intrinsics, cam_to_agent, post_rot, post_trans, agent_mask)
+    if grouped:
+      geometries = tuple(geometry) if geometry is not None else (cfg,) * len(images)
+      if any(len(f) != len(images) for f in fields) or len(geometries) != len(images):
+        raise ValueError("CameraEncoder: with agent groups, every field and `geometry` need one entry per group")
+    else:
+      fields = tuple((f,) for f in fields)
+      geometries = (geometry or cfg,)
+    images, intrinsics, cam_to_agent, post_rot, post_trans, agent_mask = fields
+    for section in geometries:
+      if int(section.ddiscr[2]) != int(cfg.ddiscr[2]):
+        raise ValueError(
+          f"model config: {int(section.ddiscr[2])} depth bins cannot share an encoder with {int(cfg.ddiscr[2])}"
+        )
+    if len({im.shape[3:] for im in images}) > 1:
       raise ValueError(
-        f"model config: {int(geometry.ddiscr[2])} depth bins cannot share an encoder with {int(cfg.ddiscr[2])}"
+        "model config: agent groups encoded in one pass need images of one size (data.veh_final_dim and "
+        f"data.uav_final_dim), got {[tuple(im.shape[3:5]) for im in images]}"
       )
-    b, n, k, h, w, _ = images.shape
-    cam_valid = jnp.broadcast_to(agent_mask[:, :, None], (b, n, k))
+    h, w = images[0].shape[3:5]
+    cam_valid = [jnp.broadcast_to(m[:, :, None], im.shape[:3]) for im, m in zip(images, agent_mask)]
     trunk_cfg = ml_collections.ConfigDict(dict(cfg.image, num_depth_bins=int(cfg.ddiscr[2])))
-    depth_logits, features = ImageTrunk(trunk_cfg, name="image_trunk")(
-      images.reshape(b * n * k, h, w, 3), cam_valid.reshape(-1), train
+    depth_flat, features_flat = ImageTrunk(trunk_cfg, name="image_trunk")(
+      jnp.concatenate([im.reshape((-1, h, w, 3)) for im in images]),
+      jnp.concatenate([v.reshape(-1) for v in cam_valid]),
+      train,
     )
-    hd, wd = depth_logits.shape[1:3]
-    depth_logits = depth_logits.reshape(b, n, k, hd, wd, -1)
-    features = features.reshape(b, n, k, hd, wd, -1)
-    lifted = jax.nn.softmax(depth_logits, axis=-1)[..., None] * features[..., None, :]
-    depths = lift_splat.lid_depth_bins(geometry.ddiscr)
-    points = lift_splat.frustum_to_agent(
-      jnp.asarray(lift_splat.frustum((h, w), cfg.image.downsample, depths)),
-      intrinsics,
-      cam_to_agent,
-      post_rot,
-      post_trans,
-      cam_valid,
-    )
-    bev = lift_splat.splat(lifted, points, cam_valid, geometry.xbound, geometry.ybound, geometry.zbound)
-    _, _, ny, nx, cz = bev.shape
+    splits = list(itertools.accumulate(v.size for v in cam_valid))[:-1]
+    hd, wd = depth_flat.shape[1:3]
+    bevs, depth_logits = [], []
+    groups = zip(geometries, jnp.split(depth_flat, splits), jnp.split(features_flat, splits))
+    for i, (section, depth, features) in enumerate(groups):
+      b, n, k = cam_valid[i].shape
+      depth = depth.reshape(b, n, k, hd, wd, -1)
+      features = features.reshape(b, n, k, hd, wd, -1)
+      lifted = jax.nn.softmax(depth, axis=-1)[..., None] * features[..., None, :]
+      depths = lift_splat.lid_depth_bins(section.ddiscr)
+      points = lift_splat.frustum_to_agent(
+        jnp.asarray(lift_splat.frustum((h, w), cfg.image.downsample, depths)),
+        intrinsics[i],
+        cam_to_agent[i],
+        post_rot[i],
+        post_trans[i],
+        cam_valid[i],
+      )
+      bevs.append(lift_splat.splat(lifted, points, cam_valid[i], section.xbound, section.ybound, section.zbound))
+      depth_logits.append(depth)
+    if len({bev.shape[2:] for bev in bevs}) > 1:
+      raise ValueError(
+        "model config: agent groups encoded in one pass need one BEV grid (xbound, ybound, zbound cell counts), "
+        f"got {[tuple(bev.shape[2:]) for bev in bevs]}"
+      )
+    counts = [bev.shape[1] for bev in bevs]
+    bev = jnp.concatenate(bevs, axis=1)
+    mask = jnp.concatenate(agent_mask, axis=1)
+    b, n, ny, nx, cz = bev.shape
     backbone = bev_backbone.BEVBackbone(cfg.bev.layer_nums, cfg.bev.strides, cfg.bev.filters, name="bev_backbone")
-    bev = backbone(bev.reshape(b * n, ny, nx, cz), agent_mask.reshape(-1), train)
-    bev = bev.reshape((b, n) + bev.shape[1:]) * agent_mask[:, :, None, None, None]
-    return bev, depth_logits
+    bev = backbone(bev.reshape(b * n, ny, nx, cz), mask.reshape(-1), train)
+    bev = bev.reshape((b, n) + bev.shape[1:]) * mask[:, :, None, None, None]
+    bevs = tuple(jnp.split(bev, list(itertools.accumulate(counts))[:-1], axis=1))
+    if grouped:
+      return bevs, tuple(depth_logits)
+    return bevs[0], depth_logits[0]

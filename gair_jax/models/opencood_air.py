@@ -84,21 +84,35 @@ class OpenCOODAir(nn.Module):
   config: ml_collections.ConfigDict
   frozen_modules: tuple[str, ...] = ()
 
-  def _encode(self, batch, group, train, encoder=None):
-    """BEV features and depth logits of ``group``'s agents, by ``encoder`` (default its own)."""
-    fields = [batch[f"{group}_{f}"] for f in _CAMERA_FIELDS]
-    if encoder is None:
-      encoder = camera_encoder.CameraEncoder(self.config[f"{group}_encoder"], name=f"{group}_encoder")
-      return encoder(*fields, train=train)
-    return encoder(*fields, train=train, geometry=self.config[f"{group}_encoder"])
+  def _encode(self, batch, group, train):
+    """BEV features and depth logits of ``group``'s agents, by the group's own encoder."""
+    encoder = camera_encoder.CameraEncoder(self.config[f"{group}_encoder"], name=f"{group}_encoder")
+    return encoder(*[batch[f"{group}_{f}"] for f in _CAMERA_FIELDS], train=train)
+
+  def _pseudo_vehicle_features(self, batch, train, out, groups):
+    """Every agent through the vehicle encoder's weights (the baselines), all groups in one pass.
+
+    Each group keeps its own grid, depth range and z range (`model.uav_encoder`
+    for UAVs); one pass means one set of BatchNorm statistics over vehicles and
+    UAVs alike, the same in training and at test (`CameraEncoder`'s groups).
+    Returns the BEV features ``(B, N_g, H, W, C)`` of each group, in order.
+    """
+    encoder = camera_encoder.CameraEncoder(self.config.veh_encoder, name="veh_encoder")
+    bevs, depths = encoder(
+      *[tuple(batch[f"{g}_{f}"] for g in groups) for f in _CAMERA_FIELDS],
+      train=train,
+      geometry=tuple(self.config[f"{g}_encoder"] for g in groups),
+    )
+    out["depth_logits"].update(zip(groups, depths))
+    return list(bevs)
 
   @nn.compact
   def __call__(self, batch: dict, train: bool) -> dict:
     with conv.implementation(self.config.conv_impl):
       return self._forward(batch, train)
 
-  def _uav_features(self, batch, train, out, veh_encoder):
-    """UAV BEV features on the fusion's grid: through CDSC (ours) or as pseudo-vehicles.
+  def _uav_features(self, batch, train, out):
+    """UAV BEV features on the fusion's grid through their own encoder and CDSC (ours).
 
     With ``use_cdsc = False`` (Table V's ablation) the UAV encoder's BEV map goes
     to the fusion as it is, only bilinearly resampled by lambda (`uav_scale`) onto
@@ -106,14 +120,6 @@ class OpenCOODAir(nn.Module):
     reads that map instead of CDSC's output.
     """
     cfg = self.config
-    if cfg.uav_path == "pseudo_vehicle":
-      if veh_encoder is None:
-        veh_encoder = camera_encoder.CameraEncoder(cfg.veh_encoder, name="veh_encoder")
-      bev, depth = self._encode(batch, "uav", train, encoder=veh_encoder)
-      out["depth_logits"]["uav"] = depth
-      return bev
-    if cfg.uav_path != "cdsc":
-      raise ValueError(f"model config: uav_path must be 'cdsc' or 'pseudo_vehicle', got {cfg.uav_path!r}")
     bev, depth = self._encode(batch, "uav", train)
     out["depth_logits"]["uav"] = depth
     b, u = bev.shape[:2]
@@ -144,28 +150,28 @@ class OpenCOODAir(nn.Module):
     num_veh, num_uav = group_size(batch, "veh"), group_size(batch, "uav")
     if num_veh + num_uav == 0:
       raise ValueError("batch: neither veh_images nor uav_images has any agent slot")
+    if cfg.uav_path not in ("cdsc", "pseudo_vehicle"):
+      raise ValueError(f"model config: uav_path must be 'cdsc' or 'pseudo_vehicle', got {cfg.uav_path!r}")
     out = {"depth_logits": {}}
-    features, kinds = [], []
-    veh_encoder = None
+    present = [(g, kind) for g, kind, n in (("veh", agents.VEHICLE, num_veh), ("uav", agents.UAV, num_uav)) if n]
+    groups, kinds = [g for g, _ in present], [kind for _, kind in present]
     # A frozen encoder runs its BatchNorms on running averages (it trains nothing, so it sees what it sees at test).
     veh_train = train and "veh_encoder" not in self.frozen_modules
-    uav_group = "veh_encoder" if cfg.uav_path == "pseudo_vehicle" else "uav_encoder"
-    if num_veh:
-      veh_encoder = camera_encoder.CameraEncoder(cfg.veh_encoder, name="veh_encoder")
-      bev, depth = veh_encoder(*[batch[f"veh_{f}"] for f in _CAMERA_FIELDS], train=veh_train)
-      out["depth_logits"]["veh"] = depth
-      features.append(bev)
-      kinds.append(agents.VEHICLE)
-    if num_uav:
-      features.append(self._uav_features(batch, train and uav_group not in self.frozen_modules, out, veh_encoder))
-      kinds.append(agents.UAV)
+    if cfg.uav_path == "pseudo_vehicle":
+      features = self._pseudo_vehicle_features(batch, veh_train, out, groups)
+    else:
+      features = []
+      if num_veh:
+        bev, out["depth_logits"]["veh"] = self._encode(batch, "veh", veh_train)
+        features.append(bev)
+      if num_uav:
+        features.append(self._uav_features(batch, train and "uav_encoder" not in self.frozen_modules, out))
     if len({f.shape[2:] for f in features}) > 1:
       raise ValueError(
         f"model config: vehicle BEV features {features[0].shape[2:]} and UAV "
         f"features {features[-1].shape[2:]} differ; check the encoders' xbound "
         "and bev.strides"
       )
-    groups = [g for g, n in (("veh", num_veh), ("uav", num_uav)) if n]
     b = features[0].shape[0]
     agent_kind = jnp.concatenate([jnp.full((b, f.shape[1]), k, jnp.int32) for f, k in zip(features, kinds)], axis=1)
     features = jnp.concatenate(features, axis=1)
