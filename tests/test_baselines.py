@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import collections
+
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import ml_collections
@@ -13,6 +16,7 @@ from configs.experiments import table2
 from gair_jax import models
 from gair_jax import xla_options
 from gair_jax.data import synthetic
+from gair_jax.models import blocks
 from gair_jax.models import camera_encoder
 from gair_jax.train import losses
 
@@ -88,3 +92,44 @@ def test_pseudo_vehicles_share_the_vehicle_encoders_batch_statistics():
   # The update moved the statistics away from their initial values (mean 0, var 1): it was a real update.
   stem_mean = next(value for path, value in want.items() if path.startswith("stem/") and path.endswith("mean"))
   assert not np.allclose(np.asarray(stem_mean), 0.0)
+
+
+def _batch_norm_calls(config, batch) -> collections.Counter:
+  """How often each BatchNorm of ``config.model`` runs in one training forward (traced, not compiled)."""
+  model = models.build_model(config.model)
+  calls = collections.Counter()
+
+  def count(next_fun, args, kwargs, context):
+    if context.method_name == "__call__" and isinstance(context.module, (nn.BatchNorm, blocks.MaskedBatchNorm)):
+      calls["/".join(context.module.scope.path)] += 1
+    return next_fun(*args, **kwargs)
+
+  def forward(rng):
+    variables = model.init({"params": rng, "dropout": rng}, batch, train=False)
+    calls.clear()
+    with nn.intercept_methods(count):
+      model.apply(variables, batch, train=True, mutable=["batch_stats"], rngs={"dropout": rng})
+
+  jax.eval_shape(forward, jax.random.key(0))
+  return calls
+
+
+# BatchNorms that run twice per forward on purpose: Where2comm's deblocks, as HEAL's code calls them (per
+# agent for the confidence maps, then on the fused levels; docs/baselines.md).
+_TWICE_BY_DESIGN = {"where2comm": "fusion/backbone/deblock"}
+
+
+@pytest.mark.parametrize("name", (*table2.BASELINES, "opencood_air"))
+def test_every_batch_norm_runs_once_per_forward(name):
+  """A BatchNorm called twice trains on each call's batch statistics but tests on running averages of both."""
+  if name == "opencood_air":
+    config = table2.get_config("tiny").ours.stage1  # its model with vehicles and UAVs: the merged model's forward
+    config.data.max_vehicles, config.data.max_uavs = 3, 2
+  else:
+    config = table2.baseline_config("tiny", name, steps=2)
+  batch = jax.tree.map(jnp.asarray, synthetic.synthetic_batch(config, 2))
+  calls = _batch_norm_calls(config, batch)
+  assert calls and any(path.startswith("veh_encoder/") for path in calls)
+  twice = {path for path, n in calls.items() if n > 1}
+  allowed = _TWICE_BY_DESIGN.get(name)
+  assert {p for p in twice if not (allowed and p.startswith(allowed))} == set(), sorted(twice)
