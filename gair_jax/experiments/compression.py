@@ -73,8 +73,7 @@ class Compression:
     return rows
 
   def _run_dir(self, row: Row) -> pathlib.Path:
-    ratio, _ = row
-    return self.root / ("ratio_1_trained" if ratio == 1 else f"ratio_{ratio}")
+    return self.root / f"ratio_{_key(row)}"
 
   def train_dir(self, row: Row) -> pathlib.Path:
     return self._run_dir(row) / "train" if row[1] else self.ours.merged_dir
@@ -179,8 +178,7 @@ class Compression:
       ratio, trained = row
       _, run_config, _ = checkpoint.load_variables(self.train_dir(row))
       model = run_config.model
-      has_compressor = int(model.compression_ratio) > 1 or bool(model.compressor_at_ratio_1)
-      if int(model.compression_ratio) != ratio or has_compressor != trained:
+      if int(model.compression_ratio) != ratio or compressor.enabled(model) != trained:
         raise ValueError(
           f"{self.train_dir(row)}: its model has compression_ratio {model.compression_ratio} and "
           f"compressor_at_ratio_1 {model.compressor_at_ratio_1}; the table's row is {label(row)}"
@@ -297,7 +295,7 @@ def label(row: Row) -> str:
 
 
 def _key(row: Row) -> str:
-  """The row's key in timings.json: `1`, `1_trained`, `4`, ..."""
+  """The row's key in timings.json and its folder name after `ratio_`: `1_trained`, `4`, ..."""
   return "1_trained" if row == (1, True) else str(row[0])
 
 

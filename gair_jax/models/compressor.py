@@ -70,6 +70,11 @@ def smallest_stride(channels: int, ratio: int, max_stride: int = 8) -> int:
   return 0
 
 
+def enabled(model_config) -> bool:
+  """Whether a model config has the ``compressor`` group: a ratio above 1, or ``compressor_at_ratio_1``."""
+  return int(model_config.compression_ratio) != 1 or bool(model_config.compressor_at_ratio_1)
+
+
 def ego_slots(ego_kind: jax.Array, num_veh: int, num_uav: int) -> jax.Array:
   """``(B, V + U)`` bool: the ego's slot (slot 0 of the ego's group, vehicles first) of each sample."""
   parts = []

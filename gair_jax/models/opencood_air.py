@@ -176,12 +176,11 @@ class OpenCOODAir(nn.Module):
     agent_kind = jnp.concatenate([jnp.full((b, f.shape[1]), k, jnp.int32) for f, k in zip(features, kinds)], axis=1)
     features = jnp.concatenate(features, axis=1)
     mask = jnp.concatenate([batch[f"{g}_mask"] for g in groups], axis=1).astype(bool)
-    ratio = cfg.compression_ratio
-    if ratio != 1 or cfg.compressor_at_ratio_1:
+    if compressor.enabled(cfg):
       # What each collaborator sends: compressed before it leaves the agent, restored at the receiver.
       send = mask & ~compressor.ego_slots(batch["ego_kind"], num_veh, num_uav)
       features = compressor.NaiveCompressor(
-        ratio,
+        cfg.compression_ratio,
         cfg.compression_stride,
         not train or "compressor" in self.frozen_modules,
         name="compressor",
