@@ -11,9 +11,11 @@ a `gair_jax.data.synthetic` batch with the shapes of `docs/data_format.md` §3
 (forward + backward + Adam), camera images per second (batch x agents x
 cameras / step time), median forward-only time (`train=False`) measured in the
 same process and the ratio, the training-mode forward + loss alone
-(`train_forward_s`, batch statistics, no gradient) and the backward's share
-`backward_over_forward = (step - train_forward) / train_forward`, peak memory (the device's peak bytes in use on
-GPU, max RSS on CPU), the step's FLOPs from XLA's cost analysis and MFU =
+(`train_forward_s`, batch statistics, no gradient), the same with the
+gradient of the trainable groups and no optimizer (`gradient_s`), the
+backward's share `backward_over_forward = (gradient - train_forward) / train_forward`
+and the rest of the step (`optimizer_s` = step - gradient: Adam and the
+update), peak memory (the device's peak bytes in use on GPU, max RSS on CPU), the step's FLOPs from XLA's cost analysis and MFU =
 FLOPs / (step time x the device's peak FLOP/s, `PEAK_FLOPS` or --peak_flops;
 n/a on CPU unless given). `--dtype bfloat16` sets `model.dtype` (float32
 params, bfloat16 compute; `gair_jax/train/mixed_precision.py`). `tiny` uses its
@@ -147,6 +149,8 @@ def run_one(
   forward_times = _time(lambda: forward_exe(variables, batch)["cls_logits"], steps + 1)[1:]
   loss_exe = compiled.loss.lower(variables, batch).compile()
   train_forward_times = _time(lambda: loss_exe(variables, batch), steps + 1)[1:]
+  gradient_exe = compiled.gradient.lower(variables, batch).compile()
+  gradient_times = _time(lambda: gradient_exe(variables, batch), steps + 1)[1:]
   state = {
     **variables,
     "opt_state": compiled.opt_init(variables["params"]),
@@ -167,6 +171,7 @@ def run_one(
   device = jax.devices()[0]
   step_s, forward_s = statistics.median(step_times), statistics.median(forward_times)
   train_forward_s = statistics.median(train_forward_times)
+  gradient_s = statistics.median(gradient_times)
   peak = peak_flops or peak_flops_of(device.device_kind, dtype)
   memory_gb, memory_source = peak_memory_gb(device)
   return {
@@ -186,7 +191,9 @@ def run_one(
     "forward_s": round(forward_s, 4),
     "train_over_forward": round(step_s / forward_s, 2),
     "train_forward_s": round(train_forward_s, 4),
-    "backward_over_forward": round((step_s - train_forward_s) / train_forward_s, 2),
+    "gradient_s": round(gradient_s, 4),
+    "backward_over_forward": round((gradient_s - train_forward_s) / train_forward_s, 2),
+    "optimizer_s": round(step_s - gradient_s, 4),
     "peak_memory_gb": memory_gb,
     "memory_source": memory_source,
     "gflops_per_step": round(flops / 1e9, 1) if flops else None,
@@ -471,7 +478,9 @@ def main() -> None:
         "forward_s",
         "train_over_forward",
         "train_forward_s",
+        "gradient_s",
         "backward_over_forward",
+        "optimizer_s",
         "peak_memory_gb",
         "memory_source",
         "gflops_per_step",

@@ -8,6 +8,7 @@ tiny Table II workdir.
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -127,3 +128,9 @@ def test_pose_noise_tiny_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
   assert len(list((workdir / "pose_noise").glob("*/*/eval/results.json"))) == len(config.methods) * 3
   pose_noise_lib.run(config, workdir)
   assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+  # Recorded: the table comes back from the records alone, every checkpoint and evaluation gone.
+  for trained in ("stage1", "stage2", "merged", "baselines", "pose_noise"):
+    shutil.rmtree(workdir / trained)
+  (workdir / "pose_noise.json").unlink()
+  pose_noise_lib.run(config, workdir)
+  assert json.loads((workdir / "pose_noise.json").read_text()) == data

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import shutil
+
+import pytest
 
 from configs.experiments import table2 as table2_config
 from gair_jax.experiments import table2
@@ -33,3 +36,22 @@ def test_table2_tiny_runs_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
   assert len(stamps) == 2 + len(table2_config.BASELINES)
   table2.run(config, workdir)
   assert {p: p.stat().st_mtime_ns for p in workdir.glob("**/summary.json")} == stamps
+
+
+def test_table2_is_written_from_its_records_once_the_checkpoints_are_gone(tiny_tfds, copy_tiny_table2):
+  """A workdir whose every method is recorded needs no checkpoint; a changed budget names record and field."""
+  workdir = copy_tiny_table2
+  config = table2_config.get_config("tiny")
+  config.ours.data_dir = str(tiny_tfds)
+  table2.run(config, workdir)
+  assert sorted(p.stem for p in (workdir / "records" / "table2").glob("*.json")) == sorted(config.methods)
+  before = json.loads((workdir / "table2.json").read_text())
+  for trained in ("stage1", "stage2", "merged", "baselines"):
+    shutil.rmtree(workdir / trained)
+  (workdir / "table2.json").unlink()
+  table2.run(config, workdir)
+  assert json.loads((workdir / "table2.json").read_text()) == before
+  assert not (workdir / "merged").exists() and not (workdir / "baselines").exists()
+  config.baseline_steps += 1
+  with pytest.raises(ValueError, match=r"table2/opencood_air\.json: .*config\.baseline_steps is 4 in the record"):
+    table2.run(config, workdir)

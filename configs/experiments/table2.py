@@ -10,6 +10,7 @@ weights (`model.uav_path = 'pseudo_vehicle'`). Every method gets the same
 training budget: `baseline_steps` = ours' stage-1 + stage-2 steps, the same
 batch and the same schedule (Adam, x0.1 decays at the same fractions).
 Every method is evaluated on the same test frames with 3 V + 2 U and with 3 V.
+A finished method's row is recorded in `records_dir` and not run again.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ PAPER = {
   "opencood_air": dict(label="OpenCOOD-Air (ours)", bev=71, iou3d=57, params_m=20.33),
 }
 BASELINES = ("heal", "v2vnet", "v2xvit", "cobevt", "where2comm")
+METHODS = ("opencood_air",) + BASELINES
 
 
 def baseline_config(variant: str, name: str, steps: int) -> ml_collections.ConfigDict:
@@ -58,7 +60,13 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   c = ml_collections.ConfigDict()
   c.variant = variant
   c.ours = demo.get_config(variant)
-  c.methods = ("opencood_air",) + BASELINES
+  # The methods one command trains and evaluates (a subset, e.g. `--config.methods="('heal',)"`, runs
+  # only those; the table lists every method that has a record).
+  c.methods = METHODS
+  # Where finished methods' rows are recorded (`gair_jax.experiments.records`; relative to the
+  # directory the command runs in, the repository root): committed with the code, so a table
+  # whose trainings take several sessions is finished from the records. Empty: WORKDIR/records.
+  c.records_dir = "docs/experiments/records"
   # Agent combinations every method is evaluated with ('v2v2u': 3 V + 2 U, 'vehicles': 3 V).
   c.combinations = ("v2v2u", "vehicles")
   if variant == "tiny":  # CI: the plumbing of every method, a few steps each, 3 V + 2 U only
@@ -67,5 +75,6 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c.ours.eval.eval.max_frames = 2
     c.ours.eval.eval.num_plot_frames = 0
     c.combinations = ("v2v2u",)
+    c.records_dir = ""
   c.baseline_steps = c.ours.stage1_steps + c.ours.stage2_steps
   return c

@@ -14,6 +14,12 @@ the eval configs of two methods differ only in `eval.checkpoint_dir`. Each
 evaluation records a digest of the `agent_to_ego` its model saw; the table
 checks that they agree across methods at each (sigma, seed) and that the
 labels' digest never changes.
+
+A method whose evaluations are all done is recorded (`gair_jax.experiments.records`,
+study `pose_noise`: what the table needs of each evaluation's results) and not
+evaluated again, even where its checkpoint is gone; the table is written from
+the records of every Table II method that has one, so a baseline trained in a
+later session joins the curves of the methods recorded before it.
 """
 
 from __future__ import annotations
@@ -32,10 +38,13 @@ from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.evaluate import plots
 from gair_jax.experiments import table2 as table2_lib
 from gair_jax.experiments import outputs
+from gair_jax.experiments import records as records_lib
 
 NAME = "pose_noise"
 METRICS = (("bev", "0.5"), ("bev", "0.7"), ("3d", "0.5"), ("3d", "0.7"))
 MODE_LABELS = {"bev": "BEV", "3d": "3D"}
+# What the table needs of an evaluation's results.json, and all its record keeps.
+RECORDED_RESULTS = ("ap", "num_frames", "num_gt", "frames", "inputs_sha256")
 
 
 def check_config(config: ml_collections.ConfigDict) -> None:
@@ -52,8 +61,9 @@ def check_config(config: ml_collections.ConfigDict) -> None:
     raise ValueError(f"{where} seeds is {tuple(config.seeds)}; expected distinct integers")
   if len(config.require_agents) not in (0, 2):
     raise ValueError(f"{where} require_agents is {tuple(config.require_agents)}; expected () or (vehicles, uavs)")
-  if "opencood_air" not in config.methods:
-    raise ValueError(f"{where} methods is {tuple(config.methods)}; the study compares the others to 'opencood_air'")
+  unknown = set(config.methods) - set(table2_config.METHODS)
+  if unknown or not config.methods:
+    raise ValueError(f"{where} methods is {tuple(config.methods)}; expected some of {table2_config.METHODS}")
 
 
 class PoseNoise:
@@ -67,11 +77,16 @@ class PoseNoise:
     self.dir = self.workdir / NAME
     self.sigmas = sorted(float(s) for s in config.sigmas)
     self.seeds = [int(s) for s in config.seeds]
+    self.records = records_lib.Records(records_lib.directory(config, self.workdir), NAME)
+    self.record_config = records_lib.recorded_config(config)
 
-  def runs(self) -> list[tuple[str, float, int]]:
-    """``(method, sigma, seed)`` of every evaluation, method by method (one detector compile each)."""
+  def runs(self, methods=None) -> list[tuple[str, float, int]]:
+    """``(method, sigma, seed)`` of every evaluation of ``methods`` (default: the config's), method by method."""
     return [
-      (method, sigma, seed) for method in self.config.methods for sigma in self.sigmas for seed in self._seeds_of(sigma)
+      (method, sigma, seed)
+      for method in (self.config.methods if methods is None else methods)
+      for sigma in self.sigmas
+      for seed in self._seeds_of(sigma)
     ]
 
   def run_dir(self, method: str, sigma: float, seed: int) -> pathlib.Path:
@@ -88,7 +103,7 @@ class PoseNoise:
     Two methods' configs differ only in ``eval.checkpoint_dir``.
     """
     c = self.table2.ours.eval_config("v2v2u")
-    c.eval.checkpoint_dir = str(self.table2._checkpoint_dir(method))  # pylint: disable=protected-access
+    c.eval.checkpoint_dir = str(self.table2.checkpoint_dir(method))
     c.eval.require_agents = tuple(int(n) for n in self.config.require_agents)
     c.eval.num_plot_frames = 0
     c.data.pose_noise_pos_std = float(sigma)
@@ -96,19 +111,61 @@ class PoseNoise:
     c.seed = int(seed)
     return c
 
+  def recorded(self, method: str) -> dict | None:
+    """``method``'s recorded results per ``(method, sigma, seed)``; None if it has no record."""
+    payload = self.records.get(method, self.record_config)
+    if payload is None:
+      return None
+    return {(method, float(e["sigma"]), int(e["seed"])): e["results"] for e in payload["evaluations"]}
+
   def run(self) -> pathlib.Path:
-    """Trains / evaluates Table II where unfinished, runs the missing evaluations, writes the table."""
+    """Trains / evaluates Table II where unfinished, runs the missing evaluations, records each method
+    once all of its evaluations are done, writes the table."""
     self.workdir.mkdir(parents=True, exist_ok=True)
+    todo_methods = [m for m in self.config.methods if self.recorded(m) is None]
+    for method in sorted(set(self.config.methods) - set(todo_methods)):
+      print(f"[{NAME}] {method}: recorded in {self.records.path(method)}, skipped", flush=True)
     self.table2.run()
-    todo = [r for r in self.runs() if not self.results_path(*r).exists()]
-    print(f"[{NAME}] {len(self.runs()) - len(todo)} evaluations done, {len(todo)} to run", flush=True)
+    for method in todo_methods:
+      if not self.table2.checkpoint_dir(method).exists():
+        raise FileNotFoundError(
+          f"[{NAME}] {method}: no record in {self.records.path(method)} and no checkpoint in "
+          f"{self.table2.checkpoint_dir(method)} (its Table II record came from an earlier workdir); delete "
+          f"{self.table2.records.path(method)} to train it again, then run {NAME} in the same workdir"
+        )
+    todo = [r for r in self.runs(todo_methods) if not self.results_path(*r).exists()]
+    print(f"[{NAME}] {len(self.runs(todo_methods)) - len(todo)} evaluations done, {len(todo)} to run", flush=True)
     for method, sigma, seed in tqdm.tqdm(todo, desc=f"[{NAME}] evaluations", unit="eval"):
       print(f"[{NAME}] {method}: sigma {sigma:g}, seed {seed}", flush=True)
       evaluate_lib.evaluate(self.eval_config(method, sigma, seed), self.run_dir(method, sigma, seed))
+    for method in todo_methods:
+      evaluations = []
+      for _, sigma, seed in self.runs([method]):
+        results = json.loads(self.results_path(method, sigma, seed).read_text())
+        evaluations.append({"sigma": sigma, "seed": seed, "results": {k: results[k] for k in RECORDED_RESULTS}})
+      self.records.put(method, self.record_config, {"evaluations": evaluations})
     return self.write_table()
 
+  def methods(self) -> list[str]:
+    """The Table II methods with a record, in the table's order (ours first)."""
+    methods = [m for m in table2_config.METHODS if self.records.path(m).exists()]
+    if "opencood_air" not in methods:
+      raise ValueError(
+        f"[{NAME}] the study compares every method to 'opencood_air', which has no record in "
+        f"{self.records.path('opencood_air')}; run it with 'opencood_air' in config.methods"
+      )
+    return methods
+
   def results(self) -> dict[tuple[str, float, int], dict]:
-    return {r: json.loads(self.results_path(*r).read_text()) for r in self.runs()}
+    """Every recorded method's results per ``(method, sigma, seed)``."""
+    results = {}
+    for method in self.methods():
+      recorded = self.recorded(method)
+      missing = set(self.runs([method])) - set(recorded)
+      if missing:
+        raise ValueError(f"{self.records.path(method)}: no evaluation at (method, sigma, seed) {sorted(missing)}")
+      results.update({r: recorded[r] for r in self.runs([method])})
+    return results
 
   def checks(self, results: dict[tuple[str, float, int], dict]) -> dict:
     """The study's invariants from the recorded digests; RuntimeError where one fails.
@@ -140,7 +197,7 @@ class PoseNoise:
     """Mean and sample std over seeds of every AP, per method and sigma, and the % retained at the top sigma."""
     methods = {}
     top = self.sigmas[-1]
-    for method in self.config.methods:
+    for method in dict.fromkeys(m for m, _, _ in results):
       curves = {}
       for mode, threshold in METRICS:
         key = f"{mode}@{threshold}"
@@ -198,7 +255,7 @@ class PoseNoise:
       frame_text += f", the first {frames['evaluated']} evaluated"
     same = (
       "verified from the digests of the poses each model saw"
-      if len(self.config.methods) > 1
+      if len(data["methods"]) > 1
       else "nothing to compare (one method)"
     )
     lines = [
@@ -218,7 +275,7 @@ class PoseNoise:
     for mode, threshold in METRICS:
       key = f"{mode}@{threshold}"
       lines += [f"## {MODE_LABELS[mode]} AP@{threshold}", "", header, "|---|" + "---|" * (len(self.sigmas) + 1)]
-      for method in self.config.methods:
+      for method in data["methods"]:
         curve = data["methods"][method]["curves"][key]
         cells = [
           f"{m:.1f}" if s == 0.0 else f"{m:.1f} ± {d:.1f}" for s, m, d in zip(self.sigmas, curve["mean"], curve["std"])

@@ -5,6 +5,13 @@ Layout of the workdir: the main job's steps for OpenCOOD-Air (`raw/`, `tfds/`,
 `gair_jax.demo` writes them), then `baselines/NAME/{train,eval_v2v2u,eval_vehicles}/`
 for each baseline, and `table2.md`, `table2.json`, `table2.png`. Every run
 whose output exists is skipped, so the command resumes.
+
+A finished method's row is also written as a record
+(`gair_jax.experiments.records`, study `table2`, in `config.records_dir`): a
+method with a record under today's config is neither trained nor evaluated
+again, even in a fresh workdir, and the table is written from the records.
+`config.methods` picks which methods one command runs; the table lists every
+method of `table2_config.METHODS` that has a record.
 """
 
 from __future__ import annotations
@@ -27,7 +34,9 @@ from gair_jax.train import checkpoint
 from gair_jax.train import train as train_lib
 from gair_jax.train import training_logs
 from gair_jax.experiments import outputs
+from gair_jax.experiments import records as records_lib
 
+STUDY = "table2"
 THRESHOLDS = ("0.3", "0.5", "0.7")
 
 
@@ -60,6 +69,10 @@ class Table2:
     self.workdir = pathlib.Path(workdir)
     self.ours = demo_lib.Demo(config.ours, self.workdir)
     self.timings_path = self.workdir / "table2_timings.json"
+    self.records = records_lib.Records(records_lib.directory(config, self.workdir), STUDY)
+    # A record depends on Table II's own fields only (a study built on Table II, as the
+    # pose-noise one, adds fields of its own to the config).
+    self.record_config = records_lib.recorded_config(config, keys=table2_config.get_config(config.variant).keys())
 
   def _baseline_dir(self, name: str) -> pathlib.Path:
     return self.workdir / "baselines" / name
@@ -69,7 +82,8 @@ class Table2:
       return self.ours.eval_dirs[combination]
     return self._baseline_dir(name) / f"eval_{combination}"
 
-  def _checkpoint_dir(self, name: str) -> pathlib.Path:
+  def checkpoint_dir(self, name: str) -> pathlib.Path:
+    """Where method ``name``'s trained model is (ours: the merged model)."""
     return self.ours.merged_dir if name == "opencood_air" else self._baseline_dir(name) / "train"
 
   def train_baseline(self, name: str) -> None:
@@ -79,71 +93,82 @@ class Table2:
 
   def evaluate_baseline(self, name: str, combination: str) -> None:
     c = self.ours.eval_config(combination)
-    c.eval.checkpoint_dir = str(self._checkpoint_dir(name))
+    c.eval.checkpoint_dir = str(self.checkpoint_dir(name))
     evaluate_lib.evaluate(c, self._eval_dir(name, combination))
 
+  def recorded(self, name: str) -> dict | None:
+    """Method ``name``'s row from its record; None if it has none (ValueError if made under another config)."""
+    return self.records.get(name, self.record_config)
+
   def run(self) -> pathlib.Path:
-    """Runs what is missing (ours through the main job's steps), then writes the table; returns its path."""
+    """Trains and evaluates the methods without a record (ours through the main job's steps), records each
+    one's row, then writes the table; returns its path."""
     self.workdir.mkdir(parents=True, exist_ok=True)
+    todo = [name for name in self.config.methods if self.recorded(name) is None]
+    for name in self.config.methods:
+      if name not in todo:
+        print(f"[{STUDY}] {name}: recorded in {self.records.path(name)}, skipped", flush=True)
+    for name in todo:
+      seconds = self._run_ours() if name == "opencood_air" else self._run_baseline(name)
+      self.records.put(name, self.record_config, self.row(name, seconds))
+    return self.write_table()
+
+  def _run_ours(self) -> float:
+    """Runs the main job's missing steps; returns ours' training seconds (stage 1 + stage 2 + merge)."""
+    demo_timings = self.ours.run()
+    return round(sum((demo_timings.get(k) or {}).get("seconds") or 0.0 for k in ("stage1", "stage2", "merge")), 1)
+
+  def _run_baseline(self, name: str) -> float | None:
+    """Trains (or resumes) and evaluates baseline ``name``; returns its training seconds."""
     timings = json.loads(self.timings_path.read_text()) if self.timings_path.exists() else {}
-    self.ours.run()
-    if "opencood_air" not in timings or timings["opencood_air"] is None:
-      demo_timings = json.loads(self.ours.timings_path.read_text())
-      timings["opencood_air"] = sum(
-        demo_timings.get(k, {}).get("seconds") or 0.0 for k in ("stage1", "stage2", "merge")
-      )
-    for name in self.config.methods:
-      if name == "opencood_air":
-        continue
-      train_dir = self._baseline_dir(name) / "train"
-      if training_logs.trained_steps(train_dir) != self.config.baseline_steps:
-        print(f"[table2] {name}: training {self.config.baseline_steps} steps", flush=True)
-        begin = time.perf_counter()
-        self.train_baseline(name)
-        timings[name] = round(time.perf_counter() - begin, 1)
-        demo_lib.write_json(self.timings_path, timings)
-      for combination in self.config.combinations:
-        if not (self._eval_dir(name, combination) / "eval" / "results.json").exists():
-          print(f"[table2] {name}: evaluating {combination}", flush=True)
-          self.evaluate_baseline(name, combination)
-    demo_lib.write_json(self.timings_path, timings)
-    return self.write_table(timings)
+    train_dir = self._baseline_dir(name) / "train"
+    if training_logs.trained_steps(train_dir) != self.config.baseline_steps:
+      print(f"[{STUDY}] {name}: training {self.config.baseline_steps} steps", flush=True)
+      begin = time.perf_counter()
+      self.train_baseline(name)
+      timings[name] = round(time.perf_counter() - begin, 1)
+      demo_lib.write_json(self.timings_path, timings)
+    for combination in self.config.combinations:
+      if not (self._eval_dir(name, combination) / "eval" / "results.json").exists():
+        print(f"[{STUDY}] {name}: evaluating {combination}", flush=True)
+        self.evaluate_baseline(name, combination)
+    return timings.get(name)
 
-  def rows(self, timings: dict) -> list[dict]:
-    """One dict per method: parameters, bytes sent, steps, seconds, AP per combination."""
-    rows = []
-    for name in self.config.methods:
-      ckpt = self._checkpoint_dir(name)
-      _, run_config, _ = checkpoint.load_variables(ckpt)
-      params, fusion_params = _parameters(ckpt)
-      steps = (
-        self.config.ours.stage1_steps + self.config.ours.stage2_steps
-        if name == "opencood_air"
-        else self.config.baseline_steps
-      )
-      results = {
-        c: json.loads((self._eval_dir(name, c) / "eval" / "results.json").read_text()) for c in self.config.combinations
-      }
-      rows.append(
-        {
-          "method": name,
-          "label": table2_config.PAPER[name]["label"],
-          "params": params,
-          "fusion_params": fusion_params,
-          "fusion": run_config.model.fusion.name,
-          "bytes_per_agent": bytes_per_agent(run_config.model),
-          "steps": steps,
-          "train_seconds": timings.get(name),
-          "ap": {c: results[c]["ap"] for c in results},
-          "num_frames": results["v2v2u"]["num_frames"],
-          "num_gt": results["v2v2u"]["num_gt"],
-        }
-      )
-    return rows
+  def row(self, name: str, train_seconds: float | None) -> dict:
+    """Method ``name``'s row from its checkpoint and evaluations: parameters, bytes sent, steps, seconds, AP."""
+    ckpt = self.checkpoint_dir(name)
+    _, run_config, _ = checkpoint.load_variables(ckpt)
+    params, fusion_params = _parameters(ckpt)
+    steps = (
+      self.config.ours.stage1_steps + self.config.ours.stage2_steps
+      if name == "opencood_air"
+      else self.config.baseline_steps
+    )
+    results = {
+      c: json.loads((self._eval_dir(name, c) / "eval" / "results.json").read_text()) for c in self.config.combinations
+    }
+    return {
+      "method": name,
+      "label": table2_config.PAPER[name]["label"],
+      "params": params,
+      "fusion_params": fusion_params,
+      "fusion": run_config.model.fusion.name,
+      "bytes_per_agent": bytes_per_agent(run_config.model),
+      "steps": steps,
+      "train_seconds": train_seconds,
+      "ap": {c: results[c]["ap"] for c in results},
+      "num_frames": results["v2v2u"]["num_frames"],
+      "num_gt": results["v2v2u"]["num_gt"],
+    }
 
-  def write_table(self, timings: dict) -> pathlib.Path:
-    """Writes table2.md, table2.json and table2.png; returns the .md path."""
-    rows = self.rows(timings)
+  def rows(self) -> list[dict]:
+    """The recorded row of every Table II method that has one, in the table's order."""
+    rows = [self.recorded(name) for name in table2_config.METHODS]
+    return [r for r in rows if r is not None]
+
+  def write_table(self) -> pathlib.Path:
+    """Writes table2.md, table2.json and table2.png from the records; returns the .md path."""
+    rows = self.rows()
     frames = {(r["num_frames"], r["num_gt"]) for r in rows}
     lines = [
       "# Table II: collaborative detection, 3 vehicles + 2 UAVs (gair_jax)",

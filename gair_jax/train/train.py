@@ -149,9 +149,13 @@ class Compiled:
       compiler_options=xla_options.compiler_options(config.train.get("xla_optimizations", True)),
     )
     self.forward = jax.jit(forward)
-    # The training-mode forward and loss alone (batch statistics, no gradient): the reference
-    # of `benchmarks/bench_train_step.py` for the backward's share of a step.
+    # The training-mode forward and loss alone (batch statistics, no gradient), and the same with
+    # the gradient of the trainable groups (no optimizer): `benchmarks/bench_train_step.py`'s
+    # references for the backward's share of a step.
     self.loss = jax.jit(lambda variables, batch: loss_fn(variables["params"], variables["batch_stats"], batch, 0)[0])
+    self.gradient = jax.jit(
+      lambda variables, batch: grad_fn(variables["params"], variables["batch_stats"], batch, 0)[0]
+    )
 
 
 def compiled_for(config: ml_collections.ConfigDict, steps_per_epoch: int, mesh: jax.sharding.Mesh) -> Compiled:

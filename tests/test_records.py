@@ -1,0 +1,56 @@
+"""Records of finished methods (`gair_jax.experiments.records`): round trip, config check, clear errors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from configs.experiments import pose_noise as pose_noise_config
+from configs.experiments import table2 as table2_config
+from gair_jax.experiments import records
+
+
+def test_a_record_round_trips_with_its_provenance(tmp_path):
+  config = records.recorded_config(table2_config.get_config("tiny"))
+  store = records.Records(tmp_path, "table2")
+  assert store.get("heal", config) is None
+  path = store.put("heal", config, {"ap": {"bev": {"0.7": 0.25}}})
+  assert path == tmp_path / "table2" / "heal.json"
+  assert store.get("heal", config) == {"ap": {"bev": {"0.7": 0.25}}}
+  record = json.loads(path.read_text())
+  assert record["study"] == "table2" and record["method"] == "heal"
+  assert set(record["recorded"]) == {"commit", "dirty", "date_utc", "host"}
+  assert not list(tmp_path.glob("**/*.tmp"))
+
+
+def test_recorded_config_leaves_out_what_a_run_does_not_depend_on():
+  """Which methods run, where records live and where the dataset lies change no record."""
+  base = table2_config.get_config("tiny")
+  other = table2_config.get_config("tiny")
+  other.methods = ("heal",)
+  other.records_dir = "elsewhere"
+  other.ours.data_dir = "/some/tfds"
+  assert records.recorded_config(base) == records.recorded_config(other)
+  assert "methods" not in records.recorded_config(base) and "data_dir" not in records.recorded_config(base)["ours"]
+  # Table II's own fields only: the pose-noise study's additions leave Table II's records valid.
+  keys = table2_config.get_config("tiny").keys()
+  assert records.recorded_config(pose_noise_config.get_config("tiny"), keys) == records.recorded_config(base)
+
+
+def test_a_record_under_another_config_names_the_file_and_the_field(tmp_path):
+  config = table2_config.get_config("tiny")
+  store = records.Records(tmp_path, "table2")
+  store.put("v2vnet", records.recorded_config(config), {"ap": {}})
+  config.baseline_steps += 1
+  with pytest.raises(ValueError, match=r"v2vnet\.json: .*config\.baseline_steps is 4 in the record, 5 now"):
+    store.get("v2vnet", records.recorded_config(config))
+  store.path("cobevt").write_text("{not json")
+  with pytest.raises(ValueError, match=r"cobevt\.json: not a table2 record"):
+    store.get("cobevt", records.recorded_config(config))
+
+
+def test_directory_is_the_configs_or_the_workdirs(tmp_path):
+  assert records.directory(table2_config.get_config("tiny"), tmp_path) == tmp_path / "records"
+  small = table2_config.get_config()
+  assert str(records.directory(small, tmp_path)) == "docs/experiments/records"
