@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import signal
 
 import pytest
 
 from configs.experiments import table2 as table2_config
 from gair_jax.experiments import table2
+from gair_jax.train import preemption
+from gair_jax.train import train
 
 
 def test_table2_tiny_runs_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
@@ -55,3 +59,38 @@ def test_table2_is_written_from_its_records_once_the_checkpoints_are_gone(tiny_t
   config.baseline_steps += 1
   with pytest.raises(ValueError, match=r"table2/opencood_air\.json: .*config\.baseline_steps is 4 in the record"):
     table2.run(config, workdir)
+
+
+def test_an_interrupted_baseline_is_carried_and_resumes_in_a_fresh_workdir(tiny_tfds, copy_tiny_table2, monkeypatch):
+  """SIGTERM during HEAL's training carries its checkpoint beside the records; a new workdir resumes from it."""
+  workdir = copy_tiny_table2
+  config = table2_config.get_config("tiny")
+  config.ours.data_dir = str(tiny_tfds)
+  config.methods = ("heal",)
+  table2.run(config, workdir)  # records every method where the cached fixture predates records
+  (workdir / "records" / "table2" / "heal.json").unlink()
+  shutil.rmtree(workdir / "baselines" / "heal")
+  real, calls = train.global_batch, []
+
+  def global_batch(local_batch, sharding):  # the shape probe, then one call per step: stop during step 2
+    calls.append(None)
+    if len(calls) == 3:
+      os.kill(os.getpid(), signal.SIGTERM)
+    return real(local_batch, sharding)
+
+  monkeypatch.setattr(train, "global_batch", global_batch)
+  with pytest.raises(preemption.TrainingInterrupted):
+    table2.run(config, workdir)
+  carried = workdir / "records" / "unfinished" / "table2" / "heal"
+  assert json.loads((carried / "carry.json").read_text())["step"] == 2
+  assert [p.name for p in (carried / "checkpoints").iterdir()] == ["2"]
+  monkeypatch.setattr(train, "global_batch", real)
+  shutil.rmtree(workdir / "baselines" / "heal")  # another machine: nothing of the run in its workdir
+  table2.run(config, workdir)
+  logged = [
+    json.loads(line)["step"] for line in (workdir / "baselines/heal/train/metrics.jsonl").read_text().splitlines()
+  ]
+  assert sorted(set(logged)) == list(range(1, config.baseline_steps + 1))
+  assert not carried.exists()
+  row = next(r for r in json.loads((workdir / "table2.json").read_text()) if r["method"] == "heal")
+  assert row["steps"] == config.baseline_steps and row["train_seconds"] > 0

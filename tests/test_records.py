@@ -8,6 +8,7 @@ import pytest
 
 from configs.experiments import pose_noise as pose_noise_config
 from configs.experiments import table2 as table2_config
+from gair_jax.experiments import carry
 from gair_jax.experiments import records
 
 
@@ -54,3 +55,25 @@ def test_directory_is_the_configs_or_the_workdirs(tmp_path):
   assert records.directory(table2_config.get_config("tiny"), tmp_path) == tmp_path / "records"
   small = table2_config.get_config()
   assert str(records.directory(small, tmp_path)) == "docs/experiments/records"
+
+
+def test_a_carried_run_goes_back_only_into_an_empty_run_and_under_its_config(tmp_path):
+  train_dir, dest = tmp_path / "train", tmp_path / "records" / "unfinished" / "table2" / "heal"
+  for step in (250, 500):
+    (train_dir / "checkpoints" / str(step)).mkdir(parents=True)
+    (train_dir / "checkpoints" / str(step) / "commit_success.txt").write_text("ok")
+  (train_dir / "checkpoints" / "750.orbax-checkpoint-tmp").mkdir()  # an unfinished save is never carried
+  (train_dir / "metrics.jsonl").write_text('{"step": 500}\n')
+  with pytest.raises(FileNotFoundError, match="no finished checkpoint"):
+    carry.save(tmp_path / "empty", dest, 1.0, "abc")
+  assert carry.save(train_dir, dest, 1234.56, "abc") == dest
+  assert sorted(p.name for p in (dest / "checkpoints").iterdir()) == ["500"]
+  assert json.loads((dest / "carry.json").read_text()) == {"step": 500, "seconds": 1234.6, "config_sha256": "abc"}
+  assert carry.restore(dest, train_dir, "abc") is None  # the workdir's own run goes on
+  fresh = tmp_path / "fresh" / "train"
+  with pytest.raises(ValueError, match=r"carry\.json: field config_sha256"):
+    carry.restore(dest, fresh, "other")
+  assert carry.restore(dest, fresh, "abc")["step"] == 500
+  assert (fresh / "checkpoints" / "500" / "commit_success.txt").exists() and (fresh / "metrics.jsonl").exists()
+  carry.discard(dest)
+  assert not dest.exists()

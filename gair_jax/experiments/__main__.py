@@ -3,6 +3,7 @@ r"""`python -m gair_jax.experiments NAME --workdir DIR [--config configs/experim
 from __future__ import annotations
 
 import importlib
+import sys
 
 from absl import app
 from absl import flags
@@ -10,6 +11,7 @@ from absl import logging
 from ml_collections import config_flags
 
 from gair_jax import experiments
+from gair_jax.train import preemption
 
 
 def main(argv) -> None:
@@ -20,7 +22,11 @@ def main(argv) -> None:
   config = flags.FLAGS.config
   if config is None:
     config = importlib.import_module(f"configs.experiments.{name}").get_config()
-  path = importlib.import_module(f"gair_jax.experiments.{name}").run(config, flags.FLAGS.workdir)
+  try:
+    path = importlib.import_module(f"gair_jax.experiments.{name}").run(config, flags.FLAGS.workdir)
+  except preemption.TrainingInterrupted as stopped:  # the checkpoint is saved (and carried): say how to resume
+    print(stopped, file=sys.stderr)
+    sys.exit(stopped.exit_code)
   print(f"[{name}] {path}")
 
 

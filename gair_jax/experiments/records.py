@@ -60,7 +60,8 @@ def recorded_config(config: ml_collections.ConfigDict, keys=None) -> dict:
   return data
 
 
-def _sha256(data: dict) -> str:
+def config_sha256(data: dict) -> str:
+  """The sha256 of a recorded config (its JSON, keys sorted)."""
   return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
 
 
@@ -117,11 +118,11 @@ class Records:
       return None
     try:
       record = json.loads(path.read_text())
-      recorded_config, payload = record["config"], record["payload"]
+      made_under, payload = record["config"], record["payload"]
     except (json.JSONDecodeError, KeyError) as err:
       raise ValueError(f"{path}: not a {self.study} record ({err!r}); delete it to run {method} again") from err
-    if record.get("config_sha256") != _sha256(recorded_config) or recorded_config != config:
-      difference = _first_difference(recorded_config, config) or "config_sha256 does not match its config"
+    if record.get("config_sha256") != config_sha256(made_under) or made_under != config:
+      difference = _first_difference(made_under, config) or "config_sha256 does not match its config"
       raise ValueError(
         f"{path}: recorded under another experiment config ({difference}); delete the file to run {method} "
         "again under today's config, or run the config it was made with"
@@ -133,7 +134,7 @@ class Records:
     record = {
       "study": self.study,
       "method": method,
-      "config_sha256": _sha256(config),
+      "config_sha256": config_sha256(config),
       "config": config,
       "recorded": provenance(),
       "payload": payload,

@@ -9,7 +9,9 @@ whose output exists is skipped, so the command resumes.
 A finished method's row is also written as a record
 (`gair_jax.experiments.records`, study `table2`, in `config.records_dir`): a
 method with a record under today's config is neither trained nor evaluated
-again, even in a fresh workdir, and the table is written from the records.
+again, even in a fresh workdir, and the table is written from the records. A
+baseline's training stopped by a signal is carried beside the records
+(`gair_jax.experiments.carry`) and resumes from there in a fresh workdir.
 `config.methods` picks which methods one command runs; the table lists every
 method of `table2_config.METHODS` that has a record.
 """
@@ -31,8 +33,10 @@ from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.evaluate import plots
 from gair_jax.models import fusion as fusion_lib
 from gair_jax.train import checkpoint
+from gair_jax.train import preemption
 from gair_jax.train import train as train_lib
 from gair_jax.train import training_logs
+from gair_jax.experiments import carry
 from gair_jax.experiments import outputs
 from gair_jax.experiments import records as records_lib
 
@@ -111,6 +115,7 @@ class Table2:
     for name in todo:
       seconds = self._run_ours() if name == "opencood_air" else self._run_baseline(name)
       self.records.put(name, self.record_config, self.row(name, seconds))
+      carry.discard(self.carry_dir(name))
     return self.write_table()
 
   def _run_ours(self) -> float:
@@ -118,15 +123,32 @@ class Table2:
     demo_timings = self.ours.run()
     return round(sum((demo_timings.get(k) or {}).get("seconds") or 0.0 for k in ("stage1", "stage2", "merge")), 1)
 
+  def carry_dir(self, name: str) -> pathlib.Path:
+    """Where baseline ``name``'s interrupted training is carried to the next machine (`carry`)."""
+    return self.records.dir.parent / "unfinished" / STUDY / name
+
   def _run_baseline(self, name: str) -> float | None:
-    """Trains (or resumes) and evaluates baseline ``name``; returns its training seconds."""
+    """Trains (or resumes, also from a carried run) and evaluates baseline ``name``; returns its training
+    seconds over every attempt. A signal that stops the training carries it (`carry.save`) and re-raises."""
     timings = json.loads(self.timings_path.read_text()) if self.timings_path.exists() else {}
     train_dir = self._baseline_dir(name) / "train"
     if training_logs.trained_steps(train_dir) != self.config.baseline_steps:
+      sha256 = records_lib.config_sha256(self.record_config)
+      carried = carry.restore(self.carry_dir(name), train_dir, sha256)
+      if carried is not None:
+        print(f"[{STUDY}] {name}: resuming at step {carried['step']} from {self.carry_dir(name)}", flush=True)
+        timings[name] = carried["seconds"]
       print(f"[{STUDY}] {name}: training {self.config.baseline_steps} steps", flush=True)
       begin = time.perf_counter()
-      self.train_baseline(name)
-      timings[name] = round(time.perf_counter() - begin, 1)
+      try:
+        self.train_baseline(name)
+      except preemption.TrainingInterrupted:
+        timings[name] = round(timings.get(name, 0.0) + time.perf_counter() - begin, 1)
+        demo_lib.write_json(self.timings_path, timings)
+        dest = carry.save(train_dir, self.carry_dir(name), timings[name], sha256)
+        print(f"[{STUDY}] {name}: carried to {dest}; commit it to resume on another machine", flush=True)
+        raise
+      timings[name] = round(timings.get(name, 0.0) + time.perf_counter() - begin, 1)
       demo_lib.write_json(self.timings_path, timings)
     for combination in self.config.combinations:
       if not (self._eval_dir(name, combination) / "eval" / "results.json").exists():
