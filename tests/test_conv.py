@@ -179,7 +179,7 @@ def test_whole_model_loss_and_gradients_do_not_depend_on_the_implementation():
   flat_xla = jax.tree_util.tree_flatten_with_path(grads_xla)[0]
   flat_gemm = jax.tree.leaves(grads_gemm)
   assert len(flat_xla) == len(flat_gemm) > 50
-  global_norm = float(optax.global_norm(grads_xla))
+  global_norm = float(optax.tree.norm(grads_xla))
   for (path, want), got in zip(flat_xla, flat_gemm):
     # Leaves whose true gradient is ~0 (a conv right before a BatchNorm: its bias) hold
     # rounding noise in both; they are held to the scale of the whole gradient.
