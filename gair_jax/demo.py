@@ -62,17 +62,25 @@ class Demo:
     self.timings_path = self.workdir / "timings.json"
 
   # ------------------------------------------------------------------ steps
+  def data_steps(self) -> list[tuple[str, Callable[[], bool], Callable[[], None]]]:
+    """`(name, is_done, run)` of the steps that make the dataset; none when `config.data_dir` names a build."""
+    if self.config.data_dir:
+      return []
+    return [
+      ("generate", lambda: (self.raw / "generate_stats.json").exists(), self.generate),
+      ("build", lambda: (self.tfds / "build_done.json").exists(), self.build),
+    ]
+
+  def prepare_data(self) -> None:
+    """Runs the data steps not yet done (for the runs that train on this dataset without the main job)."""
+    for name, is_done, run_step in self.data_steps():
+      if not is_done():
+        print(f"[demo] {name} ...", flush=True)
+        run_step()
+
   def steps(self) -> list[tuple[str, Callable[[], bool], Callable[[], None]]]:
     """`(name, is_done, run)` for every step, in order."""
-    data_steps = (
-      []
-      if self.config.data_dir
-      else [
-        ("generate", lambda: (self.raw / "generate_stats.json").exists(), self.generate),
-        ("build", lambda: (self.tfds / "build_done.json").exists(), self.build),
-      ]
-    )
-    return data_steps + [
+    return self.data_steps() + [
       ("stage1", lambda: self._trained(self.stage1_dir, self.config.stage1_steps), self.train_stage1),
       ("stage2", lambda: self._trained(self.stage2_dir, self.config.stage2_steps), self.train_stage2),
       ("merge", lambda: (self.merged_dir / "merge_done.json").exists(), self.merge),

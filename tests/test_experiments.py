@@ -94,3 +94,28 @@ def test_an_interrupted_baseline_is_carried_and_resumes_in_a_fresh_workdir(tiny_
   assert not carried.exists()
   row = next(r for r in json.loads((workdir / "table2.json").read_text()) if r["method"] == "heal")
   assert row["steps"] == config.baseline_steps and row["train_seconds"] > 0
+
+
+def test_a_baseline_in_a_fresh_workdir_makes_the_dataset_before_training(tmp_path, monkeypatch):
+  """Ours recorded elsewhere, a new workdir: the baseline's run generates and builds the data first, once."""
+  config = table2_config.get_config("tiny")  # no ours.data_dir: the workdir makes its own dataset
+  study = table2.Table2(config, tmp_path)
+  calls = []
+
+  def step(name: str, marker):
+    def run():
+      calls.append(name)
+      marker.parent.mkdir(parents=True, exist_ok=True)
+      marker.write_text("{}")
+
+    return run
+
+  monkeypatch.setattr(study.ours, "generate", step("generate", study.ours.raw / "generate_stats.json"))
+  monkeypatch.setattr(study.ours, "build", step("build", study.ours.tfds / "build_done.json"))
+  monkeypatch.setattr(study, "train_baseline", lambda name: calls.append(f"train {name}"))
+  monkeypatch.setattr(study, "evaluate_baseline", lambda name, combination: calls.append(f"evaluate {name}"))
+  study._run_baseline("heal")  # pylint: disable=protected-access
+  assert calls == ["generate", "build", "train heal", "evaluate heal"]
+  calls.clear()
+  study._run_baseline("v2vnet")  # pylint: disable=protected-access
+  assert calls == ["train v2vnet", "evaluate v2vnet"]
