@@ -37,6 +37,8 @@ import subprocess
 import jax
 import ml_collections
 
+from gair_jax import demo as demo_lib
+
 # Experiment-config fields a record does not depend on: which methods one command runs,
 # where records live, and where an already-built dataset lies.
 _UNRECORDED = (("methods",), ("records_dir",), ("ours", "data_dir"))
@@ -140,8 +142,5 @@ class Records:
       "payload": payload,
     }
     path = self.path(method)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(record, indent=1, sort_keys=True) + "\n")
-    tmp.replace(path)
+    demo_lib.write_json(path, record)
     return path
