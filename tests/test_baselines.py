@@ -16,8 +16,9 @@ from configs.experiments import table2
 from gair_jax import models
 from gair_jax import xla_options
 from gair_jax.data import synthetic
-from gair_jax.models import blocks
+from gair_jax.models import batch_norm
 from gair_jax.models import camera_encoder
+from gair_jax.models import conv
 from gair_jax.train import losses
 
 
@@ -33,7 +34,17 @@ def test_baseline_model_and_losses_trace_with_uavs_as_pseudo_vehicles(name):
     out, _ = model.apply(variables, batch, train=True, mutable=["batch_stats"], rngs={"dropout": rng})
     return variables["params"], out, losses.compute_losses(out, batch, config.model, config.loss)
 
-  params, out, terms = jax.eval_shape(loss_terms, jax.random.key(0))
+  conv_modules = set()
+
+  def record_convs(next_fun, args, kwargs, context):
+    if isinstance(context.module, (nn.Conv, nn.ConvTranspose)):
+      conv_modules.add(type(context.module))
+    return next_fun(*args, **kwargs)
+
+  with nn.intercept_methods(record_convs):
+    params, out, terms = jax.eval_shape(loss_terms, jax.random.key(0))
+  # Every convolution, the fusion's own included, is `gair_jax.models.conv`'s (GEMM backward on CPU).
+  assert conv_modules and conv_modules <= {conv.Conv, conv.ConvTranspose}, conv_modules
   # Pseudo-vehicles: the vehicle encoder serves both groups; no UAV encoder, CDSC or SOPT.
   assert "veh_encoder" in params and not {"uav_encoder", "cdsc", "sopt"} & set(params)
   assert set(out["depth_logits"]) == {"veh", "uav"}
@@ -100,7 +111,7 @@ def _batch_norm_calls(config, batch) -> collections.Counter:
   calls = collections.Counter()
 
   def count(next_fun, args, kwargs, context):
-    if context.method_name == "__call__" and isinstance(context.module, (nn.BatchNorm, blocks.MaskedBatchNorm)):
+    if context.method_name == "__call__" and isinstance(context.module, batch_norm.BatchNorm):
       calls["/".join(context.module.scope.path)] += 1
     return next_fun(*args, **kwargs)
 

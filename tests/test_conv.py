@@ -21,12 +21,13 @@ from gair_jax import xla_options
 # XLA's backend optimisations off: compiles ~3x faster; these tests check values, not speed.
 FAST_COMPILE = xla_options.RUN_ONCE_COMPILER_OPTIONS
 
-# (kernel, C_in, C_out, groups, stride, padding): dense, grouped, depthwise and 1x1 forms.
+# (kernel, C_in, C_out, groups, stride, padding): dense, few-channel, grouped, depthwise and 1x1 forms.
 CONV_CASES = [
   (3, 8, 8, 1, 1, ((1, 1), (1, 1))),
   (3, 8, 12, 1, 2, ((1, 1), (1, 1))),
   (3, 6, 6, 1, 3, ((2, 0), (1, 2))),
   (5, 4, 8, 1, 1, ((0, 0), (0, 0))),
+  (3, 3, 8, 1, 2, ((1, 1), (1, 1))),  # the RGB stem: XLA's own weight gradient
   (3, 8, 16, 4, 1, ((1, 1), (1, 1))),
   (3, 8, 16, 4, 2, ((1, 1), (1, 1))),
   (3, 8, 8, 2, 2, ((0, 0), (0, 0))),

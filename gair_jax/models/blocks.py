@@ -1,8 +1,9 @@
 """Convolutional building blocks shared by the encoders and the fusion backbone.
 
-Feature maps are NHWC. Every BatchNorm here takes an optional ``mask`` so that
-padded (absent) agents or cameras never enter the batch statistics; the
-PyTorch defaults (eps 1e-5, momentum 0.1) become Flax ``momentum=0.9``.
+Feature maps are NHWC. Every BatchNorm here takes an optional ``valid`` so that
+padded (absent) agents or cameras never enter the batch statistics (when none
+is valid, all are used, so the statistics stay finite); the PyTorch defaults
+(eps 1e-5, momentum 0.1) become Flax ``momentum=0.9``.
 """
 
 from __future__ import annotations
@@ -11,23 +12,13 @@ from typing import Optional
 
 import flax.linen as nn
 import jax
-import jax.numpy as jnp
 
+from gair_jax.models import batch_norm
 from gair_jax.models import conv
 
 
-def sample_mask(valid: jax.Array, ndim: int) -> jax.Array:
-  """Turns a ``(N,)`` validity vector into a BatchNorm mask of rank ``ndim``.
-
-  When no sample is valid every sample is used instead, so the statistics stay
-  finite (zeros in, zeros out) rather than becoming 0/0.
-  """
-  valid = valid | ~jnp.any(valid)
-  return valid.reshape(valid.shape + (1,) * (ndim - 1))
-
-
 class MaskedBatchNorm(nn.Module):
-  """BatchNorm whose batch statistics use only the samples where ``valid``."""
+  """BatchNorm whose batch statistics use only the samples where ``valid`` (`batch_norm.BatchNorm`, named ``bn``)."""
 
   use_running_average: bool
   momentum: float = 0.9
@@ -35,10 +26,7 @@ class MaskedBatchNorm(nn.Module):
 
   @nn.compact
   def __call__(self, x: jax.Array, valid: Optional[jax.Array] = None) -> jax.Array:
-    mask = None if valid is None or self.use_running_average else sample_mask(valid, x.ndim)
-    return nn.BatchNorm(
-      use_running_average=self.use_running_average, momentum=self.momentum, epsilon=self.epsilon, name="bn"
-    )(x, mask=mask)
+    return batch_norm.BatchNorm(self.use_running_average, self.momentum, self.epsilon, name="bn")(x, valid)
 
 
 class ConvBNReLU(nn.Module):

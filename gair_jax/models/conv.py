@@ -16,7 +16,8 @@ under the ``"gemm"`` implementation:
   input gradient are XLA's dense convolution (grouped kernels expanded to a
   block-diagonal dense kernel while ``C_in <= _BLOCK_DIAGONAL_MAX_CHANNELS``,
   since XLA's dense path beats its grouped one even at ``groups`` times the
-  FLOPs) and whose weight gradient is one GEMM per kernel tap.
+  FLOPs) and whose weight gradient is one GEMM per kernel tap (XLA's own
+  weight gradient for inputs of at most 4 channels, the RGB stem).
 * transposed convolutions with kernel == stride (the pyramid's deconvs): one
   GEMM to ``s * s * C_out`` channels, then depth-to-space.
 
@@ -46,6 +47,9 @@ IMPLEMENTATIONS = ("auto", "xla", "gemm")
 
 # Grouped kernels are expanded to block-diagonal dense ones up to this input width.
 _BLOCK_DIAGONAL_MAX_CHANNELS = 256
+# Ungrouped convs with at most this many input channels (the RGB stem) keep XLA's own weight
+# gradient: per-tap GEMMs over 3-channel slices ran 4x slower on (24, 192, 256, 3) images.
+_NATIVE_WEIGHT_GRADIENT_MAX_CHANNELS = 4
 
 _IMPLEMENTATION = contextvars.ContextVar("gair_jax_conv_impl", default="auto")
 
@@ -149,7 +153,11 @@ def _conv_tap_grad_bwd(strides, padding, groups, residuals, dy):
   x, kernel = residuals
   _, input_vjp = jax.vjp(lambda v: _dense_forward(v, kernel, strides, padding, groups), x)
   (dx,) = input_vjp(dy)
-  dkernel = tap_weight_gradient(x, dy, kernel.shape[:2], strides, padding, groups)
+  if groups == 1 and x.shape[-1] <= _NATIVE_WEIGHT_GRADIENT_MAX_CHANNELS:
+    _, kernel_vjp = jax.vjp(lambda k: _xla_conv(x, k, strides, padding, 1), kernel)
+    (dkernel,) = kernel_vjp(dy)
+  else:
+    dkernel = tap_weight_gradient(x, dy, kernel.shape[:2], strides, padding, groups)
   return dx, dkernel.astype(kernel.dtype)
 
 

@@ -20,6 +20,7 @@ import ml_collections
 import numpy as np
 
 from gair_jax.models import blocks
+from gair_jax.models import conv
 
 _BN = dict(momentum=0.99, epsilon=1e-3)
 
@@ -82,7 +83,7 @@ class ConvBNReLU(nn.Module):
 
   @nn.compact
   def __call__(self, x, valid=None):
-    x = nn.Conv(self.features, (3, 3), strides=(self.stride, self.stride), padding=1, use_bias=False, name="conv")(x)
+    x = conv.Conv(self.features, (3, 3), strides=(self.stride, self.stride), padding=1, use_bias=False, name="conv")(x)
     x = blocks.MaskedBatchNorm(self.use_running_average, **_BN, name="bn")(x, valid)
     return nn.relu(x)
 
@@ -97,7 +98,7 @@ class Deblock(nn.Module):
   @nn.compact
   def __call__(self, x, valid=None):
     s = (self.stride, self.stride)
-    x = nn.ConvTranspose(self.features, s, strides=s, padding="VALID", use_bias=False, name="deconv")(x)
+    x = conv.ConvTranspose(self.features, s, strides=s, padding="VALID", use_bias=False, name="deconv")(x)
     x = blocks.MaskedBatchNorm(self.use_running_average, **_BN, name="bn")(x, valid)
     return nn.relu(x)
 
@@ -112,8 +113,8 @@ class Shrink(nn.Module):
   @nn.compact
   def __call__(self, x):
     for i, (k, s, d) in enumerate(zip(self.kernels, self.strides, self.dims)):
-      x = nn.relu(nn.Conv(d, (k, k), strides=(s, s), padding=k // 2, name=f"conv{i}_down")(x))
-      x = nn.relu(nn.Conv(d, (3, 3), padding=1, name=f"conv{i}")(x))
+      x = nn.relu(conv.Conv(d, (k, k), strides=(s, s), padding=k // 2, name=f"conv{i}_down")(x))
+      x = nn.relu(conv.Conv(d, (3, 3), padding=1, name=f"conv{i}")(x))
     return x
 
 
@@ -145,8 +146,8 @@ class BaselineBackbone(nn.Module):
   def encode(self, x: jax.Array, valid: Optional[jax.Array]) -> list:
     out = []
     for convs in self.levels:
-      for conv in convs:
-        x = conv(x, valid)
+      for layer in convs:
+        x = layer(x, valid)
       out.append(x)
     return out
 

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
+from gair_jax.models import batch_norm
 from gair_jax.models import blocks
 from gair_jax.models import conv
 from gair_jax.models import warp
@@ -80,6 +81,6 @@ class PyramidFusion(nn.Module):
       fused = conv.ConvTranspose(
         cfg.upsample_filters[level], (up, up), strides=(up, up), use_bias=False, name=f"deconv{level}"
       )(fused)
-      fused = nn.BatchNorm(use_running_average=ura, momentum=0.99, epsilon=1e-3, name=f"deconv_bn{level}")(fused)
+      fused = batch_norm.BatchNorm(ura, momentum=0.99, epsilon=1e-3, name=f"deconv_bn{level}")(fused)
       fused_levels.append(nn.relu(fused))
     return jnp.concatenate(fused_levels, axis=-1), {"occupancy": tuple(occupancy)}

@@ -17,6 +17,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from gair_jax.models import conv
 from gair_jax.models import warp
 from gair_jax.models.fusion import backbone
 
@@ -33,10 +34,12 @@ class ConvGRUCell(nn.Module):
   @nn.compact
   def __call__(self, x: jax.Array, h: jax.Array) -> jax.Array:
     k = (self.kernel, self.kernel)
-    gates = nn.Conv(2 * self.hidden, k, padding=self.kernel // 2, name="conv_gates")(jnp.concatenate([x, h], axis=-1))
+    gates = conv.Conv(2 * self.hidden, k, padding=self.kernel // 2, name="conv_gates")(jnp.concatenate([x, h], axis=-1))
     reset, update = jnp.split(jax.nn.sigmoid(gates), 2, axis=-1)
     candidate = jnp.tanh(
-      nn.Conv(self.hidden, k, padding=self.kernel // 2, name="conv_candidate")(jnp.concatenate([x, reset * h], axis=-1))
+      conv.Conv(self.hidden, k, padding=self.kernel // 2, name="conv_candidate")(
+        jnp.concatenate([x, reset * h], axis=-1)
+      )
     )
     return (1.0 - update) * h + update * candidate
 
@@ -66,7 +69,7 @@ class V2VNetFusion(backbone.BaselineFusion):
     support = warp.warp_pairwise(jnp.ones((b, n, h_, w_, 1), nodes.dtype), pairwise_theta)
     support = support * agent_mask[:, None, :, None, None, None]
     present = jnp.maximum(jnp.sum(agent_mask, axis=1), 1).astype(nodes.dtype)
-    message_conv = nn.Conv(dim, (3, 3), padding=1, name="message")
+    message_conv = conv.Conv(dim, (3, 3), padding=1, name="message")
     gru = ConvGRUCell(dim, cfg.gru_kernel, name="gru")
     for _ in range(cfg.num_iterations):
       neighbours = warp.warp_pairwise(nodes, pairwise_theta)

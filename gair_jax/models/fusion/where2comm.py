@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gair_jax.models import conv
 from gair_jax.models import warp
 from gair_jax.models.fusion import attention
 from gair_jax.models.fusion import backbone
@@ -133,7 +134,7 @@ class Where2commFusion(backbone.BaselineFusion):
     levels = net.encode(features.reshape((b * n,) + features.shape[2:]), valid)
     single = net.decode(levels, valid)
     prior = float(cfg.confidence_prior)
-    logits = nn.Conv(
+    logits = conv.Conv(
       cfg.num_anchors,
       (1, 1),
       name="confidence_head",
