@@ -4,8 +4,9 @@ r"""Table II: OpenCOOD-Air against five V2V methods with UAVs as pseudo-vehicles
 
 One synthetic dataset (`ours.preset`) for every method. OpenCOOD-Air runs the
 main job's two stages and merge (`configs/demo.py`); each baseline trains in
-one stage on 3 V + 2 U samples (the paper: "each UAV is treated as a
-collaborative pseudo-vehicle"), its UAV images through the vehicle encoder's
+one stage on V + 2 U samples (the paper: "each UAV is treated as a
+collaborative pseudo-vehicle"; V is ours' stage-1 vehicle count: 3, but 1 in
+`small`, docs/baselines.md), its UAV images through the vehicle encoder's
 weights (`model.uav_path = 'pseudo_vehicle'`). Every method gets the same
 training budget: `baseline_steps` = ours' stage-1 + stage-2 steps, the same
 batch and the same schedule (Adam, x0.1 decays at the same fractions).
@@ -39,6 +40,7 @@ def baseline_config(variant: str, name: str, steps: int) -> ml_collections.Confi
   if name not in BASELINES:
     raise ValueError(f"configs/experiments/table2.py: unknown baseline {name!r}; expected one of {BASELINES}")
   c = stage1.get_config(variant)
+  # Vehicles as in ours' stage 1 of this variant (`small`: 1, ego-only; `full`, `tiny`: 3), plus 2 UAVs.
   c.data.max_uavs = 2
   c.model.uav_path = "pseudo_vehicle"
   c.model.use_sopt = False
