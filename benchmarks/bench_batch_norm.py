@@ -19,18 +19,16 @@ from __future__ import annotations
 
 import argparse
 import collections
-import time
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+import layer_calls
 from configs import stage1
 from configs import stage2
 from configs.experiments import table2
-from gair_jax import models
-from gair_jax.data import synthetic
 from gair_jax.models import batch_norm
 
 
@@ -44,20 +42,8 @@ def batch_norm_calls(config) -> collections.Counter:
       calls[(tuple(args[0].shape), valid is not None)] += 1
     return next_fun(*args, **kwargs)
 
-  batch = jax.tree.map(jnp.asarray, synthetic.synthetic_batch(config, config.data.batch_size))
-  with nn.intercept_methods(record):
-    jax.eval_shape(lambda b: models.build_model(config.model).init(jax.random.key(0), b, train=False), batch)
+  layer_calls.trace_model_init(config, record)
   return calls
-
-
-def _best_of(fn, args, repeats: int) -> float:
-  jax.block_until_ready(fn(*args))
-  times = []
-  for _ in range(repeats):
-    start = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    times.append(time.perf_counter() - start)
-  return min(times)
 
 
 def time_call(shape, masked: bool, repeats: int) -> dict:
@@ -80,7 +66,7 @@ def time_call(shape, masked: bool, repeats: int) -> dict:
     forward = jax.jit(apply)
     both = jax.jit(jax.grad(lambda p, v, s, apply=apply: jnp.sum(apply(p, v, s)[0] ** 2), argnums=(0, 1)))
     args = (variables["params"], x, selection)
-    result[name] = (_best_of(forward, args, repeats), _best_of(both, args, repeats))
+    result[name] = (layer_calls.best_of(forward, args, repeats), layer_calls.best_of(both, args, repeats))
   return result
 
 

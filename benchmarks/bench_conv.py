@@ -16,17 +16,14 @@ from __future__ import annotations
 
 import argparse
 import collections
-import time
 
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+import layer_calls
 from configs import stage1
 from configs import stage2
-from gair_jax import models
-from gair_jax.data import synthetic
 from gair_jax.models import conv
 
 
@@ -53,20 +50,8 @@ def conv_calls(config) -> collections.Counter:
       ] += 1
     return next_fun(*args, **kwargs)
 
-  batch = jax.tree.map(jnp.asarray, synthetic.synthetic_batch(config, config.data.batch_size))
-  with nn.intercept_methods(record):
-    jax.eval_shape(lambda b: models.build_model(config.model).init(jax.random.key(0), b, train=False), batch)
+  layer_calls.trace_model_init(config, record)
   return calls
-
-
-def _best_of(fn, args, repeats: int) -> float:
-  jax.block_until_ready(fn(*args))
-  times = []
-  for _ in range(repeats):
-    start = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    times.append(time.perf_counter() - start)
-  return min(times)
 
 
 def time_call(call, repeats: int) -> dict:
@@ -83,7 +68,10 @@ def time_call(call, repeats: int) -> dict:
     with conv.implementation(impl):
       forward = jax.jit(layer.apply)
       both = jax.jit(jax.grad(lambda p, v: jnp.sum(layer.apply(p, v) ** 2), argnums=(0, 1)))
-      result[impl] = (_best_of(forward, (params, x), repeats), _best_of(both, (params, x), repeats))
+      result[impl] = (
+        layer_calls.best_of(forward, (params, x), repeats),
+        layer_calls.best_of(both, (params, x), repeats),
+      )
   return result
 
 
