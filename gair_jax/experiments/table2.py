@@ -123,6 +123,10 @@ class Table2:
     demo_timings = self.ours.run()
     return round(sum((demo_timings.get(k) or {}).get("seconds") or 0.0 for k in ("stage1", "stage2", "merge")), 1)
 
+  def _baseline_vehicles(self) -> int:
+    """Vehicles per training sample of the baselines (ours' stage-1 count of the variant: 1 in `small`)."""
+    return int(table2_config.baseline_config(self.config.variant, "heal", 1).data.max_vehicles)
+
   def carry_dir(self, name: str) -> pathlib.Path:
     """Where baseline ``name``'s interrupted training is carried to the next machine (`carry`)."""
     return self.records.dir.parent / "unfinished" / STUDY / name
@@ -198,7 +202,8 @@ class Table2:
       "",
       f"Config `configs/experiments/table2.py:{self.config.variant}`; synthetic preset "
       f"`{self.config.ours.preset}`; test frames / GT boxes: {sorted(frames)} (the same for every method). "
-      "Baselines: one stage on 3 V + 2 U samples, UAVs as pseudo-vehicles; OpenCOOD-Air: stage 1 + "
+      f"Baselines: one stage on {self._baseline_vehicles()} V + 2 U samples, UAVs as pseudo-vehicles; OpenCOOD-Air: "
+      "stage 1 + "
       "stage 2 + merge. AP in %, VOC all-point, global sort.",
       "",
       "| method | fusion | params (M) | fusion params (M) | bytes / agent / frame | steps | train s | "
