@@ -129,6 +129,7 @@ def run_one(
   from gair_jax.train import train  # pylint: disable=g-import-not-at-top
 
   config = stage1.get_config(variant)
+  config.train.xla_optimizations = True  # the step as trainings run it (`tiny` turns the passes off for CI)
   if variant == "full":
     config.data.batch_size = 1
     config.data.max_vehicles = full_vehicles

@@ -145,4 +145,6 @@ def base_config(variant: str = "full") -> ml_collections.ConfigDict:
     c.train.epochs = 2
     c.train.log_every = 1
     c.train.checkpoint_every = 10
+    # Runs of a few dozen steps (tests, CI, the tiny demo and studies): compiling costs more than running.
+    c.train.xla_optimizations = False
   return c

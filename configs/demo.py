@@ -33,8 +33,6 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   c.stage1 = stage1.get_config(variant)
   c.stage2 = stage2.get_config(variant)
   c.eval = eval_config.get_config(variant)
-  if variant == "tiny":  # a few dozen steps a stage: compiling the train step is most of the time
-    c.stage1.train.xla_optimizations = c.stage2.train.xla_optimizations = False
   c.stage1_steps = c.stage1.train.steps
   c.stage2_steps = c.stage2.train.steps
   # Agent combinations of the report: the paper's "Ours (Vehicles)" row and V2V2U.

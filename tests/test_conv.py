@@ -165,7 +165,8 @@ def test_whole_model_loss_and_gradients_do_not_depend_on_the_implementation():
   for impl in ("xla", "gemm"):
     config.model.conv_impl = impl
     model = models.build_model(config.model)
-    variables = model.init({"params": jax.random.key(0)}, batch, train=False)
+    init = lambda b, model=model: model.init({"params": jax.random.key(0)}, b, train=False)
+    variables = jax.jit(init).lower(batch).compile(FAST_COMPILE)(batch)  # eager: one compile per op, ~30 s
 
     def loss(params, model=model, variables=variables):
       out, _ = model.apply(

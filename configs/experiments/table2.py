@@ -51,8 +51,6 @@ def baseline_config(variant: str, name: str, steps: int) -> ml_collections.Confi
   if name != "heal":  # HEAL is Pyramid Fusion, ours, trained in one stage
     c.model.fusion = fusion_configs.fusion_config(name, variant)
   c.train.steps = steps
-  if variant == "tiny":  # a few steps: compiling the train step is most of the time
-    c.train.xla_optimizations = False
   return c
 
 
