@@ -203,8 +203,7 @@ class Table2:
       f"Config `configs/experiments/table2.py:{self.config.variant}`; synthetic preset "
       f"`{self.config.ours.preset}`; test frames / GT boxes: {sorted(frames)} (the same for every method). "
       f"Baselines: one stage on {self._baseline_vehicles()} V + 2 U samples, UAVs as pseudo-vehicles; OpenCOOD-Air: "
-      "stage 1 + "
-      "stage 2 + merge. AP in %, VOC all-point, global sort.",
+      "stage 1 + stage 2 + merge. AP in %, VOC all-point, global sort.",
       "",
       "| method | fusion | params (M) | fusion params (M) | bytes / agent / frame | steps | train s | "
       "BEV AP@0.3 | BEV AP@0.5 | BEV AP@0.7 | 3D AP@0.3 | 3D AP@0.5 | 3D AP@0.7 | 3 V only: BEV / 3D AP@0.7 | "
