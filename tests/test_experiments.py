@@ -31,7 +31,13 @@ def test_table2_tiny_runs_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
     assert row["steps"] == config.baseline_steps
     for mode in ("bev", "3d"):
       assert all(0.0 <= ap <= 1.0 for ap in row["ap"]["v2v2u"][mode].values())
+  # Where2comm counts what its collaborators sent (tiny's few steps may leave it sending nothing);
+  # every other method sends its whole map.
+  sent = {r["fusion"]: r["bytes_sent_per_agent"] for r in rows}
+  assert sent.pop("where2comm") >= 0
+  assert set(sent.values()) == {None}
   text = markdown.read_text()
+  assert "(measured) |" in text
   for label in ("OpenCOOD-Air (ours)", "HEAL", "V2VNet", "V2X-ViT", "CoBEVT", "Where2comm"):
     assert f"| {label} |" in text
   assert (workdir / "table2.png").stat().st_size > 1000

@@ -121,6 +121,7 @@ def test_output_shape_and_stride(fusion):
     assert aux["communication_mask"].shape == (B, N, side, side)
     assert aux["sent_cells"].shape == (B,)
     assert aux["sent_cells_per_level"].shape == (B, len(fusion.config.backbone.filters))
+    assert aux["sent_values"].shape == (B,)
   else:
     assert aux == {}
 
@@ -304,10 +305,14 @@ def test_where2comm_sends_what_its_confidence_head_says():
   np.testing.assert_array_equal(np.asarray(aux["sent_cells"]), non_ego * side * side)
   level_cells = [(GRID // s) ** 2 for s in np.cumprod(fusion.config.backbone.strides)]
   np.testing.assert_array_equal(np.asarray(aux["sent_cells_per_level"]), non_ego[:, None] * np.array(level_cells)[None])
+  # One agent's whole multi-level map, whatever the number of senders.
+  full_map_values = sum(c * f for c, f in zip(level_cells, fusion.config.backbone.filters))
+  np.testing.assert_array_equal(np.asarray(aux["sent_values"]), full_map_values)
 
   silent = with_bias(-10.0)
   fused, aux = fusion.apply_eval(silent, features, agent_mask, theta, kind)
   np.testing.assert_array_equal(np.asarray(aux["sent_cells"]), 0)
+  np.testing.assert_array_equal(np.asarray(aux["sent_values"]), 0)
   other = features.at[:, 1:].set(jax.random.normal(jax.random.key(6), features[:, 1:].shape))
   np.testing.assert_allclose(fusion.apply_eval(silent, other, agent_mask, theta, kind)[0], fused, atol=1e-6)
 

@@ -55,6 +55,8 @@ from gair_jax.evaluate import plots
 from gair_jax.train import checkpoint
 
 EVAL_SUBDIR = "eval"
+# Model output of a fusion that sends part of each map (Where2comm): ``(B,)`` values one collaborator sends.
+SENT_VALUES = "sent_values"
 MODE_NAMES = {"bev": "BEV (2D)", "3d": "3D"}
 TRAIN_COMMANDS = (
   "python -m gair_jax.train --config configs/stage1.py --workdir DIR (a stage-1 model), or for "
@@ -104,7 +106,11 @@ def _detector(model_config_json: str, settings: postprocess.PostprocessSettings,
 
   @functools.partial(jax.jit, compiler_options=xla_options.compiler_options(xla_optimizations))
   def detect(variables, batch):
-    return postprocess.postprocess(model.apply(variables, batch, train=False), anchors, settings)
+    outputs = model.apply(variables, batch, train=False)
+    detections = postprocess.postprocess(outputs, anchors, settings)
+    if SENT_VALUES in outputs:
+      detections[SENT_VALUES] = outputs[SENT_VALUES]
+    return detections
 
   return detect
 
@@ -312,6 +318,12 @@ def _percent(value: float) -> str:
   return f"{100.0 * value:.2f}"
 
 
+def communication(sent_values: list[float]) -> dict[str, float]:
+  """What one collaborator sends per frame, from a fusion's per-frame ``sent_values`` (float32 bytes = 4 x values)."""
+  values = float(np.mean(sent_values))
+  return {"values_per_agent": values, "bytes_per_agent_float32": 4.0 * values, "frames": len(sent_values)}
+
+
 def format_table(results: dict[str, Any]) -> str:
   """The AP table of ``results`` as markdown (percent)."""
   thresholds = results["iou_thresholds"]
@@ -330,6 +342,9 @@ def format_table(results: dict[str, Any]) -> str:
   ]
   for mode, name in MODE_NAMES.items():
     lines.append(f"| {name} | " + " | ".join(_percent(results["ap"][mode][str(t)]) for t in thresholds) + " |")
+  if "communication" in results:
+    sent = results["communication"]
+    lines += ["", f"Each collaborator sent {sent['bytes_per_agent_float32']:,.0f} bytes a frame (float32, mean)."]
   return "\n".join(lines) + "\n"
 
 
@@ -348,7 +363,10 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
     ``pose_noise``, ``seed`` (the noise's), ``inputs_sha256`` (digests of the
     ``agent_to_ego`` the model saw and of the labels: equal digests, equal
     inputs), ``sort``, ``checkpoint`` (``dir``, ``step``), ``postprocess``
-    settings and ``plots`` (file names under ``eval/``).
+    settings and ``plots`` (file names under ``eval/``); with a fusion that
+    sends part of each map (``sent_values`` in its outputs: Where2comm),
+    ``communication`` (`communication`: the mean over frames of what one
+    present collaborator sends).
 
   Raises:
     FileNotFoundError: no checkpoint or no dataset, naming the command that
@@ -388,7 +406,7 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
   batch_size, dataset = eval_dataset(config, source, index)
   max_frames = len(index)
   variables = jax.device_put(variables)
-  frames, plot_files = [], []
+  frames, plot_files, sent_values = [], [], []
   # What the model saw and what it was scored on: equal digests = the same poses / boxes.
   digests = {"agent_to_ego": hashlib.sha256(), "gt_boxes": hashlib.sha256()}
   progress = tqdm.tqdm(total=max_frames, desc=f"eval {config.eval.split}", unit="frame", file=sys.stdout)
@@ -409,6 +427,8 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
           eval_dir, len(frames), frame, _camera_view(batch, i), _agents(batch, i), config.lidar_range
         )
       frames.append(frame)
+      if SENT_VALUES in detections:
+        sent_values.append(float(detections[SENT_VALUES][i]))
     progress.update(min(count, progress.total - progress.n))
     if len(frames) >= max_frames:
       break
@@ -459,6 +479,8 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
     title=f"{config.eval.split}: {len(frames)} frames, {results['num_gt']} GT boxes",
   )
   plot_files.append(plots.save_figure(pr_figure, eval_dir / "pr_curves.png").name)
+  if sent_values:
+    results["communication"] = communication(sent_values)
   results["plots"] = plot_files
   (eval_dir / "results.json").write_text(json.dumps(results, indent=1))
   (eval_dir / "results.md").write_text(format_table(results))

@@ -53,9 +53,9 @@ def _parameters(checkpoint_dir: pathlib.Path) -> tuple[int, int]:
 
 
 def bytes_per_agent(model_config: ml_collections.ConfigDict) -> int:
-  """Bytes one collaborator sends per frame (float32): its whole BEV feature map, ``H x W x C``.
+  """Bytes one collaborator sends per frame (float32) when it sends its whole BEV feature map, ``H x W x C``.
 
-  Where2comm sends only its selected cells; its count is this full map's upper bound.
+  A fusion that sends part of its maps (Where2comm) reports what it sent instead (`sent_bytes`).
   """
   enc = model_config.veh_encoder
   cells = 1
@@ -63,6 +63,14 @@ def bytes_per_agent(model_config: ml_collections.ConfigDict) -> int:
     size = int(round((bound[1] - bound[0]) / bound[2]))
     cells *= size // int(np.prod(enc.bev.strides))
   return 4 * cells * int(enc.bev.filters[-1])
+
+
+def sent_bytes(row: dict) -> str:
+  """The table's bytes / agent / frame: what was measured on the 3 V + 2 U test, or the whole map's size."""
+  measured = row.get("bytes_sent_per_agent")
+  if measured is None:
+    return f"{row['bytes_per_agent']:,}"
+  return f"{measured:,.0f} (measured)"
 
 
 class Table2:
@@ -181,6 +189,7 @@ class Table2:
       "fusion_params": fusion_params,
       "fusion": run_config.model.fusion.name,
       "bytes_per_agent": bytes_per_agent(run_config.model),
+      "bytes_sent_per_agent": results["v2v2u"].get("communication", {}).get("bytes_per_agent_float32"),
       "steps": steps,
       "train_seconds": train_seconds,
       "ap": {c: results[c]["ap"] for c in results},
@@ -218,7 +227,7 @@ class Table2:
       seconds = "?" if r["train_seconds"] is None else f"{r['train_seconds']:.0f}"
       lines.append(
         f"| {r['label']} | {r['fusion']} | {r['params'] / 1e6:.2f} | {r['fusion_params'] / 1e6:.2f} | "
-        f"{r['bytes_per_agent']:,} | {r['steps']} | {seconds} | "
+        f"{sent_bytes(r)} | {r['steps']} | {seconds} | "
         + " | ".join(cells)
         + f" | {vehicles_only} | {paper['bev']} / {paper['iou3d']}"
         f" | {paper['params_m']} |"

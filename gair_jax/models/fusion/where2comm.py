@@ -120,7 +120,9 @@ class Where2commFusion(backbone.BaselineFusion):
       absent agents 0);
     ``sent_cells`` ``(B,)``: cells the non-ego agents send, on the ``H' x W'`` grid;
     ``sent_cells_per_level`` ``(B, L)``: the same on each backbone level's grid
-      (level ``l`` carries ``backbone.filters[l]`` channels per cell).
+      (level ``l`` carries ``backbone.filters[l]`` channels per cell);
+    ``sent_values`` ``(B,)``: the values (cells x channels, every level) one
+      present non-ego agent sends, averaged over those agents (0 without any).
   """
 
   @nn.compact
@@ -146,11 +148,12 @@ class Where2commFusion(backbone.BaselineFusion):
     if train and cfg.random_topk_in_training:
       keep_fraction = jax.random.uniform(self.make_rng("dropout"), (b,))
     mask = select_cells(confidence, agent_mask, cfg.threshold, keep_fraction)
-    fused_levels, sent_per_level = [], []
+    fused_levels, sent_per_level, values_per_agent = [], [], 0.0
     for level in levels:
       hl, wl, cl = level.shape[1:]
       level_mask = mask_on_grid(mask, hl, wl)
       sent_per_level.append(jnp.sum(level_mask[:, 1:], axis=(1, 2, 3)))
+      values_per_agent = values_per_agent + cl * jnp.sum(level_mask[:, 1:], axis=(2, 3))
       masked = level.reshape(b, n, hl, wl, cl) * level_mask[..., None]
       fused_levels.append(ego_attention(warp.warp_agents(masked, pairwise_theta[:, 0]), agent_mask))
     fused = net.decode(fused_levels, None)
@@ -159,5 +162,6 @@ class Where2commFusion(backbone.BaselineFusion):
       "communication_mask": mask,
       "sent_cells": jnp.sum(mask[:, 1:], axis=(1, 2, 3)),
       "sent_cells_per_level": jnp.stack(sent_per_level, axis=1),
+      "sent_values": jnp.sum(values_per_agent, axis=1) / jnp.maximum(jnp.sum(agent_mask[:, 1:], axis=1), 1),
     }
     return fused, aux
