@@ -59,6 +59,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   # False: the detector is compiled with XLA's optimisation passes off (`train.xla_optimizations`):
   # for evaluations of a few frames, where compiling is most of the time.
   c.eval.xla_optimizations = True
+  # A fusion that selects what it sends (Where2comm) sends the cells whose smoothed confidence exceeds this,
+  # instead of the threshold it was trained with (None: the trained one). The bandwidth study's knob.
+  c.eval.send_threshold = ml_collections.config_dict.placeholder(float)
 
   if variant == "tiny":
     c.eval.pre_nms_top_k = 256

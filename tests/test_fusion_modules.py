@@ -307,6 +307,7 @@ def test_where2comm_sends_what_its_confidence_head_says():
   np.testing.assert_array_equal(np.asarray(aux["sent_cells_per_level"]), non_ego[:, None] * np.array(level_cells)[None])
   # One agent's whole multi-level map, whatever the number of senders.
   full_map_values = sum(c * f for c, f in zip(level_cells, fusion.config.backbone.filters))
+  assert where2comm.map_values(fusion.config, GRID, GRID) == full_map_values
   np.testing.assert_array_equal(np.asarray(aux["sent_values"]), full_map_values)
 
   silent = with_bias(-10.0)

@@ -37,6 +37,13 @@ def test_recorded_config_leaves_out_what_a_run_does_not_depend_on():
   # Table II's own fields only: the pose-noise study's additions leave Table II's records valid.
   keys = table2_config.get_config("tiny").keys()
   assert records.recorded_config(pose_noise_config.get_config("tiny"), keys) == records.recorded_config(base)
+  # An option left unset (None) is left out, so adding one to the configs keeps the records made before it;
+  # once set, it is recorded.
+  assert base.ours.eval.eval.send_threshold is None
+  assert "send_threshold" not in records.recorded_config(base)["ours"]["eval"]["eval"]
+  other = table2_config.get_config("tiny")
+  other.ours.eval.eval.send_threshold = 0.2
+  assert records.recorded_config(other)["ours"]["eval"]["eval"]["send_threshold"] == 0.2
 
 
 def test_a_record_under_another_config_names_the_file_and_the_field(tmp_path):

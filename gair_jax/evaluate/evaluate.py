@@ -94,6 +94,24 @@ def _check_matches_training(config, run_config, checkpoint_dir) -> None:
       )
 
 
+def model_at_send_threshold(model_config, threshold: float | None, checkpoint_dir) -> ml_collections.ConfigDict:
+  """The checkpoint's model config with its fusion's send ``threshold`` replaced (`eval.send_threshold`).
+
+  Raises ValueError, naming the field and the checkpoint, for a fusion that sends whole maps.
+  """
+  if threshold is None:
+    return model_config
+  fusion = model_config.fusion
+  if "threshold" not in fusion:
+    raise ValueError(
+      f"config field eval.send_threshold is {threshold}, but the model in {checkpoint_dir} (fusion "
+      f"{fusion.name!r}) sends whole maps; only a fusion with a 'threshold' (where2comm) selects what it sends"
+    )
+  model_config = ml_collections.ConfigDict(model_config.to_dict())
+  model_config.fusion.threshold = float(threshold)
+  return model_config
+
+
 @functools.lru_cache(maxsize=4)
 def _detector(model_config_json: str, settings: postprocess.PostprocessSettings, xla_optimizations: bool = True):
   """Jitted ``(variables, batch) -> detections`` of a model config (cached, so repeated runs share compiles).
@@ -318,10 +336,16 @@ def _percent(value: float) -> str:
   return f"{100.0 * value:.2f}"
 
 
-def communication(sent_values: list[float]) -> dict[str, float]:
-  """What one collaborator sends per frame, from a fusion's per-frame ``sent_values`` (float32 bytes = 4 x values)."""
+def communication(sent_values: list[float], send_threshold: float) -> dict[str, float]:
+  """What one collaborator sends per frame, from a fusion's per-frame ``sent_values`` (float32 bytes = 4 x values)
+  at its ``send_threshold``."""
   values = float(np.mean(sent_values))
-  return {"values_per_agent": values, "bytes_per_agent_float32": 4.0 * values, "frames": len(sent_values)}
+  return {
+    "values_per_agent": values,
+    "bytes_per_agent_float32": 4.0 * values,
+    "frames": len(sent_values),
+    "send_threshold": send_threshold,
+  }
 
 
 def format_table(results: dict[str, Any]) -> str:
@@ -397,8 +421,9 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
   eval_dir = workdir / EVAL_SUBDIR
   eval_dir.mkdir(parents=True, exist_ok=True)
   settings = postprocess.settings_from_config(config)
+  model_config = model_at_send_threshold(run_config.model, config.eval.get("send_threshold"), checkpoint_dir)
   detect = _detector(
-    json.dumps(checkpoint.config_to_json(run_config.model), sort_keys=True),
+    json.dumps(checkpoint.config_to_json(model_config), sort_keys=True),
     settings,
     bool(config.eval.get("xla_optimizations", True)),
   )
@@ -480,7 +505,7 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
   )
   plot_files.append(plots.save_figure(pr_figure, eval_dir / "pr_curves.png").name)
   if sent_values:
-    results["communication"] = communication(sent_values)
+    results["communication"] = communication(sent_values, float(model_config.fusion.threshold))
   results["plots"] = plot_files
   (eval_dir / "results.json").write_text(json.dumps(results, indent=1))
   (eval_dir / "results.md").write_text(format_table(results))

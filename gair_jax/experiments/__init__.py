@@ -7,6 +7,8 @@ baselines with UAVs as pseudo-vehicles.
 `compression` (`gair_jax.experiments.compression`): Table IV, AP when what each collaborator sends is
 compressed 4x to 64x (HEAL's naive compressor).
 `ablation` (`gair_jax.experiments.ablation`): Table V, stage 2 with CDSC on / off x SOPT on / off, and the CDSC figure.
+`bandwidth` (`gair_jax.experiments.bandwidth`): Where2comm's Table II model at several send thresholds,
+AP against the bytes each collaborator sends.
 `selection` (`gair_jax.experiments.selection`): the main job's stage-2 settings, chosen on the validate split.
 Every experiment skips the runs whose outputs already exist, writes `NAME.md`
 (our numbers beside the paper's) and a PNG, and takes its config from
@@ -19,5 +21,6 @@ EXPERIMENTS = (
   "pose_noise",
   "compression",
   "ablation",
+  "bandwidth",
   "selection",
 )

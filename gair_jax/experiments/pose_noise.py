@@ -127,12 +127,7 @@ class PoseNoise:
       print(f"[{NAME}] {method}: recorded in {self.records.path(method)}, skipped", flush=True)
     self.table2.run()
     for method in todo_methods:
-      if not self.table2.checkpoint_dir(method).exists():
-        raise FileNotFoundError(
-          f"[{NAME}] {method}: no record in {self.records.path(method)} and no checkpoint in "
-          f"{self.table2.checkpoint_dir(method)} (its Table II record came from an earlier workdir); delete "
-          f"{self.table2.records.path(method)} to train it again, then run {NAME} in the same workdir"
-        )
+      self.table2.trained_checkpoint(method, NAME, self.records.path(method))
     todo = [r for r in self.runs(todo_methods) if not self.results_path(*r).exists()]
     print(f"[{NAME}] {len(self.runs(todo_methods)) - len(todo)} evaluations done, {len(todo)} to run", flush=True)
     for method, sigma, seed in tqdm.tqdm(todo, desc=f"[{NAME}] evaluations", unit="eval"):

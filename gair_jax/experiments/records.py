@@ -12,7 +12,7 @@ Layout: ``DIR/STUDY/METHOD.json``, each file written atomically:
 
   study, method    what it is the record of
   config           the experiment config it was made with (as a dict, paths
-                   left out), and its ``config_sha256``
+                   and unset (None) options left out), and its ``config_sha256``
   recorded         git commit (``dirty`` when the tree had changes), UTC date,
                    host (platform, CPU count, JAX backend)
   payload          the study's numbers
@@ -49,9 +49,18 @@ def directory(config: ml_collections.ConfigDict, workdir) -> pathlib.Path:
   return pathlib.Path(config.records_dir) if config.get("records_dir") else pathlib.Path(workdir) / "records"
 
 
+def _without_unset(node):
+  """A config dict without its None leaves: an option left unset shaped no result, so adding one to the
+  configs later (as `eval.send_threshold`) keeps the records made before it."""
+  if not isinstance(node, dict):
+    return node
+  return {k: _without_unset(v) for k, v in node.items() if v is not None}
+
+
 def recorded_config(config: ml_collections.ConfigDict, keys=None) -> dict:
-  """``config`` as the plain dict a record is made under: only ``keys`` (default: all), paths left out."""
-  data = json.loads(config.to_json_best_effort(sort_keys=True))
+  """``config`` as the plain dict a record is made under: only ``keys`` (default: all), paths and unset
+  (None) options left out."""
+  data = _without_unset(json.loads(config.to_json_best_effort(sort_keys=True)))
   if keys is not None:
     data = {k: data[k] for k in keys if k in data}
   for path in _UNRECORDED:

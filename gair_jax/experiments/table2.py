@@ -52,17 +52,20 @@ def _parameters(checkpoint_dir: pathlib.Path) -> tuple[int, int]:
   return count(params), count(params.get("fusion", {}))
 
 
+def bev_grid(model_config: ml_collections.ConfigDict) -> tuple[int, int]:
+  """``(H, W)`` of the vehicle encoder's BEV map, the grid every collaborator's map is sent on."""
+  enc = model_config.veh_encoder
+  height, width = (int(round((b[1] - b[0]) / b[2])) // int(np.prod(enc.bev.strides)) for b in (enc.xbound, enc.ybound))
+  return height, width
+
+
 def bytes_per_agent(model_config: ml_collections.ConfigDict) -> int:
   """Bytes one collaborator sends per frame (float32) when it sends its whole BEV feature map, ``H x W x C``.
 
   A fusion that sends part of its maps (Where2comm) reports what it sent instead (`sent_bytes`).
   """
-  enc = model_config.veh_encoder
-  cells = 1
-  for bound in (enc.xbound, enc.ybound):
-    size = int(round((bound[1] - bound[0]) / bound[2]))
-    cells *= size // int(np.prod(enc.bev.strides))
-  return 4 * cells * int(enc.bev.filters[-1])
+  height, width = bev_grid(model_config)
+  return 4 * height * width * int(model_config.veh_encoder.bev.filters[-1])
 
 
 def sent_bytes(row: dict) -> str:
@@ -97,6 +100,21 @@ class Table2:
   def checkpoint_dir(self, name: str) -> pathlib.Path:
     """Where method ``name``'s trained model is (ours: the merged model)."""
     return self.ours.merged_dir if name == "opencood_air" else self._baseline_dir(name) / "train"
+
+  def trained_checkpoint(self, name: str, study: str, study_record: pathlib.Path) -> pathlib.Path:
+    """Method ``name``'s checkpoint for a study built on Table II whose own record (``study_record``) is missing.
+
+    Raises FileNotFoundError when the workdir has none (its Table II record came from another workdir),
+    naming the record to delete so that it trains again.
+    """
+    checkpoint_dir = self.checkpoint_dir(name)
+    if not checkpoint_dir.exists():
+      raise FileNotFoundError(
+        f"[{study}] {name}: no record in {study_record} and no checkpoint in {checkpoint_dir} (its Table II "
+        f"record came from an earlier workdir); delete {self.records.path(name)} to train it again, then run "
+        f"{study} in the same workdir"
+      )
+    return checkpoint_dir
 
   def train_baseline(self, name: str) -> None:
     c = table2_config.baseline_config(self.config.variant, name, self.config.baseline_steps)

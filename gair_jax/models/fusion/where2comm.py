@@ -94,6 +94,16 @@ def mask_on_grid(mask: jax.Array, height: int, width: int) -> jax.Array:
   )
 
 
+def map_values(config, height: int, width: int) -> int:
+  """Values (cells x channels, every backbone level) of one agent's whole map on an ``height x width`` input
+  grid: what it sends when it sends every cell."""
+  total, stride = 0, 1
+  for filters, level_stride in zip(config.backbone.filters, config.backbone.strides):
+    stride *= int(level_stride)
+    total += (height // stride) * (width // stride) * int(filters)
+  return total
+
+
 def ego_attention(warped: jax.Array, agent_mask: jax.Array) -> jax.Array:
   """Per-pixel scaled dot-product attention of the ego over the present agents.
 
