@@ -28,7 +28,7 @@ def test_send_threshold_replaces_where2comms_and_is_refused_for_whole_map_fusion
 
 
 def test_config_checks_name_the_field(tmp_path):
-  for field, value in (("thresholds", (0.1, 0.1)), ("thresholds", (1.5,)), ("methods", ("heal",))):
+  for field, value in (("thresholds", (0.1, 0.1)), ("thresholds", (1.5,)), ("thresholds", ())):
     bad = bandwidth_config.get_config("tiny")
     bad[field] = value
     with pytest.raises(ValueError, match=f"bandwidth.py: field {field}"):

@@ -18,6 +18,7 @@ from gair_jax import geometry
 from gair_jax.data import pipeline
 from gair_jax.evaluate import evaluate
 from gair_jax.experiments import pose_noise as pose_noise_lib
+from gair_jax.experiments import table2 as table2_lib
 
 
 def _flat(config) -> dict:
@@ -134,3 +135,22 @@ def test_pose_noise_tiny_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
   (workdir / "pose_noise.json").unlink()
   pose_noise_lib.run(config, workdir)
   assert json.loads((workdir / "pose_noise.json").read_text()) == data
+
+
+def test_each_method_is_recorded_before_the_next_one_trains(tiny_tfds, copy_tiny_table2, monkeypatch):
+  """A training that stops (CoBEVT's, here) keeps the pose-noise records of the methods before it."""
+  workdir = copy_tiny_table2
+  config = pose_noise_config.get_config("tiny")
+  config.ours.data_dir = str(tiny_tfds)
+  table2_lib.Table2(config, workdir).run()  # records every Table II row where the cached fixture predates records
+  (workdir / "records" / "table2" / "cobevt.json").unlink()
+  shutil.rmtree(workdir / "baselines" / "cobevt")
+
+  def stopped(self, name):
+    raise RuntimeError(f"{name}'s training stopped")
+
+  monkeypatch.setattr(table2_lib.Table2, "train_baseline", stopped)
+  with pytest.raises(RuntimeError, match="cobevt's training stopped"):
+    pose_noise_lib.run(config, workdir)
+  before = list(config.methods)[: list(config.methods).index("cobevt")]
+  assert sorted(p.stem for p in (workdir / "records" / "pose_noise").glob("*.json")) == sorted(before)

@@ -2,8 +2,9 @@ r"""Where2comm's bandwidth: its Table II model tested at several send thresholds
 
   python -m gair_jax.experiments bandwidth --workdir runs/experiments [--config configs/experiments/bandwidth.py[:tiny]]
 
-The Table II config (`configs/experiments/table2.py`; Where2comm is trained through `Table2` where it is
-missing, so a workdir where `table2` ran trains nothing) plus the sweep: the thresholds on the smoothed
+The Table II config (`configs/experiments/table2.py`; Where2comm, the one method that selects what it
+sends, is trained through `Table2` where it is missing, so a workdir where `table2` ran trains nothing; the
+other methods' recorded rows are the whole-map reference points) plus the sweep: the thresholds on the smoothed
 confidence above which a collaborator sends a cell (`eval.send_threshold`), each evaluated with 3 V + 2 U
 on the Table II test frames. One trained model: the threshold is a test-time setting, as Where2comm's
 bandwidth-accuracy curves vary it.
@@ -20,8 +21,6 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   """`arg` is the variant: `small` (default) or `tiny` (CI: two thresholds, Table II's 2 frames)."""
   variant = arg or "small"
   c = table2_config.get_config(variant)
-  # Only Where2comm selects what it sends; the other methods' whole maps are the table's reference rows.
-  c.methods = ("where2comm",)
   # Send thresholds on the Gaussian-smoothed max-over-anchors confidence (at most about 0.98, the kernel's
   # sum). 0.01 is HEAL's, the one Table II's model was trained and tested with. The `small` model sends
   # nothing above 0.2 (a first sweep, 0.01-0.7), so the grid is dense below it; 0.5 is the ego-only end.

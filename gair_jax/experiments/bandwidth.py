@@ -49,8 +49,6 @@ def check_config(config: ml_collections.ConfigDict) -> None:
   thresholds = [float(t) for t in config.thresholds]
   if not thresholds or len(set(thresholds)) != len(thresholds) or not all(0.0 <= t < 1.0 for t in thresholds):
     raise ValueError(f"{where} thresholds is {tuple(config.thresholds)}; expected distinct values in [0, 1)")
-  if tuple(config.methods) != (METHOD,):
-    raise ValueError(f"{where} methods is {tuple(config.methods)}; the study trains and sweeps ({METHOD!r},) only")
 
 
 class Bandwidth:
@@ -87,7 +85,7 @@ class Bandwidth:
     self.workdir.mkdir(parents=True, exist_ok=True)
     payload = self.records.get(METHOD, self.record_config)
     if payload is None:
-      self.table2.run()
+      self.table2.run([METHOD])
       self.table2.trained_checkpoint(METHOD, NAME, self.records.path(METHOD))
       todo = [t for t in self.thresholds if not self.results_path(t).exists()]
       print(f"[{NAME}] {len(self.thresholds) - len(todo)} evaluations done, {len(todo)} to run", flush=True)

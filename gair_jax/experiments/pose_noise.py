@@ -119,21 +119,22 @@ class PoseNoise:
     return {(method, float(e["sigma"]), int(e["seed"])): e["results"] for e in payload["evaluations"]}
 
   def run(self) -> pathlib.Path:
-    """Trains / evaluates Table II where unfinished, runs the missing evaluations, records each method
-    once all of its evaluations are done, writes the table."""
+    """Method by method: trains / evaluates its Table II run where unfinished, runs its missing evaluations
+    and records it; then writes the table. A method is recorded before the next one trains, so a stop
+    during a later training keeps the curves of those before it."""
     self.workdir.mkdir(parents=True, exist_ok=True)
-    todo_methods = [m for m in self.config.methods if self.recorded(m) is None]
-    for method in sorted(set(self.config.methods) - set(todo_methods)):
-      print(f"[{NAME}] {method}: recorded in {self.records.path(method)}, skipped", flush=True)
-    self.table2.run()
-    for method in todo_methods:
+    for method in self.config.methods:
+      if self.recorded(method) is not None:
+        print(f"[{NAME}] {method}: recorded in {self.records.path(method)}, skipped", flush=True)
+        continue
+      self.table2.run([method])
       self.table2.trained_checkpoint(method, NAME, self.records.path(method))
-    todo = [r for r in self.runs(todo_methods) if not self.results_path(*r).exists()]
-    print(f"[{NAME}] {len(self.runs(todo_methods)) - len(todo)} evaluations done, {len(todo)} to run", flush=True)
-    for method, sigma, seed in tqdm.tqdm(todo, desc=f"[{NAME}] evaluations", unit="eval"):
-      print(f"[{NAME}] {method}: sigma {sigma:g}, seed {seed}", flush=True)
-      evaluate_lib.evaluate(self.eval_config(method, sigma, seed), self.run_dir(method, sigma, seed))
-    for method in todo_methods:
+      todo = [r for r in self.runs([method]) if not self.results_path(*r).exists()]
+      print(
+        f"[{NAME}] {method}: {len(self.runs([method])) - len(todo)} evaluations done, {len(todo)} to run", flush=True
+      )
+      for _, sigma, seed in tqdm.tqdm(todo, desc=f"[{NAME}] {method}", unit="eval"):
+        evaluate_lib.evaluate(self.eval_config(method, sigma, seed), self.run_dir(method, sigma, seed))
       evaluations = []
       for _, sigma, seed in self.runs([method]):
         results = json.loads(self.results_path(method, sigma, seed).read_text())

@@ -130,12 +130,13 @@ class Table2:
     """Method ``name``'s row from its record; None if it has none (ValueError if made under another config)."""
     return self.records.get(name, self.record_config)
 
-  def run(self) -> pathlib.Path:
-    """Trains and evaluates the methods without a record (ours through the main job's steps), records each
-    one's row, then writes the table; returns its path."""
+  def run(self, methods=None) -> pathlib.Path:
+    """Trains and evaluates those of ``methods`` (default: the config's) without a record (ours through the
+    main job's steps), records each one's row, then writes the table; returns its path."""
     self.workdir.mkdir(parents=True, exist_ok=True)
-    todo = [name for name in self.config.methods if self.recorded(name) is None]
-    for name in self.config.methods:
+    methods = self.config.methods if methods is None else methods
+    todo = [name for name in methods if self.recorded(name) is None]
+    for name in methods:
       if name not in todo:
         print(f"[{STUDY}] {name}: recorded in {self.records.path(name)}, skipped", flush=True)
     for name in todo:
