@@ -65,7 +65,7 @@ class Bandwidth:
     self.record_config = records_lib.recorded_config(config)
     model = table2_config.baseline_config(config.variant, METHOD, config.baseline_steps).model
     self.trained_threshold = float(model.fusion.threshold)
-    # Values of one collaborator's whole multi-level map: the 100 % of "cells sent".
+    # Values of one collaborator's whole multi-level map: the 100 % of "map sent".
     self.map_values = where2comm.map_values(model.fusion, *table2_lib.bev_grid(model))
 
   def results_path(self, threshold: float) -> pathlib.Path:
@@ -134,7 +134,7 @@ class Bandwidth:
       f"threshold (trained with {self.trained_threshold:g}), at every backbone level; 100 % = its whole "
       f"multi-level map, {4 * self.map_values:,} bytes. Bytes: float32, mean over the frames. AP in %.",
       "",
-      "| send threshold | cells sent (%) | bytes / agent / frame | "
+      "| send threshold | map sent (%) | bytes / agent / frame | "
       + " | ".join(f"{MODE_LABELS[m]} AP@{t}" for m, t in METRICS)
       + " |",
       "|" + "---|" * (3 + len(METRICS)),
