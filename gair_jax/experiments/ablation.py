@@ -36,10 +36,10 @@ from gair_jax.models import warp
 from gair_jax.train import checkpoint
 from gair_jax.train import training_logs
 from gair_jax.experiments import outputs
+from gair_jax.experiments.outputs import METRICS
 from gair_jax.experiments import stage2_runs
 
 COMBINATION = "v2v2u"  # every cell is evaluated with ours' 3 V + 2 U
-METRICS = (("bev", "0.5"), ("bev", "0.7"), ("3d", "0.5"), ("3d", "0.7"))
 _CAPTURED = (("veh_encoder",), ("uav_encoder",), ("cdsc",))
 
 

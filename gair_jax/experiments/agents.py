@@ -25,11 +25,11 @@ from gair_jax import demo as demo_lib
 from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.evaluate import plots
 from gair_jax.experiments import outputs
+from gair_jax.experiments.outputs import MODE_LABELS
 
 NAME = "agents"
 # (mode, IoU threshold) of the tables, the paper's (BEV AP@0.7) first.
 METRICS = (("bev", "0.7"), ("bev", "0.5"), ("3d", "0.5"), ("3d", "0.7"))
-MODE_LABELS = {"bev": "BEV", "3d": "3D"}
 
 
 def _field_error(field: str, message: str) -> ValueError:

@@ -9,6 +9,10 @@ from matplotlib.figure import Figure
 from gair_jax import demo as demo_lib
 from gair_jax.evaluate import plots
 
+# The AP columns the studies tabulate, and how a mode is written in their tables.
+METRICS = (("bev", "0.5"), ("bev", "0.7"), ("3d", "0.5"), ("3d", "0.7"))
+MODE_LABELS = {"bev": "BEV", "3d": "3D"}
+
 
 def write_study(workdir, name: str, markdown: str, data, figure: Figure) -> pathlib.Path:
   """Writes the table (`markdown`), its numbers (`data`, JSON) and its picture; returns the .md path.

@@ -38,11 +38,10 @@ from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.evaluate import plots
 from gair_jax.experiments import table2 as table2_lib
 from gair_jax.experiments import outputs
+from gair_jax.experiments.outputs import METRICS, MODE_LABELS
 from gair_jax.experiments import records as records_lib
 
 NAME = "pose_noise"
-METRICS = (("bev", "0.5"), ("bev", "0.7"), ("3d", "0.5"), ("3d", "0.7"))
-MODE_LABELS = {"bev": "BEV", "3d": "3D"}
 # What the table needs of an evaluation's results.json, and all its record keeps.
 RECORDED_RESULTS = ("ap", "num_frames", "num_gt", "frames", "inputs_sha256")
 
