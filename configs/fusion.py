@@ -44,7 +44,9 @@ def _backbone(variant: str) -> tuple[dict, dict]:
 
 
 def _v2vnet(variant: str) -> dict:
-  return dict(num_iterations=2, gru_kernel=3)
+  # supervise_single: HEAL's camera_v2vnet.yaml trains per-agent heads before the fusion (their anchors per
+  # cell and direction bins are the model's: configs/model.py's two anchor yaws, two bins).
+  return dict(num_iterations=2, gru_kernel=3, supervise_single=True, num_anchors=2, num_dir_bins=2)
 
 
 def _v2xvit(variant: str) -> dict:

@@ -51,6 +51,8 @@ def test_baseline_model_and_losses_trace_with_uavs_as_pseudo_vehicles(name):
   assert out["cls_logits"].shape[0] == 2 and "offset" not in out
   assert ("occ_0" in terms) == (name == "heal")
   assert ("confidence" in terms) == (name == "where2comm")
+  # HEAL's camera V2VNet trains per-agent heads before its fusion (supervise_single).
+  assert {"cls_single", "reg_single", "dir_single"} <= set(terms) if name == "v2vnet" else "cls_single" not in terms
   assert terms["total"].shape == ()
 
 

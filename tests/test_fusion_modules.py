@@ -122,6 +122,11 @@ def test_output_shape_and_stride(fusion):
     assert aux["sent_cells"].shape == (B,)
     assert aux["sent_cells_per_level"].shape == (B, len(fusion.config.backbone.filters))
     assert aux["sent_values"].shape == (B,)
+  elif fusion.name == "v2vnet":  # HEAL's supervise_single: each agent's own head, in its own frame
+    a = fusion.config.num_anchors
+    assert aux["single_cls_logits"].shape == (B, N, side, side, a)
+    assert aux["single_reg"].shape == (B, N, side, side, a, 7)
+    assert aux["single_dir_logits"].shape == (B, N, side, side, a, fusion.config.num_dir_bins)
   else:
     assert aux == {}
 
@@ -219,8 +224,9 @@ def test_gradients_are_finite(fusion):
         {**fusion.variables, "params": params}, jax.random.key(4), features, agent_mask, theta, kind
       )
       total = jnp.mean(fused**2)
-      if "confidence_logits" in aux:
-        total = total + jnp.mean(aux["confidence_logits"] ** 2)
+      for name in ("confidence_logits", "single_cls_logits"):
+        if name in aux:
+          total = total + jnp.mean(aux[name] ** 2)
       return total
 
     return jax.grad(loss, argnums=(0, 1))(params, features)

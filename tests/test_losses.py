@@ -172,3 +172,21 @@ def test_occupancy_and_depth_losses_skip_padded_agents(loss_config):
   d_both = losses.depth_loss(depth_logits, depth_targets, mask, loss_config)
   d_alone = losses.depth_loss(depth_logits[:, :1], depth_targets[:, :1], mask[:, :1], loss_config)
   np.testing.assert_allclose(d_both, d_alone, rtol=1e-6)
+
+
+def test_single_terms_are_each_present_agents_detection_loss_averaged(loss_config):
+  """HEAL's supervise_single: agent i's head on agent i's targets; absent agents add nothing."""
+  rng = np.random.default_rng(2)
+  agents = [_detection_inputs(num_pos=k, yaw_shift=0.3 * k) for k in (1, 3, 2)]
+  stack = lambda parts: jnp.stack(parts, axis=1)  # (1, ...) per agent -> (1, 3, ...)
+  out = {f"single_{k}": stack([o[k] for o, _ in agents]) for k in ("cls_logits", "reg", "dir_logits")}
+  targets = {k: stack([t[k] for _, t in agents]) for k in ("labels", "reg_targets", "dir_targets")}
+  # The absent third slot holds garbage predictions and targets.
+  out["single_cls_logits"] = out["single_cls_logits"].at[:, 2].set(jnp.asarray(rng.normal(size=(1, 2, 2, 2)) * 50))
+  mask = jnp.array([[True, True, False]])
+  terms = losses.single_terms(out, targets, mask, loss_config)
+  each = [losses.detection_terms(o, t, loss_config) for o, t in agents[:2]]
+  for name in ("cls", "reg", "dir"):
+    np.testing.assert_allclose(terms[name], (each[0][name] + each[1][name]) / 2, rtol=1e-6)
+  with pytest.raises(ValueError, match="anchor grid"):
+    losses.single_terms(out, {**targets, "labels": targets["labels"][:, :, :1]}, mask, loss_config)

@@ -287,6 +287,39 @@ def confidence_loss(
   return weighted_focal_cls(flat(confidence_logits), flat(labels), loss_config) / num_agents
 
 
+def single_terms(out: dict, agent_targets: dict, agent_mask: Array, loss_config: ml_collections.ConfigDict) -> dict:
+  """HEAL's ``supervise_single``: each agent's own head on its own boxes, in its own frame.
+
+  Args:
+    out: ``single_cls_logits (B, N, Hf, Wf, A)``, ``single_reg (B, N, Hf, Wf, A, 7)``,
+      ``single_dir_logits (B, N, Hf, Wf, A, bins)``.
+    agent_targets: `anchors.assign_targets` of every agent's own boxes, ``(B, N, ...)``.
+    agent_mask: ``(B, N)`` bool; absent agents add nothing.
+    loss_config: as for `detection_terms`.
+
+  Returns:
+    Unweighted ``cls``, ``reg``, ``dir``: per-agent sums / max(#present agents, 1)
+    (HEAL's single loss divides by the number of agents of the batch).
+  """
+  if out["single_cls_logits"].shape != agent_targets["labels"].shape:
+    raise ValueError(
+      f"single heads {out['single_cls_logits'].shape} are not on the anchor grid {agent_targets['labels'].shape}"
+    )
+  flat = lambda x: x.reshape((-1,) + x.shape[2:])
+  labels = jnp.where(agent_mask[:, :, None, None, None], agent_targets["labels"], -1)
+  terms = detection_terms(
+    {k: flat(out[f"single_{k}"]) for k in ("cls_logits", "reg", "dir_logits")},
+    {
+      "labels": flat(labels),
+      "reg_targets": flat(agent_targets["reg_targets"]),
+      "dir_targets": flat(agent_targets["dir_targets"]),
+    },
+    loss_config,
+  )
+  scale = agent_mask.size / jnp.maximum(jnp.sum(agent_mask), 1.0)  # detection_terms divided by B * N
+  return {k: v * scale for k, v in terms.items()}
+
+
 # ------------------------------------------------------------------ the total
 def _assign(anchors: Array, boxes: Array, mask: Array, model_config) -> dict[str, Array]:
   """Target assignment of `(..., M, 7)` boxes, vmapped over every leading axis."""
@@ -314,7 +347,8 @@ def compute_losses(
 
   Returns:
     `cls`, `reg`, `dir`, `occ_{l}` per level (fusions with occupancy heads),
-    `confidence` (Where2comm), `depth_{g}` per present group,
+    `confidence` (Where2comm), `cls_single` / `reg_single` / `dir_single` (fusions with
+    per-agent heads: V2VNet), `depth_{g}` per present group,
     and, when SOPT ran, `offset` and `z_align`; plus `total`, their sum. All
     scalars already multiplied by their weights.
   """
@@ -335,11 +369,11 @@ def compute_losses(
   }
 
   groups = _agent_groups(batch)
-  if "occupancy" in out or "confidence_logits" in out:
-    # Each agent's anchor labels of its own boxes, in its own frame.
-    agent_labels = jnp.concatenate(
-      [_assign(anchors, batch[f"{g}_gt_boxes"], batch[f"{g}_gt_mask"], model_config)["labels"] for g in groups], axis=1
-    )
+  if "occupancy" in out or "confidence_logits" in out or "single_cls_logits" in out:
+    # Each agent's anchor targets of its own boxes, in its own frame.
+    per_group = [_assign(anchors, batch[f"{g}_gt_boxes"], batch[f"{g}_gt_mask"], model_config) for g in groups]
+    agent_targets = {k: jnp.concatenate([t[k] for t in per_group], axis=1) for k in per_group[0]}
+    agent_labels = agent_targets["labels"]
     agent_mask = jnp.concatenate([batch[f"{g}_mask"] for g in groups], axis=1)
   if "occupancy" in out:  # fusions with per-level occupancy heads (Pyramid Fusion)
     occ = occupancy_loss(out["occupancy"], agent_labels, agent_mask, loss_config)
@@ -349,6 +383,10 @@ def compute_losses(
     terms["confidence"] = loss_config.confidence_weight * confidence_loss(
       out["confidence_logits"], agent_labels, agent_mask, loss_config
     )
+  if "single_cls_logits" in out:  # per-agent heads before the fusion (V2VNet)
+    single = single_terms(out, agent_targets, agent_mask.astype(bool), loss_config)
+    for name in ("cls", "reg", "dir"):
+      terms[f"{name}_single"] = loss_config[f"{name}_weight"] * single[name]
 
   for g in groups:
     depth_targets = anchor_lib.depth_bin_targets(batch[f"{g}_depth"], model_config, g)

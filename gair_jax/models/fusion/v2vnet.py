@@ -7,8 +7,17 @@ HEAL's ROI mask) and ``j`` is present, the messages are averaged over the
 present agents (``j = i`` included), and ``h_i <- ConvGRU([h_i, mean_j m_ij])``.
 The output is the ego node after the last round, through a Dense layer.
 
+With ``supervise_single`` (HEAL's camera V2VNet yaml sets it), every agent's
+map before the fusion also goes through its own anchor head (``single_head``:
+cls / reg / dir 1x1 convs), trained on that agent's own boxes in its own frame
+(`gair_jax.train.losses.single_terms`). It is the backbone's only gradient that
+does not pass the ConvGRU's saturating gates: without it the `small` model never
+left the all-background output (classification loss flat at 0.95 for 3,300
+steps, AP 0).
+
 Config fields (configs/fusion.py): ``backbone``, ``shrink``, ``num_iterations``,
-``gru_kernel``.
+``gru_kernel``, ``supervise_single``, ``num_anchors`` and ``num_dir_bins`` (of
+the single head; the model's anchors per cell and direction bins).
 """
 
 from __future__ import annotations
@@ -18,6 +27,7 @@ import jax
 import jax.numpy as jnp
 
 from gair_jax.models import conv
+from gair_jax.models import head
 from gair_jax.models import warp
 from gair_jax.models.fusion import backbone
 
@@ -52,7 +62,10 @@ class V2VNetFusion(backbone.BaselineFusion):
   (`warp.pairwise_affine`), agent_kind ``(B, N)`` (unused: V2VNet has no agent
   types), train.
 
-  Returns ``(fused (B, H / s, W / s, shrink.dims[-1]) in the ego frame, {})``.
+  Returns ``(fused (B, H / s, W / s, shrink.dims[-1]) in the ego frame, aux)``;
+  with ``supervise_single`` aux holds each agent's own head outputs in its own
+  frame: ``single_cls_logits (B, N, H / s, W / s, A)``, ``single_reg (..., A, 7)``,
+  ``single_dir_logits (..., A, num_dir_bins)``; else aux is ``{}``.
   """
 
   @nn.compact
@@ -64,6 +77,10 @@ class V2VNetFusion(backbone.BaselineFusion):
     valid = agent_mask.reshape(-1)
     x = self.agent_backbone(train)(features.reshape((b * n,) + features.shape[2:]), valid)
     h_, w_, dim = x.shape[1:]
+    aux = {}
+    if cfg.get("supervise_single", False):
+      single = head.AnchorHead(cfg.num_anchors, cfg.num_dir_bins, name="single_head")(x)
+      aux = {f"single_{k}": v.reshape((b, n) + v.shape[1:]) for k, v in single.items()}
     nodes = x.reshape(b, n, h_, w_, dim)
     # [b, i, j]: where agent j's warped map has support in frame i, j present.
     support = warp.warp_pairwise(jnp.ones((b, n, h_, w_, 1), nodes.dtype), pairwise_theta)
@@ -80,4 +97,4 @@ class V2VNetFusion(backbone.BaselineFusion):
       gru_input = jnp.concatenate([nodes, aggregated], axis=-1).reshape(b * n, h_, w_, 2 * dim)
       # HEAL runs its ConvGRU for one step from a zero hidden state on [h_i, aggregate].
       nodes = gru(gru_input, jnp.zeros((b * n, h_, w_, dim), nodes.dtype)).reshape(nodes.shape)
-    return nn.Dense(dim, name="output")(nodes[:, 0]), {}
+    return nn.Dense(dim, name="output")(nodes[:, 0]), aux
