@@ -190,3 +190,13 @@ def test_single_terms_are_each_present_agents_detection_loss_averaged(loss_confi
     np.testing.assert_allclose(terms[name], (each[0][name] + each[1][name]) / 2, rtol=1e-6)
   with pytest.raises(ValueError, match="anchor grid"):
     losses.single_terms(out, {**targets, "labels": targets["labels"][:, :, :1]}, mask, loss_config)
+
+
+def test_own_frame_boxes_put_a_uavs_boxes_at_the_vehicles_height():
+  boxes = jnp.zeros((1, 2, 3, 7)).at[..., 2].set(-49.2)
+  to_ego = jnp.broadcast_to(jnp.eye(4), (1, 2, 4, 4)).at[:, :, 2, 3].set(jnp.array([48.0, 47.5]))
+  batch = {"uav_gt_boxes": boxes, "uav_agent_to_ego": to_ego, "veh_gt_boxes": boxes, "veh_agent_to_ego": to_ego}
+  lifted = losses.own_frame_boxes(batch, "uav")
+  np.testing.assert_allclose(lifted[0, :, :, 2], [[-1.2] * 3, [-1.7] * 3], rtol=1e-6)
+  np.testing.assert_array_equal(lifted[..., [0, 1, 3, 4, 5, 6]], boxes[..., [0, 1, 3, 4, 5, 6]])
+  np.testing.assert_array_equal(losses.own_frame_boxes(batch, "veh"), boxes)

@@ -329,6 +329,22 @@ def _assign(anchors: Array, boxes: Array, mask: Array, model_config) -> dict[str
   return fn(boxes, mask)
 
 
+def own_frame_boxes(batch: dict, group: str) -> Array:
+  """`(B, n, M, 7)` each agent's boxes in its own frame, a UAV's with z from the ego's height.
+
+  A UAV's frame sits ~48 m above the ground (its boxes at z ~ -49 m), while the
+  anchors sit at a vehicle's height; for the per-agent heads (a pseudo-vehicle's
+  single supervision) its boxes are lifted by its height above the ego
+  (`agent_to_ego`'s z; the UAV frame is level), which puts them at the vehicles' z.
+  x, y and yaw stay in the agent's frame; the anchor labels (BEV IoU) are unchanged.
+  """
+  boxes = batch[f"{group}_gt_boxes"]
+  if group != agents.GROUPS[agents.UAV]:
+    return boxes
+  height = batch[f"{group}_agent_to_ego"][..., 2, 3]
+  return boxes.at[..., _Z].add(height[..., None].astype(boxes.dtype))
+
+
 def _agent_groups(batch: dict) -> list[str]:
   """The agent groups present in `batch` (a group of size 0 is absent), vehicles first."""
   return [g for g in agents.GROUPS.values() if batch[f"{g}_mask"].shape[1] > 0]
@@ -371,7 +387,7 @@ def compute_losses(
   groups = _agent_groups(batch)
   if "occupancy" in out or "confidence_logits" in out or "single_cls_logits" in out:
     # Each agent's anchor targets of its own boxes, in its own frame.
-    per_group = [_assign(anchors, batch[f"{g}_gt_boxes"], batch[f"{g}_gt_mask"], model_config) for g in groups]
+    per_group = [_assign(anchors, own_frame_boxes(batch, g), batch[f"{g}_gt_mask"], model_config) for g in groups]
     agent_targets = {k: jnp.concatenate([t[k] for t in per_group], axis=1) for k in per_group[0]}
     agent_labels = agent_targets["labels"]
     agent_mask = jnp.concatenate([batch[f"{g}_mask"] for g in groups], axis=1)
