@@ -9,7 +9,8 @@ collaborative pseudo-vehicle"; V is ours' stage-1 vehicle count: 3, but 1 in
 `small`, docs/baselines.md), its UAV images through the vehicle encoder's
 weights (`model.uav_path = 'pseudo_vehicle'`). Every method gets the same
 training budget: `baseline_steps` = ours' stage-1 + stage-2 steps, the same
-batch and the same schedule (Adam, x0.1 decays at the same fractions).
+batch and the same schedule (Adam, x0.1 decays at the same fractions); the base
+learning rate is ours' times HEAL's ratio for the method (`LEARNING_RATE_SCALE`).
 Every method is evaluated on the same test frames with 3 V + 2 U and with 3 V.
 A finished method's row is recorded in `records_dir` and not run again.
 """
@@ -32,6 +33,11 @@ PAPER = {
   "opencood_air": dict(label="OpenCOOD-Air (ours)", bev=71, iou3d=57, params_m=20.33),
 }
 BASELINES = ("heal", "v2vnet", "v2xvit", "cobevt", "where2comm")
+# HEAL's camera yamls (hypes_yaml/opv2v/CameraOnly/) train V2VNet, V2X-ViT and CoBEVT at lr 1e-3, half
+# the 2e-3 of its Pyramid Fusion (camera_pyramid.yaml), whose rate is ours'. Where2comm has no camera
+# yaml there and keeps ours'. At ours' `small` rate (2e-3) V2VNet's ConvGRU gates saturated within 250
+# steps and its fused output never learned; at 1e-3 it learned (docs/experiments/table2.md).
+LEARNING_RATE_SCALE = {"v2vnet": 0.5, "v2xvit": 0.5, "cobevt": 0.5}
 METHODS = ("opencood_air",) + BASELINES
 
 
@@ -51,6 +57,7 @@ def baseline_config(variant: str, name: str, steps: int) -> ml_collections.Confi
   if name != "heal":  # HEAL is Pyramid Fusion, ours, trained in one stage
     c.model.fusion = fusion_configs.fusion_config(name, variant)
   c.train.steps = steps
+  c.train.learning_rate = c.train.learning_rate * LEARNING_RATE_SCALE.get(name, 1.0)
   return c
 
 
