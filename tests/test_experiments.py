@@ -125,3 +125,20 @@ def test_a_baseline_in_a_fresh_workdir_makes_the_dataset_before_training(tmp_pat
   calls.clear()
   study._run_baseline("v2vnet")  # pylint: disable=protected-access
   assert calls == ["train v2vnet", "evaluate v2vnet"]
+
+
+def test_a_baselines_seconds_restart_with_its_training_and_add_up_over_resumes(tmp_path, monkeypatch):
+  """A training from step 0 drops the seconds a deleted earlier run left; one resumed from a checkpoint adds."""
+  config = table2_config.get_config("tiny")
+  study = table2.Table2(config, tmp_path)
+  monkeypatch.setattr(study.ours, "prepare_data", lambda: None)
+  monkeypatch.setattr(study, "train_baseline", lambda name: None)
+  monkeypatch.setattr(study, "evaluate_baseline", lambda name, combination: None)
+  stale = 17_431.0
+  study.timings_path.write_text(json.dumps({"heal": stale, "v2vnet": stale}))
+  assert study._run_baseline("heal") < stale  # pylint: disable=protected-access
+  resumed = study._baseline_dir("v2vnet") / "train" / "checkpoints" / "5"  # pylint: disable=protected-access
+  resumed.mkdir(parents=True)
+  (resumed / "commit_success.txt").write_text("")
+  assert study._run_baseline("v2vnet") >= stale  # pylint: disable=protected-access
+  assert json.loads(study.timings_path.read_text())["v2vnet"] >= stale

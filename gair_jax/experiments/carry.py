@@ -27,7 +27,9 @@ import shutil
 CARRY_FILE = "carry.json"
 
 
-def _latest_checkpoint(train_dir: pathlib.Path) -> pathlib.Path | None:
+def latest_checkpoint(train_dir) -> pathlib.Path | None:
+  """The newest finished checkpoint under ``train_dir/checkpoints``; None when it has none."""
+  train_dir = pathlib.Path(train_dir)
   steps = [p for p in (train_dir / "checkpoints").glob("*") if p.name.isdigit() and (p / "commit_success.txt").exists()]
   return max(steps, key=lambda p: int(p.name)) if steps else None
 
@@ -35,7 +37,7 @@ def _latest_checkpoint(train_dir: pathlib.Path) -> pathlib.Path | None:
 def save(train_dir, dest, seconds: float, config_sha256: str) -> pathlib.Path:
   """Copies ``train_dir``'s latest checkpoint and metrics to ``dest`` (replacing it whole); returns ``dest``."""
   train_dir, dest = pathlib.Path(train_dir), pathlib.Path(dest)
-  latest = _latest_checkpoint(train_dir)
+  latest = latest_checkpoint(train_dir)
   if latest is None:
     raise FileNotFoundError(f"{train_dir / 'checkpoints'}: no finished checkpoint to carry")
   tmp = dest.with_name(dest.name + ".tmp")
@@ -58,7 +60,7 @@ def restore(dest, train_dir, config_sha256: str) -> dict | None:
   carried under another experiment config.
   """
   dest, train_dir = pathlib.Path(dest), pathlib.Path(train_dir)
-  if not (dest / CARRY_FILE).exists() or _latest_checkpoint(train_dir) is not None:
+  if not (dest / CARRY_FILE).exists() or latest_checkpoint(train_dir) is not None:
     return None
   carried = json.loads((dest / CARRY_FILE).read_text())
   if carried.get("config_sha256") != config_sha256:

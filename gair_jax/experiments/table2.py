@@ -169,6 +169,8 @@ class Table2:
       if carried is not None:
         print(f"[{STUDY}] {name}: resuming at step {carried['step']} from {self.carry_dir(name)}", flush=True)
         timings[name] = carried["seconds"]
+      elif carry.latest_checkpoint(train_dir) is None:
+        timings.pop(name, None)  # from step 0: the seconds of a deleted earlier run do not count
       self.ours.prepare_data()  # a fresh workdir whose ours is recorded has no dataset yet
       print(f"[{STUDY}] {name}: training {self.config.baseline_steps} steps", flush=True)
       begin = time.perf_counter()
