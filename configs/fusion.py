@@ -43,13 +43,12 @@ def _backbone(variant: str) -> tuple[dict, dict]:
   return backbone, shrink
 
 
-def _v2vnet(variant: str) -> dict:
-  # supervise_single: HEAL's camera_v2vnet.yaml trains per-agent heads before the fusion (their anchors per
-  # cell and direction bins are the model's: configs/model.py's two anchor yaws, two bins).
-  return dict(num_iterations=2, gru_kernel=3, supervise_single=True, num_anchors=2, num_dir_bins=2)
+def _v2vnet(variant: str, head: dict) -> dict:
+  # supervise_single: HEAL's camera_v2vnet.yaml trains per-agent heads before the fusion, laid out as the model's.
+  return dict(num_iterations=2, gru_kernel=3, supervise_single=True, **head)
 
 
-def _v2xvit(variant: str) -> dict:
+def _v2xvit(variant: str, head: dict) -> dict:
   agent = {"full": (8, 32), "small": (4, 16), "tiny": (2, 16)}[variant]
   window = {"full": ([16, 8, 4], [16, 32, 64]), "small": ([4, 2, 1], [16, 32, 64]), "tiny": ([2, 1, 1], [16, 32, 32])}[
     variant
@@ -67,14 +66,14 @@ def _v2xvit(variant: str) -> dict:
   )
 
 
-def _cobevt(variant: str) -> dict:
+def _cobevt(variant: str, head: dict) -> dict:
   dim_head = 32 if variant == "full" else 16
   return dict(depth=3, dim_head=dim_head, mlp_dim=_WIDTHS[variant]["dim"], window=4, agent_size=5, dropout=0.1)
 
 
-def _where2comm(variant: str) -> dict:
+def _where2comm(variant: str, head: dict) -> dict:
   return dict(
-    num_anchors=2,
+    num_anchors=head["num_anchors"],
     threshold=0.01,
     smooth_kernel=5,
     smooth_sigma=1.0,
@@ -86,16 +85,22 @@ def _where2comm(variant: str) -> dict:
 _METHODS = {"v2vnet": _v2vnet, "v2xvit": _v2xvit, "cobevt": _cobevt, "where2comm": _where2comm}
 
 
-def fusion_config(name: str, variant: str = "full") -> ml_collections.ConfigDict:
+def fusion_config(
+  name: str, variant: str = "full", num_anchors: int = 2, num_dir_bins: int = 2
+) -> ml_collections.ConfigDict:
   """Returns the section of baseline ``name`` (one of NAMES) for ``variant`` (one of VARIANTS).
 
   Fields: ``name``; ``backbone`` (layer_nums, strides, filters, upsample_strides,
   upsample_filters); ``shrink`` (kernels, strides, dims; ``dims[-1]`` is the fused
-  width); then the method's own fields (see each module's docstring).
+  width); then the method's own fields (see each module's docstring). A fusion with
+  per-agent detection heads (V2VNet's single heads, Where2comm's confidence maps)
+  lays them out as the model's head: ``num_anchors`` per cell (the model's anchor
+  yaws) and ``num_dir_bins`` (its ``targets.num_dir_bins``).
   """
   if name not in _METHODS:
     raise ValueError(f"configs/fusion.py: unknown fusion {name!r}; expected one of {NAMES}")
   if variant not in VARIANTS:
     raise ValueError(f"configs/fusion.py: unknown variant {variant!r}; expected one of {VARIANTS}")
   backbone, shrink = _backbone(variant)
-  return ml_collections.ConfigDict(dict(name=name, backbone=backbone, shrink=shrink, **_METHODS[name](variant)))
+  head = dict(num_anchors=num_anchors, num_dir_bins=num_dir_bins)
+  return ml_collections.ConfigDict(dict(name=name, backbone=backbone, shrink=shrink, **_METHODS[name](variant, head)))

@@ -55,7 +55,9 @@ def baseline_config(variant: str, name: str, steps: int) -> ml_collections.Confi
   c.model.uav_encoder.xbound = list(c.model.veh_encoder.xbound)
   c.model.uav_encoder.ybound = list(c.model.veh_encoder.ybound)
   if name != "heal":  # HEAL is Pyramid Fusion, ours, trained in one stage
-    c.model.fusion = fusion_configs.fusion_config(name, variant)
+    c.model.fusion = fusion_configs.fusion_config(
+      name, variant, len(c.model.anchor.yaws_deg), c.model.targets.num_dir_bins
+    )
   c.train.steps = steps
   c.train.learning_rate = c.train.learning_rate * LEARNING_RATE_SCALE.get(name, 1.0)
   return c

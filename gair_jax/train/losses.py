@@ -265,6 +265,16 @@ def occupancy_loss(
   return tuple(terms)
 
 
+def _flatten_agents(x: Array) -> Array:
+  """``(B, N, ...)`` -> ``(B * N, ...)``: every agent's map as a sample of its own."""
+  return x.reshape((-1,) + x.shape[2:])
+
+
+def _absent_agents_ignored(labels: Array, agent_mask: Array) -> Array:
+  """``(B, N, ...)`` anchor labels with an absent agent's (``agent_mask`` False) set to -1, ignored."""
+  return jnp.where(agent_mask.reshape(agent_mask.shape + (1,) * (labels.ndim - 2)), labels, -1)
+
+
 def confidence_loss(
   confidence_logits: Array, agent_labels: Array, agent_mask: Array, loss_config: ml_collections.ConfigDict
 ) -> Array:
@@ -281,10 +291,9 @@ def confidence_loss(
   """
   if confidence_logits.shape != agent_labels.shape:
     raise ValueError(f"confidence maps {confidence_logits.shape} are not on the anchor grid {agent_labels.shape}")
-  labels = jnp.where(agent_mask[:, :, None, None, None], agent_labels, -1)
-  flat = lambda x: x.reshape((-1,) + x.shape[2:])
+  labels = _flatten_agents(_absent_agents_ignored(agent_labels, agent_mask))
   num_agents = jnp.maximum(jnp.sum(agent_mask), 1.0)
-  return weighted_focal_cls(flat(confidence_logits), flat(labels), loss_config) / num_agents
+  return weighted_focal_cls(_flatten_agents(confidence_logits), labels, loss_config) / num_agents
 
 
 def single_terms(out: dict, agent_targets: dict, agent_mask: Array, loss_config: ml_collections.ConfigDict) -> dict:
@@ -305,15 +314,10 @@ def single_terms(out: dict, agent_targets: dict, agent_mask: Array, loss_config:
     raise ValueError(
       f"single heads {out['single_cls_logits'].shape} are not on the anchor grid {agent_targets['labels'].shape}"
     )
-  flat = lambda x: x.reshape((-1,) + x.shape[2:])
-  labels = jnp.where(agent_mask[:, :, None, None, None], agent_targets["labels"], -1)
+  targets = dict(agent_targets, labels=_absent_agents_ignored(agent_targets["labels"], agent_mask))
   terms = detection_terms(
-    {k: flat(out[f"single_{k}"]) for k in ("cls_logits", "reg", "dir_logits")},
-    {
-      "labels": flat(labels),
-      "reg_targets": flat(agent_targets["reg_targets"]),
-      "dir_targets": flat(agent_targets["dir_targets"]),
-    },
+    {k: _flatten_agents(out[f"single_{k}"]) for k in ("cls_logits", "reg", "dir_logits")},
+    {k: _flatten_agents(targets[k]) for k in ("labels", "reg_targets", "dir_targets")},
     loss_config,
   )
   scale = agent_mask.size / jnp.maximum(jnp.sum(agent_mask), 1.0)  # detection_terms divided by B * N
