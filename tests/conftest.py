@@ -17,7 +17,9 @@ Every XLA program the session compiles (in this process and in the CLI
 subprocesses it starts) goes to one persistent compilation cache, so a program
 that a later module, a subprocess or the module after `jax.clear_caches()`
 needs again is loaded instead of compiled: `DIR/xla` with GAIR_TEST_CACHE, a
-temporary folder otherwise, or the caller's own JAX_COMPILATION_CACHE_DIR.
+temporary folder otherwise, or the caller's own JAX_COMPILATION_CACHE_DIR. And
+every program compiles with most of XLA's optimisation passes off
+(JAX_DISABLE_MOST_OPTIMIZATIONS), unless the caller set that variable.
 """
 
 from __future__ import annotations
@@ -53,7 +55,18 @@ def _use_a_session_compilation_cache() -> None:
   os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
 
 
+def _compile_with_most_optimizations_off() -> None:
+  """Every program of the session (and of its CLI subprocesses) compiles without XLA's expensive passes.
+
+  A test runs its programs once or a few times, so compiling is its cost: the same options as
+  `xla_options.RUN_ONCE_COMPILER_OPTIONS`, for the programs that do not pass them. A test that needs XLA's
+  default passes turns the flag off for itself (`jax.config.update("jax_disable_most_optimizations", False)`).
+  """
+  os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
+
+
 _use_a_session_compilation_cache()
+_compile_with_most_optimizations_off()
 
 
 @contextlib.contextmanager

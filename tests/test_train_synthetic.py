@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import jax
 import numpy as np
+import pytest
 
 from configs import stage1 as stage1_config_lib
 from configs import stage2 as stage2_config_lib
@@ -50,6 +51,16 @@ def test_two_steps_of_each_stage_without_a_dataset(tmp_path):
   assert not missing.exists()
 
 
+@pytest.fixture
+def xla_default_passes():
+  """XLA's default optimisation passes for this test (the session compiles with most of them off: conftest)."""
+  before = jax.config.read("jax_disable_most_optimizations")
+  jax.config.update("jax_disable_most_optimizations", False)
+  yield
+  jax.config.update("jax_disable_most_optimizations", before)
+
+
+@pytest.mark.usefixtures("xla_default_passes")
 def test_train_step_without_xla_optimizations_gives_the_same_loss_and_gradient_norm(tmp_path):
   runs = {}
   for optimized in (True, False):  # False: what CI's tiny studies use
