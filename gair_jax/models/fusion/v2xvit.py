@@ -35,7 +35,8 @@ from gair_jax.models import warp
 from gair_jax.models.fusion import attention
 from gair_jax.models.fusion import backbone
 
-# HEAL's xavier init of the relation matrices, per (edge type, head) d x d matrix.
+# Xavier-uniform per (edge type, head) d x d relation matrix; HEAL's torch xavier over the whole 4-D tensor
+# draws them about 8x (small) to 14x (full) smaller (docs/baselines.md).
 _RELATION_INIT = nn.initializers.xavier_uniform(in_axis=-2, out_axis=-1, batch_axis=(0, 1))
 _TYPED_KERNEL_INIT = nn.initializers.lecun_normal(in_axis=-2, out_axis=-1, batch_axis=(0,))
 
