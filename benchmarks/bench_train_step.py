@@ -1,20 +1,24 @@
 r"""Training-step time, throughput, memory and MFU of the stage-1 model; a PyTorch twin of Pyramid Fusion.
 
-  python benchmarks/bench_train_step.py [--variants tiny,full] [--steps 3] [--full_vehicles 1]
+  python benchmarks/bench_train_step.py [--variants tiny,full] [--steps 3] [--warmup 3] [--full_vehicles 1]
       [--dtype float32|bfloat16] [--conv_impl xla,gemm] [--peak_flops F]
   python benchmarks/bench_train_step.py --twin [--twin_hw 128] [--twin_agents 1,3] [--conv_impl xla,gemm]
 
 Variants: each runs in its own subprocess (so its peak memory is its own) on
 a `gair_jax.data.synthetic` batch with the shapes of `docs/data_format.md` §3
 (random images and depths, OPV2V camera geometry, a few boxes) on the default JAX device
-(CPU or GPU, no change needed): compile time, median jitted train-step time
-(forward + backward + Adam), camera images per second (batch x agents x
-cameras / step time), median forward-only time (`train=False`) measured in the
-same process and the ratio, the training-mode forward + loss alone
-(`train_forward_s`, batch statistics, no gradient), the same with the
-gradient of the trainable groups and no optimizer (`gradient_s`), the
-backward's share `backward_over_forward = (gradient - train_forward) / train_forward`
-and the rest of the step (`optimizer_s` = step - gradient: Adam and the
+(CPU or GPU, no change needed). Four executables are timed: the jitted train
+step (forward + backward + Adam), the forward-only pass (`train=False`), the
+training-mode forward + loss alone (`train_forward_s`, batch statistics, no
+gradient) and the same with the gradient of the trainable groups and no
+optimizer (`gradient_s`). Each runs `--warmup` times untimed, then each of
+`--steps` rounds runs the four in turn, each twice in a row, and times the
+second run (`interleaved_times`); every figure is a median over the rounds.
+Printed: compile time, the step's time, camera images per second (batch x
+agents x cameras / step time), the forward time and the step's ratio to it,
+the backward's share `backward_over_forward` (the median over rounds of
+`(gradient - train_forward) / train_forward`, the two timed in the same
+round), the rest of the step (`optimizer_s` = step - gradient: Adam and the
 update), peak memory (the device's peak bytes in use on GPU, max RSS on CPU), the step's FLOPs from XLA's cost analysis and MFU =
 FLOPs / (step time x the device's peak FLOP/s, `PEAK_FLOPS` or --peak_flops;
 n/a on CPU unless given). `--dtype bfloat16` sets `model.dtype` (float32
@@ -37,6 +41,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import importlib.util
 import json
 import os
@@ -80,6 +85,27 @@ def _time(fn, repeats: int) -> list[float]:
   return times
 
 
+def interleaved_times(calls: dict, rounds: int, warmup: int) -> dict[str, list[float]]:
+  """Seconds of each call in `calls` (name -> no-argument function), `rounds` times each.
+
+  Every call first runs `warmup` times untimed (the first calls of a freshly
+  compiled executable run slower). Then each round runs every call twice in a
+  row, in turn, and times the second run. So each timed call follows a run of
+  itself, as a training's steps do (timed straight after another executable,
+  `tiny`'s training-mode forward read slower and its gradient faster than back
+  to back: backward / forward 2.11-2.18 against 2.52-2.67 in one process), and
+  a drift in the machine's speed (2 shared cores) falls on every call alike
+  instead of on whichever was timed in that stretch.
+  """
+  for fn in calls.values():
+    _time(fn, warmup)
+  times = {name: [] for name in calls}
+  for _ in range(rounds):
+    for name, fn in calls.items():
+      times[name].extend(_time(fn, 2)[1:])
+  return times
+
+
 def conv_implementation(name: str | None):
   """`gair_jax.models.conv.implementation(name)`, or no context when `name` is None."""
   if name is None:
@@ -119,7 +145,13 @@ def peak_memory_gb(device) -> tuple[float, str]:
 
 
 def run_one(
-  variant: str, steps: int, full_vehicles: int, dtype: str, conv_impl: str | None, peak_flops: float | None
+  variant: str,
+  steps: int,
+  warmup: int,
+  full_vehicles: int,
+  dtype: str,
+  conv_impl: str | None,
+  peak_flops: float | None,
 ) -> dict:
   """Measures one variant in this process; returns the figures."""
   import jax  # pylint: disable=g-import-not-at-top
@@ -146,14 +178,14 @@ def run_one(
   variables = jax.block_until_ready(compiled.init(jax.random.key(0), batch))
   init_s = time.perf_counter() - start
   variables = {"params": variables["params"], "batch_stats": variables.get("batch_stats", {})}
-  forward_exe = compiled.forward.lower(variables, batch).compile()
-  forward_times = _time(lambda: forward_exe(variables, batch)["cls_logits"], steps + 1)[1:]
-  loss_exe = compiled.loss.lower(variables, batch).compile()
-  train_forward_times = _time(lambda: loss_exe(variables, batch), steps + 1)[1:]
-  gradient_exe = compiled.gradient.lower(variables, batch).compile()
-  gradient_times = _time(lambda: gradient_exe(variables, batch), steps + 1)[1:]
+  executables = {
+    "forward": compiled.forward.lower(variables, batch).compile(),
+    "train_forward": compiled.loss.lower(variables, batch).compile(),
+    "gradient": compiled.gradient.lower(variables, batch).compile(),
+  }
+  # The step donates its state: it gets its own copy of the variables.
   state = {
-    **variables,
+    **jax.tree.map(jnp.copy, variables),
     "opt_state": compiled.opt_init(variables["params"]),
     "step": jax.device_put(jnp.zeros((), jnp.int32), compiled.replicated),
   }
@@ -167,12 +199,17 @@ def run_one(
     holder["state"], metrics = step_exe(holder["state"], batch)
     return metrics["total"]
 
-  one_step()  # warm-up
-  step_times = _time(one_step, steps)
+  calls = {name: functools.partial(exe, variables, batch) for name, exe in executables.items()}
+  calls["step"] = one_step
+  times = interleaved_times(calls, steps, warmup)
   device = jax.devices()[0]
-  step_s, forward_s = statistics.median(step_times), statistics.median(forward_times)
-  train_forward_s = statistics.median(train_forward_times)
-  gradient_s = statistics.median(gradient_times)
+  step_s, forward_s = statistics.median(times["step"]), statistics.median(times["forward"])
+  train_forward_s = statistics.median(times["train_forward"])
+  gradient_s = statistics.median(times["gradient"])
+  # Paired per round: each round's gradient against the same round's training-mode forward.
+  backward_over_forward = statistics.median(
+    (gradient - forward) / forward for gradient, forward in zip(times["gradient"], times["train_forward"])
+  )
   peak = peak_flops or peak_flops_of(device.device_kind, dtype)
   memory_gb, memory_source = peak_memory_gb(device)
   return {
@@ -193,7 +230,7 @@ def run_one(
     "train_over_forward": round(step_s / forward_s, 2),
     "train_forward_s": round(train_forward_s, 4),
     "gradient_s": round(gradient_s, 4),
-    "backward_over_forward": round((gradient_s - train_forward_s) / train_forward_s, 2),
+    "backward_over_forward": round(backward_over_forward, 2),
     "optimizer_s": round(step_s - gradient_s, 4),
     "peak_memory_gb": memory_gb,
     "memory_source": memory_source,
@@ -415,7 +452,8 @@ def twin(args, conv_impls) -> int:
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--variants", default="tiny,full")
-  parser.add_argument("--steps", type=int, default=3, help="timed steps per variant (after a warm-up)")
+  parser.add_argument("--steps", type=int, default=3, help="timed rounds per variant (each times every call once)")
+  parser.add_argument("--warmup", type=int, default=3, help="untimed calls of each executable before the rounds")
   parser.add_argument("--full_vehicles", type=int, default=1)
   parser.add_argument(
     "--dtype",
@@ -435,7 +473,11 @@ def main() -> None:
   parser.add_argument("--twin_one", type=int, help=argparse.SUPPRESS)
   args = parser.parse_args()
   if args.one:
-    print(json.dumps(run_one(args.one, args.steps, args.full_vehicles, args.dtype, args.conv_impl, args.peak_flops)))
+    print(
+      json.dumps(
+        run_one(args.one, args.steps, args.warmup, args.full_vehicles, args.dtype, args.conv_impl, args.peak_flops)
+      )
+    )
     return
   if args.twin_one:
     print(json.dumps(run_twin_jax(args.twin_one, args.twin_hw, args.steps, args.conv_impl)))
@@ -451,6 +493,8 @@ def main() -> None:
         variant,
         "--steps",
         str(args.steps),
+        "--warmup",
+        str(args.warmup),
         "--full_vehicles",
         str(args.full_vehicles),
         "--dtype",
