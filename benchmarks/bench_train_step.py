@@ -452,8 +452,18 @@ def twin(args, conv_impls) -> int:
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--variants", default="tiny,full")
-  parser.add_argument("--steps", type=int, default=3, help="timed rounds per variant (each times every call once)")
-  parser.add_argument("--warmup", type=int, default=3, help="untimed calls of each executable before the rounds")
+  parser.add_argument(
+    "--steps",
+    type=int,
+    default=3,
+    help="timed rounds per variant (each times every executable once); --twin: timed steps per framework",
+  )
+  parser.add_argument(
+    "--warmup",
+    type=int,
+    default=3,
+    help="untimed calls of each executable before the rounds (variants only; --twin warms up once)",
+  )
   parser.add_argument("--full_vehicles", type=int, default=1)
   parser.add_argument(
     "--dtype",
