@@ -54,6 +54,12 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   c.eval.iou_thresholds = (0.3, 0.5, 0.7)
   # True = one score ranking over the whole split (HEAL); False = per frame (OpenCOOD's default).
   c.eval.global_sort = True
+  # 95 % intervals of every AP: resamples of the split's scenarios (with replacement; the frames of a drawn
+  # scenario all go in), 0 = no intervals. They need eval.global_sort (gair_jax/evaluate/bootstrap.py).
+  c.eval.bootstrap_samples = 1000
+  # Seeds the resamples (not config.seed, the pose noise's): evaluations of the same frames with the same seed
+  # draw the same resamples, so their paired differences (gair_jax.evaluate.bootstrap.paired_difference) hold.
+  c.eval.bootstrap_seed = 0
   # BEV / camera plots of the first frames.
   c.eval.num_plot_frames = 3
   # False: the detector is compiled with XLA's optimisation passes off (`train.xla_optimizations`):

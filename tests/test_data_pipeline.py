@@ -113,6 +113,8 @@ def expected_fields(b, v, u, m, veh_hw, uav_hw):
     "gt_boxes": ((b, m, 7), np.float32),
     "gt_mask": ((b, m), bool),
     "gt_ids": ((b, m), np.int32),
+    "gt_seen_by_vehicle": ((b, m), bool),
+    "gt_seen_by_uav": ((b, m), bool),
     "uav_offset_gt": ((b, u, 3), np.float32),
   }
   for g, n, c, (h, w) in (("veh", v, 4, veh_hw), ("uav", u, 1, uav_hw)):
@@ -170,6 +172,12 @@ def test_range_and_visibility_filtering(eval_batch):
   np.testing.assert_allclose(centres[np.argsort(ids)], [OBJECTS[100][0], OBJECTS[102][0]], atol=1e-3)
   assert not eval_batch["gt_boxes"][0][~eval_batch["gt_mask"][0]].any()
   assert (eval_batch["gt_ids"][0][~eval_batch["gt_mask"][0]] == -1).all()
+  # Who sees each label: 100 the ego vehicle, 102 UAV 20 only; padding nobody.
+  seen = {
+    int(i): (bool(v), bool(u))
+    for i, v, u in zip(*(eval_batch[k][0] for k in ("gt_ids", "gt_seen_by_vehicle", "gt_seen_by_uav")))
+  }
+  assert seen == {100: (True, False), 102: (False, True), -1: (False, False)}
 
   # Single view, in each agent's own frame and range: the ego sees 100; vehicle 11 sees 103 (outside
   # the ego's range, inside its own); UAV 20 sees 102 (UAV z range).

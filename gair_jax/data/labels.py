@@ -85,3 +85,19 @@ def boxes_in_frame(frame: Frame, frame_agent: int, observers, excluded_ids, limi
   )
   where = f"{frame.name} (agent {int(frame.agent_ids[frame_agent])})"
   return pad_boxes(boxes[keep], frame.box_ids[keep], max_boxes, where)
+
+
+def seen_by(frame: Frame, box_ids, observers) -> np.ndarray:
+  """`(M,)` bool: each object of `box_ids` (`-1` padding: False) is visible to at least one agent index of `observers`.
+
+  The frame's `box_visible` (each agent's `_bev_visibility.png` at the box centre, docs/data_format.md §2).
+  """
+  box_ids = np.asarray(box_ids, np.int64).reshape(-1)
+  observers = np.asarray(observers, np.int64).reshape(-1)
+  out = np.zeros(box_ids.shape, bool)
+  labelled = np.flatnonzero(box_ids >= 0)
+  if not labelled.size or not observers.size:
+    return out
+  rows = np.argmax(frame.box_ids[None, :] == box_ids[labelled, None], axis=1)
+  out[labelled] = frame.box_visible[rows][:, observers].any(axis=-1)
+  return out

@@ -107,6 +107,12 @@ def require_agents(source: Sequence[Any], index: np.ndarray, comm_range: float, 
   return index[np.array([complete(*pair) for pair in index], bool).reshape(-1)]
 
 
+def example_scenarios(source: Sequence[Any], examples) -> list[str]:
+  """The `scenario` name of each of `examples` (indices into `source`): evaluation's resampling unit."""
+  names = [source[int(i)]["scenario"] for i in np.asarray(examples, np.int64).reshape(-1)]
+  return [name.decode() if isinstance(name, bytes) else str(name) for name in names]
+
+
 class _SampleTransform:
   """grain random map: `(example index, ego index)` and a generator -> one §3 sample."""
 

@@ -148,6 +148,9 @@ def make_sample(
     "gt_boxes": gt_boxes,
     "gt_mask": gt_mask,
     "gt_ids": gt_ids,
+    # Who sees each label: evaluation's AP by visibility (vehicle-seen vs UAV-only objects).
+    "gt_seen_by_vehicle": labels.seen_by(frame, gt_ids, vehicles),
+    "gt_seen_by_uav": labels.seen_by(frame, gt_ids, uavs),
   }
   for (prefix, kind, num_cams, dim_field), indices, max_agents in zip(
     GROUPS, (vehicles, uavs), (config.max_vehicles, config.max_uavs)

@@ -70,7 +70,8 @@ def synthetic_batch(
     Dict of NumPy arrays keyed by the §3 fields. The ego (slot 0 of its kind's
     group, `data.ego_kind`) is at its frame's origin; every slot is a valid
     agent; `gt_*` holds `8` boxes in the ego frame, `{g}_gt_*` the same boxes
-    in each agent's frame (masked outside its x, y range).
+    in each agent's frame (masked outside its x, y range); every box is seen
+    by each agent kind that has a slot (`gt_seen_by_vehicle`, `gt_seen_by_uav`).
 
   Raises:
     ValueError: the ego's group has no slot.
@@ -110,6 +111,8 @@ def synthetic_batch(
     "gt_boxes": boxes_in(ego_pose),
     "gt_mask": gt_mask,
     "gt_ids": np.where(gt_mask, np.arange(m), -1).astype(np.int32),
+    "gt_seen_by_vehicle": gt_mask & (counts[agents.VEHICLE] > 0),
+    "gt_seen_by_uav": gt_mask & (counts[agents.UAV] > 0),
   }
   for prefix, kind, num_cams, dim_field in sample.GROUPS:
     n, (h, w) = counts[kind], data[dim_field]

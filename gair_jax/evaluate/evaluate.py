@@ -10,7 +10,11 @@ each frame's default ego, the first vehicle in OpenCOOD's order as
 `gair_jax.agents.default_ego` picks it; collaborators within
 `data.comm_range`, at most `data.max_vehicles` / `data.max_uavs`) and pose
 noise, post-processes (`gair_jax.evaluate.postprocess`) and computes AP at
-`eval.iou_thresholds` with `gair_jax.evaluate.metrics` for BEV (2D) and 3D IoU.
+`eval.iou_thresholds` with `gair_jax.evaluate.metrics` for BEV (2D) and 3D IoU:
+of all labels, and of the labels seen by a vehicle of the team and of those
+seen only by its UAVs (`gair_jax.evaluate.matches.SUBSETS`), each with a 95 %
+interval from `eval.bootstrap_samples` resamples of the split's scenarios
+(`gair_jax.evaluate.bootstrap`; docs/evaluation.md).
 
 Two options fix the frames and boxes while the team changes (Table III):
 `eval.require_agents = (V, U)` keeps only the frames whose ego has at least V
@@ -23,7 +27,9 @@ team. `v = 0` keeps the ego vehicle's frame but none of its features.
 
 Writes into DIR/eval/: `results.json` (all numbers as fractions in [0, 1],
 plus the agent combination, noise, split, frame count and checkpoint step),
-`results.md` (the table, in percent), `pr_curves.png` and, for the first
+`results.md` (the tables, in percent), `matches.npz` (every detection's match
+and every label's visibility, `gair_jax.evaluate.matches.MatchSet`: what a
+later paired comparison with another method needs), `pr_curves.png` and, for the first
 `eval.num_plot_frames` frames, `frame_<i>_bev.png` (predictions with scores vs
 ground truth, agents drawn) and `frame_<i>_camera.png` (the ego's front camera
 with both box sets projected).
@@ -50,7 +56,7 @@ from ml_collections import config_flags
 
 from gair_jax import agents, geometry, models, xla_options
 from gair_jax.data import augment, pipeline
-from gair_jax.evaluate import metrics, postprocess
+from gair_jax.evaluate import bootstrap, matches, postprocess
 from gair_jax.evaluate import plots
 from gair_jax.train import checkpoint
 
@@ -316,6 +322,36 @@ def _plot_frame(eval_dir, number, frame, view, agents, bev_range) -> list[str]:
   return names
 
 
+def check_bootstrap(config: ml_collections.ConfigDict) -> int:
+  """``eval.bootstrap_samples``, checked: >= 0, and 0 unless the ranking is global (``eval.global_sort``)."""
+  samples = int(config.eval.get("bootstrap_samples", 0))
+  if samples < 0:
+    raise ValueError(f"config field eval.bootstrap_samples is {samples}; expected 0 (no intervals) or more")
+  if samples and not config.eval.global_sort:
+    raise ValueError(
+      f"config field eval.bootstrap_samples is {samples}, but eval.global_sort is False: a scenario resample "
+      "of a per-frame ranking depends on the order of the drawn frames; set eval.bootstrap_samples=0 or "
+      "eval.global_sort=True"
+    )
+  return samples
+
+
+def visibility_record(match_set: matches.MatchSet, thresholds, sort: str) -> dict[str, Any]:
+  """``results['visibility']`` without intervals: labels and AP of each visibility subset.
+
+  ``{'num_gt': {subset: count}, 'ap': {subset: {mode: {str(threshold): AP}}}}`` for the subsets
+  ``vehicle_seen`` and ``uav_only`` (`gair_jax.evaluate.matches`).
+  """
+  subsets = [s for s in matches.SUBSETS if s != "all"]
+  return {
+    "num_gt": {s: int(match_set.num_gt_per_frame(s).sum()) for s in subsets},
+    "ap": {
+      s: {mode: {str(t): float(match_set.curve(mode, t, s, sort).ap) for t in thresholds} for mode in MODE_NAMES}
+      for s in subsets
+    },
+  }
+
+
 def _senders_note(results: dict[str, Any]) -> str:
   """What `format_table` adds for `eval.senders` and `eval.require_agents` (nothing when unused)."""
   team, frames = results["agents"], results.get("frames", {})
@@ -334,6 +370,28 @@ def _senders_note(results: dict[str, Any]) -> str:
 
 def _percent(value: float) -> str:
   return f"{100.0 * value:.2f}"
+
+
+def _ap_cells(ap: dict[str, float], intervals: dict[str, list[float]] | None, thresholds) -> str:
+  """One table row's AP cells, in percent, each with its interval when there is one."""
+  cells = []
+  for t in thresholds:
+    cell = _percent(ap[str(t)])
+    if intervals is not None:
+      low, high = intervals[str(t)]
+      cell += f" [{_percent(low)}, {_percent(high)}]"
+    cells.append(cell)
+  return " | ".join(cells)
+
+
+def _intervals_note(results: dict[str, Any]) -> str:
+  boot = results.get("bootstrap", {})
+  if not boot.get("samples"):
+    return "No intervals (eval.bootstrap_samples = 0)."
+  return (
+    f"[low, high]: {100 * boot['confidence']:.0f} % interval from {boot['samples']} resamples of the "
+    f"{boot['num_scenarios']} scenarios (seed {boot['seed']})."
+  )
 
 
 def communication(sent_values: list[float], send_threshold: float) -> dict[str, float]:
@@ -364,8 +422,24 @@ def format_table(results: dict[str, Any]) -> str:
     "| IoU | " + " | ".join(f"AP@{t}" for t in thresholds) + " |",
     "|---|" + "---|" * len(thresholds),
   ]
+  intervals = results.get("ap_ci95")
   for mode, name in MODE_NAMES.items():
-    lines.append(f"| {name} | " + " | ".join(_percent(results["ap"][mode][str(t)]) for t in thresholds) + " |")
+    lines.append(f"| {name} | " + _ap_cells(results["ap"][mode], intervals and intervals[mode], thresholds) + " |")
+  if "visibility" in results:
+    vis = results["visibility"]
+    lines += [
+      "",
+      "By who sees the object (a detection matched to a label of the other group is left out):",
+      "",
+      "| labels | GT | IoU | " + " | ".join(f"AP@{t}" for t in thresholds) + " |",
+      "|---|---|---|" + "---|" * len(thresholds),
+    ]
+    for subset, label in (("vehicle_seen", "seen by a vehicle"), ("uav_only", "seen only by a UAV")):
+      for mode, name in MODE_NAMES.items():
+        bounds = vis.get("ap_ci95", {}).get(subset, {}).get(mode)
+        row = _ap_cells(vis["ap"][subset][mode], bounds, thresholds)
+        lines.append(f"| {label} | {vis['num_gt'][subset]} | {name} | {row} |")
+  lines += ["", _intervals_note(results)]
   if "communication" in results:
     sent = results["communication"]
     lines += ["", f"Each collaborator sent {sent['bytes_per_agent_float32']:,.0f} bytes a frame (float32, mean)."]
@@ -382,7 +456,12 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
 
   Returns:
     The ``results.json`` dict: ``ap`` = ``{'bev' | '3d': {str(threshold): AP}}``
-    (fractions), ``split``, ``num_frames``, ``num_gt``, ``num_detections``,
+    (fractions); with ``eval.bootstrap_samples`` > 0 ``ap_ci95`` (the same
+    keys, ``[low, high]``) and ``bootstrap`` (samples, seed, unit, scenario
+    count, confidence; ``{'samples': 0}`` without); ``visibility``
+    (`visibility_record`: ``num_gt`` and ``ap`` of the ``vehicle_seen`` and
+    ``uav_only`` labels, and their ``ap_ci95``); ``matches`` (the file name of
+    the saved `gair_jax.evaluate.matches.MatchSet`); ``split``, ``num_frames``, ``num_gt``, ``num_detections``,
     ``agents`` (with the ``senders``), ``frames`` (`select_frames`' record),
     ``pose_noise``, ``seed`` (the noise's), ``inputs_sha256`` (digests of the
     ``agent_to_ego`` the model saw and of the labels: equal digests, equal
@@ -396,7 +475,7 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
     FileNotFoundError: no checkpoint or no dataset, naming the command that
       makes it.
     ValueError: no frame to evaluate, or a bad ``eval.require_agents`` /
-      ``eval.senders``.
+      ``eval.senders`` / ``eval.bootstrap_samples``.
     RuntimeError: in a multi-process (multi-host) JAX run; evaluation runs
       in one process.
   """
@@ -417,6 +496,7 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
   _check_matches_training(config, run_config, checkpoint_dir)
   source = pipeline.open_split(config.data.data_dir, config.eval.split)
   team = senders(config)
+  bootstrap_samples = check_bootstrap(config)
   index, frame_record = select_frames(config, source)
   eval_dir = workdir / EVAL_SUBDIR
   eval_dir.mkdir(parents=True, exist_ok=True)
@@ -446,6 +526,7 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
         "pred_boxes": detections["boxes"][i][keep],
         "pred_scores": detections["scores"][i][keep],
         "gt_boxes": batch["gt_boxes"][i][batch["gt_mask"][i]],
+        **{field: batch[field][i][batch["gt_mask"][i]] for field in matches.VISIBILITY_FIELDS},
       }
       if len(frames) < config.eval.num_plot_frames:
         plot_files += _plot_frame(
@@ -461,10 +542,17 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
 
   sort = "global" if config.eval.global_sort else "per_frame"
   thresholds = tuple(float(t) for t in config.eval.iou_thresholds)
-  curves = {mode: metrics.precision_recall(frames, thresholds, mode=mode, sort=sort) for mode in MODE_NAMES}
+  examples = index[: len(frames), 0]
+  match_set = matches.match_frames(
+    frames, thresholds, tuple(MODE_NAMES), pipeline.example_scenarios(source, examples), examples
+  )
+  match_set.save(eval_dir / matches.MATCHES_FILE)
+  curves = {mode: {t: match_set.curve(mode, t, "all", sort) for t in thresholds} for mode in MODE_NAMES}
   results = {
     "ap": {mode: {str(t): float(c.ap) for t, c in per_mode.items()} for mode, per_mode in curves.items()},
     "iou_thresholds": list(thresholds),
+    "visibility": visibility_record(match_set, thresholds, sort),
+    "bootstrap": {"samples": bootstrap_samples},
     "split": config.eval.split,
     "data_dir": str(config.data.data_dir),
     "num_frames": len(frames),
@@ -504,6 +592,22 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
     title=f"{config.eval.split}: {len(frames)} frames, {results['num_gt']} GT boxes",
   )
   plot_files.append(plots.save_figure(pr_figure, eval_dir / "pr_curves.png").name)
+  if bootstrap_samples:
+    seed = int(config.eval.bootstrap_seed)
+    intervals = bootstrap.intervals_record(
+      bootstrap.ap_intervals(match_set, matches.SUBSETS, samples=bootstrap_samples, seed=seed)
+    )
+    results["ap_ci95"] = intervals.pop("all")
+    results["visibility"]["ap_ci95"] = intervals
+    results["bootstrap"] = {
+      "samples": bootstrap_samples,
+      "seed": seed,
+      "unit": "scenario",
+      "num_scenarios": len(np.unique(match_set.frame_scenario)),
+      "confidence": bootstrap.CONFIDENCE,
+      "interval": "percentile",
+    }
+  results["matches"] = matches.MATCHES_FILE
   if sent_values:
     results["communication"] = communication(sent_values, float(model_config.fusion.threshold))
   results["plots"] = plot_files

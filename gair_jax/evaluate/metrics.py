@@ -83,8 +83,8 @@ def voc_ap(recall, precision) -> float:
   return float(np.sum((recall[steps] - recall[steps - 1]) * envelope[steps]))
 
 
-def match_detections(ious, iou_threshold: float) -> np.ndarray:
-  """Greedy matching of one frame (OpenCOOD ``caluclate_tp_fp``).
+def match_indices(ious, iou_threshold: float) -> np.ndarray:
+  """Greedy matching of one frame (OpenCOOD ``caluclate_tp_fp``), as the ground truth each prediction takes.
 
   Args:
     ious: ``(N, M)`` IoU of N predictions, in descending score order, with M
@@ -93,20 +93,26 @@ def match_detections(ious, iou_threshold: float) -> np.ndarray:
       unmatched ground truth has IoU ``>= iou_threshold``.
 
   Returns:
-    ``(N,)`` bool, true positives.
+    ``(N,)`` int64: the column of the ground truth each prediction matched, -1
+    for a false positive.
   """
   ious = np.asarray(ious, np.float64)
   unmatched = np.ones(ious.shape[1], dtype=bool)
-  true_positive = np.zeros(ious.shape[0], dtype=bool)
+  matched = np.full(ious.shape[0], -1, np.int64)
   for row in range(ious.shape[0]):
     if not unmatched.any():
       break
     candidates = np.where(unmatched, ious[row], -np.inf)
     best = int(np.argmax(candidates))
     if candidates[best] >= iou_threshold:
-      true_positive[row] = True
+      matched[row] = best
       unmatched[best] = False
-  return true_positive
+  return matched
+
+
+def match_detections(ious, iou_threshold: float) -> np.ndarray:
+  """``(N,)`` bool true positives of one frame: ``match_indices(ious, iou_threshold) >= 0``."""
+  return match_indices(ious, iou_threshold) >= 0
 
 
 def _as_boxes(value, index: int, field: str) -> np.ndarray:
@@ -120,7 +126,7 @@ def _as_boxes(value, index: int, field: str) -> np.ndarray:
   return boxes
 
 
-def _checked_frame(frame: Mapping, index: int):
+def checked_frame(frame: Mapping, index: int):
   """``(pred_boxes (N, 7), pred_scores (N,), gt_boxes (M, 7))`` of a frame.
 
   Predictions with a NaN score are dropped, the others sorted by descending score.
@@ -155,8 +161,8 @@ def _pair_ious(boxes_a: np.ndarray, boxes_b: np.ndarray, mode: str) -> np.ndarra
   return out
 
 
-def _frame_ious(frames, mode: str):
-  """``(N_f, M_f)`` IoU matrices of every frame, all pairs of the set computed in one pass."""
+def frame_ious(frames, mode: str):
+  """``(N_f, M_f)`` IoU matrices of every `checked_frame` triple, all pairs of the set computed in one pass."""
   shapes = [(pred.shape[0], gt.shape[0]) for pred, _, gt in frames]
   pairs_a = [np.repeat(pred, gt.shape[0], axis=0) for pred, _, gt in frames]
   pairs_b = [np.tile(gt, (pred.shape[0], 1)) for pred, _, gt in frames]
@@ -192,8 +198,8 @@ def precision_recall(
     raise ValueError(f"gair_jax/evaluate/metrics.py: mode must be one of {IOU_MODES}; got {mode!r}")
   if sort not in SORT_MODES:
     raise ValueError(f"gair_jax/evaluate/metrics.py: sort must be one of {SORT_MODES}; got {sort!r}")
-  checked = [_checked_frame(frame, index) for index, frame in enumerate(frames)]
-  ious = _frame_ious(checked, mode)
+  checked = [checked_frame(frame, index) for index, frame in enumerate(frames)]
+  ious = frame_ious(checked, mode)
   scores = np.concatenate([s for _, s, _ in checked] + [np.zeros(0)])
   rank = np.argsort(-scores, kind="stable") if sort == "global" else np.arange(scores.shape[0])
   num_gt = sum(gt.shape[0] for _, _, gt in checked)
