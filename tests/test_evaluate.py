@@ -168,7 +168,7 @@ def tiny_checkpoint(tmp_path_factory):
 def test_evaluate_end_to_end(tiny_checkpoint, tiny_tfds, tmp_path):
   import json
   import PIL.Image
-  from gair_jax.evaluate import evaluate
+  from gair_jax.evaluate import bootstrap, evaluate, matches
   from gair_jax.data import pipeline
 
   config = _eval_config(tiny_tfds)
@@ -187,10 +187,29 @@ def test_evaluate_end_to_end(tiny_checkpoint, tiny_tfds, tmp_path):
     assert all(0.0 <= ap <= 1.0 for ap in results["ap"][mode].values())
     # A stricter IoU never gives a higher AP.
     assert results["ap"][mode]["0.3"] >= results["ap"][mode]["0.5"] >= results["ap"][mode]["0.7"]
+  # Intervals from scenario resamples, and AP by who sees the object; every label is seen by some agent.
+  assert results["bootstrap"]["samples"] == 1000 and results["bootstrap"]["unit"] == "scenario"
+  vis = results["visibility"]
+  assert vis["num_gt"]["vehicle_seen"] + vis["num_gt"]["uav_only"] == results["num_gt"]
+  for mode in ("bev", "3d"):
+    for t in ("0.3", "0.5", "0.7"):
+      low, high = results["ap_ci95"][mode][t]
+      assert 0.0 <= low <= high <= 1.0
+      for subset in ("vehicle_seen", "uav_only"):
+        if not vis["num_gt"][subset]:  # tiny's test frames: every label in range is seen by a vehicle
+          assert vis["ap"][subset][mode][t] is None and vis["ap_ci95"][subset] is None
+          continue
+        low, high = vis["ap_ci95"][subset][mode][t]
+        assert 0.0 <= low <= high <= 1.0 and 0.0 <= vis["ap"][subset][mode][t] <= 1.0
   eval_dir = tmp_path / "eval"
   assert json.loads((eval_dir / "results.json").read_text()) == results
   table = (eval_dir / "results.md").read_text()
   assert "| BEV (2D) |" in table and "| 3D |" in table
+  assert "| seen only by a UAV |" in table and "1000 resamples" in table
+  saved = matches.load_matches(tmp_path)
+  assert saved.num_frames == num_frames and saved.has_visibility
+  assert saved.curve("bev", 0.5).ap == pytest.approx(results["ap"]["bev"]["0.5"])
+  assert bootstrap.paired_difference(saved, saved, "3d", 0.7, samples=100).difference == 0.0
   assert set(results["plots"]) == {"frame_0_bev.png", "frame_0_camera.png", "pr_curves.png"}
   for name in results["plots"]:
     with PIL.Image.open(eval_dir / name) as image:
@@ -202,11 +221,18 @@ def test_evaluate_end_to_end(tiny_checkpoint, tiny_tfds, tmp_path):
   config.eval.global_sort = False
   config.eval.max_frames = 3
   config.eval.num_plot_frames = 0
+  with pytest.raises(ValueError, match="eval.bootstrap_samples is 1000, but eval.global_sort is False"):
+    evaluate.evaluate(config, tmp_path / "noisy")
+  config.eval.bootstrap_samples = 0
   noisy = evaluate.evaluate(config, tmp_path / "noisy")
   assert noisy["num_frames"] == min(3, num_frames)
   assert noisy["pose_noise"] == {"pos_std_m": 0.4, "yaw_std_deg": 0.4}
   assert noisy["sort"] == "per_frame"
   assert noisy["plots"] == ["pr_curves.png"]
+  assert noisy["bootstrap"] == {"samples": 0} and "ap_ci95" not in noisy
+  if num_frames > 3:
+    with pytest.raises(ValueError, match="frame count"):
+      bootstrap.paired_difference(saved, matches.load_matches(tmp_path / "noisy"))
 
 
 def test_evaluate_reports_missing_checkpoint(tmp_path):

@@ -340,13 +340,17 @@ def visibility_record(match_set: matches.MatchSet, thresholds, sort: str) -> dic
   """``results['visibility']`` without intervals: labels and AP of each visibility subset.
 
   ``{'num_gt': {subset: count}, 'ap': {subset: {mode: {str(threshold): AP}}}}`` for the subsets
-  ``vehicle_seen`` and ``uav_only`` (`gair_jax.evaluate.matches`).
+  ``vehicle_seen`` and ``uav_only`` (`gair_jax.evaluate.matches`); AP is None for a subset without labels.
   """
   subsets = [s for s in matches.SUBSETS if s != "all"]
+  num_gt = {s: int(match_set.num_gt_per_frame(s).sum()) for s in subsets}
   return {
-    "num_gt": {s: int(match_set.num_gt_per_frame(s).sum()) for s in subsets},
+    "num_gt": num_gt,
     "ap": {
-      s: {mode: {str(t): float(match_set.curve(mode, t, s, sort).ap) for t in thresholds} for mode in MODE_NAMES}
+      s: {
+        mode: {str(t): float(match_set.curve(mode, t, s, sort).ap) if num_gt[s] else None for t in thresholds}
+        for mode in MODE_NAMES
+      }
       for s in subsets
     },
   }
@@ -376,6 +380,9 @@ def _ap_cells(ap: dict[str, float], intervals: dict[str, list[float]] | None, th
   """One table row's AP cells, in percent, each with its interval when there is one."""
   cells = []
   for t in thresholds:
+    if ap[str(t)] is None:
+      cells.append("–")
+      continue
     cell = _percent(ap[str(t)])
     if intervals is not None:
       low, high = intervals[str(t)]
@@ -388,10 +395,13 @@ def _intervals_note(results: dict[str, Any]) -> str:
   boot = results.get("bootstrap", {})
   if not boot.get("samples"):
     return "No intervals (eval.bootstrap_samples = 0)."
-  return (
+  note = (
     f"[low, high]: {100 * boot['confidence']:.0f} % interval from {boot['samples']} resamples of the "
-    f"{boot['num_scenarios']} scenarios (seed {boot['seed']})."
+    f"split's {boot['num_scenarios']} scenario(s) (seed {boot['seed']})."
   )
+  if boot["num_scenarios"] < 2:
+    note += " With one scenario there is nothing to resample: the intervals have zero width and say nothing."
+  return note
 
 
 def communication(sent_values: list[float], send_threshold: float) -> dict[str, float]:
@@ -436,7 +446,7 @@ def format_table(results: dict[str, Any]) -> str:
     ]
     for subset, label in (("vehicle_seen", "seen by a vehicle"), ("uav_only", "seen only by a UAV")):
       for mode, name in MODE_NAMES.items():
-        bounds = vis.get("ap_ci95", {}).get(subset, {}).get(mode)
+        bounds = (vis.get("ap_ci95", {}).get(subset) or {}).get(mode)
         row = _ap_cells(vis["ap"][subset][mode], bounds, thresholds)
         lines.append(f"| {label} | {vis['num_gt'][subset]} | {name} | {row} |")
   lines += ["", _intervals_note(results)]
@@ -598,7 +608,10 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
       bootstrap.ap_intervals(match_set, matches.SUBSETS, samples=bootstrap_samples, seed=seed)
     )
     results["ap_ci95"] = intervals.pop("all")
-    results["visibility"]["ap_ci95"] = intervals
+    results["visibility"]["ap_ci95"] = {
+      subset: per_subset if results["visibility"]["num_gt"][subset] else None
+      for subset, per_subset in intervals.items()
+    }
     results["bootstrap"] = {
       "samples": bootstrap_samples,
       "seed": seed,
