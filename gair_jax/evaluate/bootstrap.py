@@ -48,7 +48,7 @@ from gair_jax.evaluate.matches import MatchSet
 
 CONFIDENCE = 0.95
 # Elements of one (resamples, detections) block.
-_BLOCK_ELEMENTS = 1 << 22
+_BLOCK_ELEMENTS = 1 << 20
 
 
 @dataclasses.dataclass(frozen=True)
