@@ -15,9 +15,10 @@ are weighted cumulative sums, recall steps by ``w / num_gt`` at a true
 positive and, since the copies of a true positive raise precision and those
 of a false positive only lower it, the precision envelope at the collapsed
 points equals the one of the expanded list (exactly, but for detections of
-one frame with equal scores, which the expanded list would interleave). All resamples are one
-``(B, D)`` array operation (in chunks of resamples); detections ranked after
-the set's last true positive cannot change any resample's AP and are dropped.
+one frame with equal scores, which the expanded list would interleave). The
+curve matters only at true positives, where the weighted counts are
+per-frame counts times the weights: all resamples are two matrix products
+and a few ``(B, P)`` array operations for ``P`` true positives.
 Only the global ranking resamples this way (`metrics.SORT_MODES`: per frame,
 a resample's order depends on the order of the drawn frames).
 
@@ -103,9 +104,33 @@ def resample_weights(scenarios: Sequence[str], samples: int, seed: int) -> np.nd
   return counts[:, of_frame.reshape(-1)].astype(np.float64)
 
 
+def _counts_at_true_positives(matches: MatchSet, rank: np.ndarray, ranked_tp: np.ndarray):
+  """Per-frame counts at each true positive of a ranking: ``(tp_frame (P,), detections (P, F), hits (P, F))``.
+
+  ``detections[p, f]`` / ``hits[p, f]``: detections / true positives of frame
+  ``f`` ranked at or before the ``p``-th true positive.
+  """
+  frames = matches.det_frame[rank]
+  tp_at = np.flatnonzero(ranked_tp)
+  tp_frame = frames[tp_at]
+  detections = np.zeros((len(tp_at), matches.num_frames))
+  by_frame = np.argsort(frames, kind="stable")
+  bounds = np.searchsorted(frames[by_frame], np.arange(matches.num_frames + 1))
+  for f in range(matches.num_frames):
+    detections[:, f] = np.searchsorted(by_frame[bounds[f] : bounds[f + 1]], tp_at, side="right")
+  hits = np.zeros_like(detections)
+  hits[np.arange(len(tp_at)), tp_frame] = 1.0
+  return tp_frame, detections, np.cumsum(hits, axis=0)
+
+
 def weighted_ap(matches: MatchSet, mode: str, iou_threshold: float, weights, subset: str = "all") -> np.ndarray:
   """``(B,)`` VOC AP of each row of frame ``weights`` ``(B, F)``, globally ranked (see the module docstring).
 
+  Only the points of the precision/recall curve at true positives count (a
+  false positive's point is dominated by the true positive before it, and
+  recall steps only at true positives), and there the weighted cumulative
+  counts are per-frame counts times the frame weights: two ``(B, F) @ (F, P)``
+  products for ``P`` true positives, whatever the number of detections.
   A row of ones gives the set's AP (`MatchSet.curve`); a row with no ground
   truth of the subset gives 0.0.
   """
@@ -121,19 +146,16 @@ def weighted_ap(matches: MatchSet, mode: str, iou_threshold: float, weights, sub
   out = np.zeros(weights.shape[0])
   if not ranked_tp.any():
     return out
-  last = int(np.flatnonzero(ranked_tp)[-1])
-  rank, ranked_tp = rank[: last + 1], ranked_tp[: last + 1]
-  det_frame = matches.det_frame[rank]
+  tp_frame, detections, hits = _counts_at_true_positives(matches, rank, ranked_tp)
   num_gt = weights @ matches.num_gt_per_frame(subset).astype(np.float64)
-  block = max(1, _BLOCK_ELEMENTS // len(rank))
+  block = max(1, _BLOCK_ELEMENTS // len(tp_frame))
   for start in range(0, weights.shape[0], block):
-    w = weights[start : start + block][:, det_frame]
-    tp_w = w * ranked_tp
-    cum_tp, cum_det = np.cumsum(tp_w, axis=1), np.cumsum(w, axis=1)
+    w = weights[start : start + block]
+    cum_tp, cum_det = w @ hits.T, w @ detections.T
     precision = np.divide(cum_tp, cum_det, out=np.zeros_like(cum_tp), where=cum_det > 0)
     envelope = np.maximum.accumulate(precision[:, ::-1], axis=1)[:, ::-1]
     gt = num_gt[start : start + block]
-    area = np.sum(tp_w * envelope, axis=1)
+    area = np.sum(w[:, tp_frame] * envelope, axis=1)
     out[start : start + block] = np.divide(area, gt, out=np.zeros_like(area), where=gt > 0)
   return out
 

@@ -603,7 +603,7 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
   )
   plot_files.append(plots.save_figure(pr_figure, eval_dir / "pr_curves.png").name)
   if bootstrap_samples:
-    seed = int(config.eval.bootstrap_seed)
+    seed = int(config.eval.get("bootstrap_seed", 0))
     intervals = bootstrap.intervals_record(
       bootstrap.ap_intervals(match_set, matches.SUBSETS, samples=bootstrap_samples, seed=seed)
     )
