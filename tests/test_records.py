@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import pathlib
 
 import pytest
 
@@ -58,10 +59,15 @@ def test_a_record_under_another_config_names_the_file_and_the_field(tmp_path):
     store.get("cobevt", records.recorded_config(config))
 
 
-def test_directory_is_the_configs_or_the_workdirs(tmp_path):
+def test_directory_is_the_configs_from_the_repository_root_or_the_workdirs(tmp_path, monkeypatch):
   assert records.directory(table2_config.get_config("tiny"), tmp_path) == tmp_path / "records"
+  monkeypatch.chdir(tmp_path)  # not the repository: the records are found all the same
   small = table2_config.get_config()
-  assert str(records.directory(small, tmp_path)) == "docs/experiments/records"
+  repository = pathlib.Path(__file__).resolve().parents[1]
+  assert records.directory(small, tmp_path) == repository / "results"
+  assert (records.directory(small, tmp_path) / "table2" / "heal.json").exists()
+  small.records_dir = str(tmp_path / "elsewhere")
+  assert records.directory(small, tmp_path) == tmp_path / "elsewhere"
 
 
 def test_a_carried_run_goes_back_only_into_an_empty_run_and_under_its_config(tmp_path):

@@ -22,14 +22,6 @@ from configs.experiments import table2 as table2_config
 CELLS = ("cdsc0_sopt0", "cdsc0_sopt1", "cdsc1_sopt0", "cdsc1_sopt1")
 OURS = "cdsc1_sopt1"  # OpenCOOD-Air's own stage 2 (WORKDIR/stage2)
 
-# The paper's Table V (OPV2V-Air, 3 V + 2 U): 2D (BEV) and 3D AP (%) at IoU 0.5 and 0.7.
-PAPER = {
-  "cdsc0_sopt0": {"bev": {"0.5": 78, "0.7": 67}, "3d": {"0.5": 71, "0.7": 44}},
-  "cdsc0_sopt1": {"bev": {"0.5": 78, "0.7": 69}, "3d": {"0.5": 72, "0.7": 55}},
-  "cdsc1_sopt0": {"bev": {"0.5": 83, "0.7": 71}, "3d": {"0.5": 75, "0.7": 44}},
-  "cdsc1_sopt1": {"bev": {"0.5": 83, "0.7": 71}, "3d": {"0.5": 76, "0.7": 57}},
-}
-
 
 def cell_name(use_cdsc: bool, use_sopt: bool) -> str:
   """`cdsc{0,1}_sopt{0,1}` of a pair of switches."""

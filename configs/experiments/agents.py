@@ -18,9 +18,6 @@ import ml_collections
 
 from configs.experiments import table2 as table2_config
 
-# The paper's Table III: 2D (BEV) AP@0.7 (%) on OPV2V-Air, {vehicles: {uavs: AP}}.
-PAPER_BEV_AP07 = {1: {0: 10, 1: 47, 2: 63}, 2: {0: 29, 1: 59, 2: 70}, 3: {0: 39, 1: 63, 2: 71}}
-
 
 def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   """`arg` is the variant: `small` (default) or `tiny` (CI: the Table II tiny model, 2 frames)."""

@@ -19,15 +19,6 @@ import ml_collections
 
 from configs.experiments import table2 as table2_config
 
-# The paper's Table IV: AP@0.7 (%) in BEV ("2D Eval.") and 3D per compression rate (1 = "Original").
-PAPER = {
-  1: dict(bev=71, iou3d=57),
-  4: dict(bev=67, iou3d=51),
-  8: dict(bev=66, iou3d=50),
-  16: dict(bev=64, iou3d=45),
-  64: dict(bev=42, iou3d=24),
-}
-
 
 def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   """`arg` is the variant: `small` (default) or `tiny` (CI: two steps per ratio, two test frames)."""

@@ -18,10 +18,6 @@ import ml_collections
 
 from configs.experiments import table2 as table2_config
 
-# The paper's statement (its figure has no numbers): ours keeps over 90 % of its AP@0.7 at sigma = 0.6
-# and stays above every baseline at every sigma.
-PAPER_RETAINED_PERCENT = 90.0
-
 
 def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   """`arg` is the variant: `small` (default) or `tiny` (CI: sigma 0 and 0.6, 2 seeds, 2 frames)."""

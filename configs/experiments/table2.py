@@ -22,16 +22,10 @@ import ml_collections
 from configs import demo
 from configs import fusion as fusion_configs
 from configs import stage1
+from gair_jax.experiments import paper
 
-# The paper's Table II (3 V + 2 U): 2D / 3D AP@0.7 (%) and parameters (M).
-PAPER = {
-  "v2xvit": dict(label="V2X-ViT", bev=15, iou3d=7, params_m=36.53),
-  "cobevt": dict(label="CoBEVT", bev=33, iou3d=16, params_m=33.61),
-  "where2comm": dict(label="Where2comm", bev=41, iou3d=23, params_m=31.53),
-  "v2vnet": dict(label="V2VNet", bev=66, iou3d=50, params_m=37.69),
-  "heal": dict(label="HEAL", bev=67, iou3d=44, params_m=15.02),
-  "opencood_air": dict(label="OpenCOOD-Air (ours)", bev=71, iou3d=57, params_m=20.33),
-}
+# The paper's Table II, for `gair_jax/models/param_count.py` (its numbers live in gair_jax/experiments/paper.py).
+PAPER = paper.TABLE2
 BASELINES = ("heal", "v2vnet", "v2xvit", "cobevt", "where2comm")
 # HEAL's camera yamls (hypes_yaml/opv2v/CameraOnly/) train V2VNet, V2X-ViT and CoBEVT at lr 1e-3, half
 # the 2e-3 of its Pyramid Fusion (camera_pyramid.yaml), whose rate is ours'. Where2comm has no camera
@@ -72,10 +66,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   # The methods one command trains and evaluates (a subset, e.g. `--config.methods="('heal',)"`, runs
   # only those; the table lists every method that has a record).
   c.methods = METHODS
-  # Where finished methods' rows are recorded (`gair_jax.experiments.records`; relative to the
-  # directory the command runs in, the repository root): committed with the code, so a table
-  # whose trainings take several sessions is finished from the records. Empty: WORKDIR/records.
-  c.records_dir = "docs/experiments/records"
+  # Where finished methods' rows are recorded (`gair_jax.experiments.records`; a relative path is
+  # resolved from the repository root, wherever the command runs): committed with the code, so a
+  # table whose trainings take several sessions is finished from the records. Empty: WORKDIR/records.
+  c.records_dir = "results"
   # Agent combinations every method is evaluated with ('v2v2u': 3 V + 2 U, 'vehicles': 3 V).
   c.combinations = ("v2v2u", "vehicles")
   if variant == "tiny":  # CI: the plumbing of every method, a few steps each, 3 V + 2 U only

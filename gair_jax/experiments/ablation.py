@@ -30,14 +30,17 @@ from gair_jax.data import pipeline
 from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.evaluate import feature_plots
 from gair_jax.evaluate import plots
+from gair_jax.experiments import figures
+from gair_jax.experiments import paper
+from gair_jax.experiments import stage2_runs
+from gair_jax.experiments import study
+from gair_jax.experiments import tables
+from gair_jax.experiments.tables import METRICS
 from gair_jax.models import cdsc as cdsc_lib
 from gair_jax.models import opencood_air
 from gair_jax.models import warp
 from gair_jax.train import checkpoint
 from gair_jax.train import training_logs
-from gair_jax.experiments import outputs
-from gair_jax.experiments.outputs import METRICS
-from gair_jax.experiments import stage2_runs
 
 COMBINATION = "v2v2u"  # every cell is evaluated with ours' 3 V + 2 U
 _CAPTURED = (("veh_encoder",), ("uav_encoder",), ("cdsc",))
@@ -92,19 +95,30 @@ def _agents_in_ego(batch: dict, index: int) -> tuple[np.ndarray, np.ndarray]:
   return np.reshape(positions, (-1, 3)).astype(np.float32), np.asarray(kinds, np.int32)
 
 
-class Ablation:
+class Ablation(study.Study):
   """The runs of Table V over one workdir; `run()` does those not yet done and writes the table and figures."""
 
+  name = "ablation"
+
   def __init__(self, config: ml_collections.ConfigDict, workdir):
-    self.config = config
-    self.workdir = pathlib.Path(workdir)
-    self.ours = demo_lib.Demo(config.ours, self.workdir)
+    super().__init__(config, workdir)
     self.root = self.workdir / "ablation"
-    # Every cell's stage-2 length; when it is ours' own, the CDSC + SOPT cell is ours' stage 2 itself.
-    self.steps = int(config.stage2_steps or config.ours.stage2_steps)
-    self.ours_is_a_cell = self.steps == int(config.ours.stage2_steps)
     self.timings_path = self.root / "timings.json"
     self.features_path = self.root / "features.npz"
+
+  @property
+  def steps(self) -> int:
+    """Every cell's stage-2 length (`config.stage2_steps`, or ours' when 0)."""
+    return int(self.config.stage2_steps or self.config.ours.stage2_steps)
+
+  @property
+  def ours_is_a_cell(self) -> bool:
+    """Whether the CDSC + SOPT cell is ours' own stage 2 (Table V's length is ours')."""
+    return self.steps == int(self.config.ours.stage2_steps)
+
+  def timings(self) -> dict:
+    """Seconds of every cell's stage 2 and evaluation run in this workdir, by cell."""
+    return json.loads(self.timings_path.read_text()) if self.timings_path.exists() else {}
 
   # ------------------------------------------------------------------ cells
   def cell_dirs(self, cell: str) -> dict[str, pathlib.Path]:
@@ -167,11 +181,11 @@ class Ablation:
         f"got {self.config.figure.mode!r}"
       )
 
-  def run(self) -> pathlib.Path:
-    """Runs what is missing (ours through the main job's steps), then writes the table and figures."""
-    self.check()
+  def run_missing(self) -> None:
+    """Runs what is missing (ours through the main job's steps, every cell, the figure's maps) and draws the
+    features figure."""
     self.root.mkdir(parents=True, exist_ok=True)
-    timings = json.loads(self.timings_path.read_text()) if self.timings_path.exists() else {}
+    timings = self.timings()
     self.ours.run()
     for cell in self.config.cells:
       if self.cell_dirs(cell)["stage2"] != self.ours.stage2_dir:
@@ -182,7 +196,6 @@ class Ablation:
         print(f"[ablation] feature maps of {self.config.figure.num_frames} test frame(s)", flush=True)
         self.save_features()
       plots.save_figure(self.features_figure(), self.workdir / "ablation_features.png")
-    return self.write_table(timings)
 
   # ---------------------------------------------------------------- figure
   def save_features(self) -> None:
@@ -267,8 +280,9 @@ class Ablation:
     )
 
   # ----------------------------------------------------------------- table
-  def rows(self, timings: dict) -> list[dict]:
+  def rows(self) -> list[dict]:
     """One dict per cell: switches, AP (3 V + 2 U), frames, stage-2 steps / seconds / trainables / final losses."""
+    timings = self.timings()
     demo_timings = json.loads(self.ours.timings_path.read_text()) if self.ours.timings_path.exists() else {}
     rows = []
     for cell in self.config.cells:
@@ -292,7 +306,7 @@ class Ablation:
           # Which examples and labels were scored (evaluations written before these fields lack them).
           "examples": results.get("frames", {}).get("examples"),
           "gt_sha256": results.get("inputs_sha256", {}).get("gt_boxes"),
-          "paper": ablation_config.PAPER[cell],
+          "paper": paper.TABLE5[cell],
           "stage2_steps": summary["steps"],
           "stage2_seconds": seconds,
           "stage2_trainable_params": sum(g["count"] for g in summary["parameter_groups"] if g["status"] == "trainable"),
@@ -302,9 +316,8 @@ class Ablation:
       )
     return rows
 
-  def write_table(self, timings: dict) -> pathlib.Path:
-    """Writes ablation.md, ablation.json and ablation.png; returns the .md path."""
-    rows = self.rows(timings)
+  def report(self, rows: list[dict]) -> study.Report:
+    """ablation.md (a row per cell beside the paper's, the no-UAV reference), its data and bar chart."""
     stage2_runs.check_same_frames(rows, "Table V's cells")
     frames = sorted({(r["num_frames"], r["num_gt"]) for r in rows})
     vehicles_path = self.ours.eval_dirs["vehicles"] / "eval" / "results.json"
@@ -325,7 +338,7 @@ class Ablation:
     lines = [
       "# Table V: ablation of CDSC and SOPT (gair_jax)",
       "",
-      f"Config `configs/experiments/ablation.py:{self.config.variant}`; synthetic preset `{self.config.ours.preset}`. "
+      f"Config `{self.config_name}`; synthetic preset `{self.config.ours.preset}`. "
       f"Every cell: stage 2 from ours' stage 1 (`stage1/`, {stage1_steps} steps), {self.steps} "
       f"steps of ours' stage-2 schedule (Adam {c2.learning_rate:g}, x{c2.lr_decay_factor:g} at {decays}, "
       f"batch {self.config.ours.stage2.data.batch_size}), "
@@ -336,30 +349,40 @@ class Ablation:
       "fusion as it is, bilinearly resampled onto the vehicle grid (no 1×1 convs, no ConvNeXt blocks). SOPT −: no SOPT, "
       "no L_offset, no L_z_align, no t_z calibration. AP in %, VOC all-point, global sort; paper: OPV2V-Air.",
       "",
-      (
-        "| CDSC | SOPT | BEV AP@0.5 | BEV AP@0.7 | 3D AP@0.5 | 3D AP@0.7 | paper 2D AP@0.5 / @0.7 | "
-        "paper 3D AP@0.5 / @0.7 | BEV AP@0.3 | 3D AP@0.3 | stage-2 trainable params | stage-2 s |"
-      ),
-      "|" + "---|" * 12,
     ]
+    columns = [
+      "CDSC",
+      "SOPT",
+      *(tables.metric_label(m, t) for m, t in METRICS),
+      "paper 2D AP@0.5 / @0.7",
+      "paper 3D AP@0.5 / @0.7",
+      "BEV AP@0.3",
+      "3D AP@0.3",
+      "stage-2 trainable params",
+      "stage-2 s",
+    ]
+    at_03 = lambda ap: tables.ap_cells(ap, (("bev", "0.3"), ("3d", "0.3")))
+    table_rows = []
     for r in rows:
-      cells = [f"{100 * r['ap'][m][t]:.1f}" for m, t in METRICS]
-      paper = r["paper"]
+      theirs = r["paper"]
       seconds = "?" if r["stage2_seconds"] is None else f"{r['stage2_seconds']:.0f}"
-      lines.append(
-        f"| {_mark(r['cell'], 'cdsc')} | {_mark(r['cell'], 'sopt')} | "
-        + " | ".join(cells)
-        + f" | {paper['bev']['0.5']} / {paper['bev']['0.7']} | {paper['3d']['0.5']} / {paper['3d']['0.7']}"
-        f" | {100 * r['ap']['bev']['0.3']:.1f} | {100 * r['ap']['3d']['0.3']:.1f}"
-        f" | {r['stage2_trainable_params']:,} | {seconds} |"
+      table_rows.append(
+        [
+          _mark(r["cell"], "cdsc"),
+          _mark(r["cell"], "sopt"),
+          *tables.ap_cells(r["ap"]),
+          f"{theirs['bev']['0.5']} / {theirs['bev']['0.7']}",
+          f"{theirs['3d']['0.5']} / {theirs['3d']['0.7']}",
+          *at_03(r["ap"]),
+          f"{r['stage2_trainable_params']:,}",
+          seconds,
+        ]
       )
     if vehicles is not None:
-      cells = [f"{100 * vehicles['ap'][m][t]:.1f}" for m, t in METRICS]
-      lines.append(
-        "| 3 V only, no UAV | (stage 1) | "
-        + " | ".join(cells)
-        + f" | | | {100 * vehicles['ap']['bev']['0.3']:.1f} | {100 * vehicles['ap']['3d']['0.3']:.1f} | | |"
+      table_rows.append(
+        ["3 V only, no UAV", "(stage 1)", *tables.ap_cells(vehicles["ap"]), "", "", *at_03(vehicles["ap"]), "", ""]
       )
+    lines += tables.table(columns, table_rows)
     lines += [
       "",
       "The last row, for reference, is the merged model without UAVs (= ours' stage 1) on the same frames.",
@@ -370,30 +393,22 @@ class Ablation:
     if (self.workdir / "ablation_features.png").exists():
       lines += ["## UAV BEV features before / after CDSC", "", "![features](ablation_features.png)", ""]
     data = {"frames": frames, "rows": rows, "vehicles_only": vehicles}
-    return outputs.write_study(self.workdir, "ablation", "\n".join(lines), data, bar_chart(rows))
+    return study.Report("\n".join(lines), data, bar_chart(rows))
 
 
 def bar_chart(rows: list[dict]) -> Figure:
   """BEV and 3D AP@0.5 / @0.7 per cell, ours (solid) beside the paper's (hatched)."""
-  fig = Figure(figsize=(9, 4), dpi=plots.DPI)
+  fig = figures.figure(9, 4)
   ax = fig.add_subplot(1, 1, 1)
-  x = np.arange(len(rows))
-  width = 0.8 / (2 * len(METRICS))
   colors = ("#2b83ba", "#abdda4", "#d7191c", "#fdae61")
-  for i, (mode, t) in enumerate(METRICS):
-    label = f"{'BEV' if mode == 'bev' else '3D'} AP@{t}"
+  series = []
+  for color, (mode, t) in zip(colors, METRICS):
     ours = [100 * r["ap"][mode][t] for r in rows]
-    paper = [r["paper"][mode][t] for r in rows]
-    for j, (who, heights) in enumerate((("ours", ours), ("paper", paper))):
-      ax.bar(
-        x + (2 * i + j - (2 * len(METRICS) - 1) / 2) * width,
-        heights,
-        width,
-        color=colors[i],
-        label=f"{label} ({who})",
-        hatch="//" if who == "paper" else None,
-        alpha=0.55 if who == "paper" else 1.0,
-      )
+    theirs = [r["paper"][mode][t] for r in rows]
+    for who, heights in (("ours", ours), ("paper", theirs)):
+      style = figures.paper_style(who == "paper", 0.55, color=color)
+      series.append(figures.Bars(f"{tables.metric_label(mode, t)} ({who})", heights, style))
+  x = figures.grouped_bars(ax, series)
   names = [f"CDSC {_mark(r['cell'], 'cdsc')} SOPT {_mark(r['cell'], 'sopt')}" for r in rows]
   ax.set_xticks(x, names)
   ax.set_ylabel("AP (%)")

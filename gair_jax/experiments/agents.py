@@ -20,35 +20,15 @@ import numpy as np
 import tqdm
 from matplotlib.figure import Figure
 
-from configs.experiments import agents as agents_config
-from gair_jax import demo as demo_lib
 from gair_jax.evaluate import evaluate as evaluate_lib
-from gair_jax.evaluate import plots
-from gair_jax.experiments import outputs
-from gair_jax.experiments.outputs import MODE_LABELS
+from gair_jax.experiments import figures
+from gair_jax.experiments import paper
+from gair_jax.experiments import study
+from gair_jax.experiments import tables
 
 NAME = "agents"
 # (mode, IoU threshold) of the tables, the paper's (BEV AP@0.7) first.
 METRICS = (("bev", "0.7"), ("bev", "0.5"), ("3d", "0.5"), ("3d", "0.7"))
-
-
-def _field_error(field: str, message: str) -> ValueError:
-  return ValueError(f"configs/experiments/agents.py: field {field} {message}")
-
-
-def check_config(config: ml_collections.ConfigDict) -> None:
-  """Raises ValueError naming the field when the rows, columns and frame requirement disagree."""
-  vehicles, uavs = tuple(int(v) for v in config.vehicles), tuple(int(u) for u in config.uavs)
-  if not vehicles or min(vehicles) < 1:
-    raise _field_error("vehicles", f"is {vehicles}; expected counts >= 1 (the ego is one; 0 V rows: uav_only)")
-  if not uavs or min(uavs) < 0:
-    raise _field_error("uavs", f"is {uavs}; expected counts >= 0")
-  require = tuple(int(n) for n in config.require_agents)
-  if len(require) != 2 or require[0] < max(vehicles) or require[1] < max(uavs):
-    raise _field_error(
-      "require_agents",
-      f"is {require}; expected (vehicles, uavs) covering the largest team, at least ({max(vehicles)}, {max(uavs)})",
-    )
 
 
 def cells(config: ml_collections.ConfigDict) -> list[tuple[int, int]]:
@@ -57,15 +37,32 @@ def cells(config: ml_collections.ConfigDict) -> list[tuple[int, int]]:
   return uav_only + [(int(v), int(u)) for v in config.vehicles for u in config.uavs]
 
 
-class Agents:
+class Agents(study.Study):
   """The cells of Table III over one workdir; `run()` evaluates those not yet done and writes the table."""
 
+  name = NAME
+
   def __init__(self, config: ml_collections.ConfigDict, workdir):
-    check_config(config)
-    self.config = config
-    self.workdir = pathlib.Path(workdir)
-    self.ours = demo_lib.Demo(config.ours, self.workdir)
+    super().__init__(config, workdir)
     self.dir = self.workdir / NAME
+
+  def _field_error(self, field: str, message: str) -> ValueError:
+    return ValueError(f"{self.config_file}: field {field} {message}")
+
+  def check(self) -> None:
+    """Raises ValueError naming the field when the rows, columns and frame requirement disagree."""
+    config = self.config
+    vehicles, uavs = tuple(int(v) for v in config.vehicles), tuple(int(u) for u in config.uavs)
+    if not vehicles or min(vehicles) < 1:
+      raise self._field_error("vehicles", f"is {vehicles}; expected counts >= 1 (the ego is one; 0 V rows: uav_only)")
+    if not uavs or min(uavs) < 0:
+      raise self._field_error("uavs", f"is {uavs}; expected counts >= 0")
+    require = tuple(int(n) for n in config.require_agents)
+    if len(require) != 2 or require[0] < max(vehicles) or require[1] < max(uavs):
+      raise self._field_error(
+        "require_agents",
+        f"is {require}; expected (vehicles, uavs) covering the largest team, at least ({max(vehicles)}, {max(uavs)})",
+      )
 
   def cell_dir(self, vehicles: int, uavs: int) -> pathlib.Path:
     return self.dir / f"v{vehicles}_u{uavs}"
@@ -83,28 +80,26 @@ class Agents:
     c.eval.num_plot_frames = 0
     return c
 
-  def run(self) -> pathlib.Path:
-    """Runs the main job where unfinished, evaluates the missing cells, writes the table; returns its path."""
-    self.workdir.mkdir(parents=True, exist_ok=True)
+  def run_missing(self) -> None:
+    """Runs the main job where unfinished, evaluates the missing cells."""
     self.ours.run()
     todo = [cell for cell in cells(self.config) if not self.results_path(*cell).exists()]
     print(f"[{NAME}] {len(cells(self.config)) - len(todo)} cells done, {len(todo)} to evaluate", flush=True)
     for vehicles, uavs in tqdm.tqdm(todo, desc=f"[{NAME}] cells", unit="cell"):
       print(f"[{NAME}] evaluating {vehicles} V + {uavs} U", flush=True)
       evaluate_lib.evaluate(self.eval_config(vehicles, uavs), self.cell_dir(vehicles, uavs))
-    return self.write_table()
 
-  def results(self) -> dict[tuple[int, int], dict]:
+  def rows(self) -> dict[tuple[int, int], dict]:
+    """Every cell's `results.json`, by ``(vehicles, uavs)``."""
     return {cell: json.loads(self.results_path(*cell).read_text()) for cell in cells(self.config)}
 
-  def write_table(self) -> pathlib.Path:
-    """Writes agents.md, agents.json and agents.png; returns the .md path.
+  def report(self, results: dict[tuple[int, int], dict]) -> study.Report:
+    """agents.md (a Table III per metric, the paper's statements), agents.json and the heatmaps.
 
     Raises:
       RuntimeError: the cells did not see the same frames and labels (they
         must, by construction).
     """
-    results = self.results()
     first = next(iter(results.values()))
     same = {
       (tuple(r["frames"]["examples"]), r["num_gt"], r["inputs_sha256"]["gt_boxes"], r["checkpoint"]["step"])
@@ -116,7 +111,7 @@ class Agents:
         "delete the agents/ folder and run again"
       )
     summary = {
-      "config": f"configs/experiments/agents.py:{self.config.variant}",
+      "config": self.config_name,
       "frames": first["frames"],
       "num_frames": first["num_frames"],
       "num_gt": first["num_gt"],
@@ -127,14 +122,10 @@ class Agents:
         {"vehicles": v, "uavs": u, "ap": r["ap"], "num_detections": r["num_detections"]}
         for (v, u), r in results.items()
       ],
-      "paper_bev_ap07": {
-        str(v): {str(u): ap for u, ap in row.items()} for v, row in agents_config.PAPER_BEV_AP07.items()
-      },
+      "paper_bev_ap07": {str(v): {str(u): ap for u, ap in row.items()} for v, row in paper.TABLE3_BEV_AP07.items()},
     }
     summary["claims"] = claims(results)
-    return outputs.write_study(
-      self.workdir, NAME, markdown(results, summary, self.config), summary, heatmaps(results, self.config)
-    )
+    return study.Report(markdown(results, summary, self.config), summary, heatmaps(results, self.config))
 
 
 def _ap(results: dict, cell: tuple[int, int], mode: str, threshold: str) -> float | None:
@@ -152,20 +143,20 @@ def claims(results: dict[tuple[int, int], dict]) -> list[dict]:
           "claim": "1 V + 1 U beats 3 V",
           "metric": f"BEV AP@{threshold}",
           "ours": [ap(1, 1), ap(3, 0)],
-          "paper": [47, 39] if threshold == "0.7" else None,
+          "paper": [paper.TABLE3_BEV_AP07[1][1], paper.TABLE3_BEV_AP07[3][0]] if threshold == "0.7" else None,
           "holds": ap(1, 1) > ap(3, 0),
         }
       )
     for v in (1, 2, 3):
       if None not in (ap(v, 0), ap(v, 1), ap(v, 2)):
         first, second = ap(v, 1) - ap(v, 0), ap(v, 2) - ap(v, 1)
-        paper = agents_config.PAPER_BEV_AP07[v]
+        theirs = paper.TABLE3_BEV_AP07[v]
         out.append(
           {
             "claim": f"with {v} V, the first UAV adds more than the second (diminishing returns)",
             "metric": f"BEV AP@{threshold}",
             "ours": [first, second],
-            "paper": [paper[1] - paper[0], paper[2] - paper[1]] if threshold == "0.7" else None,
+            "paper": [theirs[1] - theirs[0], theirs[2] - theirs[1]] if threshold == "0.7" else None,
             "holds": first > second,
           }
         )
@@ -178,8 +169,8 @@ def _cell_text(results, cell, mode, threshold, with_paper: bool) -> str:
     return "—"
   text = f"{ours:.1f}"
   if with_paper:
-    paper = agents_config.PAPER_BEV_AP07.get(cell[0], {}).get(cell[1])
-    text += f" ({paper})" if paper is not None else " (—)"
+    theirs = paper.TABLE3_BEV_AP07.get(cell[0], {}).get(cell[1])
+    text += f" ({theirs})" if theirs is not None else " (—)"
   return text
 
 
@@ -205,25 +196,28 @@ def markdown(results: dict, summary: dict, config: ml_collections.ConfigDict) ->
     "",
   ]
   for mode, threshold in METRICS:
-    paper = (mode, threshold) == ("bev", "0.7")
-    title = f"{MODE_LABELS[mode]} AP@{threshold}" + (" — ours (paper's 2D AP@0.7, OPV2V-Air)" if paper else "")
-    lines += [f"## {title}", "", "| V \\ U | " + " | ".join(str(u) for u in columns) + " |"]
-    lines.append("|---|" + "---|" * len(columns))
-    for v in rows:
-      lines.append(
-        f"| {v} | " + " | ".join(_cell_text(results, (v, u), mode, threshold, paper) for u in columns) + " |"
-      )
+    with_paper = (mode, threshold) == ("bev", "0.7")
+    title = tables.metric_label(mode, threshold) + (" — ours (paper's 2D AP@0.7, OPV2V-Air)" if with_paper else "")
+    lines += [f"## {title}", ""]
+    lines += tables.table(
+      ["V \\ U", *(str(u) for u in columns)],
+      [[str(v), *(_cell_text(results, (v, u), mode, threshold, with_paper) for u in columns)] for v in rows],
+    )
     lines.append("")
-  lines += [
-    "## The paper's statements, on ours",
-    "",
-    "| statement | metric | ours | paper | holds |",
-    "|---|---|---|---|---|",
-  ]
-  for claim in summary["claims"]:
-    ours = " vs ".join(f"{x:.1f}" for x in claim["ours"])
-    paper = " vs ".join(str(x) for x in claim["paper"]) if claim["paper"] else "—"
-    lines.append(f"| {claim['claim']} | {claim['metric']} | {ours} | {paper} | {'yes' if claim['holds'] else 'no'} |")
+  lines += ["## The paper's statements, on ours", ""]
+  lines += tables.table(
+    ["statement", "metric", "ours", "paper", "holds"],
+    [
+      [
+        claim["claim"],
+        claim["metric"],
+        " vs ".join(f"{x:.1f}" for x in claim["ours"]),
+        " vs ".join(str(x) for x in claim["paper"]) if claim["paper"] else "—",
+        "yes" if claim["holds"] else "no",
+      ]
+      for claim in summary["claims"]
+    ],
+  )
   lines += ["", f"![Table III heatmaps]({NAME}.png)", ""]
   return "\n".join(lines)
 
@@ -236,9 +230,9 @@ def heatmaps(results: dict[tuple[int, int], dict], config: ml_collections.Config
     ("ours: BEV AP@0.5", lambda v, u: _ap(results, (v, u), "bev", "0.5")),
     ("ours: BEV AP@0.7", lambda v, u: _ap(results, (v, u), "bev", "0.7")),
     ("ours: 3D AP@0.7", lambda v, u: _ap(results, (v, u), "3d", "0.7")),
-    ("paper: 2D AP@0.7 (OPV2V-Air)", lambda v, u: agents_config.PAPER_BEV_AP07.get(v, {}).get(u)),
+    ("paper: 2D AP@0.7 (OPV2V-Air)", lambda v, u: paper.TABLE3_BEV_AP07.get(v, {}).get(u)),
   ]
-  fig = Figure(figsize=(3.2 * len(panels), 3.4), dpi=plots.DPI)
+  fig = figures.figure(3.2 * len(panels), 3.4)
   for i, (title, value) in enumerate(panels):
     ax = fig.add_subplot(1, len(panels), i + 1)
     grid = np.array([[np.nan if value(v, u) is None else value(v, u) for u in columns] for v in rows], float)

@@ -29,11 +29,12 @@ from matplotlib.figure import Figure
 
 from configs.experiments import table2 as table2_config
 from gair_jax.evaluate import evaluate as evaluate_lib
-from gair_jax.evaluate import plots
-from gair_jax.experiments import outputs
-from gair_jax.experiments.outputs import METRICS, MODE_LABELS
+from gair_jax.experiments import figures
 from gair_jax.experiments import records as records_lib
+from gair_jax.experiments import study
 from gair_jax.experiments import table2 as table2_lib
+from gair_jax.experiments import tables
+from gair_jax.experiments.tables import METRICS, MODE_LABELS
 from gair_jax.models.fusion import where2comm
 
 NAME = "bandwidth"
@@ -42,21 +43,13 @@ METHOD = "where2comm"
 RECORDED_RESULTS = ("ap", "num_frames", "num_gt", "communication", "frames")
 
 
-def check_config(config: ml_collections.ConfigDict) -> None:
-  """Raises ValueError naming the field for an unusable sweep."""
-  where = "configs/experiments/bandwidth.py: field"
-  thresholds = [float(t) for t in config.thresholds]
-  if not thresholds or len(set(thresholds)) != len(thresholds) or not all(0.0 <= t < 1.0 for t in thresholds):
-    raise ValueError(f"{where} thresholds is {tuple(config.thresholds)}; expected distinct values in [0, 1)")
-
-
-class Bandwidth:
+class Bandwidth(study.Study):
   """The evaluations of the study over one workdir; `run()` does the missing ones and writes the table."""
 
+  name = NAME
+
   def __init__(self, config: ml_collections.ConfigDict, workdir):
-    check_config(config)
-    self.config = config
-    self.workdir = pathlib.Path(workdir)
+    super().__init__(config, workdir)
     self.table2 = table2_lib.Table2(config, self.workdir)
     self.dir = self.workdir / NAME
     self.thresholds = sorted(float(t) for t in config.thresholds)
@@ -66,6 +59,14 @@ class Bandwidth:
     self.trained_threshold = float(model.fusion.threshold)
     # Values of one collaborator's whole multi-level map: the 100 % of "map sent".
     self.map_values = where2comm.map_values(model.fusion, *table2_lib.bev_grid(model))
+
+  def check(self) -> None:
+    """Raises ValueError naming the field for an unusable sweep."""
+    thresholds = [float(t) for t in self.config.thresholds]
+    if not thresholds or len(set(thresholds)) != len(thresholds) or not all(0.0 <= t < 1.0 for t in thresholds):
+      raise ValueError(
+        f"{self.config_file}: field thresholds is {tuple(self.config.thresholds)}; expected distinct values in [0, 1)"
+      )
 
   def results_path(self, threshold: float) -> pathlib.Path:
     return self.dir / f"threshold{threshold:g}" / evaluate_lib.EVAL_SUBDIR / "results.json"
@@ -78,12 +79,10 @@ class Bandwidth:
     c.eval.send_threshold = threshold
     return c
 
-  def run(self) -> pathlib.Path:
+  def run_missing(self) -> None:
     """Trains / evaluates Where2comm's Table II run where unfinished, evaluates every threshold not yet
-    done, records the sweep once complete, writes the table."""
-    self.workdir.mkdir(parents=True, exist_ok=True)
-    payload = self.records.get(METHOD, self.record_config)
-    if payload is None:
+    done, records the sweep once complete."""
+    if self.records.get(METHOD, self.record_config) is None:
       self.table2.run([METHOD])
       self.table2.trained_checkpoint(METHOD, NAME, self.records.path(METHOD))
       todo = [t for t in self.thresholds if not self.results_path(t).exists()]
@@ -94,14 +93,17 @@ class Bandwidth:
       for threshold in self.thresholds:
         results = json.loads(self.results_path(threshold).read_text())
         evaluations.append({"threshold": threshold, "results": {k: results[k] for k in RECORDED_RESULTS}})
-      payload = {"evaluations": evaluations}
-      self.records.put(METHOD, self.record_config, payload)
+      self.records.put(METHOD, self.record_config, {"evaluations": evaluations})
     else:
       print(f"[{NAME}] {METHOD}: recorded in {self.records.path(METHOD)}, skipped", flush=True)
-    return self.write_table(payload["evaluations"])
 
-  def rows(self, evaluations: list[dict]) -> list[dict]:
+  def evaluations(self) -> list[dict]:
+    """The recorded evaluation of every threshold: ``{"threshold", "results"}``."""
+    return self.records.get(METHOD, self.record_config)["evaluations"]
+
+  def rows(self) -> list[dict]:
     """One row per threshold: bytes one collaborator sent per frame, the share of its cells, AP."""
+    evaluations = self.evaluations()
     frames = {(e["results"]["num_frames"], e["results"]["num_gt"]) for e in evaluations}
     if len(frames) != 1:
       raise RuntimeError(f"[{NAME}] the evaluations differ in frames or boxes {sorted(frames)}; delete {self.dir}")
@@ -119,46 +121,47 @@ class Bandwidth:
       )
     return rows
 
-  def write_table(self, evaluations: list[dict]) -> pathlib.Path:
-    """Writes bandwidth.md, bandwidth.json and bandwidth.png; returns the .md path."""
-    rows = self.rows(evaluations)
-    first = evaluations[0]["results"]
+  def report(self, rows: list[dict]) -> study.Report:
+    """bandwidth.md (a row per threshold, the whole-map methods as references), its data and figure."""
+    first = self.evaluations()[0]["results"]
     references = [r for r in self.table2.rows() if r["method"] != METHOD]
     lines = [
       "# Where2comm: AP against the bytes each collaborator sends (gair_jax)",
       "",
-      f"Config `configs/experiments/bandwidth.py:{self.config.variant}`; synthetic preset "
+      f"Config `{self.config_name}`; synthetic preset "
       f"`{self.config.ours.preset}`; Where2comm's Table II model, 3 V + 2 U, {first['num_frames']} test frames, "
       f"{first['num_gt']} GT boxes. A collaborator sends the cells whose smoothed confidence exceeds the "
       f"threshold (trained with {self.trained_threshold:g}), at every backbone level; 100 % = its whole "
       f"multi-level map, {4 * self.map_values:,} bytes. Bytes: float32, mean over the frames. AP in %.",
       "",
-      "| send threshold | map sent (%) | bytes / agent / frame | "
-      + " | ".join(f"{MODE_LABELS[m]} AP@{t}" for m, t in METRICS)
-      + " |",
-      "|" + "---|" * (3 + len(METRICS)),
     ]
-    for r in rows:
-      label = f"{r['threshold']:g}" + (" (trained)" if r["trained"] else "")
-      cells = [f"{100 * r['ap'][m][t]:.1f}" for m, t in METRICS]
-      lines.append(f"| {label} | {r['sent_percent']:.2f} | {r['bytes_per_agent']:,.0f} | " + " | ".join(cells) + " |")
+    metric_columns = [tables.metric_label(m, t) for m, t in METRICS]
+    lines += tables.table(
+      ["send threshold", "map sent (%)", "bytes / agent / frame", *metric_columns],
+      [
+        [
+          f"{r['threshold']:g}" + (" (trained)" if r["trained"] else ""),
+          f"{r['sent_percent']:.2f}",
+          f"{r['bytes_per_agent']:,.0f}",
+          *tables.ap_cells(r["ap"]),
+        ]
+        for r in rows
+      ],
+    )
     if references:
       lines += ["", "The methods that send their whole encoder map (Table II records, same frames):", ""]
-      lines += [
-        "| method | bytes / agent / frame | " + " | ".join(f"{MODE_LABELS[m]} AP@{t}" for m, t in METRICS) + " |"
-      ]
-      lines.append("|" + "---|" * (2 + len(METRICS)))
-      for r in references:
-        cells = [f"{100 * r['ap']['v2v2u'][m][t]:.1f}" for m, t in METRICS]
-        lines.append(f"| {r['label']} | {r['bytes_per_agent']:,} | " + " | ".join(cells) + " |")
+      lines += tables.table(
+        ["method", "bytes / agent / frame", *metric_columns],
+        [[r["label"], f"{r['bytes_per_agent']:,}", *tables.ap_cells(r["ap"]["v2v2u"])] for r in references],
+      )
     lines += ["", f"![AP against bytes sent]({NAME}.png)", ""]
-    data = {"config": f"configs/experiments/bandwidth.py:{self.config.variant}", "rows": rows, "references": references}
-    return outputs.write_study(self.workdir, NAME, "\n".join(lines), data, bandwidth_figure(rows, references))
+    data = {"config": self.config_name, "rows": rows, "references": references}
+    return study.Report("\n".join(lines), data, bandwidth_figure(rows, references))
 
 
 def bandwidth_figure(rows: list[dict], references: list[dict]) -> Figure:
   """BEV and 3D AP@0.5 / @0.7 against bytes sent: Where2comm's thresholds as a line, whole-map methods as points."""
-  fig = Figure(figsize=(11, 4), dpi=plots.DPI)
+  fig = figures.figure(11, 4)
   for i, mode in enumerate(("bev", "3d")):
     ax = fig.add_subplot(1, 2, i + 1)
     sent = np.asarray([max(r["bytes_per_agent"], 1.0) for r in rows])

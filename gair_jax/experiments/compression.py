@@ -21,16 +21,17 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from configs import common
-from configs.experiments import compression as compression_config
 from gair_jax import demo as demo_lib
 from gair_jax.evaluate import evaluate as evaluate_lib
-from gair_jax.evaluate import plots
+from gair_jax.experiments import figures
+from gair_jax.experiments import paper
+from gair_jax.experiments import study
 from gair_jax.experiments import table2
+from gair_jax.experiments import tables
 from gair_jax.models import compressor
 from gair_jax.train import checkpoint
 from gair_jax.train import train as train_lib
 from gair_jax.train import training_logs
-from gair_jax.experiments import outputs
 
 COMBINATION = "v2v2u"
 THRESHOLDS = ("0.5", "0.7")
@@ -55,15 +56,22 @@ def _section(base: ml_collections.ConfigDict, run: ml_collections.ConfigDict) ->
   return ml_collections.ConfigDict({**base.to_dict(), **run.to_dict()})
 
 
-class Compression:
+class Compression(study.Study):
   """The runs of Table IV over one workdir; `run()` does those not yet done and writes the table."""
 
+  name = "compression"
+
   def __init__(self, config: ml_collections.ConfigDict, workdir):
-    self.config = config
-    self.workdir = pathlib.Path(workdir)
-    self.ours = demo_lib.Demo(config.ours, self.workdir)
+    super().__init__(config, workdir)
     self.root = self.workdir / "compression"
     self.timings_path = self.root / "timings.json"
+
+  def check(self) -> None:
+    ratios = tuple(self.config.ratios)
+    if not ratios or any(int(r) != r or r < 1 for r in ratios) or len(set(ratios)) != len(ratios):
+      raise ValueError(f"{self.config_file}: ratios must be distinct positive integers, got {ratios}")
+    if self.config.steps < 1:
+      raise ValueError(f"{self.config_file}: steps must be >= 1, got {self.config.steps}")
 
   def table_rows(self) -> list[Row]:
     """The rows in table order: `ratios`, with the trained 1x control after the 1x row when asked for."""
@@ -100,7 +108,7 @@ class Compression:
     stride = compressor.smallest_stride(channels, ratio)
     if not stride:
       raise ValueError(
-        f"configs/experiments/compression.py: ratios has {ratio}, which no compression_stride up to 8 reaches "
+        f"{self.config_file}: ratios has {ratio}, which no compression_stride up to 8 reaches "
         f"with C={channels} BEV channels"
       )
     c = common.base_config(merged_config.get("variant", cfg.variant))
@@ -132,12 +140,15 @@ class Compression:
     c.eval.checkpoint_dir = str(self.train_dir(row))
     evaluate_lib.evaluate(c, self.eval_dir(row))
 
-  def run(self) -> pathlib.Path:
-    """Runs what is missing (ours through the main job's steps), then writes the table; returns its path."""
-    self.workdir.mkdir(parents=True, exist_ok=True)
+  def timings(self) -> dict:
+    """Seconds of every compressor's training and evaluation (`train_KEY`, `eval_KEY`) run in this workdir."""
+    return json.loads(self.timings_path.read_text()) if self.timings_path.exists() else {}
+
+  def run_missing(self) -> None:
+    """Runs what is missing (ours through the main job's steps, then every compressor)."""
     self.ours.run()
     self.root.mkdir(parents=True, exist_ok=True)
-    timings = json.loads(self.timings_path.read_text()) if self.timings_path.exists() else {}
+    timings = self.timings()
     merged = None
     for row in self.table_rows():
       ratio, trained = row
@@ -169,7 +180,6 @@ class Compression:
         self.evaluate(row)
         timings[f"eval_{_key(row)}"] = round(time.perf_counter() - begin, 1)
         demo_lib.write_json(self.timings_path, timings)
-    return self.write_table(timings)
 
   def rows(self) -> list[dict]:
     """One dict per table row: message shape, bytes sent (float32 / float16), steps, AP, frames."""
@@ -206,9 +216,9 @@ class Compression:
       )
     return rows
 
-  def write_table(self, timings: dict) -> pathlib.Path:
-    """Writes compression.md, compression.json and compression.png; returns the .md path."""
-    rows = self.rows()
+  def report(self, rows: list[dict]) -> study.Report:
+    """compression.md (a row per ratio, AP kept against each 1x row, the paper's beside), its data and figure."""
+    timings = self.timings()
     frames = sorted({(r["num_frames"], r["num_gt"]) for r in rows})
     references = [r for r in rows if r["ratio"] == 1]  # the 1x original, then the trained control
     trained = [r for r in rows if r["trained"]]
@@ -222,7 +232,7 @@ class Compression:
     lines = [
       "# Table IV: compression of what each collaborator sends, 3 vehicles + 2 UAVs (gair_jax)",
       "",
-      f"Config `configs/experiments/compression.py:{self.config.variant}`; synthetic preset "
+      f"Config `{self.config_name}`; synthetic preset "
       f"`{self.config.ours.preset}`; test frames / GT boxes: "
       + ", ".join(f"{n} frames, {g} boxes" for n, g in frames)
       + " (the same for every row). 1x (original) is the merged model as it is (no compressor, not retrained); "
@@ -234,35 +244,19 @@ class Compression:
       "evaluation runs it in float32). AP in %, VOC all-point, global sort. Kept: BEV / 3D AP@0.7 as % of "
       "each 1x row.",
       "",
-      "| compression | message H x W x C | bytes / agent / frame (float32) | (float16) | steps | "
-      "BEV AP@0.5 | BEV AP@0.7 | 3D AP@0.5 | 3D AP@0.7 | "
-      + "".join(f"kept (% of {r['label']}) | " for r in references)
-      + "paper 2D / 3D AP@0.7 | paper kept (% of original) |",
-      "|" + "---|" * (11 + len(references)),
     ]
-    for r in rows:
-      ap = r["ap"]
-      paper = compression_config.PAPER.get(r["ratio"]) if r["ratio"] > 1 or not r["trained"] else None
-      cells = [f"{100 * ap[m][t]:.1f}" for m in ("bev", "3d") for t in THRESHOLDS]
-      for ref in references:
-        cells.append(
-          " / ".join(
-            f"{100 * ap[m]['0.7'] / ref['ap'][m]['0.7']:.0f}" if ref["ap"][m]["0.7"] > 0 else "n/a"
-            for m in ("bev", "3d")
-          )
-        )
-      paper_cells = f"{paper['bev']} / {paper['iou3d']}" if paper else "—"
-      paper_kept = (
-        f"{100 * paper['bev'] / compression_config.PAPER[1]['bev']:.0f} / "
-        f"{100 * paper['iou3d'] / compression_config.PAPER[1]['iou3d']:.0f}"
-        if paper
-        else "—"
-      )
-      name = r["label"] + (f" (1/{r['stride']} resolution)" if r["stride"] > 1 else "")
-      lines.append(
-        f"| {name} | {' x '.join(str(d) for d in r['message_shape'])} | {r['bytes_float32']:,} | "
-        f"{r['bytes_float16']:,} | {r['steps']} | " + " | ".join(cells) + f" | {paper_cells} | {paper_kept} |"
-      )
+    columns = [
+      "compression",
+      "message H x W x C",
+      "bytes / agent / frame (float32)",
+      "(float16)",
+      "steps",
+      *(tables.metric_label(m, t) for m in ("bev", "3d") for t in THRESHOLDS),
+      *(f"kept (% of {r['label']})" for r in references),
+      "paper 2D / 3D AP@0.7",
+      "paper kept (% of original)",
+    ]
+    lines += tables.table(columns, [_table_row(r, references) for r in rows])
     strided = [r for r in trained if r["stride"] > 1]
     if strided:
       lines += [
@@ -283,7 +277,36 @@ class Compression:
         + " (this machine, this run).",
       ]
     lines += ["", "![AP against bytes sent](compression.png)", ""]
-    return outputs.write_study(self.workdir, "compression", "\n".join(lines), rows, ap_figure(rows))
+    return study.Report("\n".join(lines), rows, ap_figure(rows))
+
+
+def _table_row(r: dict, references: list[dict]) -> list[str]:
+  """The cells of one ratio's line of compression.md; ``references`` are the 1x rows its AP is kept against."""
+  ap = r["ap"]
+  theirs = paper.TABLE4.get(r["ratio"]) if r["ratio"] > 1 or not r["trained"] else None
+  kept = [
+    " / ".join(
+      f"{100 * ap[m]['0.7'] / ref['ap'][m]['0.7']:.0f}" if ref["ap"][m]["0.7"] > 0 else "n/a" for m in ("bev", "3d")
+    )
+    for ref in references
+  ]
+  paper_cells = f"{theirs['bev']} / {theirs['iou3d']}" if theirs else "—"
+  paper_kept = (
+    f"{100 * theirs['bev'] / paper.TABLE4[1]['bev']:.0f} / {100 * theirs['iou3d'] / paper.TABLE4[1]['iou3d']:.0f}"
+    if theirs
+    else "—"
+  )
+  return [
+    r["label"] + (f" (1/{r['stride']} resolution)" if r["stride"] > 1 else ""),
+    " x ".join(str(d) for d in r["message_shape"]),
+    f"{r['bytes_float32']:,}",
+    f"{r['bytes_float16']:,}",
+    str(r["steps"]),
+    *tables.ap_cells(ap, [(m, t) for m in ("bev", "3d") for t in THRESHOLDS]),
+    *kept,
+    paper_cells,
+    paper_kept,
+  ]
 
 
 def label(row: Row) -> str:
@@ -305,7 +328,7 @@ def ap_figure(rows: list[dict]) -> Figure:
   Lines join the rows of one model family: the untrained 1x original alone (stars), the trained compressors
   (the 1x control, when there is one, and every compressed ratio; circles).
   """
-  fig = Figure(figsize=(11, 4), dpi=plots.DPI)
+  fig = figures.figure(11, 4)
   left, right = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
   families = [(False, "*", " (1x original)"), (True, "o", "")]
   for trained, marker, suffix in families:
@@ -333,11 +356,11 @@ def ap_figure(rows: list[dict]) -> Figure:
   left.set_title("ours: AP against bytes sent (3 V + 2 U)")
   left.legend(fontsize=7)
   ratios = sorted({r["ratio"] for r in rows})
-  paper = [r for r in ratios if r in compression_config.PAPER]
+  reported = [r for r in ratios if r in paper.TABLE4]
   for color, (key, name) in enumerate((("bev", "BEV"), ("iou3d", "3D"))):
     right.plot(
-      paper,
-      [compression_config.PAPER[r][key] for r in paper],
+      reported,
+      [paper.TABLE4[r][key] for r in reported],
       ":",
       marker="s",
       color=f"C{color}",
@@ -355,9 +378,4 @@ def ap_figure(rows: list[dict]) -> Figure:
 
 def run(config: ml_collections.ConfigDict, workdir) -> pathlib.Path:
   """Entry point of `python -m gair_jax.experiments compression`."""
-  ratios = tuple(config.ratios)
-  if not ratios or any(int(r) != r or r < 1 for r in ratios) or len(set(ratios)) != len(ratios):
-    raise ValueError(f"configs/experiments/compression.py: ratios must be distinct positive integers, got {ratios}")
-  if config.steps < 1:
-    raise ValueError(f"configs/experiments/compression.py: steps must be >= 1, got {config.steps}")
   return Compression(config, workdir).run()

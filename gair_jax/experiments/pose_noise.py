@@ -32,52 +32,53 @@ import numpy as np
 import tqdm
 from matplotlib.figure import Figure
 
-from configs.experiments import pose_noise as pose_noise_config
 from configs.experiments import table2 as table2_config
 from gair_jax.evaluate import evaluate as evaluate_lib
-from gair_jax.evaluate import plots
-from gair_jax.experiments import table2 as table2_lib
-from gair_jax.experiments import outputs
-from gair_jax.experiments.outputs import METRICS, MODE_LABELS
+from gair_jax.experiments import figures
+from gair_jax.experiments import paper
 from gair_jax.experiments import records as records_lib
+from gair_jax.experiments import study
+from gair_jax.experiments import table2 as table2_lib
+from gair_jax.experiments import tables
+from gair_jax.experiments.tables import METRICS, MODE_LABELS
 
 NAME = "pose_noise"
 # What the table needs of an evaluation's results.json, and all its record keeps.
 RECORDED_RESULTS = ("ap", "num_frames", "num_gt", "frames", "inputs_sha256")
 
 
-def check_config(config: ml_collections.ConfigDict) -> None:
-  """Raises ValueError naming the field for an unusable sweep."""
-  where = "configs/experiments/pose_noise.py: field"
-  sigmas = [float(s) for s in config.sigmas]
-  if not sigmas or min(sigmas) < 0 or len(set(sigmas)) != len(sigmas):
-    raise ValueError(f"{where} sigmas is {tuple(config.sigmas)}; expected distinct noise levels >= 0")
-  if 0.0 not in sigmas:
-    raise ValueError(
-      f"{where} sigmas is {tuple(config.sigmas)}; it needs 0 (the clean AP the retention is relative to)"
-    )
-  if not config.seeds or len(set(int(s) for s in config.seeds)) != len(config.seeds):
-    raise ValueError(f"{where} seeds is {tuple(config.seeds)}; expected distinct integers")
-  if len(config.require_agents) not in (0, 2):
-    raise ValueError(f"{where} require_agents is {tuple(config.require_agents)}; expected () or (vehicles, uavs)")
-  unknown = set(config.methods) - set(table2_config.METHODS)
-  if unknown or not config.methods:
-    raise ValueError(f"{where} methods is {tuple(config.methods)}; expected some of {table2_config.METHODS}")
-
-
-class PoseNoise:
+class PoseNoise(study.Study):
   """The evaluations of the pose-noise study over one workdir; `run()` does the missing ones and the table."""
 
+  name = NAME
+
   def __init__(self, config: ml_collections.ConfigDict, workdir):
-    check_config(config)
-    self.config = config
-    self.workdir = pathlib.Path(workdir)
+    super().__init__(config, workdir)
     self.table2 = table2_lib.Table2(config, self.workdir)
     self.dir = self.workdir / NAME
     self.sigmas = sorted(float(s) for s in config.sigmas)
     self.seeds = [int(s) for s in config.seeds]
     self.records = records_lib.Records(records_lib.directory(config, self.workdir), NAME)
     self.record_config = records_lib.recorded_config(config)
+
+  def check(self) -> None:
+    """Raises ValueError naming the field for an unusable sweep."""
+    config = self.config
+    where = f"{self.config_file}: field"
+    sigmas = [float(s) for s in config.sigmas]
+    if not sigmas or min(sigmas) < 0 or len(set(sigmas)) != len(sigmas):
+      raise ValueError(f"{where} sigmas is {tuple(config.sigmas)}; expected distinct noise levels >= 0")
+    if 0.0 not in sigmas:
+      raise ValueError(
+        f"{where} sigmas is {tuple(config.sigmas)}; it needs 0 (the clean AP the retention is relative to)"
+      )
+    if not config.seeds or len(set(int(s) for s in config.seeds)) != len(config.seeds):
+      raise ValueError(f"{where} seeds is {tuple(config.seeds)}; expected distinct integers")
+    if len(config.require_agents) not in (0, 2):
+      raise ValueError(f"{where} require_agents is {tuple(config.require_agents)}; expected () or (vehicles, uavs)")
+    unknown = set(config.methods) - set(table2_config.METHODS)
+    if unknown or not config.methods:
+      raise ValueError(f"{where} methods is {tuple(config.methods)}; expected some of {table2_config.METHODS}")
 
   def runs(self, methods=None) -> list[tuple[str, float, int]]:
     """``(method, sigma, seed)`` of every evaluation of ``methods`` (default: the config's), method by method."""
@@ -117,11 +118,10 @@ class PoseNoise:
       return None
     return {(method, float(e["sigma"]), int(e["seed"])): e["results"] for e in payload["evaluations"]}
 
-  def run(self) -> pathlib.Path:
+  def run_missing(self) -> None:
     """Method by method: trains / evaluates its Table II run where unfinished, runs its missing evaluations
-    and records it; then writes the table. A method is recorded before the next one trains, so a stop
-    during a later training keeps the curves of those before it."""
-    self.workdir.mkdir(parents=True, exist_ok=True)
+    and records it. A method is recorded before the next one trains, so a stop during a later training
+    keeps the curves of those before it."""
     for method in self.config.methods:
       if self.recorded(method) is not None:
         print(f"[{NAME}] {method}: recorded in {self.records.path(method)}, skipped", flush=True)
@@ -139,7 +139,6 @@ class PoseNoise:
         results = json.loads(self.results_path(method, sigma, seed).read_text())
         evaluations.append({"sigma": sigma, "seed": seed, "results": {k: results[k] for k in RECORDED_RESULTS}})
       self.records.put(method, self.record_config, {"evaluations": evaluations})
-    return self.write_table()
 
   def methods(self) -> list[str]:
     """The Table II methods with a record, in the table's order (ours first)."""
@@ -151,7 +150,7 @@ class PoseNoise:
       )
     return methods
 
-  def results(self) -> dict[tuple[str, float, int], dict]:
+  def rows(self) -> dict[tuple[str, float, int], dict]:
     """Every recorded method's results per ``(method, sigma, seed)``."""
     results = {}
     for method in self.methods():
@@ -209,21 +208,20 @@ class PoseNoise:
           "per_seed": [values[s] for s in self.sigmas],
           "retained_percent": retained,
         }
-      methods[method] = {"label": table2_config.PAPER[method]["label"], "curves": curves}
+      methods[method] = {"label": paper.label(method), "curves": curves}
     return methods
 
   def _seeds_of(self, sigma: float) -> list[int]:
     return self.seeds[:1] if sigma == 0.0 else self.seeds
 
-  def write_table(self) -> pathlib.Path:
-    """Writes pose_noise.md, pose_noise.json and pose_noise.png; returns the .md path."""
-    results = self.results()
+  def report(self, results: dict[tuple[str, float, int], dict]) -> study.Report:
+    """pose_noise.md (a table per metric, the paper's statements), pose_noise.json and the curves."""
     checks = self.checks(results)
     methods = self.summary(results)
     first = next(iter(results.values()))
     statements = claims(methods, self.sigmas)
     data = {
-      "config": f"configs/experiments/pose_noise.py:{self.config.variant}",
+      "config": self.config_name,
       "sigmas": self.sigmas,
       "seeds": self.seeds,
       "frames": first["frames"],
@@ -232,9 +230,9 @@ class PoseNoise:
       "checks": checks,
       "methods": methods,
       "claims": statements,
-      "paper": {"retained_percent_at_0.6": f"> {pose_noise_config.PAPER_RETAINED_PERCENT:g}", "ours_best": True},
+      "paper": {"retained_percent_at_0.6": f"> {paper.POSE_NOISE_RETAINED_PERCENT:g}", "ours_best": True},
     }
-    return outputs.write_study(self.workdir, NAME, self.markdown(data), data, curves_figure(methods, self.seeds))
+    return study.Report(self.markdown(data), data, curves_figure(methods, self.seeds))
 
   def markdown(self, data: dict) -> str:
     """pose_noise.md: one table per metric (rows method, columns sigma), retention, the paper's statements."""
@@ -266,25 +264,23 @@ class PoseNoise:
       "the seeds, VOC all-point, global sort.",
       "",
     ]
-    header = "| method | " + " | ".join(f"σ = {s:g}" for s in self.sigmas) + f" | retained at σ = {top:g} |"
+    columns = ["method", *(f"σ = {s:g}" for s in self.sigmas), f"retained at σ = {top:g}"]
     for mode, threshold in METRICS:
       key = f"{mode}@{threshold}"
-      lines += [f"## {MODE_LABELS[mode]} AP@{threshold}", "", header, "|---|" + "---|" * (len(self.sigmas) + 1)]
-      for method in data["methods"]:
-        curve = data["methods"][method]["curves"][key]
+      table_rows = []
+      for entry in data["methods"].values():
+        curve = entry["curves"][key]
         cells = [
           f"{m:.1f}" if s == 0.0 else f"{m:.1f} ± {d:.1f}" for s, m, d in zip(self.sigmas, curve["mean"], curve["std"])
         ]
         retained = "n/a (AP 0 at σ = 0)" if curve["retained_percent"] is None else f"{curve['retained_percent']:.0f} %"
-        lines.append(f"| {data['methods'][method]['label']} | " + " | ".join(cells) + f" | {retained} |")
-      lines.append("")
-    lines += ["## The paper's statements, on ours", "", "| statement | metric | ours | paper | holds |"]
-    lines.append("|---|---|---|---|---|")
-    for claim in data["claims"]:
-      lines.append(
-        f"| {claim['claim']} | {claim['metric']} | {claim['ours']} | {claim['paper']} | "
-        f"{'yes' if claim['holds'] else 'no'} |"
-      )
+        table_rows.append([entry["label"], *cells, retained])
+      lines += [f"## {tables.metric_label(mode, threshold)}", "", *tables.table(columns, table_rows), ""]
+    lines += ["## The paper's statements, on ours", ""]
+    lines += tables.table(
+      ["statement", "metric", "ours", "paper", "holds"],
+      [[c["claim"], c["metric"], c["ours"], c["paper"], "yes" if c["holds"] else "no"] for c in data["claims"]],
+    )
     lines += ["", f"![AP vs pose noise]({NAME}.png)", ""]
     return "\n".join(lines)
 
@@ -300,11 +296,11 @@ def claims(methods: dict, sigmas: list[float]) -> list[dict]:
     retained = ours[key]["retained_percent"]
     out.append(
       {
-        "claim": f"ours keeps over {pose_noise_config.PAPER_RETAINED_PERCENT:g} % of its AP at σ = {sigmas[-1]:g}",
+        "claim": f"ours keeps over {paper.POSE_NOISE_RETAINED_PERCENT:g} % of its AP at σ = {sigmas[-1]:g}",
         "metric": metric,
         "ours": "n/a" if retained is None else f"{retained:.0f} %",
-        "paper": f"> {pose_noise_config.PAPER_RETAINED_PERCENT:g} % (AP@0.7)",
-        "holds": retained is not None and retained > pose_noise_config.PAPER_RETAINED_PERCENT,
+        "paper": f"> {paper.POSE_NOISE_RETAINED_PERCENT:g} % (AP@0.7)",
+        "holds": retained is not None and retained > paper.POSE_NOISE_RETAINED_PERCENT,
       }
     )
     if baselines:
@@ -329,7 +325,7 @@ def claims(methods: dict, sigmas: list[float]) -> list[dict]:
 
 def curves_figure(methods: dict, seeds: list[int]) -> Figure:
   """BEV and 3D AP@0.5 / @0.7 against sigma, one line per method, the seeds' mean ± std as a band."""
-  fig = Figure(figsize=(11, 8), dpi=plots.DPI)
+  fig = figures.figure(11, 8)
   for i, (mode, threshold) in enumerate(METRICS):
     ax = fig.add_subplot(2, 2, i + 1)
     for method, entry in methods.items():

@@ -19,9 +19,9 @@ Layout: ``DIR/STUDY/METHOD.json``, each file written atomically:
 
 A record made under another config is never used: `Records.get` raises
 naming the file and the first field that differs. The default directory of
-the `small` experiments is `docs/experiments/records` in the repository (run
-the commands from its root), so finished methods are committed with the code;
-`tiny` keeps its records in the workdir.
+the `small` experiments is `results/` at the repository's root (a relative
+`records_dir` is resolved from there, wherever the command runs), so finished
+methods are committed with the code; `tiny` keeps its records in the workdir.
 """
 
 from __future__ import annotations
@@ -42,11 +42,16 @@ from gair_jax import demo as demo_lib
 # Experiment-config fields a record does not depend on: which methods one command runs,
 # where records live, and where an already-built dataset lies.
 _UNRECORDED = (("methods",), ("records_dir",), ("ours", "data_dir"))
+# The repository's root: the folder holding the `gair_jax` package (and `results/`, `configs/`).
+REPO_ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 
 def directory(config: ml_collections.ConfigDict, workdir) -> pathlib.Path:
-  """Where ``config``'s records live: ``config.records_dir``, or ``WORKDIR/records`` when it is empty."""
-  return pathlib.Path(config.records_dir) if config.get("records_dir") else pathlib.Path(workdir) / "records"
+  """Where ``config``'s records live: ``config.records_dir`` (a relative path from `REPO_ROOT`, not from the
+  working directory), or ``WORKDIR/records`` when it is empty."""
+  if not config.get("records_dir"):
+    return pathlib.Path(workdir) / "records"
+  return REPO_ROOT / config.records_dir  # an absolute records_dir stays as it is
 
 
 def _without_unset(node):
@@ -91,11 +96,10 @@ def _first_difference(recorded, current, where: str = "config") -> str | None:
 
 def provenance() -> dict:
   """The git commit of the code (``dirty`` when its tree had changes), the UTC date and the host."""
-  root = pathlib.Path(__file__).resolve().parents[2]
 
   def git(*args: str) -> str | None:
     try:
-      return subprocess.run(("git", *args), cwd=root, capture_output=True, text=True, check=True).stdout.strip()
+      return subprocess.run(("git", *args), cwd=REPO_ROOT, capture_output=True, text=True, check=True).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
       return None
 

@@ -20,8 +20,10 @@ from matplotlib.figure import Figure
 
 from configs.experiments import selection as selection_config
 from gair_jax import demo as demo_lib
-from gair_jax.evaluate import plots
-from gair_jax.experiments import outputs, stage2_runs
+from gair_jax.experiments import figures
+from gair_jax.experiments import stage2_runs
+from gair_jax.experiments import study
+from gair_jax.experiments import tables
 
 COMBINATION = "v2v2u"  # every candidate is scored with ours' 3 V + 2 U
 THRESHOLDS = ("0.3", "0.5", "0.7")
@@ -54,13 +56,13 @@ def criterion(ap: dict) -> float:
   return float(np.mean([ap[mode][t] for mode, t in selection_config.CRITERION]))
 
 
-class Selection:
+class Selection(study.Study):
   """The candidates of one workdir; `run()` trains and scores those not yet done and writes the table."""
 
+  name = "selection"
+
   def __init__(self, config: ml_collections.ConfigDict, workdir):
-    self.config = config
-    self.workdir = pathlib.Path(workdir)
-    self.ours = demo_lib.Demo(config.ours, self.workdir)
+    super().__init__(config, workdir)
     self.root = self.workdir / "selection"
     self.timings_path = self.root / "timings.json"
 
@@ -74,7 +76,7 @@ class Selection:
   def stage2_config(self, name: str) -> ml_collections.ConfigDict:
     """Ours' stage-2 config from ours' stage 1 with the candidate's fields changed."""
     c = stage2_runs.ours_stage2_config(self.ours)
-    apply_overrides(c, self.config.candidates[name], f"configs/experiments/selection.py: config.candidates.{name}")
+    apply_overrides(c, self.config.candidates[name], f"{self.config_file}: config.candidates.{name}")
     return c
 
   def eval_config(self, merged_dir: pathlib.Path) -> ml_collections.ConfigDict:
@@ -86,7 +88,7 @@ class Selection:
 
   def check(self) -> None:
     """Raises naming the config field when the config cannot select anything honestly."""
-    where = "configs/experiments/selection.py"
+    where = self.config_file
     if self.config.split == "test":
       raise ValueError(f"{where}: config.split is 'test'; choosing settings on the split they are reported on")
     if selection_config.DEFAULT not in self.config.candidates or self.config.candidates[selection_config.DEFAULT]:
@@ -94,11 +96,14 @@ class Selection:
     for name in self.config.candidates:
       self.stage2_config(name)  # unknown fields fail here, before any training
 
-  def run(self) -> pathlib.Path:
-    """Runs what is missing (ours through the main job's steps), then writes the table."""
-    self.check()
+  def timings(self) -> dict:
+    """Seconds of every candidate's stage 2 and evaluation run in this workdir, by candidate."""
+    return json.loads(self.timings_path.read_text()) if self.timings_path.exists() else {}
+
+  def run_missing(self) -> None:
+    """Runs what is missing: ours through the main job's steps, then every candidate."""
     self.root.mkdir(parents=True, exist_ok=True)
-    timings = json.loads(self.timings_path.read_text()) if self.timings_path.exists() else {}
+    timings = self.timings()
     self.ours.run()
     for name in self.config.candidates:
       dirs = self.dirs(name)
@@ -111,10 +116,10 @@ class Selection:
         lambda: demo_lib.write_json(self.timings_path, timings),
       )
     demo_lib.write_json(self.timings_path, timings)
-    return self.write_table(timings)
 
-  def rows(self, timings: dict) -> list[dict]:
+  def rows(self) -> list[dict]:
     """One dict per candidate: its changes, validate AP, score, frames, stage-2 steps and seconds."""
+    timings = self.timings()
     demo_timings = json.loads(self.ours.timings_path.read_text()) if self.ours.timings_path.exists() else {}
     rows = []
     for name, overrides in self.config.candidates.items():
@@ -146,34 +151,34 @@ class Selection:
     stage2_runs.check_same_frames(rows, "the selection's candidates")
     return rows
 
-  def write_table(self, timings: dict) -> pathlib.Path:
-    """Writes selection.md, selection.json and selection.png; returns the .md path."""
-    rows = self.rows(timings)
+  def report(self, rows: list[dict]) -> study.Report:
+    """selection.md (a row per candidate, the best marked, the verdict), its data and bar chart."""
     best = max(rows, key=lambda r: r["score"])
     default = next(r for r in rows if r["name"] == selection_config.DEFAULT)
     crit = " ".join(f"{'BEV' if m == 'bev' else '3D'} AP@{t}" for m, t in selection_config.CRITERION)
     lines = [
       "# Model selection on the validate split (gair_jax)",
       "",
-      f"Config `configs/experiments/selection.py:{self.config.variant}`; synthetic preset `{self.config.ours.preset}`. "
+      f"Config `{self.config_name}`; synthetic preset `{self.config.ours.preset}`. "
       f"Every candidate: ours' stage 2 from ours' stage 1 with the changes listed, merged, evaluated with 3 V + 2 U "
       f"on the `{self.config.split}` split ({rows[0]['num_frames']} frames, {rows[0]['num_gt']} GT boxes, the same for "
       f"every candidate). Score = mean of {crit} (fixed before any run). The test split is not read. AP in %.",
       "",
-      "| candidate | changes | stage-2 steps | BEV AP@0.3 | BEV AP@0.5 | BEV AP@0.7 | 3D AP@0.3 | 3D AP@0.5 | "
-      "3D AP@0.7 | score | stage-2 s |",
-      "|" + "---|" * 11,
     ]
-    for r in rows:
-      changes = ", ".join(f"`{k}={v}`" for k, v in r["changes"].items()) or "none (ours' stage 2)"
-      aps = [f"{100 * r['ap'][m][t]:.1f}" for m in ("bev", "3d") for t in THRESHOLDS]
-      seconds = "?" if r["stage2_seconds"] is None else f"{r['stage2_seconds']:.0f}"
-      mark = " **(best)**" if r is best else ""
-      lines.append(
-        f"| {r['name']}{mark} | {changes} | {r['stage2_steps']} | "
-        + " | ".join(aps)
-        + f" | {100 * r['score']:.1f} | {seconds} |"
-      )
+    metrics = [(m, t) for m in ("bev", "3d") for t in THRESHOLDS]
+    table_rows = [
+      [
+        r["name"] + (" **(best)**" if r is best else ""),
+        ", ".join(f"`{k}={v}`" for k, v in r["changes"].items()) or "none (ours' stage 2)",
+        str(r["stage2_steps"]),
+        *tables.ap_cells(r["ap"], metrics),
+        tables.percent(r["score"]),
+        "?" if r["stage2_seconds"] is None else f"{r['stage2_seconds']:.0f}",
+      ]
+      for r in rows
+    ]
+    columns = ["candidate", "changes", "stage-2 steps", *(tables.metric_label(m, t) for m, t in metrics), "score"]
+    lines += tables.table([*columns, "stage-2 s"], table_rows)
     verdict = (
       f"The validate split keeps the defaults: `{selection_config.DEFAULT}` scores highest."
       if best is default
@@ -182,12 +187,12 @@ class Selection:
     )
     lines += ["", verdict, "", "![score per candidate](selection.png)", ""]
     data = {"split": self.config.split, "criterion": selection_config.CRITERION, "best": best["name"], "rows": rows}
-    return outputs.write_study(self.workdir, "selection", "\n".join(lines), data, bar_chart(rows, best["name"]))
+    return study.Report("\n".join(lines), data, bar_chart(rows, best["name"]))
 
 
 def bar_chart(rows: list[dict], best: str) -> Figure:
   """The validate score of every candidate, the best one highlighted."""
-  fig = Figure(figsize=(max(4, 1.6 * len(rows)), 3.4), dpi=plots.DPI)
+  fig = figures.figure(max(4, 1.6 * len(rows)), 3.4)
   ax = fig.add_subplot(1, 1, 1)
   x = np.arange(len(rows))
   colors = ["#d7191c" if r["name"] == best else "#2b83ba" for r in rows]

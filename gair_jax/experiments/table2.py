@@ -30,15 +30,16 @@ from matplotlib.figure import Figure
 from configs.experiments import table2 as table2_config
 from gair_jax import demo as demo_lib
 from gair_jax.evaluate import evaluate as evaluate_lib
-from gair_jax.evaluate import plots
-from gair_jax.models import fusion as fusion_lib
+from gair_jax.experiments import carry
+from gair_jax.experiments import figures
+from gair_jax.experiments import paper
+from gair_jax.experiments import records as records_lib
+from gair_jax.experiments import study
+from gair_jax.experiments import tables
 from gair_jax.train import checkpoint
 from gair_jax.train import preemption
 from gair_jax.train import train as train_lib
 from gair_jax.train import training_logs
-from gair_jax.experiments import carry
-from gair_jax.experiments import outputs
-from gair_jax.experiments import records as records_lib
 
 STUDY = "table2"
 THRESHOLDS = ("0.3", "0.5", "0.7")
@@ -76,18 +77,23 @@ def sent_bytes(row: dict) -> str:
   return f"{measured:,.0f} (measured)"
 
 
-class Table2:
+class Table2(study.Study):
   """The runs of Table II over one workdir; `run()` does those not yet done and writes the table."""
 
+  name = STUDY
+
   def __init__(self, config: ml_collections.ConfigDict, workdir):
-    self.config = config
-    self.workdir = pathlib.Path(workdir)
-    self.ours = demo_lib.Demo(config.ours, self.workdir)
+    super().__init__(config, workdir)
     self.timings_path = self.workdir / "table2_timings.json"
     self.records = records_lib.Records(records_lib.directory(config, self.workdir), STUDY)
     # A record depends on Table II's own fields only (a study built on Table II, as the
     # pose-noise one, adds fields of its own to the config).
     self.record_config = records_lib.recorded_config(config, keys=table2_config.get_config(config.variant).keys())
+
+  def check(self) -> None:
+    unknown = set(self.config.methods) - set(table2_config.METHODS)
+    if unknown:
+      raise ValueError(f"{self.config_file}: methods {self.config.methods} must be among {table2_config.METHODS}")
 
   def _baseline_dir(self, name: str) -> pathlib.Path:
     return self.workdir / "baselines" / name
@@ -101,7 +107,7 @@ class Table2:
     """Where method ``name``'s trained model is (ours: the merged model)."""
     return self.ours.merged_dir if name == "opencood_air" else self._baseline_dir(name) / "train"
 
-  def trained_checkpoint(self, name: str, study: str, study_record: pathlib.Path) -> pathlib.Path:
+  def trained_checkpoint(self, name: str, study_name: str, study_record: pathlib.Path) -> pathlib.Path:
     """Method ``name``'s checkpoint for a study built on Table II whose own record (``study_record``) is missing.
 
     Raises FileNotFoundError when the workdir has none (its Table II record came from another workdir),
@@ -110,9 +116,9 @@ class Table2:
     checkpoint_dir = self.checkpoint_dir(name)
     if not checkpoint_dir.exists():
       raise FileNotFoundError(
-        f"[{study}] {name}: no record in {study_record} and no checkpoint in {checkpoint_dir} (its Table II "
+        f"[{study_name}] {name}: no record in {study_record} and no checkpoint in {checkpoint_dir} (its Table II "
         f"record came from an earlier workdir); delete {self.records.path(name)} to train it again, then run "
-        f"{study} in the same workdir"
+        f"{study_name} in the same workdir"
       )
     return checkpoint_dir
 
@@ -131,9 +137,14 @@ class Table2:
     return self.records.get(name, self.record_config)
 
   def run(self, methods=None) -> pathlib.Path:
-    """Trains and evaluates those of ``methods`` (default: the config's) without a record (ours through the
-    main job's steps), records each one's row, then writes the table; returns its path."""
+    """Runs those of ``methods`` (default: the config's) without a record, then writes the table; returns its path."""
     self.workdir.mkdir(parents=True, exist_ok=True)
+    self.run_missing(methods)
+    return self.write()
+
+  def run_missing(self, methods=None) -> None:
+    """Trains and evaluates those of ``methods`` (default: the config's) without a record (ours through the
+    main job's steps) and records each one's row."""
     methods = self.config.methods if methods is None else methods
     todo = [name for name in methods if self.recorded(name) is None]
     for name in methods:
@@ -143,7 +154,6 @@ class Table2:
       seconds = self._run_ours() if name == "opencood_air" else self._run_baseline(name)
       self.records.put(name, self.record_config, self.row(name, seconds))
       carry.discard(self.carry_dir(name))
-    return self.write_table()
 
   def _run_ours(self) -> float:
     """Runs the main job's missing steps; returns ours' training seconds (stage 1 + stage 2 + merge)."""
@@ -205,7 +215,7 @@ class Table2:
     }
     return {
       "method": name,
-      "label": table2_config.PAPER[name]["label"],
+      "label": paper.label(name),
       "params": params,
       "fusion_params": fusion_params,
       "fusion": run_config.model.fusion.name,
@@ -223,61 +233,66 @@ class Table2:
     rows = [self.recorded(name) for name in table2_config.METHODS]
     return [r for r in rows if r is not None]
 
-  def write_table(self) -> pathlib.Path:
-    """Writes table2.md, table2.json and table2.png from the records; returns the .md path."""
-    rows = self.rows()
+  def report(self, rows: list[dict]) -> study.Report:
+    """table2.md (one row per recorded method, the paper's AP@0.7 and parameters beside ours) and its bar chart."""
     frames = {(r["num_frames"], r["num_gt"]) for r in rows}
+    columns = (
+      ["method", "fusion", "params (M)", "fusion params (M)", "bytes / agent / frame", "steps", "train s"]
+      + [tables.metric_label(m, t) for m in ("bev", "3d") for t in THRESHOLDS]
+      + ["3 V only: BEV / 3D AP@0.7", "paper BEV / 3D AP@0.7", "paper params (M)"]
+    )
     lines = [
       "# Table II: collaborative detection, 3 vehicles + 2 UAVs (gair_jax)",
       "",
-      f"Config `configs/experiments/table2.py:{self.config.variant}`; synthetic preset "
+      f"Config `{self.config_name}`; synthetic preset "
       f"`{self.config.ours.preset}`; test frames / GT boxes: {sorted(frames)} (the same for every method). "
       f"Baselines: one stage on {self._baseline_vehicles()} V + 2 U samples, UAVs as pseudo-vehicles; OpenCOOD-Air: "
       "stage 1 + stage 2 + merge. AP in %, VOC all-point, global sort.",
       "",
-      "| method | fusion | params (M) | fusion params (M) | bytes / agent / frame | steps | train s | "
-      "BEV AP@0.3 | BEV AP@0.5 | BEV AP@0.7 | 3D AP@0.3 | 3D AP@0.5 | 3D AP@0.7 | 3 V only: BEV / 3D AP@0.7 | "
-      "paper BEV / 3D AP@0.7 | paper params (M) |",
-      "|" + "---|" * 16,
+      *tables.table(columns, [self._table_row(r) for r in rows]),
+      "",
+      "![AP@0.7 per method](table2.png)",
+      "",
     ]
-    for r in rows:
-      ap, paper = r["ap"]["v2v2u"], table2_config.PAPER[r["method"]]
-      cells = [f"{100 * ap[m][t]:.1f}" for m in ("bev", "3d") for t in THRESHOLDS]
-      veh = r["ap"].get("vehicles")
-      vehicles_only = f"{100 * veh['bev']['0.7']:.1f} / {100 * veh['3d']['0.7']:.1f}" if veh else "not run"
-      seconds = "?" if r["train_seconds"] is None else f"{r['train_seconds']:.0f}"
-      lines.append(
-        f"| {r['label']} | {r['fusion']} | {r['params'] / 1e6:.2f} | {r['fusion_params'] / 1e6:.2f} | "
-        f"{sent_bytes(r)} | {r['steps']} | {seconds} | "
-        + " | ".join(cells)
-        + f" | {vehicles_only} | {paper['bev']} / {paper['iou3d']}"
-        f" | {paper['params_m']} |"
-      )
-    lines += ["", "![AP@0.7 per method](table2.png)", ""]
-    return outputs.write_study(self.workdir, "table2", "\n".join(lines), rows, bar_chart(rows))
+    return study.Report("\n".join(lines), rows, bar_chart(rows))
+
+  @staticmethod
+  def _table_row(r: dict) -> list[str]:
+    """The cells of one method's line of table2.md."""
+    ap, theirs = r["ap"]["v2v2u"], paper.TABLE2[r["method"]]
+    veh = r["ap"].get("vehicles")
+    vehicles_only = f"{100 * veh['bev']['0.7']:.1f} / {100 * veh['3d']['0.7']:.1f}" if veh else "not run"
+    seconds = "?" if r["train_seconds"] is None else f"{r['train_seconds']:.0f}"
+    return [
+      r["label"],
+      r["fusion"],
+      f"{r['params'] / 1e6:.2f}",
+      f"{r['fusion_params'] / 1e6:.2f}",
+      sent_bytes(r),
+      str(r["steps"]),
+      seconds,
+      *tables.ap_cells(ap, [(m, t) for m in ("bev", "3d") for t in THRESHOLDS]),
+      vehicles_only,
+      f"{theirs['bev']} / {theirs['iou3d']}",
+      str(theirs["params_m"]),
+    ]
 
 
 def bar_chart(rows: list[dict]) -> Figure:
   """BEV and 3D AP@0.5 / @0.7 (3 V + 2 U) per method, ours beside the paper's AP@0.7."""
-  fig = Figure(figsize=(9, 4), dpi=plots.DPI)
+  fig = figures.figure(9, 4)
   ax = fig.add_subplot(1, 1, 1)
-  x = np.arange(len(rows))
   series = [
     ("BEV AP@0.5", lambda r: r["ap"]["v2v2u"]["bev"]["0.5"]),
     ("BEV AP@0.7", lambda r: r["ap"]["v2v2u"]["bev"]["0.7"]),
     ("3D AP@0.7", lambda r: r["ap"]["v2v2u"]["3d"]["0.7"]),
-    ("paper BEV AP@0.7", lambda r: table2_config.PAPER[r["method"]]["bev"] / 100),
+    ("paper BEV AP@0.7", lambda r: paper.TABLE2[r["method"]]["bev"] / 100),
   ]
-  width = 0.8 / len(series)
-  for i, (label, value) in enumerate(series):
-    ax.bar(
-      x + (i - (len(series) - 1) / 2) * width,
-      [100 * value(r) for r in rows],
-      width,
-      label=label,
-      hatch="//" if label.startswith("paper") else None,
-      alpha=0.6 if label.startswith("paper") else 1.0,
-    )
+  bars = [
+    figures.Bars(label, [100 * value(r) for r in rows], figures.paper_style(label.startswith("paper"), 0.6))
+    for label, value in series
+  ]
+  x = figures.grouped_bars(ax, bars)
   ax.set_xticks(x, [r["label"] for r in rows], rotation=15)
   ax.set_ylabel("AP (%)")
   ax.set_title("Table II: 3 vehicles + 2 UAVs (ours: synthetic data; paper: OPV2V-Air)")
@@ -288,9 +303,4 @@ def bar_chart(rows: list[dict]) -> Figure:
 
 def run(config: ml_collections.ConfigDict, workdir) -> pathlib.Path:
   """Entry point of `python -m gair_jax.experiments table2`."""
-  if any(name not in fusion_lib.NAMES and name not in ("heal", "opencood_air") for name in config.methods):
-    raise ValueError(
-      f"configs/experiments/table2.py: methods {config.methods} must be among "
-      f"{('opencood_air',) + table2_config.BASELINES}"
-    )
   return Table2(config, workdir).run()
