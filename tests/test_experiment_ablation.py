@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import pathlib
 
 import jax
 import ml_collections
@@ -60,8 +61,7 @@ def test_ablation_tiny_runs_every_cell_and_resumes(tiny_tfds, copy_tiny_table2):
   stage1, _, _ = checkpoint.load_variables(workdir / "stage1")
   for row in rows:
     assert row["stage2_steps"] == config.ours.stage2_steps
-    for mode in ("bev", "3d"):
-      assert all(0.0 <= ap <= 1.0 for ap in row["ap"][mode].values())
+    assert row["ap"] == json.loads((pathlib.Path(row["dirs"]["eval"]) / "eval" / "results.json").read_text())["ap"]
     assert ("offset" in row["stage2_final_metrics"]) == row["use_sopt"]
     assert ("z_align" in row["stage2_final_metrics"]) == row["use_sopt"]
     # Each cell's stage 2 started from ours' stage 1 and kept its fusion and head frozen.

@@ -115,11 +115,14 @@ def test_agents_tiny_same_frames_every_cell_and_resumes(tiny_tfds, copy_tiny_tab
     assert r["agents"]["senders"] == [vehicles, uavs]
     assert r["agents"]["max_vehicles"] == 3 and r["agents"]["max_uavs"] == 2
     assert r["frames"]["require_agents"] == [3, 2] and r["num_frames"] == 2
-    for mode in ("bev", "3d"):
-      assert all(0.0 <= ap <= 1.0 for ap in r["ap"][mode].values())
   summary = json.loads((workdir / "agents.json").read_text())
   assert len(summary["cells"]) == len(cells) and summary["num_gt"] == results[(3, 2)]["num_gt"] > 0
+  # Every cell of agents.json is its evaluation's AP.
+  assert {(c["vehicles"], c["uavs"]): c["ap"] for c in summary["cells"]} == {k: r["ap"] for k, r in results.items()}
   text = markdown.read_text()
+  # The BEV AP@0.7 table's 3 V row: ours in %, the paper's in brackets.
+  row_3v = " | ".join(f"{100 * results[(3, u)]['ap']['bev']['0.7']:.1f} ({p})" for u, p in zip((0, 1, 2), (39, 63, 71)))
+  assert f"| 3 | {row_3v} |" in text
   assert text.count("| V \\ U | 0 | 1 | 2 |") == len(agents_lib.METRICS)
   for row in ("| 0 | — |", "| 1 |", "| 2 |", "| 3 |"):
     assert row in text

@@ -49,8 +49,9 @@ def test_bandwidth_tiny_sends_less_above_a_higher_threshold_and_resumes(tiny_tfd
   sent = [r["bytes_per_agent"] for r in rows]
   assert sent[0] >= sent[1] >= 0
   assert all(0.0 <= r["sent_percent"] <= 100.0 for r in rows)
-  for r in rows:
-    assert all(0.0 <= ap <= 1.0 for mode in ("bev", "3d") for ap in r["ap"][mode].values())
+  for r in rows:  # each row's AP is its threshold's evaluation
+    results = json.loads((workdir / "bandwidth" / f"threshold{r['threshold']:g}" / "eval" / "results.json").read_text())
+    assert r["ap"] == results["ap"]
   # The whole-map methods are the reference rows (Table II's records of the tiny workdir).
   assert {r["method"] for r in data["references"]} == set(table2_config.METHODS) - {"where2comm"}
   text = markdown.read_text()

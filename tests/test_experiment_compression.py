@@ -40,9 +40,10 @@ def test_compression_tiny_writes_table_iv_and_resumes(study):
   # The same test frames and boxes in every row; APs are fractions.
   assert len({(r["num_frames"], r["num_gt"]) for r in rows}) == 1
   assert rows[0]["num_frames"] == config.ours.eval.eval.max_frames
-  for row in rows:
-    for mode in ("bev", "3d"):
-      assert all(0.0 <= ap <= 1.0 for ap in row["ap"][mode].values())
+  # Each row's AP is its evaluation's: the merged model's own for 1x, the compressor's for the others.
+  evaluations = ("eval_v2v2u", "compression/ratio_1_trained/eval_v2v2u", "compression/ratio_64/eval_v2v2u")
+  for row, folder in zip(rows, evaluations):
+    assert row["ap"] == json.loads((workdir / folder / "eval" / "results.json").read_text())["ap"]
   # Bytes sent: H x W x C / ratio values; float16 is half of float32.
   model = checkpoint.load_variables(workdir / "merged")[1].model
   assert rows[0]["bytes_float32"] == table2.bytes_per_agent(model)

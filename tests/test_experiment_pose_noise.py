@@ -114,11 +114,18 @@ def test_pose_noise_tiny_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
     "same_frames_and_labels": True,
   }
   assert list(data["methods"]) == list(config.methods) and data["num_frames"] == 2 and data["num_gt"] > 0
-  for entry in data["methods"].values():
-    for curve in entry["curves"].values():
+  study = pose_noise_lib.PoseNoise(config, workdir)
+  for method, entry in data["methods"].items():
+    for key, curve in entry["curves"].items():
       assert curve["sigma"] == [0.0, 0.6]
-      assert all(0.0 <= ap <= 100.0 for per_seed in curve["per_seed"] for ap in per_seed)
       assert [len(v) for v in curve["per_seed"]] == [1, 2] and curve["std"][0] == 0.0
+      # Each point is its evaluation's AP in %, each mean the seeds' mean.
+      mode, threshold = key.split("@")
+      for sigma, per_seed, mean in zip(curve["sigma"], curve["per_seed"], curve["mean"]):
+        seeds = config.seeds[:1] if sigma == 0.0 else config.seeds
+        results = [json.loads(study.results_path(method, sigma, seed).read_text()) for seed in seeds]
+        assert per_seed == pytest.approx([100.0 * r["ap"][mode][threshold] for r in results])
+        assert mean == pytest.approx(np.mean(per_seed))
   text = markdown.read_text()
   for label in ("OpenCOOD-Air (ours)", "HEAL", "V2VNet", "V2X-ViT", "CoBEVT", "Where2comm"):
     assert text.count(f"| {label} |") == len(pose_noise_lib.METRICS)

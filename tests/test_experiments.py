@@ -11,6 +11,7 @@ import pytest
 
 from configs.experiments import table2 as table2_config
 from gair_jax.experiments import table2
+from gair_jax.models.fusion import where2comm
 from gair_jax.train import preemption
 from gair_jax.train import train
 
@@ -26,17 +27,23 @@ def test_table2_tiny_runs_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
   assert {r["fusion"] for r in rows} == {"pyramid", "v2vnet", "v2xvit", "cobevt", "where2comm"}
   # The same test frames and boxes for every method.
   assert len({(r["num_frames"], r["num_gt"]) for r in rows}) == 1
+  study = table2.Table2(config, workdir)
+  text = markdown.read_text()
   for row in rows:
     assert row["params"] > row["fusion_params"] > 0
     assert row["steps"] == config.baseline_steps
-    for mode in ("bev", "3d"):
-      assert all(0.0 <= ap <= 1.0 for ap in row["ap"]["v2v2u"][mode].values())
-  # Where2comm counts what its collaborators sent (tiny's few steps may leave it sending nothing);
-  # every other method sends its whole map.
+    # A row's AP is its evaluation's, printed in % in the method's line of the table.
+    results = json.loads((study.eval_dir(row["method"], "v2v2u") / "eval" / "results.json").read_text())
+    assert row["ap"]["v2v2u"] == results["ap"]
+    line = next(line for line in text.splitlines() if line.startswith(f"| {row['label']} |"))
+    bev = " | ".join(f"{100 * results['ap']['bev'][t]:.1f}" for t in ("0.3", "0.5", "0.7"))
+    assert f" | {bev} | " in line, line
+  # Where2comm counts what its collaborators sent (tiny's few steps may leave it sending nothing), at most its
+  # whole multi-level map; every other method sends its whole map.
   sent = {r["fusion"]: r["bytes_sent_per_agent"] for r in rows}
-  assert sent.pop("where2comm") >= 0
+  model = table2_config.baseline_config("tiny", "where2comm", config.baseline_steps).model
+  assert 0 <= sent.pop("where2comm") <= 4 * where2comm.map_values(model.fusion, *table2.bev_grid(model))
   assert set(sent.values()) == {None}
-  text = markdown.read_text()
   assert "(measured) |" in text
   for label in ("OpenCOOD-Air (ours)", "HEAL", "V2VNet", "V2X-ViT", "CoBEVT", "Where2comm"):
     assert f"| {label} |" in text

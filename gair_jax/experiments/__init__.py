@@ -10,9 +10,12 @@ compressed 4x to 64x (HEAL's naive compressor).
 `bandwidth` (`gair_jax.experiments.bandwidth`): Where2comm's Table II model at several send thresholds,
 AP against the bytes each collaborator sends.
 `selection` (`gair_jax.experiments.selection`): the main job's stage-2 settings, chosen on the validate split.
-Every experiment skips the runs whose outputs already exist, writes `NAME.md`
-(our numbers beside the paper's) and a PNG, and takes its config from
-`configs/experiments/NAME.py[:tiny]`.
+Every experiment is a `study.Study` (its runs, its rows, its report): it skips
+the runs whose outputs already exist, writes `NAME.md` (our numbers beside the
+paper's, from `paper.py`, in `tables`' markdown tables), `NAME.json` and a PNG,
+and takes its config from `configs/experiments/NAME.py[:tiny]`. A new study is
+its module here (a `Study` subclass and a `run(config, workdir)`), its config,
+and its name in `EXPERIMENTS`.
 """
 
 EXPERIMENTS = (

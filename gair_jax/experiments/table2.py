@@ -98,7 +98,8 @@ class Table2(study.Study):
   def _baseline_dir(self, name: str) -> pathlib.Path:
     return self.workdir / "baselines" / name
 
-  def _eval_dir(self, name: str, combination: str) -> pathlib.Path:
+  def eval_dir(self, name: str, combination: str) -> pathlib.Path:
+    """Where method ``name``'s evaluation with agents ``combination`` (`v2v2u`, `vehicles`) is written."""
     if name == "opencood_air":
       return self.ours.eval_dirs[combination]
     return self._baseline_dir(name) / f"eval_{combination}"
@@ -130,7 +131,7 @@ class Table2(study.Study):
   def evaluate_baseline(self, name: str, combination: str) -> None:
     c = self.ours.eval_config(combination)
     c.eval.checkpoint_dir = str(self.checkpoint_dir(name))
-    evaluate_lib.evaluate(c, self._eval_dir(name, combination))
+    evaluate_lib.evaluate(c, self.eval_dir(name, combination))
 
   def recorded(self, name: str) -> dict | None:
     """Method ``name``'s row from its record; None if it has none (ValueError if made under another config)."""
@@ -195,7 +196,7 @@ class Table2(study.Study):
       timings[name] = round(timings.get(name, 0.0) + time.perf_counter() - begin, 1)
       demo_lib.write_json(self.timings_path, timings)
     for combination in self.config.combinations:
-      if not (self._eval_dir(name, combination) / "eval" / "results.json").exists():
+      if not (self.eval_dir(name, combination) / "eval" / "results.json").exists():
         print(f"[{STUDY}] {name}: evaluating {combination}", flush=True)
         self.evaluate_baseline(name, combination)
     return timings.get(name)
@@ -211,7 +212,7 @@ class Table2(study.Study):
       else self.config.baseline_steps
     )
     results = {
-      c: json.loads((self._eval_dir(name, c) / "eval" / "results.json").read_text()) for c in self.config.combinations
+      c: json.loads((self.eval_dir(name, c) / "eval" / "results.json").read_text()) for c in self.config.combinations
     }
     return {
       "method": name,
