@@ -252,7 +252,7 @@ def _update_digests(digests: dict, batch: dict[str, np.ndarray]) -> None:
   digests["gt_boxes"].update(np.ascontiguousarray(boxes, np.float32).tobytes())
 
 
-def _pad_batch(batch: dict[str, np.ndarray], batch_size: int) -> tuple[dict[str, np.ndarray], int]:
+def pad_batch(batch: dict[str, np.ndarray], batch_size: int) -> tuple[dict[str, np.ndarray], int]:
   """Pads a short last batch to ``batch_size`` by repeating its last sample; returns it and the real count."""
   count = len(batch["gt_mask"])
   if count == batch_size:
@@ -282,7 +282,7 @@ def _camera_view(batch, index: int):
   )
 
 
-def _agents(batch, index: int):
+def agents_in_ego(batch, index: int):
   """Clean positions ``(N, 3)`` in the ego frame, kinds ``(N,)`` and ids ``(N,)`` of a sample's agents."""
   ego_pose = batch["ego_pose"][index]
   positions, kinds, ids = [], [], []
@@ -438,7 +438,7 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
   for batch in dataset:
     _update_digests(digests, batch)
     batch = mask_senders(batch, *team)
-    padded, count = _pad_batch(batch, batch_size)
+    padded, count = pad_batch(batch, batch_size)
     detections = jax.device_get(detect(variables, jax.device_put(padded)))
     for i in range(min(count, max_frames - len(frames))):
       keep = detections["mask"][i]
@@ -449,7 +449,7 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
       }
       if len(frames) < config.eval.num_plot_frames:
         plot_files += _plot_frame(
-          eval_dir, len(frames), frame, _camera_view(batch, i), _agents(batch, i), config.lidar_range
+          eval_dir, len(frames), frame, _camera_view(batch, i), agents_in_ego(batch, i), config.lidar_range
         )
       frames.append(frame)
       if SENT_VALUES in detections:

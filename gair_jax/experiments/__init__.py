@@ -14,16 +14,13 @@ Every experiment is a `study.Study` (its runs, its rows, its report): it skips
 the runs whose outputs already exist, writes `NAME.md` (our numbers beside the
 paper's, from `paper.py`, in `tables`' markdown tables), `NAME.json` and a PNG,
 and takes its config from `configs/experiments/NAME.py[:tiny]`. A new study is
-its module here (a `Study` subclass and a `run(config, workdir)`), its config,
-and its name in `EXPERIMENTS`.
+its module here (a `Study` subclass and a `run(config, workdir)`) and its
+config of the same name; `EXPERIMENTS` finds it.
 """
 
-EXPERIMENTS = (
-  "table2",
-  "agents",
-  "pose_noise",
-  "compression",
-  "ablation",
-  "bandwidth",
-  "selection",
-)
+import pathlib
+
+_HERE = pathlib.Path(__file__).resolve().parent
+_CONFIGS = _HERE.parents[1] / "configs" / "experiments"
+# The studies: every module here with a config of the same name in configs/experiments/ (found, not listed).
+EXPERIMENTS = tuple(sorted(p.stem for p in _CONFIGS.glob("*.py") if p.stem != "__init__" and (_HERE / p.name).exists()))

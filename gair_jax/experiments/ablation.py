@@ -23,9 +23,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from configs.experiments import ablation as ablation_config
-from gair_jax import agents
 from gair_jax import demo as demo_lib
-from gair_jax import geometry
 from gair_jax.data import pipeline
 from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.evaluate import feature_plots
@@ -82,17 +80,6 @@ def feature_maps_fn(model, uav_slot: int):
     return {"veh": veh, "uav_encoder": to_ego(raw, theta), "uav_fused": to_ego(fused, theta)}
 
   return jax.jit(run)
-
-
-def _agents_in_ego(batch: dict, index: int) -> tuple[np.ndarray, np.ndarray]:
-  """``(positions (N, 3), kinds (N,))`` of a sample's agents in its ego frame."""
-  positions, kinds = [], []
-  for kind, group in agents.GROUPS.items():
-    for slot in np.flatnonzero(batch[f"{group}_mask"][index]):
-      pose = batch[f"{group}_pose"][index, slot]
-      positions.append(geometry.relative_transform(pose, batch["ego_pose"][index])[:3, 3])
-      kinds.append(kind)
-  return np.reshape(positions, (-1, 3)).astype(np.float32), np.asarray(kinds, np.int32)
 
 
 class Ablation(study.Study):
@@ -222,7 +209,7 @@ class Ablation(study.Study):
     kept: dict[str, list] = {"frame": [], "gt_boxes": [], "agent_positions": [], "agent_kinds": []}
     frame = 0
     for batch in dataset:
-      batch, count = evaluate_lib._pad_batch(batch, batch_size)  # pylint: disable=protected-access
+      batch, count = evaluate_lib.pad_batch(batch, batch_size)
       wanted = [i for i in range(count) if batch["uav_mask"][i, slot]]
       if wanted:
         maps = {k: jax.device_get(fn(variables, batch)) for k, (fn, variables) in loaded.items()}
@@ -235,8 +222,8 @@ class Ablation(study.Study):
             kept.setdefault(name, []).append(value)
           kept["frame"].append(int(index[frame + i, 0]))  # the example's index in the split
           kept["gt_boxes"].append(batch["gt_boxes"][i][batch["gt_mask"][i]])
-          positions, kinds = _agents_in_ego(batch, i)
-          kept["agent_positions"].append(positions)
+          positions, kinds, _ = evaluate_lib.agents_in_ego(batch, i)
+          kept["agent_positions"].append(positions.astype(np.float32))
           kept["agent_kinds"].append(kinds)
       frame += count
       if len(kept["frame"]) >= figure.num_frames:
