@@ -103,10 +103,6 @@ class Ablation(study.Study):
     """Whether the CDSC + SOPT cell is ours' own stage 2 (Table V's length is ours')."""
     return self.steps == int(self.config.ours.stage2_steps)
 
-  def timings(self) -> dict:
-    """Seconds of every cell's stage 2 and evaluation run in this workdir, by cell."""
-    return json.loads(self.timings_path.read_text()) if self.timings_path.exists() else {}
-
   # ------------------------------------------------------------------ cells
   def cell_dirs(self, cell: str) -> dict[str, pathlib.Path]:
     """``stage2``, ``merged`` and ``eval`` folders of a cell (ours' own for OURS when it has Table V's length)."""

@@ -140,10 +140,6 @@ class Compression(study.Study):
     c.eval.checkpoint_dir = str(self.train_dir(row))
     evaluate_lib.evaluate(c, self.eval_dir(row))
 
-  def timings(self) -> dict:
-    """Seconds of every compressor's training and evaluation (`train_KEY`, `eval_KEY`) run in this workdir."""
-    return json.loads(self.timings_path.read_text()) if self.timings_path.exists() else {}
-
   def run_missing(self) -> None:
     """Runs what is missing (ours through the main job's steps, then every compressor)."""
     self.ours.run()

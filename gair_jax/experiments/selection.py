@@ -96,10 +96,6 @@ class Selection(study.Study):
     for name in self.config.candidates:
       self.stage2_config(name)  # unknown fields fail here, before any training
 
-  def timings(self) -> dict:
-    """Seconds of every candidate's stage 2 and evaluation run in this workdir, by candidate."""
-    return json.loads(self.timings_path.read_text()) if self.timings_path.exists() else {}
-
   def run_missing(self) -> None:
     """Runs what is missing: ours through the main job's steps, then every candidate."""
     self.root.mkdir(parents=True, exist_ok=True)

@@ -17,6 +17,7 @@ beside ours.
 
 from __future__ import annotations
 
+import json
 import pathlib
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -60,6 +61,7 @@ class Study:
   """
 
   name: ClassVar[str]
+  timings_path: pathlib.Path  # where a study that times its runs keeps their seconds (set in its __init__)
 
   def __init__(self, config: ml_collections.ConfigDict, workdir):
     self.config = config
@@ -76,6 +78,11 @@ class Study:
   def config_name(self) -> str:
     """The config the study ran with, as its reports print it: `configs/experiments/NAME.py:VARIANT`."""
     return f"{self.config_file}:{self.config.variant}"
+
+  def timings(self) -> dict:
+    """The seconds of the runs this workdir has done, from the study's ``timings_path`` (JSON; {} before any)."""
+    path = self.timings_path
+    return json.loads(path.read_text()) if path.exists() else {}
 
   def check(self) -> None:
     """Raises ValueError naming the config field when the config cannot describe the study (default: none)."""

@@ -172,7 +172,7 @@ class Table2(study.Study):
   def _run_baseline(self, name: str) -> float | None:
     """Trains (or resumes, also from a carried run) and evaluates baseline ``name``; returns its training
     seconds over every attempt. A signal that stops the training carries it (`carry.save`) and re-raises."""
-    timings = json.loads(self.timings_path.read_text()) if self.timings_path.exists() else {}
+    timings = self.timings()
     train_dir = self._baseline_dir(name) / "train"
     if training_logs.trained_steps(train_dir) != self.config.baseline_steps:
       sha256 = records_lib.config_sha256(self.record_config)
