@@ -91,6 +91,7 @@ class Table2(study.Study):
     self.record_config = records_lib.recorded_config(config, keys=table2_config.get_config(config.variant).keys())
 
   def check(self) -> None:
+    """Raises ValueError naming `methods` when it lists a method Table II does not have."""
     unknown = set(self.config.methods) - set(table2_config.METHODS)
     if unknown:
       raise ValueError(f"{self.config_file}: methods {self.config.methods} must be among {table2_config.METHODS}")
