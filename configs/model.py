@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import ml_collections
 
-VARIANTS = ("full", "small", "tiny")
+from gair_jax.models import fusion
+
+VARIANTS = fusion.VARIANTS
 
 
 def _encoder(half: float, step: float, zbound, ddiscr, image: dict, bev_filters: int, bev_blocks: int, bev_stride: int):
@@ -36,34 +38,25 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
     raise ValueError(f"configs/model.py: unknown variant {variant!r}; expected one of {VARIANTS}")
   m = ml_collections.ConfigDict()
   m.name = "opencood_air"
-  # Per variant: the grid (half extent, vehicle splat step in m, depth bins), the UAV depth
-  # range [d_min, d_max] (m) and UAV splat cell over the vehicle one (CDSC's lambda), the
-  # image trunk, the per-agent BEV backbone and the fusion, shrink, CDSC and SOPT sizes.
-  if variant == "full":
-    half, veh_step, num_bins = 51.2, 0.4, 48
-    uav_depths, uav_grid_factor = (5.0, 80.0), 2
-    image = dict(
-      stem_channels=32,
-      stage_channels=[32, 64, 128, 256],
-      stage_blocks=[1, 2, 2, 2],
-      up_channels=512,
-      downsample=8,
-      feature_channels=128,
-    )
-    bev_filters, bev_blocks, bev_stride = 64, 3, 2
-    m.fusion = dict(
-      name="pyramid",
-      layer_nums=[3, 5, 8],
-      strides=[1, 2, 2],
-      filters=[64, 128, 256],
-      groups=32,
-      width_per_group=4,
-      upsample_filters=[128, 128, 128],
-    )
-    m.shrink = dict(channels=[256, 256])
-    m.cdsc = dict(dim=64, num_blocks=3)
-    m.sopt = dict(dim=128, num_layers=2, num_heads=4, mlp_ratio=4, patch=8, clip=70.0, output_scale=10.0)
-  elif variant == "small":
+  # The grid (half extent, vehicle splat step in m, depth bins), the UAV depth range
+  # [d_min, d_max] (m) and UAV splat cell over the vehicle one (CDSC's lambda), the image
+  # trunk, the per-agent BEV backbone, and the shrink, CDSC and SOPT sizes: `full` first,
+  # then what each variant changes.
+  half, veh_step, num_bins = 51.2, 0.4, 48
+  uav_depths, uav_grid_factor = (5.0, 80.0), 2
+  image = dict(
+    stem_channels=32,
+    stage_channels=[32, 64, 128, 256],
+    stage_blocks=[1, 2, 2, 2],
+    up_channels=512,
+    downsample=8,
+    feature_channels=128,
+  )
+  bev_filters, bev_blocks, bev_stride = 64, 3, 2
+  shrink_channels = [256, 256]
+  cdsc_config = dict(dim=64, num_blocks=3)
+  sopt_config = dict(dim=128, num_layers=2, num_heads=4, mlp_ratio=4, patch=8, clip=70.0, output_scale=10.0)
+  if variant == "small":
     # 0.8 m splat grid and a stride-1 BEV backbone: the head still sees 0.8 m cells (as HEAL)
     # at a quarter of the splat cost of a 0.4 m grid.
     half, veh_step, num_bins = 25.6, 0.8, 24
@@ -71,54 +64,27 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
     # altitude), and the UAV path on the vehicle grid (lambda = 1): with 1.6 m UAV cells V2V2U
     # stayed below vehicles-only at AP@0.7 (BEV 8.6 vs 9.2); with 0.8 m it is 12.7 (test split, demo run).
     uav_depths, uav_grid_factor = (40.0, 56.0), 1
-    image = dict(
-      stem_channels=8,
-      stage_channels=[8, 16, 32, 64],
-      stage_blocks=[1, 1, 1, 1],
-      up_channels=64,
-      downsample=8,
-      feature_channels=24,
+    image.update(
+      stem_channels=8, stage_channels=[8, 16, 32, 64], stage_blocks=[1, 1, 1, 1], up_channels=64, feature_channels=24
     )
     bev_filters, bev_blocks, bev_stride = 32, 2, 1
-    # HEAL's grouped ResNeXt bottlenecks (32 groups x 4): with the GEMM convolutions
-    # (gair_jax/models/conv.py) the step takes 0.71 s against 1.10 s for dense groups=1
-    # bottlenecks and 5.8 s for XLA's grouped convolutions (B=4, 1 vehicle, same run).
-    m.fusion = dict(
-      name="pyramid",
-      layer_nums=[1, 1, 1],
-      strides=[1, 2, 2],
-      filters=[32, 48, 64],
-      groups=32,
-      width_per_group=4,
-      upsample_filters=[32, 32, 32],
-    )
-    m.shrink = dict(channels=[48, 48])
-    m.cdsc = dict(dim=32, num_blocks=3)
-    m.sopt = dict(dim=32, num_layers=1, num_heads=4, mlp_ratio=4, patch=4, clip=70.0, output_scale=10.0)
-  else:
+    shrink_channels = [48, 48]
+    cdsc_config.update(dim=32)
+    sopt_config.update(dim=32, num_layers=1, patch=4)
+  elif variant == "tiny":
     half, veh_step, num_bins = 25.6, 0.8, 16
-    uav_depths, uav_grid_factor = (5.0, 80.0), 2
-    image = dict(
-      stem_channels=8,
-      stage_channels=[8, 16, 24, 32],
-      stage_blocks=[1, 1, 1, 1],
-      up_channels=32,
-      downsample=8,
-      feature_channels=16,
+    image.update(
+      stem_channels=8, stage_channels=[8, 16, 24, 32], stage_blocks=[1, 1, 1, 1], up_channels=32, feature_channels=16
     )
-    bev_filters, bev_blocks, bev_stride = 16, 3, 2
-    m.fusion = dict(
-      name="pyramid",
-      layer_nums=[1, 1, 1],
-      strides=[1, 2, 2],
-      filters=[16, 24, 32],
-      groups=4,
-      width_per_group=16,
-      upsample_filters=[16, 16, 16],
-    )
-    m.shrink = dict(channels=[32, 32])
-    m.cdsc = dict(dim=16, num_blocks=3)
-    m.sopt = dict(dim=16, num_layers=1, num_heads=2, mlp_ratio=2, patch=4, clip=70.0, output_scale=10.0)
+    bev_filters = 16
+    shrink_channels = [32, 32]
+    cdsc_config.update(dim=16)
+    sopt_config.update(dim=16, num_layers=1, num_heads=2, mlp_ratio=2, patch=4)
+  # Pyramid Fusion's levels per variant: `gair_jax.models.fusion.pyramid.default_config`.
+  m.fusion = fusion.get("pyramid").default_config(variant)
+  m.shrink = dict(channels=shrink_channels)
+  m.cdsc = cdsc_config
+  m.sopt = sopt_config
   # Vehicles: HEAL's single z bin [-10, 10]; UAVs: z in [-60, 10] of the UAV frame
   # (the ground is ~50 m below), depths around 50 m, a `uav_grid_factor` x coarser grid.
   bev = (bev_filters, bev_blocks, bev_stride)

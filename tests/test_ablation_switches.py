@@ -17,11 +17,11 @@ import pytest
 from configs import stage1 as stage1_config_lib
 from configs import stage2 as stage2_config_lib
 from configs.common import base_config
+from gair_jax import checkpoint
 from gair_jax import models
 from gair_jax.data import synthetic
 from gair_jax.models import cdsc
 from gair_jax.models import opencood_air
-from gair_jax.train import checkpoint
 from gair_jax.train import losses
 from gair_jax.train import merge
 from gair_jax.train import train

@@ -16,10 +16,10 @@ from flax import traverse_util
 from configs import common
 from configs import stage1 as stage1_config_lib
 from gair_jax import agents
+from gair_jax import checkpoint
 from gair_jax import models
 from gair_jax.data import synthetic
 from gair_jax.models import compressor
-from gair_jax.train import checkpoint
 from gair_jax.train import losses
 from gair_jax.train import train
 from gair_jax.train import train_state

@@ -144,7 +144,7 @@ def tiny_checkpoint(tmp_path_factory):
   from flax import traverse_util
   from gair_jax import models
   from gair_jax.data import synthetic
-  from gair_jax.train import checkpoint
+  from gair_jax import checkpoint
 
   config = _eval_config(tmp_path_factory.mktemp("no_data"))
   batch = synthetic.synthetic_batch(config, 1)

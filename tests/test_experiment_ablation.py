@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from configs.experiments import ablation as ablation_config
+from gair_jax import checkpoint
 from gair_jax.experiments import ablation, stage2_runs
-from gair_jax.train import checkpoint
 
 # What a finished run leaves per sub-run; a second run must touch none of them.
 OUTPUTS = ("**/summary.json", "**/merge_done.json", "**/eval/results.json", "ablation/features.npz")

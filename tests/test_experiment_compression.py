@@ -15,9 +15,9 @@ import pytest
 from flax import traverse_util
 
 from configs.experiments import compression as compression_config
+from gair_jax import checkpoint
 from gair_jax.experiments import compression
 from gair_jax.experiments import table2
-from gair_jax.train import checkpoint
 
 
 @pytest.fixture

@@ -17,7 +17,7 @@ import pytest
 from flax import traverse_util
 
 from configs import stage1 as stage1_config_lib
-from gair_jax.train import checkpoint
+from gair_jax import checkpoint
 from gair_jax.train import preemption
 from gair_jax.train import train
 

@@ -34,8 +34,8 @@ from flax import traverse_util
 
 from configs import stage1 as stage1_config_lib
 from configs import stage2 as stage2_config_lib
+from gair_jax import checkpoint
 from gair_jax import data as data_lib
-from gair_jax.train import checkpoint
 from gair_jax.train import losses
 from gair_jax.train import merge
 from gair_jax.train import train
@@ -53,7 +53,8 @@ import flax.linen as nn
 from flax import traverse_util
 nn.relu = lambda x: jax.nn.softplus(4.0 * x) / 4.0  # smooth kinks: see the module docstring
 from configs import stage1
-from gair_jax.train import checkpoint, train, train_state
+from gair_jax import checkpoint
+from gair_jax.train import train, train_state
 data_dir, stage1_dir, out_path = sys.argv[1:4]
 config = stage1.get_config("tiny")
 config.data.data_dir = data_dir

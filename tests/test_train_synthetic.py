@@ -14,7 +14,7 @@ import pytest
 
 from configs import stage1 as stage1_config_lib
 from configs import stage2 as stage2_config_lib
-from gair_jax.train import checkpoint
+from gair_jax import checkpoint
 from gair_jax.train import train
 
 FROZEN = ("fusion", "head", "shrink")

@@ -49,10 +49,10 @@ from absl import logging
 from ml_collections import config_flags
 
 from gair_jax import agents, geometry, models, xla_options
+from gair_jax import checkpoint
 from gair_jax.data import augment, pipeline
 from gair_jax.evaluate import metrics, postprocess
 from gair_jax.evaluate import plots
-from gair_jax.train import checkpoint
 
 EVAL_SUBDIR = "eval"
 # Model output of a fusion that sends part of each map (Where2comm): ``(B,)`` values one collaborator sends.

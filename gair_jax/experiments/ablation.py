@@ -24,6 +24,7 @@ from matplotlib.figure import Figure
 
 from configs.experiments import ablation as ablation_config
 from gair_jax import agents
+from gair_jax import checkpoint
 from gair_jax import demo as demo_lib
 from gair_jax import geometry
 from gair_jax.data import pipeline
@@ -33,7 +34,6 @@ from gair_jax.evaluate import plots
 from gair_jax.models import cdsc as cdsc_lib
 from gair_jax.models import opencood_air
 from gair_jax.models import warp
-from gair_jax.train import checkpoint
 from gair_jax.train import training_logs
 from gair_jax.experiments import outputs
 from gair_jax.experiments.outputs import METRICS

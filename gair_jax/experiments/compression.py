@@ -22,12 +22,12 @@ from matplotlib.figure import Figure
 
 from configs import common
 from configs.experiments import compression as compression_config
+from gair_jax import checkpoint
 from gair_jax import demo as demo_lib
 from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.evaluate import plots
 from gair_jax.experiments import table2
 from gair_jax.models import compressor
-from gair_jax.train import checkpoint
 from gair_jax.train import train as train_lib
 from gair_jax.train import training_logs
 from gair_jax.experiments import outputs

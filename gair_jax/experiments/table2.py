@@ -28,11 +28,11 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from configs.experiments import table2 as table2_config
+from gair_jax import checkpoint
 from gair_jax import demo as demo_lib
 from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.evaluate import plots
 from gair_jax.models import fusion as fusion_lib
-from gair_jax.train import checkpoint
 from gair_jax.train import preemption
 from gair_jax.train import train as train_lib
 from gair_jax.train import training_logs

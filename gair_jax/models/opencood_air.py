@@ -187,8 +187,8 @@ class OpenCOODAir(nn.Module):
       )(features, send)
     agent_to_ego = jnp.concatenate([batch[f"{g}_agent_to_ego"] for g in groups], axis=1)
     pairwise_theta = warp.pairwise_affine(agent_to_ego.astype(jnp.float32), grid_extent(cfg.veh_encoder))
-    fusion_cls = fusion.get(cfg.fusion.name)
-    fused, aux = fusion_cls(cfg.fusion, "fusion" in self.frozen_modules, name="fusion")(
+    fusion_module = fusion.get(cfg.fusion.name).module
+    fused, aux = fusion_module(cfg.fusion, "fusion" in self.frozen_modules, name="fusion")(
       features, mask, pairwise_theta, agent_kind, train
     )
     x = head.Shrink(cfg.shrink.channels, name="shrink")(fused)

@@ -7,7 +7,7 @@ come from stage 1, the UAV path (`uav_encoder`, and `cdsc` unless stage 2 ran
 with `model.use_cdsc = False`) from stage 2; SOPT (training only) is dropped. DIR3 gets a model-only orbax checkpoint and its
 config (`use_sopt = False`; data: vehicles as ego with `data.max_uavs` UAVs,
 the paper's V = 3, U = 2 by default), loaded with
-`gair_jax.train.checkpoint.load_model(DIR3)`; its forward fuses both agent kinds.
+`gair_jax.checkpoint.load_model(DIR3)`; its forward fuses both agent kinds.
 """
 
 from __future__ import annotations
@@ -21,13 +21,14 @@ from absl import app
 from absl import flags
 from absl import logging
 
-from configs import common
-from gair_jax.train import checkpoint
+from gair_jax import checkpoint
 
 FROM_STAGE1 = ("veh_encoder", "fusion", "shrink", "head")
 FROM_STAGE2 = ("uav_encoder", "cdsc")  # `cdsc` only where stage 2 ran with it (`stage2_groups`)
 # Model-config sections the stage-2 run must share with stage 1 (it trained against them).
 SHARED_MODEL_SECTIONS = ("fusion", "shrink", "anchor", "targets", "veh_encoder")
+# UAV slots of the merged model's data config: the paper's U = 2 (every config variant's `data.max_uavs`).
+MERGED_MAX_UAVS = 2
 
 
 def stage2_groups(model_config: ml_collections.ConfigDict) -> tuple[str, ...]:
@@ -54,7 +55,7 @@ def merged_config(
   config.model.use_cdsc = config2.model.use_cdsc
   config.model.use_sopt = False
   config.data.ego_kind = "vehicle"
-  config.data.max_uavs = common.base_config(config1.variant).data.max_uavs
+  config.data.max_uavs = MERGED_MAX_UAVS
   config.data.uav_final_dim = config2.data.uav_final_dim
   config.data.uav_label_z_range = config2.data.uav_label_z_range
   return config

@@ -70,11 +70,11 @@ from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 from ml_collections import config_flags
 
+from gair_jax import checkpoint
 from gair_jax import data as data_lib
 from gair_jax import models
 from gair_jax import xla_options
 from gair_jax.data import synthetic
-from gair_jax.train import checkpoint
 from gair_jax.train import losses
 from gair_jax.train import mixed_precision
 from gair_jax.train import preemption

@@ -19,6 +19,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top,wrong-import-position
 from tensorboardX import SummaryWriter  # pylint: disable=g-import-not-at-top,wrong-import-position
 
+from gair_jax import files  # pylint: disable=g-import-not-at-top,wrong-import-position
+
 
 def read_metrics(path) -> dict[int, dict[str, float]]:
   """`{step: metrics}` of a `metrics.jsonl`; a step logged twice (a resumed run) keeps its last line."""
@@ -90,7 +92,7 @@ class TrainingLog:
       return
     self.close()
     plot_metrics(read_metrics(self.metrics_path), self.workdir / "loss_curves.png")
-    (self.workdir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    files.write_json_atomic(self.workdir / "summary.json", summary)
     print(groups_table)
     final = summary.get("final_metrics", {})
     if final:

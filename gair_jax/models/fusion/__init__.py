@@ -1,33 +1,54 @@
 """Fusion stages, picked by name (``model.fusion.name``) as big_vision picks ``model_name``.
 
-Every fusion module has one interface: constructed as ``Cls(config, frozen_bn)``
-with its ``model.fusion`` section, called as ``(features (B, N, H, W, C),
-agent_mask (B, N), pairwise_theta (B, N, N, 2, 3), agent_kind (B, N), train)``
-with every agent's BEV features in its own frame (agent 0 the ego), and
-returning ``(fused (B, H / s, W / s, C_out), aux)`` in the ego frame with
-``s = Cls.output_stride(config)`` and ``aux`` a dict of named auxiliary outputs
-(``occupancy``: per-level agent-frame logits for the occupancy loss;
-``confidence_logits`` / ``sent_cells``: Where2comm's).
+A fusion method is one module of this package that defines ``FUSION``, a
+`Fusion` (its flax module, its default config per variant, its output stride
+and its auxiliary losses; the interface is `gair_jax.models.fusion.interface`);
+the registry finds every such module by itself. A fusion defined elsewhere (a
+test's, a user's) joins with `register`. docs/extending.md walks through adding one.
 """
 
 from __future__ import annotations
 
 import importlib
+import pkgutil
 
-# name -> (module under gair_jax.models.fusion, class)
-_REGISTRY = {
-  "pyramid": ("pyramid", "PyramidFusion"),
-  "v2vnet": ("v2vnet", "V2VNetFusion"),
-  "v2xvit": ("v2xvit", "V2XViTFusion"),
-  "cobevt": ("cobevt", "CoBEVTFusion"),
-  "where2comm": ("where2comm", "Where2commFusion"),
-}
-NAMES = tuple(_REGISTRY)
+from gair_jax.models.fusion.interface import VARIANTS, AgentTargets, Fusion
+
+_REGISTRY: dict[str, Fusion] = {}
 
 
-def get(name: str):
-  """The fusion module class registered as ``name`` (one of NAMES)."""
+def _discover() -> None:
+  """Registers the ``FUSION`` of every module of this package that defines one."""
+  for info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
+    spec = getattr(importlib.import_module(f"{__name__}.{info.name}"), "FUSION", None)
+    if spec is not None:
+      register(spec)
+
+
+def register(spec: Fusion) -> Fusion:
+  """Adds ``spec`` under ``spec.name``; raises ValueError if another fusion has that name."""
+  if not isinstance(spec, Fusion):
+    raise TypeError(f"fusion.register takes a gair_jax.models.fusion.Fusion, got {type(spec).__name__}")
+  if _REGISTRY.get(spec.name, spec) is not spec:
+    raise ValueError(f"a fusion named {spec.name!r} is already registered")
+  _REGISTRY[spec.name] = spec
+  return spec
+
+
+def names() -> tuple[str, ...]:
+  """Every registered fusion's name: this package's (NAMES), then those added by `register`."""
+  return tuple(_REGISTRY)
+
+
+def get(name: str) -> Fusion:
+  """The fusion registered as ``name`` (one of `names()`)."""
   if name not in _REGISTRY:
-    raise ValueError(f"model config: fusion.name must be one of {NAMES}, got {name!r}")
-  module, cls = _REGISTRY[name]
-  return getattr(importlib.import_module(f"gair_jax.models.fusion.{module}"), cls)
+    raise ValueError(f"model config: fusion.name must be one of {names()}, got {name!r}")
+  return _REGISTRY[name]
+
+
+_discover()
+# The fusion methods of this package.
+NAMES = names()
+
+__all__ = ["NAMES", "VARIANTS", "AgentTargets", "Fusion", "get", "names", "register"]

@@ -7,6 +7,17 @@ then the shrink header (HEAL's ``DoubleConv``: conv k/stride + ReLU, conv 3x3 +
 ReLU). Where2comm reuses the levels and the deblocks around its per-level
 fusion. BatchNorms are HEAL's ``eps=1e-3, momentum=0.01`` (Flax 0.99) and mask
 absent agents out of the batch statistics.
+
+`baseline_config` is the part of every baseline's config that this backbone
+reads. `full` is HEAL's ``hypes_yaml/opv2v/CameraOnly/camera_{v2vnet,v2xvit,cobevt}.yaml``
+(and Where2comm's OpenCOOD/HEAL settings) except for one change forced by our
+encoder: it already ends with a stride-2 BEV ResNet (HEAL's camera baselines
+start from the 256x256 splat), so the backbone's first stride is 1 and the
+levels, the fused map (64x64, 256 ch) and the head grid sit at HEAL's
+resolutions. `small` / `tiny` keep the structure (3 levels, shrink stride 2)
+with CPU-sized widths, fed with the encoder's BEV map (``model.veh_encoder``:
+64 ch at 128x128 in `full`, 32 ch at 64x64 in `small`, 16 ch at 32x32 in
+`tiny`). See docs/baselines.md for every adaptation.
 """
 
 from __future__ import annotations
@@ -22,7 +33,40 @@ import numpy as np
 from gair_jax.models import blocks
 from gair_jax.models import conv
 
+from gair_jax.models.fusion import interface
+
 _BN = dict(momentum=0.99, epsilon=1e-3)
+
+# Per variant: backbone levels (layer_nums, filters), deblock widths, fused width.
+_WIDTHS = {
+  "full": dict(layer_nums=[3, 5, 8], filters=[64, 128, 256], upsample_filters=[128, 128, 128], dim=256),
+  "small": dict(layer_nums=[1, 1, 1], filters=[32, 48, 64], upsample_filters=[32, 32, 32], dim=64),
+  "tiny": dict(layer_nums=[1, 1, 1], filters=[16, 24, 32], upsample_filters=[16, 16, 16], dim=32),
+}
+
+
+def fused_width(variant: str) -> int:
+  """Channels of a baseline's fused map in ``variant`` (``shrink.dims[-1]``)."""
+  return _WIDTHS[variant]["dim"]
+
+
+def baseline_config(name: str, variant: str, **method_fields) -> ml_collections.ConfigDict:
+  """The ``model.fusion`` section of baseline ``name``: ``name``, ``backbone``, ``shrink``, then ``method_fields``.
+
+  ``backbone``: layer_nums, strides, filters, upsample_strides, upsample_filters;
+  ``shrink``: kernels, strides, dims (``dims[-1]`` is the fused width).
+  """
+  interface.check_variant(name, variant)
+  w = _WIDTHS[variant]
+  backbone = dict(
+    layer_nums=list(w["layer_nums"]),
+    strides=[1, 2, 2],
+    filters=list(w["filters"]),
+    upsample_strides=[1, 2, 4],
+    upsample_filters=list(w["upsample_filters"]),
+  )
+  shrink = dict(kernels=[3], strides=[2], dims=[w["dim"]])
+  return ml_collections.ConfigDict(dict(name=name, backbone=backbone, shrink=shrink, **method_fields))
 
 
 def deblocked_stride(config: ml_collections.ConfigDict) -> int:
@@ -32,20 +76,20 @@ def deblocked_stride(config: ml_collections.ConfigDict) -> int:
     not len(bb.layer_nums) == len(bb.strides) == len(bb.filters) == len(bb.upsample_strides) == len(bb.upsample_filters)
   ):
     raise ValueError(
-      "configs/fusion.py: backbone.layer_nums / strides / filters / "
+      "model.fusion: backbone.layer_nums / strides / filters / "
       "upsample_strides / upsample_filters must have one entry per level"
     )
   strides = set()
   for level_stride, up in zip(np.cumprod(bb.strides), bb.upsample_strides):
     if int(up) < 1 or level_stride % int(up):
       raise ValueError(
-        f"configs/fusion.py: backbone.upsample_strides {list(bb.upsample_strides)} "
+        f"model.fusion: backbone.upsample_strides {list(bb.upsample_strides)} "
         f"do not bring the levels (strides {list(bb.strides)}) to one grid"
       )
     strides.add(int(level_stride) // int(up))
   if len(strides) != 1:
     raise ValueError(
-      f"configs/fusion.py: backbone.upsample_strides {list(bb.upsample_strides)} "
+      f"model.fusion: backbone.upsample_strides {list(bb.upsample_strides)} "
       f"give levels on different grids ({sorted(strides)})"
     )
   return strides.pop()
@@ -62,7 +106,7 @@ def check_grid(config: ml_collections.ConfigDict, height: int, width: int, fused
   need = int(np.lcm(int(np.prod(config.backbone.strides)), output_stride(config) * fused_multiple))
   if height % need or width % need:
     raise ValueError(
-      f"configs/fusion.py ({config.name}): input BEV grid {height}x{width} must be a "
+      f"model.fusion ({config.name}): input BEV grid {height}x{width} must be a "
       f"multiple of {need} (backbone.strides, shrink.strides and the method's "
       "window sizes)"
     )
@@ -160,7 +204,7 @@ class BaselineBackbone(nn.Module):
 
 
 class BaselineFusion(nn.Module):
-  """What the four baseline fusion modules share: their fields, stride and per-agent backbone.
+  """What the four baseline fusion modules share: their fields and per-agent backbone (stride: `output_stride`).
 
   Subclasses implement ``__call__(features, agent_mask, pairwise_theta,
   agent_kind, train)`` of the `gair_jax.models.fusion` interface.
@@ -168,10 +212,6 @@ class BaselineFusion(nn.Module):
 
   config: ml_collections.ConfigDict
   frozen_bn: bool = False
-
-  @staticmethod
-  def output_stride(config: ml_collections.ConfigDict) -> int:
-    return output_stride(config)
 
   def agent_backbone(self, train: bool) -> BaselineBackbone:
     """HEAL's per-agent backbone (parameter scope ``backbone``); BatchNorms on running averages when frozen."""

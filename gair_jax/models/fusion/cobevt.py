@@ -12,7 +12,7 @@ all pre-norm residual, with a learned relative-position bias over (agent, row,
 column) offsets and keys masked to present agents. Head: the mean over the
 present agents, LayerNorm, Dense.
 
-Config fields (configs/fusion.py): ``backbone``, ``shrink``, ``depth``,
+Config fields (`default_config`): ``backbone``, ``shrink``, ``depth``,
 ``dim_head``, ``mlp_dim``, ``window``, ``agent_size`` (the largest agent count
 the position bias covers), ``dropout``.
 """
@@ -28,6 +28,26 @@ import numpy as np
 from gair_jax.models import warp
 from gair_jax.models.fusion import attention
 from gair_jax.models.fusion import backbone
+from gair_jax.models.fusion import interface
+
+
+def default_config(variant: str = "full", num_anchors: int = 2, num_dir_bins: int = 2) -> ml_collections.ConfigDict:
+  """The baseline backbone of ``variant`` and HEAL's camera CoBEVT: 3 SwapFusion blocks, 4x4 windows, 5 agents.
+
+  No per-agent head (``num_anchors``, ``num_dir_bins`` unused).
+  """
+  del num_anchors, num_dir_bins
+  interface.check_variant("cobevt", variant)
+  return backbone.baseline_config(
+    "cobevt",
+    variant,
+    depth=3,
+    dim_head=32 if variant == "full" else 16,
+    mlp_dim=backbone.fused_width(variant),
+    window=4,
+    agent_size=5,
+    dropout=0.1,
+  )
 
 
 def relative_position_index(num_agents: int, agent_size: int, window: int) -> np.ndarray:
@@ -139,11 +159,11 @@ class CoBEVTFusion(backbone.BaselineFusion):
     cfg = self.config
     b, n, height, width, _ = features.shape
     if n > cfg.agent_size:
-      raise ValueError(f"configs/fusion.py (cobevt): {n} agent slots exceed agent_size {cfg.agent_size}")
+      raise ValueError(f"model.fusion (cobevt): {n} agent slots exceed agent_size {cfg.agent_size}")
     dim = cfg.shrink.dims[-1]
     if dim % cfg.dim_head:
       raise ValueError(
-        f"configs/fusion.py (cobevt): shrink.dims[-1] {dim} is not a multiple of dim_head {cfg.dim_head}"
+        f"model.fusion (cobevt): shrink.dims[-1] {dim} is not a multiple of dim_head {cfg.dim_head}"
       )
     backbone.check_grid(cfg, height, width, cfg.window)
     features = backbone.mask_absent(features, agent_mask)
@@ -154,3 +174,8 @@ class CoBEVTFusion(backbone.BaselineFusion):
     weights = agent_mask.astype(x.dtype)[:, :, None, None, None]
     mean = jnp.sum(x * weights, axis=1) / jnp.maximum(jnp.sum(weights, axis=1), 1.0)
     return nn.Dense(dim, name="head")(attention.layer_norm("head_norm")(mean)), {}
+
+
+FUSION = interface.Fusion(
+  name="cobevt", module=CoBEVTFusion, default_config=default_config, output_stride=backbone.output_stride
+)

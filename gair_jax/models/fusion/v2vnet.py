@@ -10,12 +10,12 @@ The output is the ego node after the last round, through a Dense layer.
 With ``supervise_single`` (HEAL's camera V2VNet yaml sets it), every agent's
 map before the fusion also goes through its own anchor head (``single_head``:
 cls / reg / dir 1x1 convs), trained on that agent's own boxes in its own frame
-(`gair_jax.train.losses.single_terms`). It is the backbone's only gradient that
+(`single_terms`, its auxiliary loss). It is the backbone's only gradient that
 does not pass the ConvGRU's saturating gates: without it the `small` model never
 left the all-background output (classification loss flat at 0.95 for 3,300
 steps, AP 0).
 
-Config fields (configs/fusion.py): ``backbone``, ``shrink``, ``num_iterations``,
+Config fields (`default_config`): ``backbone``, ``shrink``, ``num_iterations``,
 ``gru_kernel``, ``supervise_single``, ``num_anchors`` and ``num_dir_bins`` (of
 the single head; the model's anchors per cell and direction bins).
 """
@@ -25,11 +25,31 @@ from __future__ import annotations
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import ml_collections
 
 from gair_jax.models import conv
 from gair_jax.models import head
+from gair_jax.models import head_losses
 from gair_jax.models import warp
 from gair_jax.models.fusion import backbone
+from gair_jax.models.fusion import interface
+
+
+def default_config(variant: str = "full", num_anchors: int = 2, num_dir_bins: int = 2) -> ml_collections.ConfigDict:
+  """The baseline backbone of ``variant`` and 2 message rounds with a 3x3 ConvGRU (HEAL's camera yaml).
+
+  ``supervise_single``: HEAL's camera_v2vnet.yaml trains per-agent heads before the fusion, laid out
+  as the model's (``num_anchors`` per cell, ``num_dir_bins``).
+  """
+  return backbone.baseline_config(
+    "v2vnet",
+    variant,
+    num_iterations=2,
+    gru_kernel=3,
+    supervise_single=True,
+    num_anchors=num_anchors,
+    num_dir_bins=num_dir_bins,
+  )
 
 
 class ConvGRUCell(nn.Module):
@@ -98,3 +118,53 @@ class V2VNetFusion(backbone.BaselineFusion):
       # HEAL runs its ConvGRU for one step from a zero hidden state on [h_i, aggregate].
       nodes = gru(gru_input, jnp.zeros((b * n, h_, w_, dim), nodes.dtype)).reshape(nodes.shape)
     return nn.Dense(dim, name="output")(nodes[:, 0]), aux
+
+
+def single_terms(out: dict, agent_targets: dict, agent_mask: jax.Array, loss_config: ml_collections.ConfigDict) -> dict:
+  """HEAL's ``supervise_single``: each agent's own head on its own boxes, in its own frame.
+
+  Args:
+    out: ``single_cls_logits (B, N, Hf, Wf, A)``, ``single_reg (B, N, Hf, Wf, A, 7)``,
+      ``single_dir_logits (B, N, Hf, Wf, A, bins)``.
+    agent_targets: `anchors.assign_targets` of every agent's own boxes, ``(B, N, ...)``.
+    agent_mask: ``(B, N)`` bool; absent agents add nothing.
+    loss_config: as for `detection_terms`.
+
+  Returns:
+    Unweighted ``cls``, ``reg``, ``dir``: per-agent sums / max(#present agents, 1)
+    (HEAL's single loss divides by the number of agents of the batch).
+  """
+  if out["single_cls_logits"].shape != agent_targets["labels"].shape:
+    raise ValueError(
+      f"single heads {out['single_cls_logits'].shape} are not on the anchor grid {agent_targets['labels'].shape}"
+    )
+  targets = dict(agent_targets, labels=head_losses.absent_agents_ignored(agent_targets["labels"], agent_mask))
+  terms = head_losses.detection_terms(
+    {k: head_losses.flatten_agents(out[f"single_{k}"]) for k in ("cls_logits", "reg", "dir_logits")},
+    {k: head_losses.flatten_agents(targets[k]) for k in ("labels", "reg_targets", "dir_targets")},
+    loss_config,
+  )
+  scale = agent_mask.size / jnp.maximum(jnp.sum(agent_mask), 1.0)  # detection_terms divided by B * N
+  return {k: v * scale for k, v in terms.items()}
+
+
+def single_head_terms(
+  out: dict,
+  agent_targets: interface.AgentTargets,
+  fusion_config: ml_collections.ConfigDict,
+  loss_config: ml_collections.ConfigDict,
+) -> dict[str, jax.Array]:
+  """The auxiliary loss (with ``supervise_single``): ``{cls,reg,dir}_single``, each at its ``loss.{cls,reg,dir}_weight``."""
+  if not fusion_config.supervise_single:
+    return {}
+  single = single_terms(out, agent_targets.targets, agent_targets.mask.astype(bool), loss_config)
+  return {f"{name}_single": loss_config[f"{name}_weight"] * single[name] for name in ("cls", "reg", "dir")}
+
+
+FUSION = interface.Fusion(
+  name="v2vnet",
+  module=V2VNetFusion,
+  default_config=default_config,
+  output_stride=backbone.output_stride,
+  aux_losses=(single_head_terms,),
+)

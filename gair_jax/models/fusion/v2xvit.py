@@ -15,7 +15,7 @@ their warped maps cover. PWA (``PyramidWindowAttention``) runs window attention
 at three window sizes with learned relative-position biases and merges them
 with split attention (``SplitAttn``).
 
-Config fields (configs/fusion.py): ``backbone``, ``shrink``, ``depth``,
+Config fields (`default_config`): ``backbone``, ``shrink``, ``depth``,
 ``num_blocks``, ``num_agent_types``, ``use_roi_mask``, ``agent_attention``
 (heads, dim_head, dropout), ``window_attention`` (heads, dim_heads, windows,
 relative_pos_embedding, dropout), ``feed_forward`` (mlp_dim, dropout).
@@ -34,11 +34,40 @@ import numpy as np
 from gair_jax.models import warp
 from gair_jax.models.fusion import attention
 from gair_jax.models.fusion import backbone
+from gair_jax.models.fusion import interface
 
 # Xavier-uniform per (edge type, head) d x d relation matrix; HEAL's torch xavier over the whole 4-D tensor
 # draws them about 8x (small) to 14x (full) smaller (docs/baselines.md).
 _RELATION_INIT = nn.initializers.xavier_uniform(in_axis=-2, out_axis=-1, batch_axis=(0, 1))
 _TYPED_KERNEL_INIT = nn.initializers.lecun_normal(in_axis=-2, out_axis=-1, batch_axis=(0,))
+
+
+def default_config(variant: str = "full", num_anchors: int = 2, num_dir_bins: int = 2) -> ml_collections.ConfigDict:
+  """The baseline backbone of ``variant`` and HEAL's camera V2X-ViT: 3 layers, agent and pyramid-window attention.
+
+  No per-agent head (``num_anchors``, ``num_dir_bins`` unused); heads and head widths shrink with the variant.
+  """
+  del num_anchors, num_dir_bins
+  interface.check_variant("v2xvit", variant)
+  agent_heads, agent_dim_head = {"full": (8, 32), "small": (4, 16), "tiny": (2, 16)}[variant]
+  window_heads, window_dim_heads = {
+    "full": ([16, 8, 4], [16, 32, 64]),
+    "small": ([4, 2, 1], [16, 32, 64]),
+    "tiny": ([2, 1, 1], [16, 32, 32]),
+  }[variant]
+  return backbone.baseline_config(
+    "v2xvit",
+    variant,
+    depth=3,
+    num_blocks=1,
+    num_agent_types=2,
+    use_roi_mask=True,
+    agent_attention=dict(heads=agent_heads, dim_head=agent_dim_head, dropout=0.3),
+    window_attention=dict(
+      heads=window_heads, dim_heads=window_dim_heads, windows=[4, 8, 16], relative_pos_embedding=True, dropout=0.3
+    ),
+    feed_forward=dict(mlp_dim=backbone.fused_width(variant), dropout=0.3),
+  )
 
 
 class TypedDense(nn.Module):
@@ -170,7 +199,7 @@ class V2XViTFusion(backbone.BaselineFusion):
     wcfg = cfg.window_attention
     if not len(wcfg.heads) == len(wcfg.dim_heads) == len(wcfg.windows) == 3:
       raise ValueError(
-        "configs/fusion.py (v2xvit): window_attention.heads / dim_heads / windows "
+        "model.fusion (v2xvit): window_attention.heads / dim_heads / windows "
         "need three entries (split attention merges three window sizes)"
       )
     b, n, height, width, _ = features.shape
@@ -197,3 +226,8 @@ class V2XViTFusion(backbone.BaselineFusion):
         attention.layer_norm(f"layer{layer}_ffn_norm")(x), train
       )
     return x[:, 0], {}
+
+
+FUSION = interface.Fusion(
+  name="v2xvit", module=V2XViTFusion, default_config=default_config, output_stride=backbone.output_stride
+)

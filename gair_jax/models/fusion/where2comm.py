@@ -13,7 +13,7 @@ onto coarser ones), the masked maps are warped into the ego frame and fused
 per pixel by scaled dot-product attention of the ego's feature over the
 present agents; the fused levels go through the same deblocks and shrink.
 
-Config fields (configs/fusion.py): ``backbone``, ``shrink``, ``num_anchors``,
+Config fields (`default_config`): ``backbone``, ``shrink``, ``num_anchors``,
 ``threshold``, ``smooth_kernel``, ``smooth_sigma``, ``random_topk_in_training``,
 ``confidence_prior`` (initial sigmoid of the confidence head, HEAL's 0.01).
 """
@@ -25,12 +25,33 @@ from typing import Optional
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import ml_collections
 import numpy as np
 
 from gair_jax.models import conv
+from gair_jax.models import head_losses
 from gair_jax.models import warp
 from gair_jax.models.fusion import attention
 from gair_jax.models.fusion import backbone
+from gair_jax.models.fusion import interface
+
+
+def default_config(variant: str = "full", num_anchors: int = 2, num_dir_bins: int = 2) -> ml_collections.ConfigDict:
+  """The baseline backbone of ``variant``, HEAL's Where2comm communication (threshold 0.01, 5x5 Gaussian, sigma 1).
+
+  The confidence head has the model's ``num_anchors`` per cell (``num_dir_bins``: unused, no direction head).
+  """
+  del num_dir_bins
+  return backbone.baseline_config(
+    "where2comm",
+    variant,
+    num_anchors=num_anchors,
+    threshold=0.01,
+    smooth_kernel=5,
+    smooth_sigma=1.0,
+    random_topk_in_training=False,
+    confidence_prior=0.01,
+  )
 
 
 def gaussian_kernel(size: int, sigma: float) -> np.ndarray:
@@ -89,7 +110,7 @@ def mask_on_grid(mask: jax.Array, height: int, width: int) -> jax.Array:
     r = h // height
     return jnp.max(mask.reshape(b, n, height, r, width, r), axis=(3, 5))
   raise ValueError(
-    f"configs/fusion.py (where2comm): backbone level grid {height}x{width} is not "
+    f"model.fusion (where2comm): backbone level grid {height}x{width} is not "
     f"an integer scaling of the confidence grid {h}x{w}"
   )
 
@@ -175,3 +196,45 @@ class Where2commFusion(backbone.BaselineFusion):
       "sent_values": jnp.sum(values_per_agent, axis=1) / jnp.maximum(jnp.sum(agent_mask[:, 1:], axis=1), 1),
     }
     return fused, aux
+
+
+def confidence_loss(
+  confidence_logits: jax.Array, agent_labels: jax.Array, agent_mask: jax.Array, loss_config: ml_collections.ConfigDict
+) -> jax.Array:
+  """Where2comm's confidence maps as detection heads: focal loss on each agent's own anchor labels.
+
+  Args:
+    confidence_logits: `(B, N, Hf, Wf, A)` logits, each agent in its own frame.
+    agent_labels: `(B, N, Hf, Wf, A)` anchor labels of each agent's own boxes.
+    agent_mask: `(B, N)` bool.
+    loss_config: the focal fields.
+
+  Returns:
+    Scalar: summed over agents / max(#valid agents, 1), like the occupancy terms.
+  """
+  if confidence_logits.shape != agent_labels.shape:
+    raise ValueError(f"confidence maps {confidence_logits.shape} are not on the anchor grid {agent_labels.shape}")
+  labels = head_losses.flatten_agents(head_losses.absent_agents_ignored(agent_labels, agent_mask))
+  num_agents = jnp.maximum(jnp.sum(agent_mask), 1.0)
+  return head_losses.weighted_focal_cls(head_losses.flatten_agents(confidence_logits), labels, loss_config) / num_agents
+
+
+def confidence_terms(
+  out: dict,
+  agent_targets: interface.AgentTargets,
+  fusion_config: ml_collections.ConfigDict,
+  loss_config: ml_collections.ConfigDict,
+) -> dict[str, jax.Array]:
+  """The auxiliary loss: ``confidence`` = ``loss.confidence_weight`` x `confidence_loss`."""
+  del fusion_config
+  loss = confidence_loss(out["confidence_logits"], agent_targets.targets["labels"], agent_targets.mask, loss_config)
+  return {"confidence": loss_config.confidence_weight * loss}
+
+
+FUSION = interface.Fusion(
+  name="where2comm",
+  module=Where2commFusion,
+  default_config=default_config,
+  output_stride=backbone.output_stride,
+  aux_losses=(confidence_terms,),
+)

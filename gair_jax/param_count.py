@@ -1,6 +1,6 @@
-"""Parameter counts of the model per top-level group, stage-1 / stage-2 / merged.
+"""Parameter counts of the model per top-level group, stage-1 / stage-2 / merged (a tool: it reads `configs/`).
 
-Usage: ``python -m gair_jax.models.param_count --config full`` (or small / tiny);
+Usage: ``python -m gair_jax.param_count --config full`` (or small / tiny);
 ``--fusion NAME`` (or ``all``) counts Table II's methods instead: OpenCOOD-Air's
 merged model and each baseline with UAVs as pseudo-vehicles
 (`configs/experiments/table2.py`), beside the paper's numbers. Shapes come from

@@ -15,7 +15,8 @@ number with the same global batch. Checkpoints of older runs also hold a
 `data` item (a grain iterator state); restoring ignores it.
 
 `load_model(workdir)` rebuilds the model of any of them (stage 1, stage 2 or
-`gair_jax.train.merge`'s output) for evaluation.
+`gair_jax.train.merge`'s output) for evaluation. Training, evaluation, the
+merge and the studies all read and write checkpoints through this module.
 """
 
 from __future__ import annotations
@@ -56,30 +57,25 @@ def config_from_json(data: dict) -> ml_collections.ConfigDict:
   return ml_collections.ConfigDict(to_tuples(data))
 
 
-def _fill_missing(data: dict, defaults: dict) -> dict:
-  """`data` with every key of `defaults` it lacks added (recursively); present keys keep their values."""
-  out = dict(data)
-  for key, value in defaults.items():
-    if key not in out:
-      out[key] = value
-    elif isinstance(value, dict) and isinstance(out[key], dict):
-      out[key] = _fill_missing(out[key], value)
-  return out
+# The model options added after the first checkpoints were written, at the values that rebuild those
+# runs' models (every one off). A new model option whose absence must mean something joins here.
+LATER_MODEL_OPTIONS = {
+  "use_cdsc": True,
+  "compression_ratio": 1,
+  "compression_stride": 1,
+  "compressor_at_ratio_1": False,
+}
 
 
 def with_model_defaults(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
-  """A checkpoint's config with the model fields added since it was written, at today's defaults.
+  """A checkpoint's config with the model options it predates (`LATER_MODEL_OPTIONS`) added.
 
-  Model options added later (each off by default) then rebuild an older run's
-  model unchanged; fields the checkpoint has are never touched. `model.fusion`
-  is left as written: its fields are the named fusion method's own.
+  An older run's model then rebuilds unchanged; fields the checkpoint has are never touched.
   """
-  from configs import model as model_configs  # configs import nothing of gair_jax
-
-  defaults = config_to_json(model_configs.model_config(config.get("variant", "full")))
   data = config_to_json(config)
-  defaults.pop("fusion")
-  data["model"] = _fill_missing(data.get("model", {}), defaults)
+  model = data.setdefault("model", {})
+  for name, value in LATER_MODEL_OPTIONS.items():
+    model.setdefault(name, value)
   return config_from_json(data)
 
 
