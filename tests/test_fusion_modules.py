@@ -1,7 +1,7 @@
 """Tests of the baseline fusion modules (gair_jax/models/fusion/) on `tiny` shapes.
 
-Every module is built once per test module from ``configs/fusion.py``'s `tiny`
-section and called only through ``jax.jit`` with every input traced, on one
+Every module is built once per test module from its `tiny` config
+(``configs/fusion.py``, i.e. the module's ``default_config``) and called only through ``jax.jit`` with every input traced, on one
 shape: B = 2 samples, N = 3 agent slots, the tiny encoder's 32x32x16 BEV map.
 """
 
@@ -66,7 +66,7 @@ def without_dropout(config):
 @functools.lru_cache(maxsize=None)
 def initial_variables(name: str):
   """Parameters and BatchNorm state of ``name``'s tiny module (they do not depend on dropout)."""
-  module = fusion_registry.get(name)(fusion_configs.fusion_config(name, "tiny"))
+  module = fusion_registry.get(name).module(fusion_configs.fusion_config(name, "tiny"))
   return jax.jit(lambda key: module.init({"params": key}, *default_inputs(), train=False))(jax.random.key(0))
 
 
@@ -78,7 +78,7 @@ def build(name: str, dropout: bool = False, random_topk: bool = False):
     config.random_topk_in_training = True
   if not dropout:
     config = without_dropout(config)
-  module = fusion_registry.get(name)(config)
+  module = fusion_registry.get(name).module(config)
   apply_eval = jax.jit(lambda v, *args: module.apply(v, *args, train=False))
 
   @jax.jit
@@ -110,7 +110,7 @@ def test_dropout_is_active_in_training(name):
 
 
 def test_output_shape_and_stride(fusion):
-  stride = type(fusion.module).output_stride(fusion.config)
+  stride = fusion_registry.get(fusion.name).output_stride(fusion.config)
   assert stride == 2
   fused, aux = fusion.apply_eval(fusion.variables, *fusion.inputs)
   side = GRID // stride
@@ -179,7 +179,7 @@ def test_agent_feature_lands_in_the_warped_ego_cell(fusion):
   Where2comm's confidence head is set to send every cell.
   """
   to_ego = pose(90.0, -8.0, 4.0)
-  stride = type(fusion.module).output_stride(fusion.config)
+  stride = fusion_registry.get(fusion.name).output_stride(fusion.config)
   cell = EXTENT[0] / GRID * stride
   expected = expected_ego_cell(to_ego, (3.0, -5.0), cell)
   for wrong in (pose(0.0, -8.0, 4.0), pose(-90.0, -8.0, 4.0), pose(90.0, 0.0, 0.0)):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import pathlib
 
 import jax
@@ -48,8 +49,62 @@ def test_pyramid_plugin_reproduces_the_pre_plugin_outputs():
     np.testing.assert_allclose(occupancy, reference[f"out/occupancy{level}"], rtol=1e-4, atol=1e-5)
 
 
-def test_registry_names_every_method_and_refuses_others():
-  assert fusion.NAMES == ("pyramid", "v2vnet", "v2xvit", "cobevt", "where2comm")
+# Output names of the model itself, which a fusion's auxiliary outputs must not shadow.
+MODEL_OUTPUTS = {"cls_logits", "reg", "dir_logits", "depth_logits", "offset"}
+B, N, GRID, CHANNELS = 2, 3, 32, 16
+
+
+def _inputs():
+  """Shapes of the fusion interface's inputs: 3 agent slots with the tiny encoder's 32x32x16 maps."""
+  return (
+    jax.ShapeDtypeStruct((B, N, GRID, GRID, CHANNELS), jnp.float32),
+    jax.ShapeDtypeStruct((B, N), jnp.bool_),
+    jax.ShapeDtypeStruct((B, N, N, 2, 3), jnp.float32),
+    jax.ShapeDtypeStruct((B, N), jnp.int32),
+  )
+
+
+@pytest.mark.parametrize("name", fusion.names())
+def test_every_registered_fusion_keeps_the_plugin_contract(name):
+  spec = fusion.get(name)
+  assert spec.name == name
+  for variant in fusion.VARIANTS:
+    assert spec.default_config(variant, 2, 2).name == name
+  with pytest.raises(ValueError, match=name):
+    spec.default_config("huge", 2, 2)
+
+  config = spec.default_config("tiny", 2, 2)
+  stride = spec.output_stride(config)
+  module = spec.module(config, False)
+
+  def forward(features, mask, theta, kind):
+    variables = module.init({"params": jax.random.key(0), "dropout": jax.random.key(1)}, features, mask, theta, kind, False)
+    return module.apply(variables, features, mask, theta, kind, False)
+
+  fused, aux = jax.eval_shape(forward, *_inputs())
+  assert fused.shape[:3] == (B, GRID // stride, GRID // stride)
+  assert not MODEL_OUTPUTS & set(aux)
+
+  # Each auxiliary loss gives named scalars from the outputs and per-agent targets on the fused grid.
+  grid = (B, N, GRID // stride, GRID // stride, 2)
+  targets = fusion.AgentTargets(
+    targets={
+      "labels": jax.ShapeDtypeStruct(grid, jnp.int32),
+      "reg_targets": jax.ShapeDtypeStruct(grid + (7,), jnp.float32),
+      "dir_targets": jax.ShapeDtypeStruct(grid, jnp.int32),
+    },
+    mask=jax.ShapeDtypeStruct((B, N), jnp.bool_),
+  )
+  loss_config = stage1.get_config("tiny").loss
+  for aux_loss in spec.aux_losses:
+    terms = jax.eval_shape(lambda a, t: aux_loss(a, t, config, loss_config), aux, targets)
+    assert terms and all(term.shape == () for term in terms.values()), terms
+    assert not {"cls", "reg", "dir", "total"} & set(terms)
+
+
+def test_registry_refuses_unknown_names_and_second_fusions_of_a_name():
   assert fusion.get("pyramid").output_stride(stage1.get_config("tiny").model.fusion) == 1
   with pytest.raises(ValueError, match="fusion.name must be one of"):
     fusion.get("late_fusion")
+  with pytest.raises(ValueError, match="already registered"):
+    fusion.register(dataclasses.replace(fusion.get("pyramid")))

@@ -1,4 +1,4 @@
-"""Unit tests of gair_jax.train.losses on small synthetic tensors of the contract's shapes."""
+"""Unit tests of the loss terms (gair_jax.train.losses, models.head_losses, the fusions' auxiliary losses) on small tensors."""
 
 from __future__ import annotations
 
@@ -11,6 +11,9 @@ import numpy as np
 import pytest
 
 from configs import common
+from gair_jax.models import head_losses
+from gair_jax.models.fusion import pyramid
+from gair_jax.models.fusion import v2vnet
 from gair_jax.train import losses
 
 
@@ -29,7 +32,7 @@ def _focal_by_hand(logit: float, target: int, alpha=0.25, gamma=2.0) -> float:
 def test_sigmoid_focal_loss_matches_hand_computation():
   logits = jnp.array([2.0, -1.0, 0.3, -3.0])
   targets = jnp.array([1.0, 0.0, 0.0, 1.0])
-  got = losses.sigmoid_focal_loss(logits, targets, 0.25, 2.0)
+  got = head_losses.sigmoid_focal_loss(logits, targets, 0.25, 2.0)
   want = [_focal_by_hand(float(x), int(t)) for x, t in zip(logits, targets)]
   np.testing.assert_allclose(got, want, rtol=1e-6)
 
@@ -38,7 +41,7 @@ def test_weighted_focal_cls_weights_and_normalises_per_sample(loss_config):
   # Sample 0: 2 positives, 1 negative, 1 ignored; sample 1: no positive.
   logits = jnp.array([[2.0, -1.0, 0.3, 5.0], [0.5, -0.5, 1.0, 0.0]])
   labels = jnp.array([[1, 1, 0, -1], [0, 0, -1, 0]])
-  got = losses.weighted_focal_cls(logits, labels, loss_config)
+  got = head_losses.weighted_focal_cls(logits, labels, loss_config)
   f = _focal_by_hand
   sample0 = (2.0 * f(2.0, 1) + 2.0 * f(-1.0, 1) + f(0.3, 0)) / 2.0
   sample1 = (f(0.5, 0) + f(-0.5, 0) + f(0.0, 0)) / 1.0
@@ -47,14 +50,14 @@ def test_weighted_focal_cls_weights_and_normalises_per_sample(loss_config):
 
 def test_softmax_focal_loss_ignores_negative_targets():
   logits = jnp.array([[1.0, 0.0, -1.0], [0.0, 0.0, 0.0]])
-  got = losses.softmax_focal_loss(logits, jnp.array([0, -1]), 0.25, 2.0)
+  got = head_losses.softmax_focal_loss(logits, jnp.array([0, -1]), 0.25, 2.0)
   p0 = math.exp(1.0) / (math.exp(1.0) + 1.0 + math.exp(-1.0))
   np.testing.assert_allclose(got, [-0.25 * (1 - p0) ** 2 * math.log(p0), 0.0], rtol=1e-6)
 
 
 def test_smooth_l1_quadratic_below_beta_linear_above():
   beta = 1.0 / 9.0
-  got = losses.smooth_l1(jnp.array([0.05, -0.05, 1.0, -2.0]), beta)
+  got = head_losses.smooth_l1(jnp.array([0.05, -0.05, 1.0, -2.0]), beta)
   np.testing.assert_allclose(
     got, [0.5 * 0.05**2 / beta, 0.5 * 0.05**2 / beta, 1.0 - beta / 2, 2.0 - beta / 2], rtol=1e-6
   )
@@ -65,7 +68,7 @@ def test_sin_difference_gives_sin_of_yaw_error():
   b = jnp.array([0.1, 1.0, -2.9])
   pred = jnp.zeros((3, 7)).at[:, 6].set(a)
   target = jnp.zeros((3, 7)).at[:, 6].set(b)
-  p, t = losses.add_sin_difference(pred, target)
+  p, t = head_losses.add_sin_difference(pred, target)
   np.testing.assert_allclose(p[:, 6] - t[:, 6], jnp.sin(a - b), atol=1e-6)
   np.testing.assert_array_equal(p[:, :6], pred[:, :6])
 
@@ -93,12 +96,12 @@ def _detection_inputs(num_pos: int, yaw_shift: float = 0.0):
 
 def test_regression_loss_ignores_a_half_turn_of_yaw(loss_config):
   out, targets = _detection_inputs(num_pos=3, yaw_shift=np.pi)
-  terms = losses.detection_terms(out, targets, loss_config)
+  terms = head_losses.detection_terms(out, targets, loss_config)
   np.testing.assert_allclose(terms["reg"], 0.0, atol=1e-10)
   out, targets = _detection_inputs(num_pos=3, yaw_shift=0.5)
-  terms = losses.detection_terms(out, targets, loss_config)
+  terms = head_losses.detection_terms(out, targets, loss_config)
   beta = 1.0 / loss_config.reg_sigma**2
-  want = float(losses.smooth_l1(jnp.sin(jnp.float32(0.5)), beta))  # 3 positives, each / 3
+  want = float(head_losses.smooth_l1(jnp.sin(jnp.float32(0.5)), beta))  # 3 positives, each / 3
   np.testing.assert_allclose(terms["reg"], want, rtol=1e-5)
 
 
@@ -107,7 +110,7 @@ def test_zero_positives_are_safe(loss_config):
   anchors = jnp.ones((2, 2, 2, 7))
 
   def total(o):
-    terms = losses.detection_terms(o, targets, loss_config)
+    terms = head_losses.detection_terms(o, targets, loss_config)
     z = losses.z_align_loss(o["reg"], targets["reg_targets"], targets["labels"], anchors)
     return terms["cls"] + terms["reg"] + terms["dir"] + z, (terms, z)
 
@@ -151,12 +154,12 @@ def test_occupancy_labels_or_positives_and_all_negatives():
   labels[2:, :2] = 0
   labels[3, 1, 1] = -1  # bottom-left block: one ignored anchor
   labels[2:, 2:] = [0, 1]  # bottom-right: every cell positive
-  level0 = losses.occupancy_labels(jnp.asarray(labels), (4, 4))
+  level0 = pyramid.occupancy_labels(jnp.asarray(labels), (4, 4))
   assert int(level0[0, 2]) == 1 and int(level0[0, 0]) == 0 and int(level0[3, 1]) == -1
-  level1 = losses.occupancy_labels(jnp.asarray(labels), (2, 2))
+  level1 = pyramid.occupancy_labels(jnp.asarray(labels), (2, 2))
   np.testing.assert_array_equal(level1, [[0, 1], [-1, 1]])
   with pytest.raises(ValueError, match="does not evenly pool"):
-    losses.occupancy_labels(jnp.asarray(labels), (3, 3))
+    pyramid.occupancy_labels(jnp.asarray(labels), (3, 3))
 
 
 def test_occupancy_and_depth_losses_skip_padded_agents(loss_config):
@@ -164,8 +167,8 @@ def test_occupancy_and_depth_losses_skip_padded_agents(loss_config):
   anchor_labels = jnp.asarray(rng.integers(-1, 2, size=(1, 2, 4, 4, 2)), jnp.int32)
   occupancy = tuple(jnp.asarray(rng.normal(size=(1, 2, s, s)), jnp.float32) for s in (4, 2, 1))
   mask = jnp.array([[True, False]])
-  both = losses.occupancy_loss(occupancy, anchor_labels, mask, loss_config)
-  alone = losses.occupancy_loss(tuple(o[:, :1] for o in occupancy), anchor_labels[:, :1], mask[:, :1], loss_config)
+  both = pyramid.occupancy_loss(occupancy, anchor_labels, mask, loss_config)
+  alone = pyramid.occupancy_loss(tuple(o[:, :1] for o in occupancy), anchor_labels[:, :1], mask[:, :1], loss_config)
   np.testing.assert_allclose(both, alone, rtol=1e-6)
   depth_logits = jnp.asarray(rng.normal(size=(1, 2, 1, 2, 2, 5)), jnp.float32)
   depth_targets = jnp.asarray(rng.integers(-1, 5, size=(1, 2, 1, 2, 2)), jnp.int32)
@@ -184,12 +187,12 @@ def test_single_terms_are_each_present_agents_detection_loss_averaged(loss_confi
   # The absent third slot holds garbage predictions and targets.
   out["single_cls_logits"] = out["single_cls_logits"].at[:, 2].set(jnp.asarray(rng.normal(size=(1, 2, 2, 2)) * 50))
   mask = jnp.array([[True, True, False]])
-  terms = losses.single_terms(out, targets, mask, loss_config)
-  each = [losses.detection_terms(o, t, loss_config) for o, t in agents[:2]]
+  terms = v2vnet.single_terms(out, targets, mask, loss_config)
+  each = [head_losses.detection_terms(o, t, loss_config) for o, t in agents[:2]]
   for name in ("cls", "reg", "dir"):
     np.testing.assert_allclose(terms[name], (each[0][name] + each[1][name]) / 2, rtol=1e-6)
   with pytest.raises(ValueError, match="anchor grid"):
-    losses.single_terms(out, {**targets, "labels": targets["labels"][:, :, :1]}, mask, loss_config)
+    v2vnet.single_terms(out, {**targets, "labels": targets["labels"][:, :, :1]}, mask, loss_config)
 
 
 def test_own_frame_boxes_put_a_uavs_boxes_at_the_vehicles_height():

@@ -24,15 +24,16 @@ import dataclasses
 from typing import Callable, Mapping, Sequence
 
 import flax.linen as nn
+import flax.struct
 import jax
 import ml_collections
 
 AuxLoss = Callable[["dict", "AgentTargets", ml_collections.ConfigDict, ml_collections.ConfigDict], Mapping]
 
 
-@dataclasses.dataclass(frozen=True)
+@flax.struct.dataclass
 class AgentTargets:
-  """Each agent's anchor targets of its own boxes, in its own frame, for per-agent heads.
+  """Each agent's anchor targets of its own boxes, in its own frame, for per-agent heads (a pytree).
 
   Attributes:
     targets: `gair_jax.models.anchors.assign_targets` per agent: ``labels (B, N, Hf, Wf, A)``
