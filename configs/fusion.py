@@ -11,7 +11,8 @@ import ml_collections
 
 from gair_jax.models import fusion
 
-NAMES = ("v2vnet", "v2xvit", "cobevt", "where2comm")
+# Every fusion module of gair_jax/models/fusion/ but ours (Pyramid Fusion, set in configs/model.py).
+NAMES = tuple(name for name in fusion.NAMES if name != "pyramid")
 VARIANTS = fusion.VARIANTS
 
 

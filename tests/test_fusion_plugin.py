@@ -78,7 +78,9 @@ def test_every_registered_fusion_keeps_the_plugin_contract(name):
   module = spec.module(config, False)
 
   def forward(features, mask, theta, kind):
-    variables = module.init({"params": jax.random.key(0), "dropout": jax.random.key(1)}, features, mask, theta, kind, False)
+    variables = module.init(
+      {"params": jax.random.key(0), "dropout": jax.random.key(1)}, features, mask, theta, kind, False
+    )
     return module.apply(variables, features, mask, theta, kind, False)
 
   fused, aux = jax.eval_shape(forward, *_inputs())

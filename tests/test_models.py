@@ -166,8 +166,10 @@ def test_module_output_shapes(tiny):
     )
     theta = warp.pairwise_affine(agent_to_ego, (51.2, 51.2))
     kinds = jnp.zeros(fields[-1].shape, jnp.int32)
-    fused, aux = fusion.get("pyramid").module(cfg.fusion).apply(
-      sub_variables(variables, "fusion"), bev, fields[-1], theta, kinds, train=False
+    fused, aux = (
+      fusion.get("pyramid")
+      .module(cfg.fusion)
+      .apply(sub_variables(variables, "fusion"), bev, fields[-1], theta, kinds, train=False)
     )
     shrunk = head.Shrink(cfg.shrink.channels).apply(sub_variables(variables, "shrink"), fused)
     heads = head.AnchorHead(2).apply(sub_variables(variables, "head"), shrunk)

@@ -48,6 +48,7 @@ def calibrate_tz(reg: Array, delta_z: Array, anchors: Array) -> Array:
   t_z = reg[..., _Z] - delta_z[:, None, None, None] / anchors[..., 5]
   return reg.at[..., _Z].set(t_z)
 
+
 def z_align_loss(reg: Array, reg_targets: Array, labels: Array, anchors: Array) -> Array:
   """`L_z_align = mean_{positives} |z_pred - z_gt|` in metres (§III-D).
 
@@ -90,6 +91,7 @@ def depth_loss(
   targets = jnp.where(valid, depth_targets, -1)
   loss = head_losses.softmax_focal_loss(depth_logits, targets, loss_config.depth_alpha, loss_config.depth_gamma)
   return jnp.sum(loss) / jnp.maximum(jnp.sum(valid), 1.0)
+
 
 # ------------------------------------------------------------------ the total
 def _assign(anchors: Array, boxes: Array, mask: Array, model_config) -> dict[str, Array]:

@@ -162,9 +162,7 @@ class CoBEVTFusion(backbone.BaselineFusion):
       raise ValueError(f"model.fusion (cobevt): {n} agent slots exceed agent_size {cfg.agent_size}")
     dim = cfg.shrink.dims[-1]
     if dim % cfg.dim_head:
-      raise ValueError(
-        f"model.fusion (cobevt): shrink.dims[-1] {dim} is not a multiple of dim_head {cfg.dim_head}"
-      )
+      raise ValueError(f"model.fusion (cobevt): shrink.dims[-1] {dim} is not a multiple of dim_head {cfg.dim_head}")
     backbone.check_grid(cfg, height, width, cfg.window)
     features = backbone.mask_absent(features, agent_mask)
     x = self.agent_backbone(train)(features.reshape((b * n,) + features.shape[2:]), agent_mask.reshape(-1))
