@@ -2,10 +2,11 @@
 
 Every term follows HEAL / OpenCOOD (`point_pillar_pyramid_loss`,
 `point_pillar_depth_loss`) or the OpenCOOD-Air paper (§III-D); every weight is
-a `config.loss` field. The fused output's head losses are
-`gair_jax.models.head_losses`'; the fusion's own terms (Pyramid Fusion's
-occupancy, ...) are the auxiliary losses its plug-in declares
-(`gair_jax.models.fusion.Fusion.aux_losses`), summed here. `compute_losses` is pure jnp: target assignment runs
+a `config.loss` field. The head's terms are `gair_jax.models.head_losses`;
+the fusion's own terms (Pyramid Fusion's occupancy, Where2comm's confidence,
+V2VNet's single heads) are the auxiliary losses its plug-in declares
+(`gair_jax.models.fusion.Fusion.aux_losses`), which `compute_losses` adds
+without knowing them. `compute_losses` is pure jnp: target assignment runs
 inside the jitted step from the padded ground truth and its masks (vmapped
 over the batch), so one compiled program serves every frame.
 

@@ -128,8 +128,8 @@ def _pool(mask: jax.Array, window: int, reduce_fn) -> jax.Array:
   if window == 1:
     return mask
   *lead, h, w = mask.shape
-  blocks = mask.reshape(*lead, h // window, window, w // window, window)
-  return reduce_fn(blocks, axis=(-3, -1))
+  cells = mask.reshape(*lead, h // window, window, w // window, window)
+  return reduce_fn(cells, axis=(-3, -1))
 
 
 def occupancy_labels(anchor_labels: jax.Array, level_shape: tuple[int, int]) -> jax.Array:
