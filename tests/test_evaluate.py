@@ -142,9 +142,9 @@ def tiny_checkpoint(tmp_path_factory):
   """
   import jax
   from flax import traverse_util
+  from gair_jax import checkpoint
   from gair_jax import models
   from gair_jax.data import synthetic
-  from gair_jax import checkpoint
 
   config = _eval_config(tmp_path_factory.mktemp("no_data"))
   batch = synthetic.synthetic_batch(config, 1)
