@@ -154,7 +154,7 @@ def single_head_terms(
   fusion_config: ml_collections.ConfigDict,
   loss_config: ml_collections.ConfigDict,
 ) -> dict[str, jax.Array]:
-  """The auxiliary loss (with ``supervise_single``): ``{cls,reg,dir}_single``, each at its ``loss.{cls,reg,dir}_weight``."""
+  """The auxiliary loss (with ``supervise_single``): ``{cls,reg,dir}_single`` at ``loss.{cls,reg,dir}_weight``."""
   if not fusion_config.supervise_single:
     return {}
   single = single_terms(out, agent_targets.targets, agent_targets.mask.astype(bool), loss_config)
