@@ -5,7 +5,7 @@ pipeline batch (docs/data_format.md §3) for `config.data` and
 `config.lidar_range`: random images and depths, cameras placed as OPV2V's
 (`geometry.camera_to_agent` of their world `cords`), agents at fixed poses
 around the ego, and a few ground-truth boxes on the ground in every agent's
-frame. Tests, benchmarks and `models.param_count` build their batches with it,
+frame. Tests, benchmarks and `gair_jax.param_count` build their batches with it,
 and training with `data.source = 'synthetic'` repeats one of them
 (`synthetic_dataset`, maxtext's `dataset_type=synthetic`): a smoke run that
 needs no dataset. These are random tensors, not the rendered scenes of

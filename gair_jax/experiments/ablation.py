@@ -23,6 +23,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from configs.experiments import ablation as ablation_config
+from gair_jax import checkpoint
 from gair_jax import demo as demo_lib
 from gair_jax.data import pipeline
 from gair_jax.evaluate import evaluate as evaluate_lib
@@ -37,7 +38,6 @@ from gair_jax.experiments.tables import METRICS
 from gair_jax.models import cdsc as cdsc_lib
 from gair_jax.models import opencood_air
 from gair_jax.models import warp
-from gair_jax.train import checkpoint
 from gair_jax.train import training_logs
 
 COMBINATION = "v2v2u"  # every cell is evaluated with ours' 3 V + 2 U

@@ -21,6 +21,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from configs import common
+from gair_jax import checkpoint
 from gair_jax import demo as demo_lib
 from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.experiments import figures
@@ -29,7 +30,6 @@ from gair_jax.experiments import study
 from gair_jax.experiments import table2
 from gair_jax.experiments import tables
 from gair_jax.models import compressor
-from gair_jax.train import checkpoint
 from gair_jax.train import train as train_lib
 from gair_jax.train import training_logs
 

@@ -28,6 +28,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from configs.experiments import table2 as table2_config
+from gair_jax import checkpoint
 from gair_jax import demo as demo_lib
 from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.experiments import carry
@@ -36,7 +37,6 @@ from gair_jax.experiments import paper
 from gair_jax.experiments import records as records_lib
 from gair_jax.experiments import study
 from gair_jax.experiments import tables
-from gair_jax.train import checkpoint
 from gair_jax.train import preemption
 from gair_jax.train import train as train_lib
 from gair_jax.train import training_logs
