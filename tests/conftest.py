@@ -4,6 +4,12 @@
 `tiny_tfds` is the `opv2v_air` TFDS build of it. Both are made once per
 pytest session and shared read-only by every test that asks for them.
 
+Two tiers: `@pytest.mark.slow` marks the end-to-end tests (those that train a
+model, run a study on the tiny Table II workdir, the demo's CLI or several
+processes); `pytest -m "not slow"` runs the others, the unit tests, and `pytest`
+runs both. A test that uses `tiny_table2` without the mark is refused at
+collection, so the fast tier never waits for that fixture.
+
 While developing, `GAIR_TEST_CACHE=DIR pytest ...` keeps `tiny_raw`, `tiny_tfds`
 and `tiny_table2` in DIR and reuses them in later sessions (delete DIR after
 changing the generator, the model or the training); CI never sets it.
@@ -91,6 +97,8 @@ def _cached(name: str, tmp_path_factory):
 
 
 _TINY_TABLE2_GROUP = "tiny_table2"
+# The fixtures that build (or copy) the tiny Table II workdir: only `slow` tests may use them.
+_TABLE2_FIXTURES = {"tiny_table2", "copy_tiny_table2"}
 # Modules that compile whole-model trainings (one to four minutes each on 2 cores), longest first: they start
 # right after the tiny Table II group, so that no worker gets one of them last while the others idle.
 _LONG_MODULES = (
@@ -115,11 +123,14 @@ def pytest_collection_modifyitems(config, items):
   every method), then `_LONG_MODULES`, then the rest in file order.
   """
   del config
-  table2_modules = {
-    item.module.__name__
-    for item in items
-    if {"tiny_table2", "copy_tiny_table2"} & set(getattr(item, "fixturenames", ()))
-  }
+  table2_users = [item for item in items if _TABLE2_FIXTURES & set(getattr(item, "fixturenames", ()))]
+  unmarked = [item.nodeid for item in table2_users if item.get_closest_marker("slow") is None]
+  if unmarked:
+    raise pytest.UsageError(
+      "these tests use the tiny Table II workdir (tiny_table2, minutes to build) without @pytest.mark.slow, "
+      f"which keeps it out of `pytest -m 'not slow'`: {', '.join(unmarked)}"
+    )
+  table2_modules = {item.module.__name__ for item in table2_users}
   for item in items:
     module = item.module.__name__
     item.add_marker(pytest.mark.xdist_group(_TINY_TABLE2_GROUP if module in table2_modules else module))

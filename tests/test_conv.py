@@ -157,6 +157,7 @@ def test_auto_is_gemm_on_cpu_and_unknown_names_are_refused():
       pass
 
 
+@pytest.mark.slow
 def test_whole_model_loss_and_gradients_do_not_depend_on_the_implementation():
   """Tiny stage-2 model (UAV encoder, CDSC, pyramid, head: every conv kind), loss + gradient."""
   config = stage2.get_config("tiny")

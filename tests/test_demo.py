@@ -34,6 +34,7 @@ def demo_run(tmp_path_factory):
   return workdir, _run_demo(workdir)
 
 
+@pytest.mark.slow
 def test_every_step_ran_and_wrote_its_outputs(demo_run):
   workdir, stdout = demo_run
   for step in STEPS:
@@ -49,6 +50,7 @@ def test_every_step_ran_and_wrote_its_outputs(demo_run):
     assert results["agents"]["max_uavs"] == uavs
 
 
+@pytest.mark.slow
 def test_report_links_existing_pictures(demo_run):
   workdir, _ = demo_run
   report = (workdir / "report.md").read_text()
@@ -60,6 +62,7 @@ def test_report_links_existing_pictures(demo_run):
     assert png.exists() and png.stat().st_size > 1000, link
 
 
+@pytest.mark.slow
 def test_second_run_skips_finished_steps(demo_run):
   workdir, _ = demo_run
   stdout = _run_demo(workdir)

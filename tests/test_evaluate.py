@@ -165,6 +165,7 @@ def tiny_checkpoint(tmp_path_factory):
   return workdir
 
 
+@pytest.mark.slow
 def test_evaluate_end_to_end(tiny_checkpoint, tiny_tfds, tmp_path):
   import json
   import PIL.Image

@@ -26,6 +26,7 @@ def _bits_equal(a, b) -> bool:
   return len(leaves_a) == len(leaves_b) and all(np.array_equal(x, y) for x, y in zip(leaves_a, leaves_b))
 
 
+@pytest.mark.slow
 def test_ablation_tiny_runs_every_cell_and_resumes(tiny_tfds, copy_tiny_table2):
   workdir = copy_tiny_table2
   config = ablation_config.get_config("tiny")

@@ -96,6 +96,7 @@ def test_config_checks_name_the_field():
     agents_lib.Agents(config, "unused")
 
 
+@pytest.mark.slow
 def test_agents_tiny_same_frames_every_cell_and_resumes(tiny_tfds, copy_tiny_table2):
   """Every cell on the same frames and boxes, a masked slot as a removed one; a rerun evaluates nothing."""
   import jax

@@ -35,6 +35,7 @@ def test_config_checks_name_the_field(tmp_path):
       bandwidth_lib.Bandwidth(bad, tmp_path)
 
 
+@pytest.mark.slow
 def test_bandwidth_tiny_sends_less_above_a_higher_threshold_and_resumes(tiny_tfds, copy_tiny_table2):
   """Each threshold evaluated on the same frames, fewer bytes above a higher one; a rerun evaluates
   nothing; the table comes back from the record alone."""

@@ -31,6 +31,7 @@ def _flat(tree) -> dict:
   return traverse_util.flatten_dict(tree, sep="/")
 
 
+@pytest.mark.slow
 def test_compression_tiny_writes_table_iv_and_resumes(study):
   config, workdir, markdown = study
   assert markdown == workdir / "compression.md"

@@ -100,6 +100,7 @@ def test_runs_evaluate_sigma_zero_once_and_config_checks_name_the_field(tmp_path
       pose_noise_lib.PoseNoise(bad, tmp_path)
 
 
+@pytest.mark.slow
 def test_pose_noise_tiny_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
   """Every method at every (sigma, seed), the draws shared, a table, a plot; a rerun evaluates nothing."""
 
@@ -137,6 +138,7 @@ def test_pose_noise_tiny_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
   assert json.loads((workdir / "pose_noise.json").read_text()) == data
 
 
+@pytest.mark.slow
 def test_each_method_is_recorded_before_the_next_one_trains(tiny_tfds, copy_tiny_table2, monkeypatch):
   """A training that stops (CoBEVT's, here) keeps the pose-noise records of the methods before it."""
   workdir = copy_tiny_table2

@@ -16,6 +16,7 @@ def _stamps(workdir) -> dict:
   return {p: p.stat().st_mtime_ns for pattern in OUTPUTS for p in workdir.glob(pattern)}
 
 
+@pytest.mark.slow
 def test_selection_tiny_scores_every_candidate_on_validate_and_resumes(tiny_tfds, copy_tiny_table2):
   workdir = copy_tiny_table2
   config = selection_config.get_config("tiny")

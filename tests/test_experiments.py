@@ -15,6 +15,7 @@ from gair_jax.train import preemption
 from gair_jax.train import train
 
 
+@pytest.mark.slow
 def test_table2_tiny_runs_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
   """The session's `tiny_table2` run (conftest) wrote a row per method; a rerun on a copy trains nothing."""
   workdir = copy_tiny_table2
@@ -48,6 +49,7 @@ def test_table2_tiny_runs_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
   assert {p: p.stat().st_mtime_ns for p in workdir.glob("**/summary.json")} == stamps
 
 
+@pytest.mark.slow
 def test_table2_is_written_from_its_records_once_the_checkpoints_are_gone(tiny_tfds, copy_tiny_table2):
   """A workdir whose every method is recorded needs no checkpoint; a changed budget names record and field."""
   workdir = copy_tiny_table2
@@ -67,6 +69,7 @@ def test_table2_is_written_from_its_records_once_the_checkpoints_are_gone(tiny_t
     table2.run(config, workdir)
 
 
+@pytest.mark.slow
 def test_an_interrupted_baseline_is_carried_and_resumes_in_a_fresh_workdir(tiny_tfds, copy_tiny_table2, monkeypatch):
   """SIGTERM during HEAL's training carries its checkpoint beside the records; a new workdir resumes from it."""
   workdir = copy_tiny_table2

@@ -103,6 +103,7 @@ def _assert_same_losses(got: dict, want: dict, steps) -> None:
       np.testing.assert_allclose(got[step][name], want[step][name], rtol=1e-5, atol=1e-7, err_msg=f"step {step} {name}")
 
 
+@pytest.mark.slow
 def test_workers_ran(workers):
   out, outcome = workers
   assert outcome["single"][0] == 0, outcome["single"][1][-3000:]
@@ -113,6 +114,7 @@ def test_workers_ran(workers):
   assert single["devices"] == 2 and single["processes"] == 1
 
 
+@pytest.mark.slow
 def test_two_processes_train_as_one_process_with_two_devices(workers):
   out, _ = workers
   single, pair = _losses(out / "single"), _losses(out / "pair")
@@ -121,6 +123,7 @@ def test_two_processes_train_as_one_process_with_two_devices(workers):
   assert single[1]["total"] != single[3]["total"]
 
 
+@pytest.mark.slow
 def test_each_side_resumes_from_the_others_checkpoint(workers):
   out, _ = workers
   single = _losses(out / "single")  # uninterrupted 1 .. 5
@@ -130,6 +133,7 @@ def test_each_side_resumes_from_the_others_checkpoint(workers):
   _assert_same_losses(pair_from_single, single, steps=[4, 5])
 
 
+@pytest.mark.slow
 def test_sigterm_to_one_process_stops_both_at_the_same_saved_step(workers):
   out, _ = workers
   for process_id, signal_number in ((0, None), (1, 15)):
@@ -141,6 +145,7 @@ def test_sigterm_to_one_process_stops_both_at_the_same_saved_step(workers):
   assert steps == [4, 5]
 
 
+@pytest.mark.slow
 def test_evaluation_refuses_several_processes(workers):
   out, _ = workers
   for process_id in (0, 1):
@@ -148,6 +153,7 @@ def test_evaluation_refuses_several_processes(workers):
     assert f"process {process_id} of 2" in message and "python -m gair_jax.evaluate" in message
 
 
+@pytest.mark.slow
 def test_missing_coordinator_names_the_config_fields(workers):
   out, _ = workers
   message = _result(out, "single_0")["missing_coordinator_error"]
@@ -156,6 +162,7 @@ def test_missing_coordinator_names_the_config_fields(workers):
     assert field in message
 
 
+@pytest.mark.slow
 def test_a_dead_peer_ends_the_other_process_with_a_message(workers):
   out, outcome = workers
   died_at = _result(out, "pair_1")["died_at"]

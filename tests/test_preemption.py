@@ -63,6 +63,7 @@ def uninterrupted(tiny_tfds, tmp_path_factory):
   return workdir
 
 
+@pytest.mark.slow
 def test_checkpoints_by_wall_time(uninterrupted):
   # checkpoint_every=1000 saves only the last step; the clock saved step 3 as well.
   assert _checkpoint_steps(uninterrupted) == [STEPS - 1, STEPS]
@@ -70,6 +71,7 @@ def test_checkpoints_by_wall_time(uninterrupted):
     preemption.CheckpointClock(-1.0)
 
 
+@pytest.mark.slow
 def test_sigterm_saves_the_current_step_and_resume_matches(uninterrupted, tiny_tfds, tmp_path, monkeypatch):
   config = _tiny(tiny_tfds)
   before = signal.getsignal(signal.SIGTERM)  # what the session had (other tests' libraries may set one)
@@ -95,6 +97,7 @@ def test_sigterm_saves_the_current_step_and_resume_matches(uninterrupted, tiny_t
     np.testing.assert_allclose(got_vars[path], value, rtol=1e-5, atol=1e-7, err_msg=path)
 
 
+@pytest.mark.slow
 def test_sigint_saves_the_current_step(tiny_tfds, tmp_path, monkeypatch):
   before = signal.getsignal(signal.SIGINT)  # what the session had (other tests' libraries may set one)
   _signal_at_call(monkeypatch, signal.SIGINT, call=2)  # during step 1

@@ -149,6 +149,7 @@ def stage2_run(tiny_tfds, stage1_run, device_runs, tmp_path_factory):
   return config, workdir, train.train(config, workdir)
 
 
+@pytest.mark.slow
 def test_stage1_writes_logs_checkpoints_and_summary(stage1_run):
   _, workdir, summary = stage1_run
   saved = json.loads((workdir / "summary.json").read_text())
@@ -167,6 +168,7 @@ def test_stage1_writes_logs_checkpoints_and_summary(stage1_run):
   assert summary == saved
 
 
+@pytest.mark.slow
 def test_resumed_run_matches_uninterrupted_run(stage1_run, tmp_path):
   config, full_dir, _ = stage1_run
   half = _tiny(stage1_config_lib, config.data.data_dir, steps=STAGE1_STEPS // 2, checkpoint_every=2)
@@ -185,6 +187,7 @@ def test_resumed_run_matches_uninterrupted_run(stage1_run, tmp_path):
       np.testing.assert_allclose(got[name], value, rtol=1e-5, atol=1e-7, err_msg=f"step {want['step']} {name}")
 
 
+@pytest.mark.slow
 def test_one_batch_overfits(stage1_run):
   config, _, summary = stage1_run
   compiled = train.compiled_for(config, summary["steps_per_epoch"], train.make_mesh())
@@ -207,6 +210,7 @@ def test_one_batch_overfits(stage1_run):
     assert last[name] <= 0.2 * first[name], (name, first, last)
 
 
+@pytest.mark.slow
 def test_non_finite_loss_stops_and_keeps_last_good_checkpoint(stage1_run, tmp_path, monkeypatch):
   config, _, summary = stage1_run
   compiled = train.compiled_for(config, summary["steps_per_epoch"], train.make_mesh())  # the one train() uses
@@ -233,6 +237,7 @@ def test_stage2_requires_a_stage1_checkpoint(tiny_tfds, tmp_path):
     train.train(config, tmp_path / "stage2")
 
 
+@pytest.mark.slow
 def test_stage2_freezes_fusion_and_trains_uav_path(stage1_run, stage2_run):
   _, stage1_dir, _ = stage1_run
   config, stage2_dir, summary = stage2_run
@@ -268,6 +273,7 @@ def test_stage2_freezes_fusion_and_trains_uav_path(stage1_run, stage2_run):
     assert any(not np.array_equal(init[p], trained[p]) for p in init), group
 
 
+@pytest.mark.slow
 def test_offset_loss_gradient_reaches_cdsc_and_uav_encoder(stage2_run):
   config, workdir, summary = stage2_run
   compiled = train.compiled_for(config, summary["steps_per_epoch"], train.make_mesh())
@@ -287,6 +293,7 @@ def test_offset_loss_gradient_reaches_cdsc_and_uav_encoder(stage2_run):
   assert norms["fusion"] == 0 and norms["head"] == 0, norms
 
 
+@pytest.mark.slow
 def test_merge_takes_each_path_from_its_stage(stage1_run, stage2_run, tmp_path):
   _, stage1_dir, _ = stage1_run
   _, stage2_dir, _ = stage2_run
@@ -317,6 +324,7 @@ def test_merge_takes_each_path_from_its_stage(stage1_run, stage2_run, tmp_path):
   assert out["occupancy"][0].shape[1] == 5
 
 
+@pytest.mark.slow
 def test_data_parallel_step_matches_single_device_loss_and_batch_stats(device_runs):
   runs = device_runs()
   one, four = runs[1], runs[4]
@@ -328,6 +336,7 @@ def test_data_parallel_step_matches_single_device_loss_and_batch_stats(device_ru
     np.testing.assert_allclose(four[name], one[name], rtol=1e-5, atol=1e-6, err_msg=name)
 
 
+@pytest.mark.slow
 def test_data_parallel_step_matches_single_device_gradients_and_params(device_runs):
   runs = device_runs()
   one, four = runs[1], runs[4]
@@ -377,6 +386,7 @@ def test_schedule_check_allows_lengthening_before_a_decay_and_refuses_a_moved_de
     train_state.check_schedule_matches(saved, 10, by_epochs, 10, done_steps=60, where="ckpt")
 
 
+@pytest.mark.slow
 def test_resuming_with_a_schedule_that_moved_a_taken_decay_is_refused(stage1_run, tmp_path):
   config, workdir, _ = stage1_run
   shutil.copytree(workdir / "checkpoints", tmp_path / "checkpoints")

@@ -10,6 +10,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from configs import stage1
 from gair_jax.data.synthetic import synthetic_batch
@@ -25,6 +26,7 @@ def _tiny_config(dtype: str):
   return config
 
 
+@pytest.mark.slow
 def test_bfloat16_step_keeps_float32_state_and_close_loss():
   mesh = train.make_mesh()
   variables, results = None, {}

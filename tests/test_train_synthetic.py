@@ -29,6 +29,7 @@ def _synthetic(config_lib, missing_data_dir):
   return config
 
 
+@pytest.mark.slow
 def test_two_steps_of_each_stage_without_a_dataset(tmp_path):
   missing = tmp_path / "no_dataset"
   stage1 = train.train(_synthetic(stage1_config_lib, missing), tmp_path / "stage1")
@@ -60,6 +61,7 @@ def xla_default_passes():
   jax.config.update("jax_disable_most_optimizations", before)
 
 
+@pytest.mark.slow
 @pytest.mark.usefixtures("xla_default_passes")
 def test_train_step_without_xla_optimizations_gives_the_same_loss_and_gradient_norm(tmp_path):
   runs = {}
