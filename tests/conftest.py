@@ -4,10 +4,10 @@
 `tiny_tfds` is the `opv2v_air` TFDS build of it. Both are made once per
 pytest session and shared read-only by every test that asks for them.
 
-Two tiers: `@pytest.mark.slow` marks the end-to-end tests (those that train a
-model, run a study on the tiny Table II workdir, the demo's CLI or several
-processes); `pytest -m "not slow"` runs the others, the unit tests, and `pytest`
-runs both. A test that uses `tiny_table2` without the mark is refused at
+Two tiers: `@pytest.mark.slow` marks the end-to-end and long tests (those that
+train a model, run a study on the tiny Table II workdir, the demo's CLI or
+several processes, compile the whole model to check one feature of it, or fuzz);
+`pytest -m "not slow"` runs the others, the unit tests, and `pytest` runs both. A test that uses `tiny_table2` without the mark is refused at
 collection, so the fast tier never waits for that fixture.
 
 While developing, `GAIR_TEST_CACHE=DIR pytest ...` keeps `tiny_raw`, `tiny_tfds`

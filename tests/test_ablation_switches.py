@@ -144,6 +144,7 @@ def test_rescale_keeps_the_extent():
   np.testing.assert_allclose(np.asarray(cdsc.rescale(jnp.ones((2, 4, 4, 3)), 2.0)), 1.0, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_without_cdsc_the_fusion_gets_the_resampled_encoder_map():
   """The tiny UAV grid is 2x coarser (lambda = 2): the fusion's UAV input is the encoder map, bilinearly upsampled."""
   config = _stage2_config(False, False)

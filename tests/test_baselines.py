@@ -56,6 +56,7 @@ def test_baseline_model_and_losses_trace_with_uavs_as_pseudo_vehicles(name):
   assert terms["total"].shape == ()
 
 
+@pytest.mark.slow
 def test_pseudo_vehicles_share_the_vehicle_encoders_batch_statistics():
   """Vehicles and UAVs go through the vehicle encoder in one pass: one set of BatchNorm statistics.
 

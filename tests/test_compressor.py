@@ -145,6 +145,7 @@ def test_compressor_group_and_errors_name_the_field():
   assert _param_shapes(control, batch)["params"]["compressor"]["encoder"]["conv"]["kernel"] == (3, 3, 16, 16)
 
 
+@pytest.mark.slow
 def test_model_compresses_collaborators_only():
   """Same variables with and without the compressor: equal outputs when only the ego is valid, else not."""
   ego_only, team = _batch((True, False), (False,)), _batch((True, True), (True,))
@@ -213,6 +214,7 @@ def _flops(lowered) -> float:
   return float((analysis[0] if isinstance(analysis, (list, tuple)) else analysis)["flops"])
 
 
+@pytest.mark.slow
 def test_frozen_encoders_cost_no_backward():
   """The loss gradient of the compressor alone has far fewer FLOPs than the gradient of every group (lowered HLO)."""
   model_config = _model_config(4)

@@ -226,6 +226,7 @@ def _byte_mutations(rng: np.random.Generator, data: bytes) -> tuple[str, bytes]:
   return str(kind), bytes(out)
 
 
+@pytest.mark.slow
 def test_fuzzed_inputs_raise_only_data_error(opv2v_carla24, tmp_path):
   """Damaged bytes of every kind of file and wrong types in every yaml field give DataError or a frame."""
   root = tmp_path / "raw"
