@@ -53,10 +53,32 @@ def vehicle_camera_cords(actor_pose: np.ndarray, vehicle_height: float) -> np.nd
   return np.array(cords)
 
 
+UAV_CAMERA_MOUNT = np.array([0.0, 0.0, 0.0, 0.0, 0.0, -90.0])  # nadir, image top toward the UAV's nose
+
+
 def uav_camera_cords(uav_pose: np.ndarray) -> np.ndarray:
-  """World `cords` ``(1, 6)`` of a UAV's nadir camera (pitch -90, image top toward the UAV's heading)."""
-  x, y, z, _, yaw, _ = np.asarray(uav_pose, dtype=np.float64)
-  return np.array([[x, y, z, 0.0, yaw, -90.0]])
+  """World `cords` ``(1, 6)`` of a UAV's camera, fixed to its body looking down (`UAV_CAMERA_MOUNT`).
+
+  A level UAV's camera has pitch -90 and the UAV's yaw; a UAV that rolls or
+  pitches tilts its camera with it, so ``camera_to_agent(cords, uav_pose)`` is
+  the mount for every attitude.
+  """
+  world_from_cam = geometry.pose_to_matrix(uav_pose) @ geometry.pose_to_matrix(UAV_CAMERA_MOUNT)
+  return matrix_to_pose(world_from_cam)[None]
+
+
+def matrix_to_pose(matrix: np.ndarray) -> np.ndarray:
+  """``(6,)`` pose ``[x, y, z, roll, yaw, pitch]`` (m, deg) of a ``(4, 4)`` rigid transform; inverts
+  `geometry.pose_to_matrix`. At pitch +-90 (gimbal lock) roll is set to 0 and the yaw takes the whole turn."""
+  m = np.asarray(matrix, dtype=np.float64)
+  pitch = np.arcsin(np.clip(m[2, 0], -1.0, 1.0))
+  if np.hypot(m[0, 0], m[1, 0]) < 1e-9:
+    roll = 0.0
+    yaw = np.arctan2(-m[0, 1], m[1, 1])
+  else:
+    yaw = np.arctan2(m[1, 0], m[0, 0])
+    roll = np.arctan2(-m[2, 1], m[2, 2])
+  return np.array([m[0, 3], m[1, 3], m[2, 3], np.rad2deg(roll), np.rad2deg(yaw), np.rad2deg(pitch)])
 
 
 @functools.lru_cache(maxsize=8)

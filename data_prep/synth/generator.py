@@ -4,6 +4,10 @@ One scenario = one town, its traffic, its sun, its CAVs and UAVs, rendered at
 10 Hz. Every scenario has its own random stream, seeded from
 ``(seed, split, index)``, so splits never share a town and reruns are
 byte-identical. See docs/synthetic_scenes.md.
+
+`WORLD_VERSION` names what the world contains; every ``data_protocol.yaml``
+records it, and it changes whenever the generator would draw a different world
+from the same seed (so numbers from two worlds can be told apart).
 """
 
 from __future__ import annotations
@@ -23,12 +27,16 @@ from data_prep.synth import camera as camera_lib
 from data_prep.synth import lidar as lidar_lib
 from data_prep.synth import presets
 from data_prep.synth import renderer
+from data_prep.synth import summary
 from data_prep.synth import town as town_lib
 from data_prep.synth import traffic as traffic_lib
 from data_prep.synth import visibility
 from data_prep.synth import writer
 from gair_jax import geometry
 
+# 1: the axis-aligned street grid, level UAVs at a fixed 50 m. 2: streets at any heading, bends and angled
+# lots, trees and carports over cars, UAVs that tilt, bob and may change altitude, a heading rule and presence.
+WORLD_VERSION = 2
 SPLITS = ("train", "validate", "test")
 FRAME_PERIOD_S = 0.1
 FIRST_TIMESTAMP = 68
@@ -77,8 +85,10 @@ def generate(preset: str, out_dir, seed: int = 0, *, progress: bool = False, wor
     **overrides: `presets.SynthConfig` fields to change.
 
   Returns:
-    ``{split: {'scenarios', 'frames', 'agent_frames', 'bytes', 'seconds'}, 'total': {...}}``;
-    ``seconds`` is the rendering time of the split's scenarios, summed over workers.
+    ``{split: {'scenarios', 'frames', 'agent_frames', 'bytes', 'seconds', 'counts', 'shares'},
+    'total': {...}, 'world_version': WORLD_VERSION}``; ``seconds`` is the rendering time of the split's
+    scenarios, summed over workers; ``counts`` and ``shares`` are `summary`'s (off-grid headings, objects
+    seen only by vehicles / only by UAVs, UAV presence).
   """
   cfg = presets.get_config(preset, **overrides)
   out = pathlib.Path(out_dir)
@@ -102,17 +112,27 @@ def generate(preset: str, out_dir, seed: int = 0, *, progress: bool = False, wor
         seconds[futures[future].final] = future.result()
         bar.update(cfg.timestamps)
   bar.close()
-  stats = {s: dict(scenarios=0, frames=0, agent_frames=0, bytes=0, seconds=0.0) for s in SPLITS}
+  totals = ("scenarios", "frames", "agent_frames", "bytes", "seconds")
+  stats = {
+    s: dict(scenarios=0, frames=0, agent_frames=0, bytes=0, seconds=0.0, counts=summary.empty_counts()) for s in SPLITS
+  }
   for job in jobs:
     with open(job.final / "data_protocol.yaml") as f:
-      protocol = yaml.safe_load(f)
+      protocol = yaml.load(f, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
     s = stats[job.split]
     s["scenarios"] += 1
     s["frames"] += protocol["num_timestamps"]
-    s["agent_frames"] += protocol["num_timestamps"] * len(protocol["agents"])
+    s["agent_frames"] += protocol["statistics"]["agent_frames"]
     s["bytes"] += writer.folder_bytes(job.final)
     s["seconds"] += seconds[job.final]
-  stats["total"] = {key: sum(stats[s][key] for s in SPLITS) for key in stats["train"]}
+    summary.add_counts(s["counts"], protocol["statistics"])
+  stats["total"] = {key: sum(stats[s][key] for s in SPLITS) for key in totals}
+  stats["total"]["counts"] = summary.empty_counts()
+  for split in SPLITS:
+    summary.add_counts(stats["total"]["counts"], stats[split]["counts"])
+  for entry in (*(stats[s] for s in SPLITS), stats["total"]):
+    entry["shares"] = summary.shares(entry["counts"])
+  stats["world_version"] = WORLD_VERSION
   return stats
 
 
@@ -144,14 +164,20 @@ def _round_pose(pose) -> np.ndarray:
 
 @dataclasses.dataclass(frozen=True)
 class World:
-  """One scenario's static content and motion: town, traffic, agents and sun."""
+  """One scenario's static content and motion: town, traffic, agents and sun.
+
+  Attributes:
+    uav_present: ``(num_uavs, timestamps)`` bool, whether each UAV is in each frame (`SynthConfig.uav_presence`).
+  """
 
   cfg: presets.SynthConfig
   town: town_lib.Town
   traffic: traffic_lib.Traffic
   cav_index: np.ndarray
   uav_plans: list
+  uav_present: np.ndarray
   lighting: renderer.Lighting
+  static: renderer.Solids
   static_shadows: renderer.ShadowMap
 
   @property
@@ -161,21 +187,22 @@ class World:
     return dict(zip(ids, kinds))
 
   def scene(self, t: float) -> renderer.Scene:
-    """Every building and vehicle at time t (s), with their shadows."""
+    """Every building, prop and vehicle at time t (s), with their shadows."""
     boxes = self.traffic.boxes_world(t)
     return renderer.Scene(
       town=self.town,
-      solids=renderer.make_solids(self.town.buildings, boxes, self.traffic.colors, self.traffic.ids),
+      solids=renderer.make_solids(self.static, boxes, self.traffic.colors, self.traffic.ids),
       lighting=self.lighting,
       shadows=self.static_shadows.with_boxes(boxes, self.lighting.sun_dir),
     )
 
   def agents(self, t: float) -> list[Agent]:
-    """Poses and cameras of every agent at time t (s), CAVs first."""
+    """Poses and cameras of every agent at time t (s), CAVs first (absent UAVs included)."""
     cfg, traffic = self.cfg, self.traffic
     intrinsic = camera_lib.intrinsic_from_fov(cfg.image_width, cfg.image_height, cfg.fov_deg)
     uav_intrinsic = camera_lib.intrinsic_from_fov(cfg.image_width, cfg.image_height, cfg.uav_fov_deg)
     pos, yaw = traffic.poses(t)
+    speeds = traffic.speeds(t)
     agents = []
     for i in self.cav_index:
       actor = _round_pose([pos[i, 0], pos[i, 1], 0.0, 0.0, np.rad2deg(yaw[i]), 0.0])
@@ -187,7 +214,7 @@ class World:
           "vehicle",
           actor,
           lidar_pose,
-          float(traffic.speed[i] * 3.6),
+          float(speeds[i] * 3.6),
           [camera_lib.PinholeCamera(_round_pose(c), intrinsic, cfg.image_width, cfg.image_height) for c in cords],
         )
       )
@@ -196,7 +223,8 @@ class World:
       cav = self.cav_index[plan.cav_index]
       xy = plan.position_xy(pos[cav, :2], t)
       xy_next = plan.position_xy(pos_next[cav, :2], t + FRAME_PERIOD_S)
-      pose = _round_pose([xy[0], xy[1], cfg.uav_altitude, 0.0, plan.yaw_deg(np.rad2deg(yaw[cav]), t), 0.0])
+      roll, pitch = plan.roll_pitch_deg(t)
+      pose = _round_pose([xy[0], xy[1], plan.height(t), roll, plan.yaw_deg(np.rad2deg(yaw[cav]), t), pitch])
       speed = float(np.linalg.norm(xy_next - xy) / FRAME_PERIOD_S * 3.6)
       agents.append(
         Agent(
@@ -213,25 +241,40 @@ class World:
       )
     return agents
 
+  def present(self, agents: list[Agent], k: int) -> list[Agent]:
+    """The agents of frame `k` (every CAV; the UAVs that `uav_present` keeps)."""
+    here = {p.uav_id for p, on in zip(self.uav_plans, self.uav_present[:, k]) if on}
+    return [a for a in agents if a.kind == "vehicle" or a.agent_id in here]
+
   def scene_for(self, scene: renderer.Scene, agent: Agent) -> renderer.Scene:
     """`scene` without the agent's own body (its cameras sit on its roof)."""
-    keep = np.concatenate([np.ones(len(self.town.buildings.yaws), bool), self.traffic.ids != agent.agent_id])
+    keep = np.concatenate([np.ones(len(self.static.yaws), bool), self.traffic.ids != agent.agent_id])
     return dataclasses.replace(scene, solids=renderer.subset(scene.solids, keep))
 
 
 def build_world(cfg: presets.SynthConfig, rng: np.random.Generator) -> World:
-  """Draws a town, its traffic, CAVs, UAV plans and lighting from `rng`."""
+  """Draws a town, its traffic, CAVs, UAV plans and presence, and lighting from `rng`."""
   town = town_lib.make_town(rng, cfg.town_blocks)
   traffic = traffic_lib.make_traffic(rng, town, cfg.traffic_density)
   cav_index = traffic_lib.choose_cavs(rng, traffic, town, cfg.num_cavs, cfg.cav_radius)
-  uav_plans = traffic_lib.plan_uavs(rng, cfg.num_uavs, cfg.num_cavs, cfg.uav_max_offset, cfg.uav_yaw_spread_deg)
-  lighting = renderer.random_lighting(rng)
-  b = town.buildings
-  building_boxes = _building_boxes(b)
-  shadows = renderer.ShadowMap.empty(-np.full(2, 80.0), town.extent + 80.0, cfg.shadow_resolution).with_boxes(
-    building_boxes, lighting.sun_dir
+  uav_plans = traffic_lib.plan_uavs(
+    rng,
+    cfg.num_uavs,
+    cfg.num_cavs,
+    cfg.uav_max_offset,
+    heading=cfg.uav_heading,
+    yaw_spread=cfg.uav_yaw_spread_deg,
+    altitude=cfg.uav_altitude,
+    altitude_spread=cfg.uav_altitude_spread,
+    max_tilt_deg=cfg.uav_max_tilt_deg,
   )
-  return World(cfg, town, traffic, cav_index, uav_plans, lighting, shadows)
+  uav_present = rng.uniform(size=(cfg.num_uavs, cfg.timestamps)) < cfg.uav_presence
+  lighting = renderer.random_lighting(rng)
+  static = renderer.static_solids(town)
+  shadows = renderer.ShadowMap.empty(-np.full(2, 80.0), town.extent + 80.0, cfg.shadow_resolution).with_boxes(
+    static.boxes, lighting.sun_dir
+  )
+  return World(cfg, town, traffic, cav_index, uav_plans, uav_present, lighting, static, shadows)
 
 
 def _write_scenario(
@@ -240,18 +283,35 @@ def _write_scenario(
   world = build_world(cfg, rng)
   for aid in world.agent_kinds:
     (folder / str(aid)).mkdir()
+  counts = summary.empty_counts()
+  agent_frames = 0
   for k in range(cfg.timestamps):
     t = k * FRAME_PERIOD_S
     scene = world.scene(t)
     boxes = world.traffic.boxes_world(t)
-    for agent in world.agents(t):
-      _write_agent_frame(
-        cfg, world.scene_for(scene, agent), world.traffic, boxes, agent, folder / str(agent.agent_id), timestamp_name(k)
+    speeds = world.traffic.speeds(t)
+    yaws, seen = {"vehicle": [], "uav": []}, {"vehicle": [], "uav": []}
+    agents = world.present(world.agents(t), k)
+    for agent in agents:
+      labelled_yaws, visible_ids = _write_agent_frame(
+        cfg,
+        world.scene_for(scene, agent),
+        world.traffic,
+        boxes,
+        speeds,
+        agent,
+        folder / str(agent.agent_id),
+        timestamp_name(k),
       )
+      yaws[agent.kind].append(labelled_yaws)
+      seen[agent.kind].append(visible_ids)
+    agent_frames += len(agents)
+    summary.add_counts(counts, summary.frame_counts(yaws, seen, len(seen["uav"]), len(world.uav_plans)))
     if bar is not None:
       bar.update(1)
   protocol = dict(
     town=f"SynthTown_{seed}_{rng.integers(1 << 30)}",
+    world_version=WORLD_VERSION,
     seed=int(seed),
     preset=preset,
     num_timestamps=int(cfg.timestamps),
@@ -259,9 +319,24 @@ def _write_scenario(
     sun_direction=[round(float(v), 6) for v in world.lighting.sun_dir],
     town_extent=[round(float(v), 3) for v in world.town.extent],
     buildings=_building_boxes(world.town.buildings).round(3).tolist(),
+    occluders=world.town.props.boxes.round(3).tolist(),
+    roads=[_road_entry(r) for r in world.town.roads],
     settings={f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)},
+    statistics=dict(agent_frames=agent_frames, **counts),
   )
   writer.write_yaml(folder / "data_protocol.yaml", protocol)
+
+
+def _road_entry(road: town_lib.Road) -> dict:
+  """A street's centre line for the protocol (`town_lib.Road`'s fields; heading and phase in degrees)."""
+  return dict(
+    origin=_floats(road.origin, 3),
+    heading_deg=round(float(np.rad2deg(road.heading)), 4),
+    amplitude=round(road.amplitude, 3),
+    wavelength=round(road.wavelength, 3),
+    phase_deg=round(float(np.rad2deg(road.phase)), 4),
+    family=int(road.family),
+  )
 
 
 def _building_boxes(buildings) -> np.ndarray:
@@ -270,11 +345,23 @@ def _building_boxes(buildings) -> np.ndarray:
 
 
 def _write_agent_frame(
-  cfg, agent_scene: renderer.Scene, traffic, boxes_world: np.ndarray, agent: Agent, folder: pathlib.Path, ts: str
-) -> None:
+  cfg,
+  agent_scene: renderer.Scene,
+  traffic,
+  boxes_world: np.ndarray,
+  speeds_ms: np.ndarray,
+  agent: Agent,
+  folder: pathlib.Path,
+  ts: str,
+) -> tuple[np.ndarray, set]:
   """Renders one agent's cameras and writes its images, yaml and maps for one timestamp.
 
-  `agent_scene` is the scene without the agent itself.
+  `agent_scene` is the scene without the agent itself; `boxes_world` ``(N, 7)`` and `speeds_ms` ``(N,)``
+  are every vehicle's at this timestamp.
+
+  Returns:
+    the ``(M,)`` yaws (rad) of the boxes its yaml labels, in the agent's frame, and the set of the
+    object ids visible to it.
   """
   others = traffic.ids != agent.agent_id
   instances = []
@@ -286,7 +373,7 @@ def _write_agent_frame(
     ego_speed=round(agent.speed_kmh, 4),
   )
   if agent.kind == "uav":
-    meta["uav_altitude"] = float(cfg.uav_altitude)
+    meta["uav_altitude"] = float(agent.lidar_pose[2])  # above the ground (z = 0)
   for i, cam in enumerate(agent.cameras):
     out = renderer.render(agent_scene, cam)
     writer.write_rgb(folder / f"{ts}_camera{i}.png", out.rgb)
@@ -303,7 +390,7 @@ def _write_agent_frame(
 
   ground_dist = np.linalg.norm(boxes_world[:, :2] - agent.lidar_pose[:2], axis=1)
   listed = np.flatnonzero(others & (ground_dist < cfg.label_radius))
-  meta["vehicles"] = {int(traffic.ids[j]): _vehicle_entry(boxes_world[j], traffic.speed[j]) for j in listed}
+  meta["vehicles"] = {int(traffic.ids[j]): _vehicle_entry(boxes_world[j], speeds_ms[j]) for j in listed}
   writer.write_yaml(folder / f"{ts}.yaml", meta)
 
   counts = visibility.pixel_counts(instances, traffic.ids[listed])
@@ -313,12 +400,14 @@ def _write_agent_frame(
     folder / f"{ts}_bev_visibility.png",
     visibility.bev_visibility_map(geometry.transform_boxes(to_agent, boxes_world[visible])),
   )
+  labelled_yaws = geometry.transform_boxes(to_agent, boxes_world[listed])[:, 6]
   if cfg.write_lidar:
     vfov = VEHICLE_LIDAR_VFOV if agent.kind == "vehicle" else UAV_LIDAR_VFOV
     points = lidar_lib.scan(
       agent_scene.solids, agent.lidar_pose, cfg.lidar_channels, cfg.lidar_azimuth_steps, vfov, cfg.lidar_range
     )
     writer.write_pcd(folder / f"{ts}.pcd", points)
+  return labelled_yaws, set(traffic.ids[visible].tolist())
 
 
 def _vehicle_entry(box: np.ndarray, speed_ms: float) -> dict:

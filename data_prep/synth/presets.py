@@ -15,11 +15,18 @@ class SynthConfig:
     train_scenarios, validate_scenarios, test_scenarios: scenarios per split.
     timestamps: frames per scenario (10 Hz).
     num_cavs, num_uavs: agents per scenario.
-    uav_altitude: UAV height above the ground (m).
+    uav_altitude: mean UAV height above the ground (m; the paper's 50).
+    uav_altitude_spread: each UAV's mean height is U(altitude - spread, altitude + spread) per scenario; every
+      UAV also bobs by up to 0.5 m.
+    uav_max_tilt_deg: each UAV's roll and pitch swing slowly with amplitudes of up to this many degrees; its
+      camera, fixed to the body, tilts with it.
+    uav_heading: 'free' (each UAV holds its own world heading, drifting) or 'follow' (its CAV's heading plus
+      U(-uav_yaw_spread_deg, uav_yaw_spread_deg), drifting).
+    uav_yaw_spread_deg: the spread of 'follow' (unused by 'free').
+    uav_presence: probability that a UAV is present (writes its files) in a frame; 1 = always.
     cav_radius: every CAV starts within this distance of the first CAV (m).
     uav_max_offset: a UAV hovers at most this far (plus drift) from its CAV (m).
-    uav_yaw_spread_deg: a UAV's heading is its CAV's heading plus U(-spread, spread) and a slow drift.
-    town_blocks: the town is a town_blocks x town_blocks street grid.
+    town_blocks: the town square is about town_blocks street pitches (52-75 m) on a side.
     traffic_density: scales how many vehicles are spawned.
     label_radius: a yaml's `vehicles` lists vehicles within this ground distance of the agent (m).
     visible_min_pixels: instance pixels (over an agent's cameras) for an object to count as visible.
@@ -39,9 +46,13 @@ class SynthConfig:
   num_cavs: int
   num_uavs: int
   uav_altitude: float
+  uav_altitude_spread: float
+  uav_max_tilt_deg: float
+  uav_heading: str
+  uav_yaw_spread_deg: float
+  uav_presence: float
   cav_radius: float
   uav_max_offset: float
-  uav_yaw_spread_deg: float
   town_blocks: int
   traffic_density: float
   label_radius: float
@@ -61,9 +72,13 @@ _COMMON = dict(
   fov_deg=100.0,
   uav_fov_deg=100.0,
   uav_altitude=50.0,
+  uav_altitude_spread=0.0,
+  uav_max_tilt_deg=4.0,
+  uav_heading="free",
+  uav_yaw_spread_deg=10.0,
+  uav_presence=1.0,
   cav_radius=25.0,
   uav_max_offset=25.0,
-  uav_yaw_spread_deg=180.0,
   traffic_density=1.0,
   lidar_channels=64,
   shadow_resolution=0.25,
@@ -106,10 +121,7 @@ PRESETS = {
     lidar_range=100.0,
     # A 60 deg nadir view spans ~58 x 43 m from 50 m, the +-25.6 m grid of the small model
     # (100 deg would spend most of its 320 pixels outside it, 3.7 m per stride-8 feature).
-    # Synthetic cars drive only along the street grid, so a stage-1 head sees yaws of
-    # multiples of 90 deg only; UAVs heading with their CAV (+-10 deg) keep the stage-2
-    # UAV-as-ego frames within what that frozen head can regress.
-    **{**_COMMON, "uav_fov_deg": 60.0, "uav_yaw_spread_deg": 10.0},
+    **{**_COMMON, "uav_fov_deg": 60.0},
   ),
   "full": SynthConfig(
     image_width=800,
@@ -143,4 +155,13 @@ def get_config(preset: str, **overrides) -> SynthConfig:
   cfg = dataclasses.replace(PRESETS[preset], **overrides)
   if cfg.num_cavs < 1 or cfg.num_uavs < 0 or cfg.timestamps < 1:
     raise ValueError(f"synth preset {preset!r}: need num_cavs >= 1, num_uavs >= 0, timestamps >= 1; got {cfg}")
+  if cfg.uav_heading not in ("free", "follow"):
+    raise ValueError(f"synth preset {preset!r}: uav_heading must be 'free' or 'follow', got {cfg.uav_heading!r}")
+  if not 0.0 <= cfg.uav_presence <= 1.0:
+    raise ValueError(f"synth preset {preset!r}: uav_presence must be in [0, 1], got {cfg.uav_presence}")
+  if not 0.0 <= cfg.uav_altitude_spread < cfg.uav_altitude:
+    raise ValueError(
+      f"synth preset {preset!r}: need 0 <= uav_altitude_spread < uav_altitude, got "
+      f"{cfg.uav_altitude_spread} and {cfg.uav_altitude}"
+    )
   return cfg

@@ -3,8 +3,10 @@
 Scene content, all in the world frame (ground plane z = 0):
   * the ground, coloured by `town.ground_albedo`, with cast shadows of every
     box looked up in a world-space `ShadowMap`;
-  * `Solids`: yaw-oriented boxes, either buildings (facade with a window grid,
-    flat roof) or vehicles (paint, glass band, wheels, head/tail lights).
+  * `Solids`: yaw-oriented boxes: buildings (facade with a window grid, flat
+    roof), vehicles (paint, glass band, wheels, head/tail lights), foliage
+    (tree trunks and canopies, mottled) and plain structures (carport roofs
+    and posts).
 Lambert shading with a per-scenario sun (`Lighting`), a sky gradient and light
 distance haze. Occlusion is exact: every ray keeps its nearest hit.
 
@@ -33,6 +35,12 @@ _TAILLIGHT = np.array([0.70, 0.05, 0.05])
 _WINDOW = np.array([0.14, 0.18, 0.24])
 _ROOF = np.array([0.42, 0.41, 0.40])
 
+# `Solids.kind` values.
+BUILDING = 0
+VEHICLE = 1
+FOLIAGE = town_lib.FOLIAGE
+STRUCTURE = town_lib.STRUCTURE
+
 
 @dataclasses.dataclass(frozen=True)
 class Solids:
@@ -41,8 +49,8 @@ class Solids:
   Attributes:
     centers: ``(N, 3)``; half_sizes: ``(N, 3)`` along the box's own axes;
     yaws: ``(N,)`` rad; albedos: ``(N, 3)``.
-    is_vehicle: ``(N,)`` bool (vehicle styling, else building styling).
-    instance: ``(N,)`` int, value written to the instance buffer (vehicle id + 1; 0 for buildings).
+    kind: ``(N,)`` int styling class: `BUILDING`, `VEHICLE`, `FOLIAGE` or `STRUCTURE`.
+    instance: ``(N,)`` int, value written to the instance buffer (vehicle id + 1; 0 for everything else).
     floor_heights, window_spacings: ``(N,)`` building facade pattern (ignored for vehicles).
   """
 
@@ -50,10 +58,15 @@ class Solids:
   half_sizes: np.ndarray
   yaws: np.ndarray
   albedos: np.ndarray
-  is_vehicle: np.ndarray
+  kind: np.ndarray
   instance: np.ndarray
   floor_heights: np.ndarray
   window_spacings: np.ndarray
+
+  @property
+  def is_vehicle(self) -> np.ndarray:
+    """``(N,)`` bool."""
+    return self.kind == VEHICLE
 
   @property
   def boxes(self) -> np.ndarray:
@@ -61,20 +74,36 @@ class Solids:
     return np.concatenate([self.centers, 2 * self.half_sizes, self.yaws[:, None]], axis=1)
 
 
+def static_solids(town: town_lib.Town) -> Solids:
+  """A town's buildings, then its props (trees, carports), as solids."""
+  b, p = town.buildings, town.props
+  nb, npr = len(b.yaws), len(p.yaws)
+  return Solids(
+    centers=np.concatenate([b.centers, p.centers]).reshape(-1, 3),
+    half_sizes=np.concatenate([b.half_sizes, p.half_sizes]).reshape(-1, 3),
+    yaws=np.concatenate([b.yaws, p.yaws]),
+    albedos=np.concatenate([b.albedos, p.albedos]).reshape(-1, 3),
+    kind=np.concatenate([np.full(nb, BUILDING), p.kind]).astype(np.int64),
+    instance=np.zeros(nb + npr, np.int64),
+    floor_heights=np.concatenate([b.floor_heights, np.ones(npr)]),
+    window_spacings=np.concatenate([b.window_spacings, np.ones(npr)]),
+  )
+
+
 def make_solids(
-  buildings: town_lib.Buildings, vehicle_boxes: np.ndarray, vehicle_colors: np.ndarray, vehicle_ids: np.ndarray
+  static: Solids, vehicle_boxes: np.ndarray, vehicle_colors: np.ndarray, vehicle_ids: np.ndarray
 ) -> Solids:
-  """Buildings plus vehicles (``(M, 7)`` world boxes, ``(M, 3)`` paint, ``(M,)`` ids)."""
+  """`static` solids plus vehicles (``(M, 7)`` world boxes, ``(M, 3)`` paint, ``(M,)`` ids), vehicles last."""
   m = len(vehicle_boxes)
   return Solids(
-    centers=np.concatenate([buildings.centers, vehicle_boxes[:, :3]]),
-    half_sizes=np.concatenate([buildings.half_sizes, vehicle_boxes[:, 3:6] / 2]),
-    yaws=np.concatenate([buildings.yaws, vehicle_boxes[:, 6]]),
-    albedos=np.concatenate([buildings.albedos, vehicle_colors]),
-    is_vehicle=np.concatenate([np.zeros(len(buildings.yaws), bool), np.ones(m, bool)]),
-    instance=np.concatenate([np.zeros(len(buildings.yaws), np.int64), np.asarray(vehicle_ids) + 1]),
-    floor_heights=np.concatenate([buildings.floor_heights, np.ones(m)]),
-    window_spacings=np.concatenate([buildings.window_spacings, np.ones(m)]),
+    centers=np.concatenate([static.centers, vehicle_boxes[:, :3]]),
+    half_sizes=np.concatenate([static.half_sizes, vehicle_boxes[:, 3:6] / 2]),
+    yaws=np.concatenate([static.yaws, vehicle_boxes[:, 6]]),
+    albedos=np.concatenate([static.albedos, vehicle_colors]),
+    kind=np.concatenate([static.kind, np.full(m, VEHICLE)]),
+    instance=np.concatenate([static.instance, np.asarray(vehicle_ids, np.int64) + 1]),
+    floor_heights=np.concatenate([static.floor_heights, np.ones(m)]),
+    window_spacings=np.concatenate([static.window_spacings, np.ones(m)]),
   )
 
 
@@ -136,20 +165,22 @@ class ShadowMap:
     return cls(np.asarray(lo_xy, dtype=np.float64), resolution, np.zeros(tuple(shape), bool))
 
   def with_boxes(self, boxes: np.ndarray, sun_dir: np.ndarray) -> "ShadowMap":
-    """A copy with the ground shadows of ``(N, 7)`` world boxes standing on z = 0 added.
+    """A copy with the ground shadows of ``(N, 7)`` world boxes (above z = 0) added.
 
     A box's shadow is its footprint swept along the sun's ground shift
-    ``-h * sun_xy / sun_z``: a point p is shadowed when ``p - lam * shift`` lies
-    in the footprint for some lam in [0, 1].
+    ``-top * sun_xy / sun_z``: a point p is shadowed when ``p - lam * shift`` lies
+    in the footprint for some lam in [bottom / top, 1] (a box standing on the
+    ground: [0, 1]; a canopy or roof casts a shadow detached from its footprint).
     """
     mask = self.mask.copy()
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
     shift_per_m = -sun_dir[:2] / max(sun_dir[2], 1e-3)
     for box in boxes:
       top = box[2] + box[5] / 2
+      lam_min = max(box[2] - box[5] / 2, 0.0) / max(top, 1e-6)
       shift = shift_per_m * top
       corners = geometry.box_corners(box)[:4, :2]
-      pts = np.concatenate([corners, corners + shift])
+      pts = np.concatenate([corners + lam_min * shift, corners + shift])
       i0, j0 = np.floor((pts.min(0) - self.origin) / self.resolution).astype(int)
       i1, j1 = np.ceil((pts.max(0) - self.origin) / self.resolution).astype(int)
       i0, j0 = max(i0, 0), max(j0, 0)
@@ -162,7 +193,7 @@ class ShadowMap:
       c, s = np.cos(box[6]), np.sin(box[6])
       lx, ly = c * px + s * py, -s * px + c * py
       sx, sy = c * shift[0] + s * shift[1], -s * shift[0] + c * shift[1]
-      lam_lo, lam_hi = np.zeros_like(lx), np.ones_like(lx)
+      lam_lo, lam_hi = np.full_like(lx, lam_min), np.ones_like(lx)
       for q, sq, h in ((lx, sx, box[3] / 2), (ly, sy, box[4] / 2)):
         if abs(sq) < 1e-9:
           inside = np.abs(q) <= h
@@ -375,10 +406,18 @@ def _surface(solids: Solids, idx: np.ndarray, p_world: np.ndarray) -> tuple[np.n
   normal = np.stack([c * n_local[:, 0] - s * n_local[:, 1], s * n_local[:, 0] + c * n_local[:, 1], n_local[:, 2]], -1)
   albedo = solids.albedos[idx].copy()
   height = local[:, 2] + half[:, 2]  # metres above the box bottom
-  veh = solids.is_vehicle[idx]
+  kind = solids.kind[idx]
+  veh = kind == VEHICLE
   side = axis < 2
+  # Foliage: mottled, coarse leaf clumps.
+  leaves = kind == FOLIAGE
+  if leaves.any():
+    mottle = town_lib.value_noise(
+      p_world[leaves, 0] + p_world[leaves, 2], p_world[leaves, 1] - p_world[leaves, 2], 7, 0.6
+    )
+    albedo[leaves] *= (0.7 + 0.6 * mottle)[:, None]
   # Buildings: window grid on facades, grey flat roofs.
-  b = ~veh
+  b = kind == BUILDING
   along = np.where(axis == 0, local[:, 1] + half[:, 1], local[:, 0] + half[:, 0])
   fz = np.mod(height / solids.floor_heights[idx], 1.0)
   fa = np.mod(along / solids.window_spacings[idx], 1.0)

@@ -1,13 +1,21 @@
-"""Town layout: a street grid with lanes, sidewalks, grass and building blocks.
+"""Town layout: two families of streets at any heading, parking lots, trees and buildings.
 
 World frame: CARLA world axes (x, y on the ground, z up), ground plane at
-z = 0. Roads are infinite straight strips; "x-roads" run along the world x
-axis at fixed y (`road_ys`), "y-roads" run along y at fixed x (`road_xs`).
-The town spans ``[0, extent_x] x [0, extent_y]``; the blocks between roads
-hold buildings (axis-aligned boxes standing on the ground).
+z = 0. The town spans the square ``[0, extent] x [0, extent]``.
 
-Cross-section of a road, from its centre line outwards (each side):
-two 3.5 m driving lanes, a 2.5 m parking strip, then a sidewalk.
+Streets come in two families: every street of family 0 runs at one heading
+(drawn uniformly per town), every street of family 1 at that heading plus
+90 deg plus a skew of 20 to 40 deg either way, so junctions are angled and no
+street need follow a world axis. About half the streets bend: a street's
+centre line is a straight base line plus a sine of 3 to 7 m amplitude across
+it (`Road`). Streets of one family never meet; every street of one family
+crosses every street of the other (`Crossing`).
+
+Cross-section of a street, from its centre line outwards (each side): two
+3.5 m driving lanes, a 2.5 m parking strip, then a 3 m sidewalk. Beyond the
+sidewalks lie parking lots with angled stalls (`ParkingLot`, some under a
+carport roof), street trees whose canopies overhang the parking strip, and
+buildings aligned with the nearest street; what is left is grass.
 """
 
 from __future__ import annotations
@@ -21,13 +29,27 @@ LANES_PER_DIRECTION = 2
 PARKING_WIDTH = 2.5
 ROAD_HALF_WIDTH = LANE_WIDTH * LANES_PER_DIRECTION + PARKING_WIDTH  # 9.5 m
 SIDEWALK_WIDTH = 3.0
+CURB = ROAD_HALF_WIDTH + SIDEWALK_WIDTH  # 12.5 m: where the sidewalk ends
+ROAD_MARGIN = 25.0  # streets (and their traffic) run this far beyond the town square
+LOT_DEPTH = 7.0  # m across a parking lot (one row of stalls)
+STALL_WIDTH = 2.7  # m between stall lines, across the stall
+CARPORT_MIN_CLEARANCE = 2.5  # m under a carport roof (taller than any parked class)
+CANOPY_MIN_CLEARANCE = 3.6  # m under a tree canopy (taller than any vehicle class)
+
+# Prop kinds (`Props.kind`), also the renderer's styling classes.
+FOLIAGE = 2
+STRUCTURE = 3
 
 # Albedos (linear RGB in [0, 1]).
 _ASPHALT = np.array([0.20, 0.20, 0.21])
+_LOT_ASPHALT = np.array([0.25, 0.25, 0.25])
 _SIDEWALK = np.array([0.58, 0.57, 0.54])
 _GRASS = np.array([0.22, 0.40, 0.15])
 _WHITE_MARK = np.array([0.85, 0.85, 0.82])
 _YELLOW_MARK = np.array([0.85, 0.70, 0.15])
+_FOLIAGE = np.array([0.13, 0.30, 0.10])
+_BARK = np.array([0.28, 0.20, 0.13])
+_CARPORT = np.array([0.55, 0.56, 0.58])
 _BUILDING_PALETTE = np.array(
   [
     [0.76, 0.70, 0.58],
@@ -40,6 +62,91 @@ _BUILDING_PALETTE = np.array(
     [0.55, 0.50, 0.60],
   ]
 )
+
+
+@dataclasses.dataclass(frozen=True)
+class Road:
+  """One street: centre line ``c(s) = origin + s * t + amplitude * sin(k * s + phase) * n``.
+
+  ``t = (cos heading, sin heading)`` is the base direction, ``n`` its left
+  normal and ``k = 2 pi / wavelength``; ``s`` (m) is the coordinate along the
+  base line (arc length along a straight street, within 1.5 % of it along a bent one).
+
+  Attributes:
+    origin: ``(2,)`` world xy of ``s = 0`` on the base line.
+    heading: radians of the base direction.
+    amplitude, wavelength, phase: the bend (amplitude 0: straight).
+    family: 0 or 1; streets of one family are parallel and never meet.
+    s_range: ``(2,)`` the interval of ``s`` the street exists on (the town square plus `ROAD_MARGIN`).
+    s_town: ``(2,)`` the part of ``s_range`` inside the town square.
+  """
+
+  origin: np.ndarray
+  heading: float
+  amplitude: float
+  wavelength: float
+  phase: float
+  family: int
+  s_range: np.ndarray
+  s_town: np.ndarray
+
+  @property
+  def base_axes(self) -> tuple[np.ndarray, np.ndarray]:
+    """Unit base direction ``t`` and its left normal ``n``, ``(2,)`` each."""
+    t = np.array([np.cos(self.heading), np.sin(self.heading)])
+    return t, np.array([-t[1], t[0]])
+
+  def frame(self, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centre point ``(N, 2)``, unit tangent ``(N, 2)`` and left normal ``(N, 2)`` at ``s`` ``(N,)``."""
+    s = np.asarray(s, dtype=np.float64).reshape(-1)
+    t, n = self.base_axes
+    k = 2 * np.pi / self.wavelength
+    bend = self.amplitude * np.sin(k * s + self.phase)
+    slope = self.amplitude * k * np.cos(k * s + self.phase)
+    point = self.origin + s[:, None] * t + bend[:, None] * n
+    tangent = t + slope[:, None] * n
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    return point, tangent, np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+
+  def stretch(self, s) -> np.ndarray:
+    """``(N,)`` metres of centre line per metre of ``s``."""
+    k = 2 * np.pi / self.wavelength
+    return np.hypot(1.0, self.amplitude * k * np.cos(k * np.asarray(s, dtype=np.float64) + self.phase))
+
+  def local(self, x, y) -> tuple[np.ndarray, np.ndarray]:
+    """Street coordinates of world ground points ``(N,)``: ``s`` of the nearest centre point and the
+    signed distance from it along the normal (positive on the left), exact to millimetres within 20 m."""
+    t, n = self.base_axes
+    dx = np.asarray(x, dtype=np.float64) - self.origin[0]
+    dy = np.asarray(y, dtype=np.float64) - self.origin[1]
+    s = dx * t[0] + dy * t[1]
+    lateral = dx * n[0] + dy * n[1]
+    if self.amplitude == 0.0:
+      return s, lateral
+    k = 2 * np.pi / self.wavelength
+    # One Newton step on d/ds |p - c(s)|^2 = 0 from the base-line foot point.
+    off = lateral - self.amplitude * np.sin(k * s + self.phase)
+    slope = self.amplitude * k * np.cos(k * s + self.phase)
+    s = s + off * slope / (1.0 + slope**2)
+    off = lateral - self.amplitude * np.sin(k * s + self.phase)
+    slope = self.amplitude * k * np.cos(k * s + self.phase)
+    return s, off / np.sqrt(1.0 + slope**2)
+
+
+@dataclasses.dataclass(frozen=True)
+class Crossing:
+  """Where street `road` meets street `other`: at ``s`` along `road`, at an angle whose sine is `sin_angle`."""
+
+  road: int
+  other: int
+  s: float
+  sin_angle: float
+
+  def clearance(self, pad: float = 0.0, reach: float = 0.0) -> float:
+    """Distance along `road` from the crossing beyond which a point up to `reach` from this street's centre
+    line (either side, so the acute corner too) stays out of the other street's carriageway (+ pad)."""
+    cot = np.sqrt(max(1.0 - self.sin_angle**2, 0.0)) / self.sin_angle
+    return (ROAD_HALF_WIDTH + pad) / self.sin_angle + reach * cot
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,41 +171,343 @@ class Buildings:
 
 
 @dataclasses.dataclass(frozen=True)
+class Props:
+  """Boxes other than buildings and vehicles: tree trunks and canopies, carport roofs and posts (world frame).
+
+  Attributes:
+    centers, half_sizes: ``(N, 3)``; yaws: ``(N,)`` rad; albedos: ``(N, 3)``.
+    kind: ``(N,)`` int, `FOLIAGE` or `STRUCTURE` (the renderer's styling).
+  """
+
+  centers: np.ndarray
+  half_sizes: np.ndarray
+  yaws: np.ndarray
+  albedos: np.ndarray
+  kind: np.ndarray
+
+  @property
+  def boxes(self) -> np.ndarray:
+    """``(N, 7)`` world boxes ``(x, y, z, l, w, h, yaw)``."""
+    return np.concatenate([self.centers, 2 * self.half_sizes, self.yaws[:, None]], axis=1).reshape(-1, 7)
+
+
+@dataclasses.dataclass(frozen=True)
+class ParkingLot:
+  """A one-row lot beside a street, its stalls at `stall_angle` to the street.
+
+  Lot frame: origin at `center`, u along the street (`yaw`), v away from it.
+
+  Attributes:
+    center: ``(2,)`` world xy; yaw: rad of its u axis; length: m along u (depth is `LOT_DEPTH`).
+    stall_angle: rad between u and a stall's long axis (in (0, pi)).
+    covered: a carport roof hides it from above.
+  """
+
+  center: np.ndarray
+  yaw: float
+  length: float
+  stall_angle: float
+  covered: bool
+
+  def to_local(self, x, y) -> tuple[np.ndarray, np.ndarray]:
+    """Lot-frame ``(u, v)`` of world ground points ``(N,)``."""
+    c, s = np.cos(self.yaw), np.sin(self.yaw)
+    dx, dy = np.asarray(x) - self.center[0], np.asarray(y) - self.center[1]
+    return c * dx + s * dy, -s * dx + c * dy
+
+  def to_world(self, u, v) -> np.ndarray:
+    """World xy ``(N, 2)`` of lot-frame points ``(N,)``."""
+    c, s = np.cos(self.yaw), np.sin(self.yaw)
+    u, v = np.asarray(u, dtype=np.float64), np.asarray(v, dtype=np.float64)
+    return np.stack([self.center[0] + c * u - s * v, self.center[1] + s * u + c * v], axis=-1)
+
+
+@dataclasses.dataclass(frozen=True)
 class Town:
   """A generated town.
 
   Attributes:
-    road_xs: ``(Rx,)`` x of the centre lines of the roads running along y.
-    road_ys: ``(Ry,)`` y of the centre lines of the roads running along x.
+    roads: the streets (`Road`).
+    crossings: every `Crossing`, once per street that meets it (both directions).
     extent: ``(2,)`` the town spans ``[0, extent[0]] x [0, extent[1]]``.
     buildings: the building boxes.
+    props: tree and carport boxes.
+    lots: the parking lots.
     texture_seed: seeds the ground's procedural noise.
   """
 
-  road_xs: np.ndarray
-  road_ys: np.ndarray
+  roads: tuple
+  crossings: tuple
   extent: np.ndarray
   buildings: Buildings
+  props: Props
+  lots: tuple
   texture_seed: int
+
+  def crossings_of(self, road: int) -> list[Crossing]:
+    return [c for c in self.crossings if c.road == road]
 
 
 def make_town(rng: np.random.Generator, blocks: int) -> Town:
-  """Lays out a ``blocks x blocks`` grid with varied block sizes and buildings."""
+  """Lays out a town about ``blocks`` street pitches (52-75 m) on a side: streets, lots, trees, buildings."""
   if blocks < 1:
     raise ValueError(f"town blocks must be >= 1, got {blocks}")
-  pitches_x = rng.uniform(52.0, 75.0, size=blocks)
-  pitches_y = rng.uniform(52.0, 75.0, size=blocks)
-  road_xs = np.concatenate([[0.0], np.cumsum(pitches_x)])
-  road_ys = np.concatenate([[0.0], np.cumsum(pitches_y)])
+  side = float(np.sum(rng.uniform(52.0, 75.0, size=blocks)))
+  extent = np.array([side, side])
+  heading0 = rng.uniform(0.0, np.pi)
+  skew = rng.choice([-1.0, 1.0]) * np.deg2rad(rng.uniform(20.0, 40.0))
+  roads = []
+  for family, heading in enumerate((heading0, heading0 + np.pi / 2 + skew)):
+    roads.extend(_family_roads(rng, family, heading, side))
+  crossings = _crossings(roads)
+  texture_seed = int(rng.integers(0, 2**31 - 1))
+  occupancy = _Occupancy(roads, side)
+  lots = _place_lots(rng, roads, occupancy)
+  props = _props(rng, roads, crossings, lots)
+  buildings = _place_buildings(rng, occupancy, side)
+  return Town(tuple(roads), tuple(crossings), extent, buildings, props, tuple(lots), texture_seed)
+
+
+def _family_roads(rng, family: int, heading: float, side: float) -> list[Road]:
+  """Parallel streets at `heading`, 52-75 m apart, covering the town square."""
+  t = np.array([np.cos(heading), np.sin(heading)])
+  n = np.array([-t[1], t[0]])
+  corners = np.array([[0, 0], [side, 0], [0, side], [side, side]], dtype=np.float64)
+  centre = np.full(2, side / 2)
+  across = (corners - centre) @ n
+  offsets = []
+  off = across.min() + rng.uniform(5.0, 40.0)
+  while off < across.max() - 5.0:
+    offsets.append(off)
+    off += rng.uniform(52.0, 75.0)
+  roads = []
+  for off in offsets:
+    origin = centre + off * n
+    s_town = _chord(origin, t, side, 0.0)
+    if s_town is None or s_town[1] - s_town[0] < 40.0:  # a corner clipped by a street: leave it to the blocks
+      continue
+    bent = rng.uniform() < 0.5
+    roads.append(
+      Road(
+        origin=origin,
+        heading=float(heading),
+        amplitude=float(rng.uniform(3.0, 7.0)) if bent else 0.0,
+        wavelength=float(rng.uniform(160.0, 260.0)),
+        phase=float(rng.uniform(0, 2 * np.pi)),
+        family=family,
+        s_range=np.array([s_town[0] - ROAD_MARGIN, s_town[1] + ROAD_MARGIN]),
+        s_town=s_town,
+      )
+    )
+  return roads
+
+
+def _chord(origin, t, side: float, margin: float) -> np.ndarray | None:
+  """``(2,)`` interval of s where ``origin + s t`` lies in the square ``[-margin, side + margin]^2``, or None."""
+  lo, hi = -np.inf, np.inf
+  for axis in range(2):
+    if abs(t[axis]) < 1e-9:
+      if not -margin <= origin[axis] <= side + margin:
+        return None
+      continue
+    a, b = (-margin - origin[axis]) / t[axis], (side + margin - origin[axis]) / t[axis]
+    lo, hi = max(lo, min(a, b)), min(hi, max(a, b))
+  return np.array([lo, hi]) if hi - lo > 1.0 else None
+
+
+def _crossings(roads: list[Road]) -> list[Crossing]:
+  """Every meeting of two streets of different families, found by sampling one centre line every metre."""
+  out = []
+  for i, a in enumerate(roads):
+    s = np.arange(a.s_range[0] - 40.0, a.s_range[1] + 40.0, 1.0)
+    point, tangent, _ = a.frame(s)
+    for j, b in enumerate(roads):
+      if b.family == a.family:
+        continue
+      sb, lat = b.local(point[:, 0], point[:, 1])
+      flips = np.flatnonzero((np.sign(lat[:-1]) != np.sign(lat[1:])) & (np.abs(lat[:-1]) < 5.0))
+      for f in flips:
+        frac = lat[f] / (lat[f] - lat[f + 1])
+        s_cross = s[f] + frac
+        if not (b.s_range[0] - 20.0 <= sb[f] <= b.s_range[1] + 20.0):
+          continue
+        _, tb, _ = b.frame([sb[f]])
+        sin_angle = abs(tangent[f, 0] * tb[0, 1] - tangent[f, 1] * tb[0, 0])
+        out.append(Crossing(i, j, float(s_cross), float(max(sin_angle, 0.2))))
+  return out
+
+
+def near_crossing(town_crossings: list[Crossing], s: np.ndarray, pad: float, reach: float = 0.0) -> np.ndarray:
+  """``(N,)`` bool: coordinates ``s`` along one street where a point up to `reach` from its centre line
+  could lie within a crossing street's carriageway (+ pad)."""
+  s = np.asarray(s, dtype=np.float64)
+  out = np.zeros(s.shape, bool)
+  for c in town_crossings:
+    out |= np.abs(s - c.s) < c.clearance(pad, reach)
+  return out
+
+
+class _Occupancy:
+  """1 m raster of the town square (plus a margin): True where something already stands or a street runs."""
+
+  RES = 1.0
+  PAD = 30.0
+
+  def __init__(self, roads: list[Road], side: float):
+    n = int(np.ceil((side + 2 * self.PAD) / self.RES))
+    centres = -self.PAD + (np.arange(n) + 0.5) * self.RES
+    gx, gy = np.meshgrid(centres, centres, indexing="ij")
+    taken = np.zeros(gx.size, bool)
+    nearest = np.full(gx.size, np.inf)
+    heading = np.zeros(gx.size)
+    for road in roads:
+      s, lat = road.local(gx.ravel(), gy.ravel())
+      taken |= np.abs(lat) < CURB + 0.5
+      closer = np.abs(lat) < nearest
+      _, tangent, _ = road.frame(s[closer])
+      heading[closer] = np.arctan2(tangent[:, 1], tangent[:, 0])
+      nearest[closer] = np.abs(lat[closer])
+    self.taken = taken.reshape(n, n)
+    self.heading = heading.reshape(n, n)
+
+  def _cells(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    idx = np.floor((xy + self.PAD) / self.RES).astype(np.int64)
+    ok = np.all((idx >= 0) & (idx < self.taken.shape[0]), axis=1)
+    return idx[:, 0], idx[:, 1], ok
+
+  def free(self, xy: np.ndarray) -> bool:
+    """Whether every world point ``(N, 2)`` lies on a free cell inside the raster."""
+    i, j, ok = self._cells(xy)
+    return bool(ok.all()) and not bool(self.taken[i, j].any())
+
+  def nearest_road_heading(self, xy: np.ndarray) -> float:
+    """Heading (rad) of the street nearest to one world point ``(2,)`` (at 1 m resolution)."""
+    i, j, _ = self._cells(np.asarray(xy, dtype=np.float64).reshape(1, 2))
+    return float(self.heading[min(i[0], self.heading.shape[0] - 1), min(j[0], self.heading.shape[1] - 1)])
+
+  def take(self, xy: np.ndarray) -> None:
+    i, j, ok = self._cells(xy)
+    self.taken[i[ok], j[ok]] = True
+
+
+def _rect_points(center, yaw: float, half_u: float, half_v: float, step: float = 0.5) -> np.ndarray:
+  """World points ``(N, 2)`` on a grid over a yawed rectangle, its edges included."""
+  u = np.linspace(-half_u, half_u, max(2, int(np.ceil(2 * half_u / step)) + 1))
+  v = np.linspace(-half_v, half_v, max(2, int(np.ceil(2 * half_v / step)) + 1))
+  uu, vv = np.meshgrid(u, v, indexing="ij")
+  c, s = np.cos(yaw), np.sin(yaw)
+  return np.stack([center[0] + c * uu - s * vv, center[1] + s * uu + c * vv], axis=-1).reshape(-1, 2)
+
+
+def _place_lots(rng, roads: list[Road], occupancy: _Occupancy) -> list[ParkingLot]:
+  """A few one-row lots just beyond the sidewalks, on free ground; about 60 % under a carport."""
+  lots = []
+  for road in roads:
+    for side in (1.0, -1.0):
+      for _ in range(2):
+        length = float(rng.uniform(16.0, 32.0))
+        s = float(rng.uniform(road.s_town[0] + 10.0, road.s_town[1] - 10.0))
+        if rng.uniform() < 0.4:
+          continue
+        point, tangent, normal = road.frame([s])
+        center = point[0] + side * (CURB + 1.5 + LOT_DEPTH / 2) * normal[0]
+        yaw = float(np.arctan2(tangent[0, 1], tangent[0, 0]) + (0.0 if side > 0 else np.pi))
+        footprint = _rect_points(center, yaw, length / 2 + 0.3, LOT_DEPTH / 2)
+        if not occupancy.free(footprint):
+          continue
+        occupancy.take(_rect_points(center, yaw, length / 2 + 2.0, LOT_DEPTH / 2 + 2.0))
+        angle = np.deg2rad(rng.uniform(40.0, 65.0))
+        lots.append(
+          ParkingLot(center, yaw, length, float(angle if rng.uniform() < 0.5 else np.pi - angle), rng.uniform() < 0.6)
+        )
+  return lots
+
+
+def _props(rng, roads, crossings, lots) -> Props:
+  """Carport roofs and posts over covered lots, and street trees whose canopies overhang the parking strip."""
+  rows = []  # (centre (3,), half (3,), yaw, albedo (3,), kind)
+  for lot in lots:
+    if not lot.covered:
+      continue
+    bottom = float(rng.uniform(CARPORT_MIN_CLEARANCE + 0.2, 3.1))
+    albedo = np.clip(_CARPORT * rng.uniform(0.8, 1.2) + rng.normal(0, 0.02, 3), 0, 1)
+    half_u, half_v = lot.length / 2 + 0.4, LOT_DEPTH / 2 + 0.4
+    rows.append(([*lot.center, bottom + 0.12], [half_u, half_v, 0.12], lot.yaw, albedo, STRUCTURE))
+    for su in (-1, 1):
+      for sv in (-1, 1):
+        xy = lot.to_world(su * (lot.length / 2 + 0.25), sv * (LOT_DEPTH / 2 + 0.25))
+        rows.append(([*xy, bottom / 2], [0.12, 0.12, bottom / 2], lot.yaw, albedo * 0.8, STRUCTURE))
+  for r, road in enumerate(roads):
+    mine = [c for c in crossings if c.road == r]
+    for side in (1.0, -1.0):
+      s = road.s_town[0] + rng.uniform(0.0, 10.0)
+      while s < road.s_town[1]:
+        if (
+          rng.uniform() < 0.45
+          and not near_crossing(mine, [s], pad=SIDEWALK_WIDTH + 1.0, reach=ROAD_HALF_WIDTH + 1.2)[0]
+        ):
+          point, _, normal = road.frame([s])
+          trunk = point[0] + side * (ROAD_HALF_WIDTH + 0.9) * normal[0]
+          half = float(rng.uniform(2.2, 3.2))
+          canopy_xy = trunk - side * 0.6 * normal[0]
+          if not _in_lot(lots, trunk):
+            bottom = float(rng.uniform(CANOPY_MIN_CLEARANCE, 4.6))
+            height = float(rng.uniform(2.5, 4.0))
+            green = np.clip(_FOLIAGE * rng.uniform(0.8, 1.25) + rng.normal(0, 0.02, 3), 0, 1)
+            yaw = float(rng.uniform(0, np.pi / 2))
+            rows.append(([*trunk, bottom / 2 + 0.3], [0.2, 0.2, bottom / 2 + 0.3], yaw, _BARK, FOLIAGE))
+            rows.append(([*canopy_xy, bottom + height / 2], [half, half, height / 2], yaw, green, FOLIAGE))
+        s += rng.uniform(12.0, 24.0)
+  if not rows:
+    return Props(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros(0, np.int64))
+  centers, halves, yaws, albedos, kinds = zip(*rows)
+  return Props(
+    np.array(centers, dtype=np.float64),
+    np.array(halves, dtype=np.float64),
+    np.array(yaws, dtype=np.float64),
+    np.array(albedos, dtype=np.float64),
+    np.array(kinds, dtype=np.int64),
+  )
+
+
+def _in_lot(lots, xy: np.ndarray) -> bool:
+  for lot in lots:
+    u, v = lot.to_local(xy[0], xy[1])
+    if abs(u) < lot.length / 2 + 1.0 and abs(v) < LOT_DEPTH / 2 + 1.0:
+      return True
+  return False
+
+
+def _place_buildings(rng, occupancy: _Occupancy, side: float) -> Buildings:
+  """Buildings on free ground, each aligned with its nearest street; about 1 in 8 attempts is left as grass."""
   parts = [[] for _ in range(6)]
-  margin = ROAD_HALF_WIDTH + SIDEWALK_WIDTH
-  for i in range(blocks):
-    for j in range(blocks):
-      x0, x1 = road_xs[i] + margin, road_xs[i + 1] - margin
-      y0, y1 = road_ys[j] + margin, road_ys[j + 1] - margin
-      _fill_block(rng, x0, x1, y0, y1, parts)
+  attempts = int(0.1 * side * side)
+  centers = rng.uniform(0.0, side, size=(attempts, 2))
+  late = np.arange(attempts)[:, None] / attempts  # big buildings first, smaller ones fill the gaps
+  halves = rng.uniform(4.0, np.array([16.0, 12.0]) - np.array([10.0, 7.0]) * late)
+  gaps = rng.uniform(0.5, 2.0, size=(attempts, 2))
+  parks = rng.uniform(size=attempts) < 0.12  # the lot stays grass
+  i, j, _ = occupancy._cells(centers)
+  for k in np.flatnonzero(~occupancy.taken[i, j]):
+    center, half = centers[k], halves[k]
+    if occupancy.taken[i[k], j[k]]:
+      continue
+    yaw = occupancy.nearest_road_heading(center)
+    if not occupancy.free(_rect_points(center, yaw, half[0] + 0.5, half[1] + 0.5, step=1.0)):
+      continue
+    occupancy.take(_rect_points(center, yaw, half[0] + gaps[k, 0], half[1] + gaps[k, 1]))
+    if parks[k]:
+      continue
+    height = float(np.clip(rng.gamma(3.0, 5.5), 5.0, 40.0))
+    parts[0].append([center[0], center[1], height / 2])
+    parts[1].append([half[0], half[1], height / 2])
+    parts[2].append(yaw)
+    base = _BUILDING_PALETTE[rng.integers(len(_BUILDING_PALETTE))]
+    parts[3].append(np.clip(base * rng.uniform(0.85, 1.15) + rng.normal(0, 0.03, 3), 0, 1))
+    parts[4].append(rng.uniform(3.0, 3.8))
+    parts[5].append(rng.uniform(2.2, 3.6))
   centers, half_sizes, yaws, albedos, floors, windows = (np.asarray(p, dtype=np.float64) for p in parts)
-  buildings = Buildings(
+  return Buildings(
     centers.reshape(-1, 3),
     half_sizes.reshape(-1, 3),
     yaws.reshape(-1),
@@ -106,54 +515,6 @@ def make_town(rng: np.random.Generator, blocks: int) -> Town:
     floors.reshape(-1),
     windows.reshape(-1),
   )
-  return Town(road_xs, road_ys, np.array([road_xs[-1], road_ys[-1]]), buildings, int(rng.integers(0, 2**31 - 1)))
-
-
-def _fill_block(rng, x0, x1, y0, y1, parts) -> None:
-  """Splits one block interior into lots and puts a building on most of them."""
-  if rng.uniform() < 0.12:  # a park: grass only
-    return
-  split_x = x1 - x0 >= y1 - y0
-  length = (x1 - x0) if split_x else (y1 - y0)
-  n_lots = int(rng.integers(1, 4))
-  cuts = np.sort(rng.uniform(0.25, 0.75, size=n_lots - 1)) if n_lots > 1 else np.array([])
-  edges = np.concatenate([[0.0], cuts, [1.0]]) * length
-  for a, b in zip(edges[:-1], edges[1:]):
-    if rng.uniform() < 0.1:
-      continue
-    n_sub = int(rng.integers(1, 3))
-    sub_edges = np.linspace(0.0, 1.0, n_sub + 1)
-    for c, d in zip(sub_edges[:-1], sub_edges[1:]):
-      if split_x:
-        lx0, lx1 = x0 + a, x0 + b
-        ly0, ly1 = y0 + c * (y1 - y0), y0 + d * (y1 - y0)
-      else:
-        lx0, lx1 = x0 + c * (x1 - x0), x0 + d * (x1 - x0)
-        ly0, ly1 = y0 + a, y0 + b
-      gap = rng.uniform(0.5, 4.0, size=4)
-      bx0, bx1, by0, by1 = lx0 + gap[0], lx1 - gap[1], ly0 + gap[2], ly1 - gap[3]
-      if bx1 - bx0 < 4.0 or by1 - by0 < 4.0:
-        continue
-      height = float(np.clip(rng.gamma(3.0, 5.5), 5.0, 40.0))
-      parts[0].append([(bx0 + bx1) / 2, (by0 + by1) / 2, height / 2])
-      parts[1].append([(bx1 - bx0) / 2, (by1 - by0) / 2, height / 2])
-      parts[2].append(0.0)
-      base = _BUILDING_PALETTE[rng.integers(len(_BUILDING_PALETTE))]
-      parts[3].append(np.clip(base * rng.uniform(0.85, 1.15) + rng.normal(0, 0.03, 3), 0, 1))
-      parts[4].append(rng.uniform(3.0, 3.8))
-      parts[5].append(rng.uniform(2.2, 3.6))
-
-
-def intersection_zone(town: Town, along_x: bool, s: np.ndarray, pad: float = 0.0) -> np.ndarray:
-  """Whether coordinate ``s`` along a road lies inside a crossing road (+ pad).
-
-  Args:
-    along_x: the road runs along x (so crossings are at ``road_xs``).
-    s: ``(N,)`` coordinate along the road (world x if ``along_x`` else y).
-  """
-  crossings = town.road_xs if along_x else town.road_ys
-  d = np.min(np.abs(np.asarray(s)[..., None] - crossings), axis=-1)
-  return d < ROAD_HALF_WIDTH + pad
 
 
 def ground_albedo(town: Town, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -163,54 +524,52 @@ def ground_albedo(town: Town, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     x, y: ``(N,)`` world coordinates on the ground plane.
 
   Returns:
-    ``(N, 3)`` albedo: asphalt with lane marks and crosswalks on roads,
-    paving on sidewalks, grass elsewhere, all with mild procedural noise.
+    ``(N, 3)`` albedo: asphalt with lane marks and crosswalks on streets and
+    stall lines in lots, paving on sidewalks, grass elsewhere, all with mild
+    procedural noise.
   """
   x = np.asarray(x, dtype=np.float64)
   y = np.asarray(y, dtype=np.float64)
-  dx_all = x[:, None] - town.road_xs[None, :]  # offsets from y-roads
-  dy_all = y[:, None] - town.road_ys[None, :]  # offsets from x-roads
-  ix = np.argmin(np.abs(dx_all), axis=1)
-  iy = np.argmin(np.abs(dy_all), axis=1)
-  off_y_road = np.take_along_axis(dx_all, ix[:, None], 1)[:, 0]  # lateral offset on a y-road
-  off_x_road = np.take_along_axis(dy_all, iy[:, None], 1)[:, 0]  # lateral offset on an x-road
-  on_y_road = np.abs(off_y_road) < ROAD_HALF_WIDTH
-  on_x_road = np.abs(off_x_road) < ROAD_HALF_WIDTH
-  road = on_x_road | on_y_road
-  near = np.minimum(np.abs(off_y_road), np.abs(off_x_road))
-  sidewalk = ~road & (near < ROAD_HALF_WIDTH + SIDEWALK_WIDTH)
+  along, lateral = zip(*(road.local(x, y) for road in town.roads)) if town.roads else ((), ())
+  along = np.array(along).reshape(-1, x.size)
+  lateral = np.abs(np.array(lateral).reshape(-1, x.size))  # (R, N)
+  on = lateral < ROAD_HALF_WIDTH
+  road = on.any(axis=0)
+  near = lateral.min(axis=0, initial=np.inf)
+  sidewalk = ~road & (near < CURB)
 
-  noise = _value_noise(x, y, town.texture_seed, cell=0.7)
+  noise = value_noise(x, y, town.texture_seed, cell=0.7)
   out = np.empty(x.shape + (3,))
   out[:] = _GRASS * (0.8 + 0.4 * noise)[:, None]
+  for lot in town.lots:
+    u, v = lot.to_local(x, y)
+    inside = (np.abs(u) < lot.length / 2) & (np.abs(v) < LOT_DEPTH / 2)
+    out[inside] = _LOT_ASPHALT * (0.95 + 0.1 * noise[inside])[:, None]
+    across = u * np.sin(lot.stall_angle) - v * np.cos(lot.stall_angle)
+    line = inside & (np.mod(across, STALL_WIDTH) < 0.12) & (np.abs(v) < LOT_DEPTH / 2 - 0.3)
+    out[line] = _WHITE_MARK
   out[road] = _ASPHALT * (0.95 + 0.1 * noise[road])[:, None]
   tiles = (np.abs(np.mod(x, 1.5)) < 0.06) | (np.abs(np.mod(y, 1.5)) < 0.06)
   side_col = _SIDEWALK * (0.95 + 0.1 * noise)[:, None] * np.where(tiles, 0.8, 1.0)[:, None]
   out[sidewalk] = side_col[sidewalk]
 
-  inter = on_x_road & on_y_road
-  for lateral, along, on in ((off_x_road, x, on_x_road & ~inter), (off_y_road, y, on_y_road & ~inter)):
-    a = np.abs(lateral)
-    centre = on & (a < 0.2)
-    lane_sep = on & (np.abs(a - LANE_WIDTH) < 0.08) & (np.mod(along, 9.0) < 3.0)
-    edge = on & (np.abs(a - LANE_WIDTH * LANES_PER_DIRECTION) < 0.1)
+  inter = on.sum(axis=0) >= 2
+  band = (lateral > ROAD_HALF_WIDTH + 0.5) & (lateral < ROAD_HALF_WIDTH + 3.5)
+  band_count = band.sum(axis=0)
+  for r in range(len(town.roads)):
+    a, mine = lateral[r], on[r] & ~inter
+    centre = mine & (a < 0.2)
+    lane_sep = mine & (np.abs(a - LANE_WIDTH) < 0.08) & (np.mod(along[r], 9.0) < 3.0)
+    edge = mine & (np.abs(a - LANE_WIDTH * LANES_PER_DIRECTION) < 0.1)
     out[centre & (a > 0.06)] = _YELLOW_MARK
     out[lane_sep | edge] = _WHITE_MARK
-  # Zebra crosswalks just before each intersection.
-  for lateral, cross_off, on in ((off_x_road, off_y_road, on_x_road), (off_y_road, off_x_road, on_y_road)):
-    c = np.abs(cross_off)
-    zebra = (
-      on
-      & (c > ROAD_HALF_WIDTH + 0.5)
-      & (c < ROAD_HALF_WIDTH + 3.5)
-      & (np.abs(lateral) < LANE_WIDTH * LANES_PER_DIRECTION)
-      & (np.mod(lateral, 1.2) < 0.6)
-    )
+    # Zebra crosswalks just before each junction: across this street, beside the other one.
+    zebra = mine & (band_count - band[r] > 0) & (a < LANE_WIDTH * LANES_PER_DIRECTION) & (np.mod(a, 1.2) < 0.6)
     out[zebra] = _WHITE_MARK * 0.95
   return out
 
 
-def _value_noise(x, y, seed: int, cell: float) -> np.ndarray:
+def value_noise(x, y, seed: int, cell: float) -> np.ndarray:
   """Deterministic blocky noise in [0, 1] from hashed integer cell coordinates."""
   ix = np.floor(x / cell).astype(np.int64)
   iy = np.floor(y / cell).astype(np.int64)
