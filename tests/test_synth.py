@@ -15,6 +15,9 @@ import yaml
 from PIL import Image
 
 from data_prep import synth
+from data_prep.synth import generator
+from data_prep.synth import summary
+from data_prep.synth import town as town_lib
 from gair_jax import geometry
 
 _LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
@@ -93,15 +96,17 @@ def _inner_margin_px(u_box, v_box, u, v) -> np.ndarray:
 
 
 def test_calibration_projects_boxes_onto_their_instance_pixels(tiny_raw):
-  """Box corners projected with the stored calibration land on their own instance id, where unoccluded.
+  """Box corners projected with the stored calibration land on their own instance id, where unoccluded,
+  for vehicle cameras and for UAV cameras tilted with their UAV's roll and pitch.
 
   Corners are pulled 10 % toward the box centre and kept where their pixel lies
   at least a pixel inside the box's projected outline (a distant car is only a
   few pixels wide at 160 x 120, so a 10 % pull alone can be sub-pixel).
   """
-  checked = {"vehicle": 0, "uav": 0}
-  hits = {"vehicle": 0, "uav": 0}
+  checked = {"vehicle": 0, "uav": 0, "tilted_uav": 0}
+  hits = {"vehicle": 0, "uav": 0, "tilted_uav": 0}
   for _, agent, ts, meta in _frames(tiny_raw):
+    tilted = meta["agent_type"] == "uav" and max(abs(meta["lidar_pose"][3]), abs(meta["lidar_pose"][5])) > 1.0
     ids, boxes = _boxes(meta)
     if not len(ids):
       continue
@@ -128,9 +133,14 @@ def test_calibration_projects_boxes_onto_their_instance_pixels(tiny_raw):
       rows, cols = np.floor(v[ok]).astype(int), np.floor(u[ok]).astype(int)
       seen = np.abs(depth[rows, cols] - z[ok]) < 1.5  # depth map agrees: not hidden behind something
       expected = np.broadcast_to(ids[:, None] + 1, z.shape)[ok]
+      good = int((instance[rows, cols][seen] == expected[seen]).sum())
       checked[meta["agent_type"]] += int(seen.sum())
-      hits[meta["agent_type"]] += int((instance[rows, cols][seen] == expected[seen]).sum())
-  for kind in ("vehicle", "uav"):
+      hits[meta["agent_type"]] += good
+      if tilted:
+        checked["tilted_uav"] += int(seen.sum())
+        hits["tilted_uav"] += good
+  assert checked["tilted_uav"] >= 100, checked  # UAVs rolled or pitched by more than a degree
+  for kind in ("vehicle", "uav", "tilted_uav"):
     assert checked[kind] >= 300, (kind, checked)
     assert hits[kind] / checked[kind] >= 0.95, (kind, hits[kind], checked[kind])
 
@@ -179,21 +189,23 @@ def test_vehicle_agents_drive_on_roads_near_each_other(tiny_raw):
     assert gaps.max() <= 55.0
 
 
-def test_uavs_hover_at_50m_with_a_nadir_camera(tiny_raw):
+def test_uavs_hover_near_50m_tilting_with_a_body_fixed_down_camera(tiny_raw):
   seen = 0
+  tilts = []
   for scenario, agent, ts, meta in _frames(tiny_raw):
     if meta["agent_type"] != "uav":
       continue
     seen += 1
-    assert meta["uav_altitude"] == 50.0 and meta["lidar_pose"][2] == 50.0
-    assert meta["lidar_pose"][3] == 0.0 and meta["lidar_pose"][5] == 0.0
+    pose = meta["lidar_pose"]
+    assert meta["uav_altitude"] == pose[2] and abs(pose[2] - 50.0) <= 0.5
+    assert abs(pose[3]) <= 4.0 and abs(pose[5]) <= 4.0
+    tilts.append(max(abs(pose[3]), abs(pose[5])))
     assert _cameras(meta) == [0]
-    assert meta["camera0"]["cords"][5] == -90.0
-    # The optical axis points straight down: the agent-frame view direction is -z.
+    # The camera is fixed to the body looking down its -z axis, image top toward its nose, whatever the tilt.
     cam_to_agent = np.array(meta["camera0"]["extrinsic"])
-    np.testing.assert_allclose(cam_to_agent[:3, 2], [0, 0, -1], atol=1e-6)
+    np.testing.assert_allclose(cam_to_agent[:3, :3], [[0, -1, 0], [1, 0, 0], [0, 0, -1]], atol=1e-5)
     depth = _png(agent / f"{ts}_depth0.png")
-    assert 9 <= depth[depth.shape[0] // 2, depth.shape[1] // 2] <= 50
+    assert 9 <= depth[depth.shape[0] // 2, depth.shape[1] // 2] <= 51
     cavs = [
       _load_yaml(scenario / str(a) / f"{ts}.yaml")["lidar_pose"][:2]
       for a, kind in _load_yaml(scenario / "data_protocol.yaml")["agents"].items()
@@ -201,6 +213,143 @@ def test_uavs_hover_at_50m_with_a_nadir_camera(tiny_raw):
     ]
     assert np.min(np.linalg.norm(np.array(cavs) - meta["lidar_pose"][:2], axis=1)) <= 32.0
   assert seen > 0
+  assert np.mean(np.array(tilts) > 1.0) >= 0.5, tilts
+
+
+def test_headings_off_the_grid_in_every_agent_frame_kind(tiny_raw):
+  """At least 30 % of the labelled boxes are 10 deg or more off every multiple of 90 deg in the agent frame."""
+  off, total = {"vehicle": 0, "uav": 0}, {"vehicle": 0, "uav": 0}
+  for _, _, _, meta in _frames(tiny_raw):
+    _, boxes = _boxes(meta)
+    local = geometry.transform_boxes(np.linalg.inv(geometry.pose_to_matrix(meta["lidar_pose"])), boxes)
+    rem = np.mod(np.rad2deg(local[:, 6]), 90.0)
+    off[meta["agent_type"]] += int(np.sum(np.minimum(rem, 90.0 - rem) >= 10.0))
+    total[meta["agent_type"]] += len(boxes)
+  for kind in ("vehicle", "uav"):
+    assert off[kind] / total[kind] >= 0.3, (kind, off, total)
+
+
+def _seen_ids(agent: pathlib.Path, ts: str, meta: dict, min_pixels: int) -> set:
+  ids, _ = _boxes(meta)
+  counts = np.zeros(len(ids), np.int64)
+  for i in _cameras(meta):
+    inst = _png(agent / f"{ts}_instance{i}.png").astype(np.int64)
+    counts += np.bincount(inst.reshape(-1), minlength=int(ids.max()) + 2)[ids + 1]
+  return set(ids[counts >= min_pixels].tolist())
+
+
+def test_objects_hidden_from_uavs_under_occluders_and_from_vehicles_both_exist(tiny_raw):
+  """Some cars that a vehicle sees are hidden from a UAV above them by a canopy or carport roof (the UAV's
+  ray to the car's centre stops inside an occluder box); some cars only the UAVs see; and the generator's
+  stored statistics are exactly what the files say."""
+  min_pixels = synth.get_config("tiny").visible_min_pixels
+  under_occluder = vehicle_only = uav_only = 0
+  for scenario in sorted(tiny_raw.glob("*/*")):
+    protocol = _load_yaml(scenario / "data_protocol.yaml")
+    occluders = np.array(protocol["occluders"], dtype=np.float64).reshape(-1, 7)
+    canopies = occluders[occluders[:, 2] - occluders[:, 5] / 2 > 2.0]  # roofs and canopies, not posts or trunks
+    counts = summary.empty_counts()
+    for k in range(protocol["num_timestamps"]):
+      ts = generator.timestamp_name(k)
+      seen = {"vehicle": [], "uav": []}
+      yaws = {"vehicle": [], "uav": []}
+      metas = {}
+      for aid in protocol["agents"]:
+        if (scenario / str(aid) / f"{ts}.yaml").exists():
+          meta = metas[aid] = _load_yaml(scenario / str(aid) / f"{ts}.yaml")
+          seen[meta["agent_type"]].append(_seen_ids(scenario / str(aid), ts, meta, min_pixels))
+          _, boxes = _boxes(meta)
+          to_agent = np.linalg.inv(geometry.pose_to_matrix(meta["lidar_pose"]))
+          yaws[meta["agent_type"]].append(geometry.transform_boxes(to_agent, boxes)[:, 6])
+      uavs = list(protocol["agents"].values()).count("uav")
+      summary.add_counts(counts, summary.frame_counts(yaws, seen, len(seen["uav"]), uavs))
+      by_vehicles, by_uavs = set().union(*seen["vehicle"]), set().union(*seen["uav"])
+      vehicle_only += len(by_vehicles - by_uavs)
+      uav_only += len(by_uavs - by_vehicles)
+      for aid, meta in metas.items():
+        if meta["agent_type"] != "uav":
+          continue
+        ids, boxes = _boxes(meta)
+        k_mat = np.array(meta["camera0"]["intrinsic"])
+        world_to_cam = _world_to_camera(meta, 0)
+        u, v, z = _project(world_to_cam, k_mat, boxes[:, :3])
+        depth = _png(scenario / str(aid) / f"{ts}_depth0.png").astype(np.float64)
+        h, w = depth.shape
+        cam_to_world = np.linalg.inv(world_to_cam)
+        for j in np.flatnonzero((z > 1) & (u >= 0) & (u < w) & (v >= 0) & (v < h)):
+          if int(ids[j]) not in by_vehicles or int(ids[j]) in by_uavs:
+            continue
+          r, c = int(v[j]), int(u[j])
+          if depth[r, c] >= z[j] - 1.0:
+            continue
+          ray = np.array([(c + 0.5 - k_mat[0, 2]) / k_mat[0, 0], (r + 0.5 - k_mat[1, 2]) / k_mat[1, 1], 1.0])
+          hit = geometry.transform_points(cam_to_world, (ray * depth[r, c])[None])[0]  # world
+          footprints = shapely.polygons(geometry.box_corners(canopies)[:, :4, :2])
+          in_xy = shapely.contains_xy(footprints, hit[0], hit[1])
+          in_z = np.abs(hit[2] - canopies[:, 2]) <= canopies[:, 5] / 2 + 1.0  # 8-bit depth: whole metres
+          under_occluder += int(np.any(in_xy & in_z))
+    stored = protocol["statistics"]
+    assert {key: stored[key] for key in summary.COUNT_KEYS} == counts, scenario.name
+  assert under_occluder >= 5, under_occluder
+  assert vehicle_only >= 20 and uav_only >= 20, (vehicle_only, uav_only)
+
+
+def test_summary_shares_have_a_known_answer():
+  deg = np.deg2rad
+  # In the ego frame: 0, 9.9 and 180 deg are on the grid; 10, 45, -100 and 281 deg are off it.
+  yaws = {"vehicle": [deg(np.array([0.0, 9.9, 10.0, 45.0])), deg(np.array([180.0, -100.0]))], "uav": [deg([281.0])]}
+  seen = {"vehicle": [{1, 2}, {2, 3}], "uav": [{3, 4, 5}]}
+  counts = summary.frame_counts(yaws, seen, uavs_present=1, uavs_possible=2)
+  assert counts == {
+    "vehicle_ego_boxes": 6,
+    "vehicle_ego_off_grid": 3,
+    "uav_ego_boxes": 1,
+    "uav_ego_off_grid": 1,
+    "seen_objects": 5,
+    "vehicle_only": 2,
+    "uav_only": 2,
+    "uav_frames": 1,
+    "uav_frames_possible": 2,
+  }
+  # A frame without UAVs counts its boxes but no exclusive visibility.
+  alone = summary.frame_counts({"vehicle": [deg([30.0])]}, {"vehicle": [{7}], "uav": []}, 0, 2)
+  total = summary.add_counts(summary.add_counts(summary.empty_counts(), counts), alone)
+  assert summary.shares(total) == {
+    "off_grid_share_vehicle_ego": round(4 / 7, 4),
+    "off_grid_share_uav_ego": 1.0,
+    "vehicle_only_share": 0.4,
+    "uav_only_share": 0.4,
+    "uav_presence_rate": 0.25,
+  }
+  assert summary.shares(summary.empty_counts())["vehicle_only_share"] is None
+
+
+def test_traffic_never_overlaps_and_stays_on_streets_or_in_lots():
+  """Over a few towns and a 4 s span: no two vehicles, and no vehicle and building / trunk / post, overlap;
+  street vehicles stay inside their carriageway; lot vehicles inside their lot."""
+  cfg = synth.get_config("tiny")
+  for k in range(3):
+    world = generator.build_world(cfg, np.random.default_rng(k))
+    town, traffic = world.town, world.traffic
+    standing = world.static.boxes[world.static.boxes[:, 2] - world.static.boxes[:, 5] / 2 < 2.4]
+    assert (traffic.road < 0).any(), "no lot vehicles"
+    for t in (0.0, 1.3, 3.9):
+      boxes = traffic.boxes_world(t)
+      polys = shapely.polygons(geometry.box_corners(np.concatenate([boxes, standing]))[:, :4, :2])
+      pairs = shapely.STRtree(polys).query(polys, predicate="intersects")
+      pairs = pairs[:, (pairs[0] < pairs[1]) & (pairs[0] < len(boxes))]
+      assert pairs.shape[1] == 0, (k, t, pairs.T[:5])
+      corners = geometry.box_corners(boxes)[:, :4, :2]
+      for r, road in enumerate(town.roads):
+        mine = traffic.road == r
+        _, lateral = road.local(corners[mine, :, 0].ravel(), corners[mine, :, 1].ravel())
+        assert np.abs(lateral).max() < town_lib.ROAD_HALF_WIDTH + 0.05, (k, t, r)
+      lot_corners = corners[traffic.road < 0].reshape(-1, 2)
+      inside = np.zeros(len(lot_corners), bool)
+      for lot in town.lots:
+        u, v = lot.to_local(lot_corners[:, 0], lot_corners[:, 1])
+        inside |= (np.abs(u) <= lot.length / 2) & (np.abs(v) <= town_lib.LOT_DEPTH / 2)
+      assert inside.all(), (k, t)
 
 
 def test_splits_never_share_a_scenario_or_town(tiny_raw):
@@ -310,9 +459,9 @@ def test_lidar_point_clouds(mini_runs):
     assert text[2] == "FIELDS x y z intensity" and text[10] == "DATA ascii"
     points = np.array([line.split() for line in text[11:]], dtype=np.float64)
     assert len(points) == int(text[9].split()[1]) > 1000
-    ground = -meta["lidar_pose"][2]
-    assert np.mean(np.abs(points[:, 2] - ground) < 0.01) > 0.3  # much of the sweep hits the ground
-    assert points[:, 2].min() >= ground - 0.01
+    world_z = geometry.transform_points(geometry.pose_to_matrix(meta["lidar_pose"]), points[:, :3])[:, 2]
+    assert np.mean(np.abs(world_z) < 0.01) > 0.3  # much of the sweep hits the ground (z = 0; UAVs tilt)
+    assert world_z.min() >= -0.01
     elevation = np.rad2deg(np.arctan2(points[:, 2], np.linalg.norm(points[:, :2], axis=1)))
     lo, hi = (-30, 10) if meta["agent_type"] == "vehicle" else (-90, -30)
     assert elevation.min() >= lo - 0.1 and elevation.max() <= hi + 0.1
@@ -333,8 +482,26 @@ def test_rerun_skips_complete_scenarios_and_redoes_partial_ones(mini_runs):
   assert _tree_bytes(target) == before
 
 
+def test_uav_presence_drops_uav_frames_and_the_reader_keeps_the_rest(tmp_path):
+  from data_prep import reader
+
+  settings = {**_MINI, "write_lidar": False, "num_uavs": 2, "timestamps": 4, "validate_scenarios": 0}
+  stats = synth.generate("tiny", tmp_path, seed=3, uav_presence=0.5, **settings)
+  counts = stats["train"]["counts"]
+  assert counts["uav_frames_possible"] == 8 and 0 < counts["uav_frames"] < 8, counts
+  assert stats["train"]["agent_frames"] == 2 * 4 + counts["uav_frames"]
+  frames = reader.list_frames(tmp_path, "train")
+  assert len(frames) == 4
+  assert sorted(len(f.agent_dirs) for f in frames) != [4, 4, 4, 4]
+  assert all(len(f.agent_dirs) >= 2 for f in frames)
+
+
 def test_bad_settings_raise():
   with pytest.raises(ValueError, match="preset"):
     synth.get_config("huge")
   with pytest.raises(ValueError, match="image_widht"):
     synth.get_config("tiny", image_widht=10)
+  with pytest.raises(ValueError, match="uav_heading"):
+    synth.get_config("tiny", uav_heading="north")
+  with pytest.raises(ValueError, match="uav_presence"):
+    synth.get_config("tiny", uav_presence=1.5)
