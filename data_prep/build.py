@@ -3,10 +3,12 @@
     python -m data_prep.build --raw RAW --data_dir TFDS_DIR [--splits=train,validate]
         [--strict] [--allow-missing-depth]
 
-Writes array_record shards to `TFDS_DIR/opv2v_air/1.0.0/` (no TensorFlow
+Writes array_record shards to `TFDS_DIR/opv2v_air/2.0.0/` (no TensorFlow
 needed). Frames with bad input are skipped, counted and listed (file + reason)
 in the report printed at the end and written to
-`TFDS_DIR/opv2v_air/1.0.0/build_report.json`; `--strict` raises instead.
+`TFDS_DIR/opv2v_air/2.0.0/build_report.json`; `--strict` raises instead. The report's
+`raw` entry (`raw_identity`) names the synthetic world the data came from; `dataset_identity` reads
+it back with the builder version, for records and caches to key on.
 
 TFDS writes into a temporary `incomplete.*` folder and renames it when every
 split is done, so an interrupted build never reads as complete and a rerun
@@ -17,6 +19,7 @@ finished build, use a fresh `--data_dir`.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import pathlib
 import sys
@@ -40,15 +43,15 @@ def build_dataset(
 
   Args:
     raw_dir: OPV2V(-Air) folder with `train/`, `validate/`, `test/` (some of them).
-    data_dir: TFDS data_dir; the dataset goes to `data_dir/opv2v_air/1.0.0/`.
+    data_dir: TFDS data_dir; the dataset goes to `data_dir/opv2v_air/<Opv2vAir.VERSION>/`.
     splits: splits to build; default: every split folder present in `raw_dir`.
     strict: raise `reader.DataError` on the first bad frame instead of skipping it.
     allow_missing_depth: cameras without `_depth{i}.png` get all-zero depth
       (= unknown) instead of making their frame bad.
 
   Returns:
-    `{"dataset_dir", "already_built", "splits": {split: {"frames", "examples",
-    "skipped", "agents_without_visibility", "cameras_without_depth"}},
+    `{"dataset_dir", "already_built", "version", "raw": raw_identity(...), "splits": {split:
+    {"frames", "examples", "skipped", "agents_without_visibility", "cameras_without_depth"}},
     "skipped": [{"split", "scenario", "timestamp", "file", "field", "reason"}]}`,
     also saved as `build_report.json` in the dataset folder.
   """
@@ -77,11 +80,60 @@ def build_dataset(
     "dataset_dir": str(builder.data_dir),
     "raw_dir": str(raw_dir),
     "already_built": False,
+    "version": str(builder.version),
+    "raw": raw_identity(raw_dir, splits or present),
     "splits": builder.counts,
     "skipped": builder.skipped,
   }
   report_path.write_text(json.dumps(report, indent=1))
   return report
+
+
+def raw_identity(raw_dir, splits: Sequence[str]) -> dict[str, Any]:
+  """What a raw folder holds, for keying: the synthetic world version(s) and a digest of its scenarios.
+
+  Returns:
+    `{"world_versions": sorted distinct `world_version` of the scenarios' `data_protocol.yaml`
+    (None for a scenario without one, e.g. real OPV2V), "scenarios": count, "protocol_sha256": sha256 over
+    each scenario's split, name and `data_protocol.yaml` bytes (its name only where it has none)}`.
+    Two generations with the same preset, settings, seed and world version get the same digest.
+  """
+  digest = hashlib.sha256()
+  versions, count = set(), 0
+  for split in splits:
+    for scenario in sorted(p for p in (pathlib.Path(raw_dir) / split).iterdir() if p.is_dir()):
+      if scenario.name.startswith(".") or scenario.name.endswith(".partial"):
+        continue
+      count += 1
+      digest.update(f"{split}/{scenario.name}\n".encode())
+      protocol = scenario / "data_protocol.yaml"
+      if protocol.is_file():
+        data = protocol.read_bytes()
+        digest.update(data)
+        versions.add(reader.load_yaml(protocol).get("world_version"))
+      else:
+        versions.add(None)
+  return {
+    "world_versions": sorted(versions, key=lambda v: (v is None, v)),
+    "scenarios": count,
+    "protocol_sha256": digest.hexdigest(),
+  }
+
+
+def dataset_identity(data_dir) -> dict[str, Any]:
+  """`{"version": the builder version, "raw": the build report's `raw_identity`}` of a complete build.
+
+  Raises:
+    FileNotFoundError: no complete build, or one made before the report recorded its raw data (rebuild).
+  """
+  builder = Opv2vAir(data_dir=str(data_dir), file_format="array_record")
+  report_path = pathlib.Path(builder.data_dir) / REPORT_NAME
+  if not builder.is_prepared() or not report_path.exists():
+    raise FileNotFoundError(f"no complete opv2v_air {builder.version} build with a {REPORT_NAME} in {builder.data_dir}")
+  report = json.loads(report_path.read_text())
+  if "raw" not in report:
+    raise FileNotFoundError(f"{report_path}: made before builds recorded their raw data; rebuild")
+  return {"version": str(builder.version), "raw": report["raw"]}
 
 
 def load_split(data_dir, split: str):

@@ -191,3 +191,14 @@ def test_plain_opv2v_without_depth_needs_allow_missing_depth(tmp_path):
   }
   example = build.load_split(tmp_path / "tfds", "train")[1]
   assert all(not d.any() for d in example["camera_depths"]) and example["box_visible"].all()
+
+
+def test_build_records_the_synthetic_world_it_was_made_from(tiny_raw, tiny_tfds):
+  from data_prep import synth
+  from data_prep.synth import generator
+
+  identity = build.dataset_identity(tiny_tfds)
+  assert identity["version"] == str(opv2v_air_builder.Opv2vAir.VERSION)
+  assert identity["raw"] == build.raw_identity(tiny_raw, ["train", "validate", "test"])
+  assert identity["raw"]["world_versions"] == [generator.WORLD_VERSION]
+  assert identity["raw"]["scenarios"] == sum(synth.get_config("tiny").scenarios_per_split().values())

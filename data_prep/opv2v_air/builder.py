@@ -68,8 +68,14 @@ def to_example(frame: dict[str, Any]) -> dict[str, Any]:
 class Opv2vAir(tfds.core.GeneratorBasedBuilder):
   """OPV2V(-Air) cooperative ground-air frames: agents, cameras, depth, boxes."""
 
-  VERSION = tfds.core.Version("1.0.0")
-  RELEASE_NOTES = {"1.0.0": "Initial release (docs/data_format.md §2)."}
+  VERSION = tfds.core.Version("2.0.0")
+  RELEASE_NOTES = {
+    "1.0.0": "Initial release (docs/data_format.md §2).",
+    "2.0.0": (
+      "Same features; marks the synthetic world v2 (data_prep.synth WORLD_VERSION 2: streets at any heading, "
+      "occluders seen from above, tilting UAVs). Builds record their raw data in build_report.json's `raw`."
+    ),
+  }
   MANUAL_DOWNLOAD_INSTRUCTIONS = (
     "Point manual_dir at an OPV2V(-Air) folder RAW/{train,validate,test}/<scenario>/<agent>/, "
     "or run: python -m data_prep.build --raw RAW --data_dir TFDS_DIR"
