@@ -93,6 +93,18 @@ def pixel_directions(width: int, height: int, fx: float, fy: float, cx: float, c
   return d
 
 
+@functools.lru_cache(maxsize=8)
+def _ray_lengths(width: int, height: int, fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+  lengths = np.linalg.norm(pixel_directions(width, height, fx, fy, cx, cy), axis=1)
+  lengths.flags.writeable = False
+  return lengths
+
+
+def pixel_ray_lengths(cam: "PinholeCamera") -> np.ndarray:
+  """``(H * W,)`` lengths of `PinholeCamera.rays`' directions (rotation keeps them; cached per intrinsic)."""
+  return _ray_lengths(cam.width, cam.height, *np.asarray(cam.intrinsic).reshape(-1)[[0, 4, 2, 5]])
+
+
 def _wrap_deg(a: float) -> float:
   return float((a + 180.0) % 360.0 - 180.0)
 

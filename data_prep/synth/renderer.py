@@ -354,30 +354,31 @@ def render(scene: Scene, cam: camera_lib.PinholeCamera) -> Render:
   flat_dirs = dirs.reshape(-1, 3)
   flat_depth = depth.reshape(-1)
   flat_hit = hit.reshape(-1)
-  colour = np.empty((flat_hit.size, 3))
-  sky = flat_hit == -2
+  colour = np.empty((flat_hit.size, 3), np.float32)
+  sky = np.flatnonzero(flat_hit == -2)
   colour[sky] = _sky(scene.lighting, flat_dirs[sky])
-  ground = flat_hit == -1
-  if ground.any():
+  ground = np.flatnonzero(flat_hit == -1)
+  if len(ground):
     p = origin + flat_depth[ground, None] * flat_dirs[ground]
     lit = ~scene.shadows.lookup(p[:, 0], p[:, 1])
     albedo = town_lib.ground_albedo(scene.town, p[:, 0], p[:, 1])
     light = scene.lighting.ambient + scene.lighting.sun * scene.lighting.sun_dir[2] * lit
-    colour[ground] = albedo * light[:, None] * scene.lighting.tint
-  boxes = flat_hit >= 0
-  if boxes.any():
+    colour[ground] = albedo * (light[:, None] * scene.lighting.tint)
+  boxes = np.flatnonzero(flat_hit >= 0)
+  if len(boxes):
     idx = flat_hit[boxes]
     p = origin + flat_depth[boxes, None] * flat_dirs[boxes]
     albedo, normal = _surface(scene.solids, idx, p)
     lambert = np.clip(normal @ scene.lighting.sun_dir, 0.0, None)
     light = scene.lighting.ambient * (0.85 + 0.15 * normal[:, 2]) + scene.lighting.sun * lambert
-    colour[boxes] = albedo * light[:, None] * scene.lighting.tint
-  hit_any = ~sky
-  if hit_any.any():
-    dist = flat_depth[hit_any] * np.linalg.norm(flat_dirs[hit_any], axis=1)
-    haze = (1.0 - np.exp(-dist / 900.0))[:, None]
-    colour[hit_any] = (1 - haze) * colour[hit_any] + haze * scene.lighting.sky_horizon
-  rgb = np.clip(np.round(255.0 * np.sqrt(np.clip(colour, 0, 1))), 0, 255).astype(np.uint8)
+    colour[boxes] = albedo * (light[:, None] * scene.lighting.tint)
+  hit_any = np.flatnonzero(flat_hit != -2)
+  if len(hit_any):
+    # Ray directions have unit optical-axis z; their lengths are those of the camera-frame directions.
+    dist = flat_depth[hit_any] * camera_lib.pixel_ray_lengths(cam)[hit_any]
+    haze = (1.0 - np.exp(-dist / 900.0))[:, None].astype(np.float32)
+    colour[hit_any] += haze * (scene.lighting.sky_horizon.astype(np.float32) - colour[hit_any])
+  rgb = np.round(255.0 * np.sqrt(np.clip(colour, 0, 1))).astype(np.uint8)
   instance = np.zeros(flat_hit.size, np.uint16)
   instance[boxes] = scene.solids.instance[flat_hit[boxes]].astype(np.uint16)
   return Render(

@@ -527,45 +527,57 @@ def ground_albedo(town: Town, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     ``(N, 3)`` albedo: asphalt with lane marks and crosswalks on streets and
     stall lines in lots, paving on sidewalks, grass elsewhere, all with mild
     procedural noise.
+
+  Speed: each street is evaluated only at the points within reach of its base
+  line (one dot product culls the rest), each lot only near its centre.
   """
   x = np.asarray(x, dtype=np.float64)
   y = np.asarray(y, dtype=np.float64)
-  along, lateral = zip(*(road.local(x, y) for road in town.roads)) if town.roads else ((), ())
-  along = np.array(along).reshape(-1, x.size)
-  lateral = np.abs(np.array(lateral).reshape(-1, x.size))  # (R, N)
-  on = lateral < ROAD_HALF_WIDTH
-  road = on.any(axis=0)
-  near = lateral.min(axis=0, initial=np.inf)
-  sidewalk = ~road & (near < CURB)
+  nearest = np.full(x.shape, np.inf)
+  on_count = np.zeros(x.shape, np.int8)
+  band_count = np.zeros(x.shape, np.int8)
+  per_road = []  # (point indices, along, |lateral|) of each street's candidates
+  for road in town.roads:
+    t, n = road.base_axes
+    base_lateral = (x - road.origin[0]) * n[0] + (y - road.origin[1]) * n[1]
+    cand = np.flatnonzero(np.abs(base_lateral) < CURB + 3.5 + road.amplitude)
+    along, lateral = road.local(x[cand], y[cand])
+    lateral = np.abs(lateral)
+    per_road.append((cand, along, lateral))
+    nearest[cand] = np.minimum(nearest[cand], lateral)
+    on_count[cand] += lateral < ROAD_HALF_WIDTH
+    band_count[cand] += (lateral > ROAD_HALF_WIDTH + 0.5) & (lateral < ROAD_HALF_WIDTH + 3.5)
+  road = on_count > 0
+  sidewalk = np.flatnonzero(~road & (nearest < CURB))
 
   noise = value_noise(x, y, town.texture_seed, cell=0.7)
   out = np.empty(x.shape + (3,))
   out[:] = _GRASS * (0.8 + 0.4 * noise)[:, None]
   for lot in town.lots:
-    u, v = lot.to_local(x, y)
+    reach = np.hypot(lot.length / 2, LOT_DEPTH / 2)
+    cand = np.flatnonzero((np.abs(x - lot.center[0]) < reach) & (np.abs(y - lot.center[1]) < reach))
+    u, v = lot.to_local(x[cand], y[cand])
     inside = (np.abs(u) < lot.length / 2) & (np.abs(v) < LOT_DEPTH / 2)
-    out[inside] = _LOT_ASPHALT * (0.95 + 0.1 * noise[inside])[:, None]
+    out[cand[inside]] = _LOT_ASPHALT * (0.95 + 0.1 * noise[cand[inside]])[:, None]
     across = u * np.sin(lot.stall_angle) - v * np.cos(lot.stall_angle)
     line = inside & (np.mod(across, STALL_WIDTH) < 0.12) & (np.abs(v) < LOT_DEPTH / 2 - 0.3)
-    out[line] = _WHITE_MARK
+    out[cand[line]] = _WHITE_MARK
   out[road] = _ASPHALT * (0.95 + 0.1 * noise[road])[:, None]
-  tiles = (np.abs(np.mod(x, 1.5)) < 0.06) | (np.abs(np.mod(y, 1.5)) < 0.06)
-  side_col = _SIDEWALK * (0.95 + 0.1 * noise)[:, None] * np.where(tiles, 0.8, 1.0)[:, None]
-  out[sidewalk] = side_col[sidewalk]
+  sx, sy = x[sidewalk], y[sidewalk]
+  tiles = (np.abs(np.mod(sx, 1.5)) < 0.06) | (np.abs(np.mod(sy, 1.5)) < 0.06)
+  out[sidewalk] = _SIDEWALK * ((0.95 + 0.1 * noise[sidewalk]) * np.where(tiles, 0.8, 1.0))[:, None]
 
-  inter = on.sum(axis=0) >= 2
-  band = (lateral > ROAD_HALF_WIDTH + 0.5) & (lateral < ROAD_HALF_WIDTH + 3.5)
-  band_count = band.sum(axis=0)
-  for r in range(len(town.roads)):
-    a, mine = lateral[r], on[r] & ~inter
-    centre = mine & (a < 0.2)
-    lane_sep = mine & (np.abs(a - LANE_WIDTH) < 0.08) & (np.mod(along[r], 9.0) < 3.0)
+  for cand, along, a in per_road:
+    mine = (a < ROAD_HALF_WIDTH) & (on_count[cand] == 1)  # on this street, not in a junction
+    centre = mine & (a < 0.2) & (a > 0.06)
+    lane_sep = mine & (np.abs(a - LANE_WIDTH) < 0.08) & (np.mod(along, 9.0) < 3.0)
     edge = mine & (np.abs(a - LANE_WIDTH * LANES_PER_DIRECTION) < 0.1)
-    out[centre & (a > 0.06)] = _YELLOW_MARK
-    out[lane_sep | edge] = _WHITE_MARK
+    out[cand[centre]] = _YELLOW_MARK
+    out[cand[lane_sep | edge]] = _WHITE_MARK
     # Zebra crosswalks just before each junction: across this street, beside the other one.
-    zebra = mine & (band_count - band[r] > 0) & (a < LANE_WIDTH * LANES_PER_DIRECTION) & (np.mod(a, 1.2) < 0.6)
-    out[zebra] = _WHITE_MARK * 0.95
+    own_band = (a > ROAD_HALF_WIDTH + 0.5) & (a < ROAD_HALF_WIDTH + 3.5)
+    zebra = mine & (band_count[cand] - own_band > 0) & (a < LANE_WIDTH * LANES_PER_DIRECTION) & (np.mod(a, 1.2) < 0.6)
+    out[cand[zebra]] = _WHITE_MARK * 0.95
   return out
 
 
