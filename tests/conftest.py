@@ -6,7 +6,8 @@ pytest session and shared read-only by every test that asks for them.
 
 While developing, `GAIR_TEST_CACHE=DIR pytest ...` keeps `tiny_raw`, `tiny_tfds`
 and `tiny_table2` in DIR and reuses them in later sessions (delete DIR after
-changing the generator, the model or the training); CI never sets it.
+changing the generator within one world version, the model or the training; the
+generator's `WORLD_VERSION` is part of the cached folders' names); CI never sets it.
 
 The suite runs on several workers (pytest-xdist, `pyproject.toml`): every test
 module on one worker, and every test of the tiny Table II workdir on one, as one
@@ -150,11 +151,18 @@ def _release_compiled_programs():
   gc.collect()
 
 
+def _world_tag() -> str:
+  """The synthetic world's version, part of every cached fixture's name: a cache of another world is not reused."""
+  from data_prep.synth import generator
+
+  return f"world{generator.WORLD_VERSION}"
+
+
 @pytest.fixture(scope="session")
 def tiny_raw(tmp_path_factory) -> pathlib.Path:
   from data_prep import synth
 
-  with _cached("tiny_raw", tmp_path_factory) as (out, done):
+  with _cached(f"tiny_raw_{_world_tag()}", tmp_path_factory) as (out, done):
     if not done:
       synth.generate(preset="tiny", out_dir=out, seed=0)
       (out / ".done").touch()
@@ -165,7 +173,7 @@ def tiny_raw(tmp_path_factory) -> pathlib.Path:
 def tiny_tfds(tiny_raw, tmp_path_factory) -> pathlib.Path:
   from data_prep import build
 
-  with _cached("tiny_tfds", tmp_path_factory) as (data_dir, done):
+  with _cached(f"tiny_tfds_{_world_tag()}", tmp_path_factory) as (data_dir, done):
     if not done:
       build.build_dataset(raw_dir=tiny_raw, data_dir=data_dir)
       (data_dir / ".done").touch()
@@ -188,7 +196,7 @@ def tiny_table2(tiny_tfds, tmp_path_factory) -> pathlib.Path:
 
   config = table2_config.get_config("tiny")
   config.ours.data_dir = str(tiny_tfds)
-  with _cached("table2_tiny", tmp_path_factory) as (workdir, done):
+  with _cached(f"table2_tiny_{_world_tag()}", tmp_path_factory) as (workdir, done):
     if not done:
       table2.run(config, workdir)
       (workdir / ".done").touch()
