@@ -100,7 +100,7 @@ def _ray_lengths(width: int, height: int, fx: float, fy: float, cx: float, cy: f
   return lengths
 
 
-def pixel_ray_lengths(cam: "PinholeCamera") -> np.ndarray:
+def pixel_ray_lengths(cam: PinholeCamera) -> np.ndarray:
   """``(H * W,)`` lengths of `PinholeCamera.rays`' directions (rotation keeps them; cached per intrinsic)."""
   return _ray_lengths(cam.width, cam.height, *np.asarray(cam.intrinsic).reshape(-1)[[0, 4, 2, 5]])
 

@@ -538,7 +538,7 @@ def ground_albedo(town: Town, x: np.ndarray, y: np.ndarray) -> np.ndarray:
   band_count = np.zeros(x.shape, np.int8)
   per_road = []  # (point indices, along, |lateral|) of each street's candidates
   for road in town.roads:
-    t, n = road.base_axes
+    _, n = road.base_axes
     base_lateral = (x - road.origin[0]) * n[0] + (y - road.origin[1]) * n[1]
     cand = np.flatnonzero(np.abs(base_lateral) < CURB + 3.5 + road.amplitude)
     along, lateral = road.local(x[cand], y[cand])
