@@ -264,7 +264,7 @@ def make_town(rng: np.random.Generator, blocks: int) -> Town:
   occupancy = _Occupancy(roads, side)
   lots = _place_lots(rng, roads, occupancy)
   props = _props(rng, roads, crossings, lots)
-  buildings = _place_buildings(rng, occupancy, side)
+  buildings = _place_buildings(rng, roads, occupancy, side)
   return Town(tuple(roads), tuple(crossings), extent, buildings, props, tuple(lots), texture_seed)
 
 
@@ -478,23 +478,54 @@ def _in_lot(lots, xy: np.ndarray) -> bool:
   return False
 
 
-def _place_buildings(rng, occupancy: _Occupancy, side: float) -> Buildings:
-  """Buildings on free ground, each aligned with its nearest street; about 1 in 8 attempts is left as grass."""
+def _frontage(rng, roads: list[Road]) -> list[tuple[np.ndarray, float, np.ndarray, np.ndarray]]:
+  """Building plots lining both sides of every street: ``(centre (2,), yaw, half sizes (2,), front-face
+  midpoint (2,))``, front faces
+  2.2-4.5 m behind the sidewalk, 10-30 m wide, 10-24 m deep, 1-6 m apart."""
+  plots = []
+  for road in roads:
+    for side in (1.0, -1.0):
+      s = road.s_town[0] + rng.uniform(0.0, 8.0)
+      while s < road.s_town[1]:
+        width, depth = rng.uniform(10.0, 30.0), rng.uniform(10.0, 24.0)
+        point, tangent, normal = road.frame([s + width / 2])
+        front = point[0] + side * (CURB + rng.uniform(2.2, 4.5)) * normal[0]
+        center = front + side * depth / 2 * normal[0]
+        yaw = float(np.arctan2(tangent[0, 1], tangent[0, 0]))
+        plots.append((center, yaw, np.array([width / 2, depth / 2]), front))
+        s += width + rng.uniform(1.0, 6.0)
+  return plots
+
+
+def _place_buildings(rng, roads: list[Road], occupancy: _Occupancy, side: float) -> Buildings:
+  """Buildings lining the streets, then on the free ground left (each aligned with its nearest street), all
+  inside the town square; about 1 in 8 plots is left as grass."""
   parts = [[] for _ in range(6)]
-  attempts = int(0.1 * side * side)
-  centers = rng.uniform(0.0, side, size=(attempts, 2))
+  attempts = int(0.05 * side * side)
+  fill_centers = rng.uniform(0.0, side, size=(attempts, 2))
   late = np.arange(attempts)[:, None] / attempts  # big buildings first, smaller ones fill the gaps
-  halves = rng.uniform(4.0, np.array([16.0, 12.0]) - np.array([10.0, 7.0]) * late)
-  gaps = rng.uniform(0.5, 2.0, size=(attempts, 2))
-  parks = rng.uniform(size=attempts) < 0.12  # the lot stays grass
-  i, j, _ = occupancy._cells(centers)
-  for k in np.flatnonzero(~occupancy.taken[i, j]):
-    center, half = centers[k], halves[k]
-    if occupancy.taken[i[k], j[k]]:
+  fill_halves = rng.uniform(4.0, np.array([16.0, 12.0]) - np.array([10.0, 7.0]) * late)
+  plots = _frontage(rng, roads)
+  plots += [(c, None, h, None) for c, h in zip(fill_centers, fill_halves)]
+  gaps = rng.uniform(0.5, 2.0, size=(len(plots), 2))
+  parks = rng.uniform(size=len(plots)) < 0.12  # the plot stays grass
+  for k, (center, yaw, half, front) in enumerate(plots):
+    frontage = front is not None
+    if frontage:  # shrink a street plot toward its front face until it fits (corners, narrow blocks)
+      for shrink in (1.0, 0.7, 0.5):
+        h = half * shrink
+        c = front + (center - front) * shrink
+        if occupancy.free(_rect_points(c, yaw, h[0] + 0.5, h[1] + 0.5, step=1.0)):
+          center, half = c, h
+          break
+      else:
+        continue
+    if not (0.0 <= center[0] <= side and 0.0 <= center[1] <= side) or not occupancy.free(center[None]):
       continue
-    yaw = occupancy.nearest_road_heading(center)
-    if not occupancy.free(_rect_points(center, yaw, half[0] + 0.5, half[1] + 0.5, step=1.0)):
-      continue
+    if not frontage:
+      yaw = occupancy.nearest_road_heading(center)
+      if not occupancy.free(_rect_points(center, yaw, half[0] + 0.5, half[1] + 0.5, step=1.0)):
+        continue
     occupancy.take(_rect_points(center, yaw, half[0] + gaps[k, 0], half[1] + gaps[k, 1]))
     if parks[k]:
       continue
