@@ -356,12 +356,14 @@ def render(scene: Scene, cam: camera_lib.PinholeCamera) -> Render:
   flat_hit = hit.reshape(-1)
   colour = np.empty((flat_hit.size, 3), np.float32)
   sky = np.flatnonzero(flat_hit == -2)
-  colour[sky] = _sky(scene.lighting, flat_dirs[sky])
+  colour[sky] = _sky(scene.lighting, flat_dirs[sky, 2] / camera_lib.pixel_ray_lengths(cam)[sky])
   ground = np.flatnonzero(flat_hit == -1)
   if len(ground):
-    p = origin + flat_depth[ground, None] * flat_dirs[ground]
-    lit = ~scene.shadows.lookup(p[:, 0], p[:, 1])
-    albedo = town_lib.ground_albedo(scene.town, p[:, 0], p[:, 1])
+    t = flat_depth[ground]
+    gx = origin[0] + t * flat_dirs[ground, 0]
+    gy = origin[1] + t * flat_dirs[ground, 1]
+    lit = ~scene.shadows.lookup(gx, gy)
+    albedo = town_lib.ground_albedo(scene.town, gx, gy)
     light = scene.lighting.ambient + scene.lighting.sun * scene.lighting.sun_dir[2] * lit
     colour[ground] = albedo * (light[:, None] * scene.lighting.tint)
   boxes = np.flatnonzero(flat_hit >= 0)
@@ -386,8 +388,8 @@ def render(scene: Scene, cam: camera_lib.PinholeCamera) -> Render:
   )
 
 
-def _sky(lighting: Lighting, dirs: np.ndarray) -> np.ndarray:
-  up = dirs[:, 2] / np.linalg.norm(dirs, axis=1)
+def _sky(lighting: Lighting, up: np.ndarray) -> np.ndarray:
+  """``(N, 3)`` sky colour of rays whose unit directions have world z `up` ``(N,)``."""
   w = np.clip(up * 2.5, 0, 1)[:, None]
   return (1 - w) * lighting.sky_horizon + w * lighting.sky_zenith
 
