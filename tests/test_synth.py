@@ -496,6 +496,16 @@ def test_uav_presence_drops_uav_frames_and_the_reader_keeps_the_rest(tmp_path):
   assert all(len(f.agent_dirs) >= 2 for f in frames)
 
 
+def test_rerun_refuses_a_folder_of_another_world(mini_runs, tmp_path):
+  import shutil
+
+  target = pathlib.Path(shutil.copytree(mini_runs[0] / "a", tmp_path / "old"))
+  protocol = next(target.glob("*/*/data_protocol.yaml"))
+  protocol.write_text(protocol.read_text().replace(f"world_version: {generator.WORLD_VERSION}", "world_version: 1"))
+  with pytest.raises(ValueError, match="world_version 1"):
+    synth.generate("tiny", target, seed=1, **_MINI)
+
+
 def test_bad_settings_raise():
   with pytest.raises(ValueError, match="preset"):
     synth.get_config("huge")

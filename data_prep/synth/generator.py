@@ -98,6 +98,9 @@ def generate(preset: str, out_dir, seed: int = 0, *, progress: bool = False, wor
       jobs.append(_Job(split_index, split, k, out / split / scenario_name(seed, len(jobs))))
   bar = tqdm.tqdm(total=len(jobs) * cfg.timestamps, unit="frame", disable=not progress)
   seconds = {job.final: 0.0 for job in jobs}
+  for job in jobs:
+    if job.final.is_dir():
+      _check_world_version(job.final / "data_protocol.yaml")
   todo = [job for job in jobs if not job.final.is_dir()]
   bar.update((len(jobs) - len(todo)) * cfg.timestamps)
   if workers <= 1 or len(todo) <= 1:
@@ -134,6 +137,17 @@ def generate(preset: str, out_dir, seed: int = 0, *, progress: bool = False, wor
     entry["shares"] = summary.shares(entry["counts"])
   stats["world_version"] = WORLD_VERSION
   return stats
+
+
+def _check_world_version(protocol_path: pathlib.Path) -> None:
+  """Raises ValueError unless a kept scenario was written by this `WORLD_VERSION` (a folder never mixes worlds)."""
+  with open(protocol_path) as f:
+    found = yaml.load(f, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader)).get("world_version", 1)
+  if found != WORLD_VERSION:
+    raise ValueError(
+      f"{protocol_path}: world_version {found}, this generator writes {WORLD_VERSION}; "
+      "generate into a fresh --out (complete scenarios are kept, so the folder would mix worlds)"
+    )
 
 
 @dataclasses.dataclass(frozen=True)
