@@ -264,11 +264,17 @@ def load_matches(path) -> MatchSet:
       f"no {MATCHES_FILE} at {' or '.join(str(c) for c in candidates)}; evaluation writes it: "
       "python -m gair_jax.evaluate --config configs/eval.py --workdir DIR"
     )
-  with np.load(found, allow_pickle=False) as data:
+  return read_matches(found, str(found))
+
+
+def read_matches(file, where: str) -> MatchSet:
+  """The `MatchSet` of an ``.npz`` written by `MatchSet.save` (a path or a binary file object; ``where``
+  names it in errors)."""
+  with np.load(file, allow_pickle=False) as data:
     fields = {name: data[name] for name in data.files}
   missing = sorted({f.name for f in dataclasses.fields(MatchSet)} - set(fields))
   if missing:
-    raise ValueError(f"{found}: missing fields {missing}; re-run the evaluation that wrote it")
+    raise ValueError(f"{where}: missing fields {missing}; re-run the evaluation that wrote it")
   fields["modes"] = tuple(str(m) for m in fields["modes"])
   fields["iou_thresholds"] = tuple(float(t) for t in fields["iou_thresholds"])
   fields["has_visibility"] = bool(fields["has_visibility"])

@@ -40,7 +40,7 @@ from gair_jax.models.fusion import where2comm
 NAME = "bandwidth"
 METHOD = "where2comm"
 # What the table needs of an evaluation's results.json, and all its record keeps.
-RECORDED_RESULTS = ("ap", "num_frames", "num_gt", "communication", "frames")
+RECORDED_RESULTS = ("ap", "ap_ci95", "num_frames", "num_gt", "communication", "frames")
 
 
 class Bandwidth(study.Study):
@@ -93,13 +93,17 @@ class Bandwidth(study.Study):
       for threshold in self.thresholds:
         results = json.loads(self.results_path(threshold).read_text())
         evaluations.append({"threshold": threshold, "results": {k: results[k] for k in RECORDED_RESULTS}})
-      self.records.put(METHOD, self.record_config, {"evaluations": evaluations})
+      self.records.put(METHOD, self.record_config, {"evaluations": evaluations}, self.table2.dataset())
     else:
       print(f"[{NAME}] {METHOD}: recorded in {self.records.path(METHOD)}, skipped", flush=True)
 
   def evaluations(self) -> list[dict]:
     """The recorded evaluation of every threshold: ``{"threshold", "results"}``."""
     return self.records.get(METHOD, self.record_config)["evaluations"]
+
+  def dataset(self) -> dict:
+    """The one data identity of the study's record and of Table II's (ValueError naming two that differ)."""
+    return records_lib.same_dataset([self.records.read(METHOD, self.record_config), *self.table2.recorded_rows()])
 
   def rows(self) -> list[dict]:
     """One row per threshold: bytes one collaborator sent per frame, the share of its cells, AP."""
@@ -117,6 +121,7 @@ class Bandwidth(study.Study):
           "bytes_per_agent": sent["bytes_per_agent_float32"],
           "sent_percent": 100.0 * sent["values_per_agent"] / self.map_values,
           "ap": e["results"]["ap"],
+          "ap_ci95": e["results"].get("ap_ci95"),
         }
       )
     return rows
@@ -124,6 +129,7 @@ class Bandwidth(study.Study):
   def report(self, rows: list[dict]) -> study.Report:
     """bandwidth.md (a row per threshold, the whole-map methods as references), its data and figure."""
     first = self.evaluations()[0]["results"]
+    dataset = self.dataset()
     references = [r for r in self.table2.rows() if r["method"] != METHOD]
     lines = [
       "# Where2comm: AP against the bytes each collaborator sends (gair_jax)",
@@ -132,7 +138,8 @@ class Bandwidth(study.Study):
       f"`{self.config.ours.preset}`; Where2comm's Table II model, 3 V + 2 U, {first['num_frames']} test frames, "
       f"{first['num_gt']} GT boxes. A collaborator sends the cells whose smoothed confidence exceeds the "
       f"threshold (trained with {self.trained_threshold:g}), at every backbone level; 100 % = its whole "
-      f"multi-level map, {4 * self.map_values:,} bytes. Bytes: float32, mean over the frames. AP in %.",
+      f"multi-level map, {4 * self.map_values:,} bytes. Bytes: float32, mean over the frames. Data "
+      f"{records_lib.describe_dataset(dataset)}. {tables.INTERVALS_NOTE}",
       "",
     ]
     metric_columns = [tables.metric_label(m, t) for m, t in METRICS]
@@ -143,7 +150,7 @@ class Bandwidth(study.Study):
           f"{r['threshold']:g}" + (" (trained)" if r["trained"] else ""),
           f"{r['sent_percent']:.2f}",
           f"{r['bytes_per_agent']:,.0f}",
-          *tables.ap_cells(r["ap"]),
+          *tables.ap_cells(r["ap"], METRICS, r["ap_ci95"]),
         ]
         for r in rows
       ],
@@ -152,10 +159,17 @@ class Bandwidth(study.Study):
       lines += ["", "The methods that send their whole encoder map (Table II records, same frames):", ""]
       lines += tables.table(
         ["method", "bytes / agent / frame", *metric_columns],
-        [[r["label"], f"{r['bytes_per_agent']:,}", *tables.ap_cells(r["ap"]["v2v2u"])] for r in references],
+        [
+          [
+            r["label"],
+            f"{r['bytes_per_agent']:,}",
+            *tables.ap_cells(r["ap"]["v2v2u"], METRICS, r["ap_ci95"].get("v2v2u")),
+          ]
+          for r in references
+        ],
       )
     lines += ["", f"![AP against bytes sent]({NAME}.png)", ""]
-    data = {"config": self.config_name, "rows": rows, "references": references}
+    data = {"config": self.config_name, "dataset": dataset, "rows": rows, "references": references}
     return study.Report("\n".join(lines), data, bandwidth_figure(rows, references))
 
 

@@ -44,7 +44,7 @@ from gair_jax.experiments.tables import METRICS, MODE_LABELS
 
 NAME = "pose_noise"
 # What the table needs of an evaluation's results.json, and all its record keeps.
-RECORDED_RESULTS = ("ap", "num_frames", "num_gt", "frames", "inputs_sha256")
+RECORDED_RESULTS = ("ap", "ap_ci95", "bootstrap", "num_frames", "num_gt", "frames", "inputs_sha256")
 
 
 class PoseNoise(study.Study):
@@ -118,6 +118,10 @@ class PoseNoise(study.Study):
       return None
     return {(method, float(e["sigma"]), int(e["seed"])): e["results"] for e in payload["evaluations"]}
 
+  def dataset(self) -> dict:
+    """The one data identity of the recorded methods (`records.same_dataset`: ValueError naming two that differ)."""
+    return records_lib.same_dataset([self.records.read(m, self.record_config) for m in self.methods()])
+
   def run_missing(self) -> None:
     """Method by method: trains / evaluates its Table II run where unfinished, runs its missing evaluations
     and records it. A method is recorded before the next one trains, so a stop during a later training
@@ -138,7 +142,7 @@ class PoseNoise(study.Study):
       for _, sigma, seed in self.runs([method]):
         results = json.loads(self.results_path(method, sigma, seed).read_text())
         evaluations.append({"sigma": sigma, "seed": seed, "results": {k: results[k] for k in RECORDED_RESULTS}})
-      self.records.put(method, self.record_config, {"evaluations": evaluations})
+      self.records.put(method, self.record_config, {"evaluations": evaluations}, self.table2.dataset())
 
   def methods(self) -> list[str]:
     """The Table II methods with a record, in the table's order (ours first)."""
@@ -151,7 +155,8 @@ class PoseNoise(study.Study):
     return methods
 
   def rows(self) -> dict[tuple[str, float, int], dict]:
-    """Every recorded method's results per ``(method, sigma, seed)``."""
+    """Every recorded method's results per ``(method, sigma, seed)``, all of one dataset (`dataset`)."""
+    self.dataset()
     results = {}
     for method in self.methods():
       recorded = self.recorded(method)
@@ -201,11 +206,22 @@ class PoseNoise(study.Study):
         }
         clean = values[0.0][0]
         retained = 100.0 * float(np.mean(values[top])) / clean if clean > 0 else None
+        intervals = {
+          sigma: [results[(method, sigma, seed)].get("ap_ci95") for seed in self._seeds_of(sigma)]
+          for sigma in self.sigmas
+        }
         curves[key] = {
           "sigma": self.sigmas,
           "mean": [float(np.mean(values[s])) for s in self.sigmas],
           "std": [float(np.std(values[s], ddof=1)) if len(values[s]) > 1 else 0.0 for s in self.sigmas],
           "per_seed": [values[s] for s in self.sigmas],
+          # One evaluation's 95 % interval in %, its two ends averaged over the seeds (None without intervals).
+          "ci95": [
+            None
+            if None in intervals[s]
+            else [float(np.mean([100.0 * i[mode][threshold][end] for i in intervals[s]])) for end in (0, 1)]
+            for s in self.sigmas
+          ],
           "retained_percent": retained,
         }
       methods[method] = {"label": paper.label(method), "curves": curves}
@@ -227,6 +243,7 @@ class PoseNoise(study.Study):
       "frames": first["frames"],
       "num_frames": first["num_frames"],
       "num_gt": first["num_gt"],
+      "dataset": self.dataset(),
       "checks": checks,
       "methods": methods,
       "claims": statements,
@@ -260,8 +277,10 @@ class PoseNoise(study.Study):
       "sees (the ego's own pose and the labels stay clean), σ the same number for both as in the paper; "
       f"seeds {self.seeds} (σ = 0: one evaluation, nothing is drawn). The same draws for every method at a "
       f"given (σ, seed): {same}; seeds give different draws: "
-      f"{'yes' if data['checks']['seeds_give_different_poses'] else 'NO'}. AP in %, mean ± sample std over "
-      "the seeds, VOC all-point, global sort.",
+      f"{'yes' if data['checks']['seeds_give_different_poses'] else 'NO'}. Data "
+      f"{records_lib.describe_dataset(data['dataset'])}. AP in %, mean ± sample std over the seeds, VOC "
+      "all-point, global sort; [low, high]: one evaluation's 95 % interval from a bootstrap over the split's "
+      "scenarios (what the frames alone move an AP), its ends averaged over the seeds.",
       "",
     ]
     columns = ["method", *(f"σ = {s:g}" for s in self.sigmas), f"retained at σ = {top:g}"]
@@ -271,7 +290,8 @@ class PoseNoise(study.Study):
       for entry in data["methods"].values():
         curve = entry["curves"][key]
         cells = [
-          f"{m:.1f}" if s == 0.0 else f"{m:.1f} ± {d:.1f}" for s, m, d in zip(self.sigmas, curve["mean"], curve["std"])
+          (f"{m:.1f}" if s == 0.0 else f"{m:.1f} ± {d:.1f}") + ("" if ci is None else f" [{ci[0]:.1f}, {ci[1]:.1f}]")
+          for s, m, d, ci in zip(self.sigmas, curve["mean"], curve["std"], curve["ci95"])
         ]
         retained = "n/a (AP 0 at σ = 0)" if curve["retained_percent"] is None else f"{curve['retained_percent']:.0f} %"
         table_rows.append([entry["label"], *cells, retained])

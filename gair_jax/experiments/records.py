@@ -13,12 +13,19 @@ Layout: ``DIR/STUDY/METHOD.json``, each file written atomically:
   study, method    what it is the record of
   config           the experiment config it was made with (as a dict, paths
                    and unset (None) options left out), and its ``config_sha256``
+  dataset          the identity of the data it was made from (`dataset_identity`)
   recorded         git commit (``dirty`` when the tree had changes), UTC date,
                    host (platform, CPU count, JAX backend)
-  payload          the study's numbers
+  payload          the study's numbers (Table II: its match sets too, `pack_matches`)
 
 A record made under another config is never used: `Records.get` raises
-naming the file and the first field that differs. The default directory of
+naming the file and the first field that differs. The config includes
+``ours.eval.eval.bootstrap_samples`` / ``bootstrap_seed``: a record's intervals
+were made with them, so records of other resamples never share a table. A record
+without ``dataset`` (made before records carried it, on the world-v1 data and
+without intervals) is refused, naming the file to delete and re-run; and
+`same_dataset` refuses to put records of two data identities in one table.
+The default directory of
 the `small` experiments is `results/` at the repository's root (a relative
 `records_dir` is resolved from there, wherever the command runs), so finished
 methods are committed with the code; `tiny` keeps its records in the workdir.
@@ -26,18 +33,24 @@ methods are committed with the code; `tiny` keeps its records in the workdir.
 
 from __future__ import annotations
 
+import base64
+import dataclasses
 import datetime
 import hashlib
+import io
 import json
 import os
 import pathlib
 import platform
 import subprocess
+from typing import Any, Sequence
 
 import jax
 import ml_collections
 
+from data_prep.opv2v_air import Opv2vAir
 from gair_jax import demo as demo_lib
+from gair_jax.evaluate import matches as matches_lib
 
 # Experiment-config fields a record does not depend on: which methods one command runs,
 # where records live, and where an already-built dataset lies.
@@ -112,6 +125,75 @@ def provenance() -> dict:
   }
 
 
+def dataset_identity(data_dir) -> dict:
+  """The identity of the ``opv2v_air`` build in ``data_dir`` that records are keyed on.
+
+  The one place a record, study or table reads it. Today (builder 1.0.0, the
+  world-v1 synthetic data): ``{"name", "version", "splits_sha256"}``, the TFDS
+  builder's name and version and the sha256 of the build's split list in
+  ``dataset_info.json`` (each split's name, examples per shard and bytes), so
+  another world, preset, seed or split size gives another identity. Once the
+  world-v2 builder is merged this returns `data_prep.build.dataset_identity`
+  (the builder version and the build report's raw-data digest) instead.
+
+  Raises:
+    FileNotFoundError: ``data_dir`` holds no complete build.
+  """
+  builder = Opv2vAir(data_dir=str(data_dir), file_format="array_record")
+  info_path = pathlib.Path(builder.data_dir) / "dataset_info.json"
+  if not builder.is_prepared() or not info_path.exists():
+    raise FileNotFoundError(f"no complete opv2v_air build in {builder.data_dir}: no dataset identity to record")
+  splits = json.loads(info_path.read_text())["splits"]
+  listed = sorted(([s["name"], s.get("shardLengths"), s.get("numBytes")] for s in splits), key=lambda s: s[0])
+  return {
+    "name": builder.name,
+    "version": str(builder.version),
+    "splits_sha256": hashlib.sha256(json.dumps(listed).encode()).hexdigest(),
+  }
+
+
+def describe_dataset(identity: dict) -> str:
+  """A dataset identity as errors and reports print it (its JSON, keys sorted)."""
+  return json.dumps(identity, sort_keys=True)
+
+
+def pack_matches(match_set: matches_lib.MatchSet) -> str:
+  """A `MatchSet` as a record keeps it: its compressed ``.npz`` (`MatchSet.save`), base64 text."""
+  buffer = io.BytesIO()
+  match_set.save(buffer)
+  return base64.b64encode(buffer.getvalue()).decode("ascii")
+
+
+def unpack_matches(text: str, where: str) -> matches_lib.MatchSet:
+  """The `MatchSet` of `pack_matches`' text; ``where`` (the record and field) names it in errors."""
+  return matches_lib.read_matches(io.BytesIO(base64.b64decode(text)), where)
+
+
+@dataclasses.dataclass(frozen=True)
+class Record:
+  """One finished method's record, as read back: its file, the identity of its data, its payload."""
+
+  path: pathlib.Path
+  dataset: dict
+  payload: Any
+
+
+def same_dataset(records: Sequence[Record]) -> dict | None:
+  """The one data identity of ``records`` (None for none); ValueError naming two records of different data.
+
+  A table is written from records of one dataset only: numbers of two worlds never share a table.
+  """
+  first = records[0] if records else None
+  for record in records[1:]:
+    if record.dataset != first.dataset:
+      raise ValueError(
+        f"records of two different datasets in one table: {first.path} was made from "
+        f"{describe_dataset(first.dataset)}, {record.path} from {describe_dataset(record.dataset)}; delete the "
+        "records of the data no longer used and run their methods again"
+      )
+  return None if first is None else first.dataset
+
+
 class Records:
   """The records of one study in one directory: ``get`` the finished ones, ``put`` a new one."""
 
@@ -122,35 +204,57 @@ class Records:
   def path(self, method: str) -> pathlib.Path:
     return self.dir / f"{method}.json"
 
-  def get(self, method: str, config: dict) -> dict | None:
-    """The payload of ``method``'s record made under ``config``; None if there is none.
+  def read(self, method: str, config: dict, dataset: dict | None = None) -> Record | None:
+    """``method``'s record made under ``config`` (and from ``dataset``, when given); None if there is none.
 
-    Raises ValueError naming the file and the first differing field when the
-    record was made under another config.
+    Raises:
+      ValueError: naming the file, when it is no record, was made before
+        records carried their dataset identity (the world-v1 data, no
+        intervals), under another config (the first differing field), or
+        from another dataset than ``dataset`` (both identities).
     """
     path = self.path(method)
     if not path.exists():
       return None
+    rerun = f"delete the file to run {method} again"
     try:
       record = json.loads(path.read_text())
       made_under, payload = record["config"], record["payload"]
     except (json.JSONDecodeError, KeyError) as err:
-      raise ValueError(f"{path}: not a {self.study} record ({err!r}); delete it to run {method} again") from err
+      raise ValueError(f"{path}: not a {self.study} record ({err!r}); {rerun}") from err
+    if "dataset" not in record:
+      raise ValueError(
+        f"{path}: made before records carried the identity of their data (field dataset) and their match sets "
+        f"and intervals, i.e. on the old (world-v1) data; {rerun} on today's data and code"
+      )
     if record.get("config_sha256") != config_sha256(made_under) or made_under != config:
       difference = _first_difference(made_under, config) or "config_sha256 does not match its config"
       raise ValueError(
-        f"{path}: recorded under another experiment config ({difference}); delete the file to run {method} "
-        "again under today's config, or run the config it was made with"
+        f"{path}: recorded under another experiment config ({difference}); {rerun} under today's config, or run "
+        "the config it was made with"
       )
-    return payload
+    if dataset is not None and record["dataset"] != dataset:
+      raise ValueError(
+        f"{path}: made from dataset {describe_dataset(record['dataset'])}, but the data now is "
+        f"{describe_dataset(dataset)}; {rerun} on today's data, or point config.ours.data_dir at the data it was "
+        "made from"
+      )
+    return Record(path, record["dataset"], payload)
 
-  def put(self, method: str, config: dict, payload) -> pathlib.Path:
-    """Writes ``method``'s record (atomically: a temporary file renamed); returns its path."""
+  def get(self, method: str, config: dict, dataset: dict | None = None):
+    """The payload of ``method``'s record (`read`); None if there is none."""
+    record = self.read(method, config, dataset)
+    return None if record is None else record.payload
+
+  def put(self, method: str, config: dict, payload, dataset: dict) -> pathlib.Path:
+    """Writes ``method``'s record made from ``dataset`` (`dataset_identity`), atomically (a temporary file
+    renamed); returns its path."""
     record = {
       "study": self.study,
       "method": method,
       "config_sha256": config_sha256(config),
       "config": config,
+      "dataset": dataset,
       "recorded": provenance(),
       "payload": payload,
     }

@@ -9,7 +9,14 @@ whose output exists is skipped, so the command resumes.
 A finished method's row is also written as a record
 (`gair_jax.experiments.records`, study `table2`, in `config.records_dir`): a
 method with a record under today's config is neither trained nor evaluated
-again, even in a fresh workdir, and the table is written from the records. A
+again, even in a fresh workdir, and the table is written from the records.
+A record keeps each evaluation's match set (`matches.npz`, packed), so every
+interval and paired difference of the table is computed from the records
+alone, on the same scenario resamples for every method
+(`ours.eval.eval.bootstrap_samples` / `bootstrap_seed`); and the identity of
+the data it was made from: the table refuses records of two datasets, and a
+run that is about to train a method first refuses records of other data than
+today's. A
 baseline's training stopped by a signal is carried beside the records
 (`gair_jax.experiments.carry`) and resumes from there in a fresh workdir.
 `config.methods` picks which methods one command runs; the table lists every
@@ -29,7 +36,9 @@ from matplotlib.figure import Figure
 
 from configs.experiments import table2 as table2_config
 from gair_jax import demo as demo_lib
+from gair_jax.evaluate import bootstrap
 from gair_jax.evaluate import evaluate as evaluate_lib
+from gair_jax.evaluate import matches
 from gair_jax.experiments import carry
 from gair_jax.experiments import figures
 from gair_jax.experiments import paper
@@ -43,6 +52,12 @@ from gair_jax.train import training_logs
 
 STUDY = "table2"
 THRESHOLDS = ("0.3", "0.5", "0.7")
+# The reference rows every method's paired differences are taken to (when recorded).
+REFERENCES = ("opencood_air", "heal")
+# The differences and the AP by who sees the object that the table prints (3 V + 2 U).
+PAIRED_METRICS = (("bev", "0.5"), ("bev", "0.7"), ("3d", "0.7"))
+VISIBILITY_METRICS = (("bev", "0.5"), ("bev", "0.7"))
+SUBSET_LABELS = {"vehicle_seen": "seen by a vehicle", "uav_only": "seen only by a UAV"}
 
 
 def _parameters(checkpoint_dir: pathlib.Path) -> tuple[int, int]:
@@ -89,6 +104,8 @@ class Table2(study.Study):
     # A record depends on Table II's own fields only (a study built on Table II, as the
     # pose-noise one, adds fields of its own to the config).
     self.record_config = records_lib.recorded_config(config, keys=table2_config.get_config(config.variant).keys())
+    self.bootstrap_samples = int(config.ours.eval.eval.bootstrap_samples)
+    self.bootstrap_seed = int(config.ours.eval.eval.bootstrap_seed)
 
   def check(self) -> None:
     """Raises ValueError naming `methods` when it lists a method Table II does not have."""
@@ -134,9 +151,15 @@ class Table2(study.Study):
     c.eval.checkpoint_dir = str(self.checkpoint_dir(name))
     evaluate_lib.evaluate(c, self.eval_dir(name, combination))
 
-  def recorded(self, name: str) -> dict | None:
-    """Method ``name``'s row from its record; None if it has none (ValueError if made under another config)."""
-    return self.records.get(name, self.record_config)
+  def recorded(self, name: str, dataset: dict | None = None) -> dict | None:
+    """Method ``name``'s row from its record; None if it has none (ValueError if made under another config,
+    or from another dataset than ``dataset`` when given)."""
+    return self.records.get(name, self.record_config, dataset)
+
+  def dataset(self) -> dict:
+    """The identity of the workdir's data (`records.dataset_identity`), making the data first if needed."""
+    self.ours.prepare_data()
+    return records_lib.dataset_identity(self.ours.tfds)
 
   def run(self, methods=None) -> pathlib.Path:
     """Runs those of ``methods`` (default: the config's) without a record, then writes the table; returns its path."""
@@ -152,9 +175,15 @@ class Table2(study.Study):
     for name in methods:
       if name not in todo:
         print(f"[{STUDY}] {name}: recorded in {self.records.path(name)}, skipped", flush=True)
+    if not todo:
+      return
+    dataset = self.dataset()
+    for name in table2_config.METHODS:  # records of other data would refuse the new rows' table: before any training
+      if name not in todo:
+        self.recorded(name, dataset)
     for name in todo:
       seconds = self._run_ours() if name == "opencood_air" else self._run_baseline(name)
-      self.records.put(name, self.record_config, self.row(name, seconds))
+      self.records.put(name, self.record_config, self.row(name, seconds), dataset)
       carry.discard(self.carry_dir(name))
 
   def _run_ours(self) -> float:
@@ -228,30 +257,139 @@ class Table2(study.Study):
       "ap": {c: results[c]["ap"] for c in results},
       "num_frames": results["v2v2u"]["num_frames"],
       "num_gt": results["v2v2u"]["num_gt"],
+      # Every interval and paired difference of the table comes from these (`records.pack_matches`).
+      "matches": {c: records_lib.pack_matches(matches.load_matches(self.eval_dir(name, c))) for c in results},
     }
 
+  def recorded_rows(self) -> list[records_lib.Record]:
+    """The record of every Table II method that has one, in the table's order, all of one dataset (ValueError
+    naming two records of different data, `records.same_dataset`)."""
+    found = [self.records.read(name, self.record_config) for name in table2_config.METHODS]
+    found = [r for r in found if r is not None]
+    records_lib.same_dataset(found)
+    return found
+
   def rows(self) -> list[dict]:
-    """The recorded row of every Table II method that has one, in the table's order."""
-    rows = [self.recorded(name) for name in table2_config.METHODS]
-    return [r for r in rows if r is not None]
+    """The row of every recorded Table II method, in the table's order, with its intervals and paired
+    differences computed from the recorded match sets (`row_statistics`); the packed sets left out."""
+    found = self.recorded_rows()
+    sets = {
+      r.payload["method"]: {
+        c: records_lib.unpack_matches(text, f"{r.path}: payload.matches.{c}")
+        for c, text in r.payload["matches"].items()
+      }
+      for r in found
+    }
+    rows = []
+    for record in found:
+      row = {k: v for k, v in record.payload.items() if k != "matches"}
+      row["dataset"] = record.dataset
+      row.update(self.row_statistics(row["method"], sets))
+      rows.append(row)
+    return rows
+
+  def row_statistics(self, method: str, sets: dict[str, dict]) -> dict:
+    """A method's intervals (`ap_ci95`, per combination), its AP by who sees the object (`visibility`, 3 V + 2 U)
+    and its paired differences to each recorded `REFERENCES` row (`paired`: formatted cells, 3 V + 2 U).
+
+    Every one on the same resamples (``bootstrap_samples``, ``bootstrap_seed``: none when 0).
+    """
+    samples, seed = self.bootstrap_samples, self.bootstrap_seed
+    own = sets[method]
+    intervals = {}
+    if samples:
+      for combination, match_set in own.items():
+        computed = bootstrap.ap_intervals(match_set, ("all",), samples=samples, seed=seed)["all"]
+        intervals[combination] = {m: {t: [i.low, i.high] for t, i in per.items()} for m, per in computed.items()}
+    v2v2u = own["v2v2u"]
+    visibility = {}
+    for subset in SUBSET_LABELS:
+      count = int(v2v2u.num_gt_per_frame(subset).sum()) if v2v2u.has_visibility else 0
+      cells = {}
+      for mode, threshold in VISIBILITY_METRICS:
+        if not count:
+          cells[f"{mode}@{threshold}"] = None
+          continue
+        if samples:
+          i = bootstrap.ap_interval(v2v2u, mode, float(threshold), subset, samples, seed)
+          cells[f"{mode}@{threshold}"] = {"ap": i.ap, "ci95": [i.low, i.high]}
+        else:
+          cells[f"{mode}@{threshold}"] = {"ap": v2v2u.curve(mode, float(threshold), subset).ap, "ci95": None}
+      visibility[subset] = {"num_gt": count, "ap": cells}
+    paired = {
+      reference: tables.paired_cells(v2v2u, sets[reference]["v2v2u"], PAIRED_METRICS, samples, seed)
+      for reference in REFERENCES
+      if reference in sets and reference != method
+    }
+    return {"ap_ci95": intervals, "visibility": visibility, "paired": paired}
 
   def report(self, rows: list[dict]) -> study.Report:
-    """table2.md (one row per recorded method, the paper's AP@0.7 and parameters beside ours) and its bar chart."""
+    """table2.md: the methods (the paper's AP@0.7 and parameters beside ours), their AP with intervals, the
+    paired differences to ours and to HEAL, AP by who sees the object; and its bar chart."""
     frames = {(r["num_frames"], r["num_gt"]) for r in rows}
-    columns = (
-      ["method", "fusion", "params (M)", "fusion params (M)", "bytes / agent / frame", "steps", "train s"]
-      + [tables.metric_label(m, t) for m in ("bev", "3d") for t in THRESHOLDS]
-      + ["3 V only: BEV / 3D AP@0.7", "paper BEV / 3D AP@0.7", "paper params (M)"]
+    methods = [r["method"] for r in rows]
+    ap_metrics = [(m, t) for m in ("bev", "3d") for t in THRESHOLDS]
+    dataset = records_lib.describe_dataset(rows[0]["dataset"]) if rows else "none (no record)"
+    resamples = (
+      f"{self.bootstrap_samples} resamples of the test split's scenarios, seed {self.bootstrap_seed}, the same for "
+      "every method"
+      if self.bootstrap_samples
+      else "none: ours.eval.eval.bootstrap_samples = 0"
     )
     lines = [
       "# Table II: collaborative detection, 3 vehicles + 2 UAVs (gair_jax)",
       "",
       f"Config `{self.config_name}`; synthetic preset "
-      f"`{self.config.ours.preset}`; test frames / GT boxes: {sorted(frames)} (the same for every method). "
-      f"Baselines: one stage on {self._baseline_vehicles()} V + 2 U samples, UAVs as pseudo-vehicles; OpenCOOD-Air: "
-      "stage 1 + stage 2 + merge. AP in %, VOC all-point, global sort.",
+      f"`{self.config.ours.preset}`; data {dataset}; test frames / GT boxes: {sorted(frames)} (the same for every "
+      f"method). Baselines: one stage on {self._baseline_vehicles()} V + 2 U samples, UAVs as pseudo-vehicles; "
+      f"OpenCOOD-Air: stage 1 + stage 2 + merge. Intervals: {resamples}. {tables.INTERVALS_NOTE}",
       "",
-      *tables.table(columns, [self._table_row(r) for r in rows]),
+      *tables.table(
+        ["method", "fusion", "params (M)", "fusion params (M)", "bytes / agent / frame", "steps", "train s"]
+        + ["paper BEV / 3D AP@0.7", "paper params (M)"],
+        [self._method_row(r) for r in rows],
+      ),
+      "",
+      "## AP, 3 V + 2 U (and 3 V only)",
+      "",
+      *tables.table(
+        ["method", *(tables.metric_label(m, t) for m, t in ap_metrics), "3 V only: BEV AP@0.7", "3 V only: 3D AP@0.7"],
+        [self._ap_row(r, ap_metrics) for r in rows],
+      ),
+      "",
+    ]
+    for reference in REFERENCES:
+      if reference not in methods:
+        continue
+      name = paper.label(reference)
+      lines += [
+        f"## Δ to {name}: AP − {name}'s AP, 3 V + 2 U (paired)",
+        "",
+        *tables.table(
+          ["method", *(f"Δ {tables.metric_label(m, t)}" for m, t in PAIRED_METRICS)],
+          [[r["label"], *r["paired"].get(reference, ["—"] * len(PAIRED_METRICS))] for r in rows],
+        ),
+        "",
+      ]
+    counts = {s: rows[0]["visibility"][s]["num_gt"] for s in SUBSET_LABELS} if rows else {}
+    lines += [
+      "## AP by who sees the object, 3 V + 2 U",
+      "",
+      "A label is seen by a vehicle when a camera of one of the team's vehicles sees it, seen only by a UAV when "
+      "no vehicle does; a detection matched to a label of the other group is left out (docs/evaluation.md). "
+      + ", ".join(f"{SUBSET_LABELS[s]}: {n} GT boxes" for s, n in counts.items())
+      + " ('–': no label of the group).",
+      "",
+      *tables.table(
+        [
+          "method",
+          *(f"{SUBSET_LABELS[s]}: {tables.metric_label(m, t)}" for s in SUBSET_LABELS for m, t in VISIBILITY_METRICS),
+        ],
+        [
+          [r["label"], *(self._visibility_cell(r, s, m, t) for s in SUBSET_LABELS for m, t in VISIBILITY_METRICS)]
+          for r in rows
+        ],
+      ),
       "",
       "![AP@0.7 per method](table2.png)",
       "",
@@ -259,11 +397,9 @@ class Table2(study.Study):
     return study.Report("\n".join(lines), rows, bar_chart(rows))
 
   @staticmethod
-  def _table_row(r: dict) -> list[str]:
-    """The cells of one method's line of table2.md."""
-    ap, theirs = r["ap"]["v2v2u"], paper.TABLE2[r["method"]]
-    veh = r["ap"].get("vehicles")
-    vehicles_only = f"{100 * veh['bev']['0.7']:.1f} / {100 * veh['3d']['0.7']:.1f}" if veh else "not run"
+  def _method_row(r: dict) -> list[str]:
+    """The cells of one method's line of table2.md's first table: what it is, its cost, the paper's numbers."""
+    theirs = paper.TABLE2[r["method"]]
     seconds = "?" if r["train_seconds"] is None else f"{r['train_seconds']:.0f}"
     return [
       r["label"],
@@ -273,11 +409,25 @@ class Table2(study.Study):
       sent_bytes(r),
       str(r["steps"]),
       seconds,
-      *tables.ap_cells(ap, [(m, t) for m in ("bev", "3d") for t in THRESHOLDS]),
-      vehicles_only,
       f"{theirs['bev']} / {theirs['iou3d']}",
       str(theirs["params_m"]),
     ]
+
+  @staticmethod
+  def _ap_row(r: dict, metrics) -> list[str]:
+    """One method's AP cells with intervals: 3 V + 2 U at every metric, 3 V only at AP@0.7 ('not run')."""
+    intervals = r["ap_ci95"]
+    cells = tables.ap_cells(r["ap"]["v2v2u"], metrics, intervals.get("v2v2u"))
+    if "vehicles" in r["ap"]:
+      cells += tables.ap_cells(r["ap"]["vehicles"], (("bev", "0.7"), ("3d", "0.7")), intervals.get("vehicles"))
+    else:
+      cells += ["not run", "not run"]
+    return [r["label"], *cells]
+
+  @staticmethod
+  def _visibility_cell(r: dict, subset: str, mode: str, threshold: str) -> str:
+    cell = r["visibility"][subset]["ap"][f"{mode}@{threshold}"]
+    return tables.interval(None if cell is None else cell["ap"], None if cell is None else cell["ci95"])
 
 
 def bar_chart(rows: list[dict]) -> Figure:

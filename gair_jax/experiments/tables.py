@@ -1,12 +1,27 @@
-"""Markdown tables of the studies: a header, a separator and one line per row, from cells already formatted."""
+"""Markdown tables of the studies: a header, a separator and one line per row, from cells already formatted.
+
+One convention for every study's AP: ``55.9 [52.1, 59.8]``, the AP in % and
+its 95 % scenario-bootstrap interval in brackets (`gair_jax.evaluate.bootstrap`,
+docs/evaluation.md); a paired difference to a reference row, from the same
+resamples, is signed, ``+3.4 [+0.8, +6.1] *``, the ``*`` marking an interval
+that excludes zero (`INTERVALS_NOTE` says so under each table).
+"""
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 
+from gair_jax.evaluate import bootstrap
+from gair_jax.evaluate.matches import MatchSet
+
 # The AP columns the studies tabulate, and how a mode is written in their tables.
 METRICS = (("bev", "0.5"), ("bev", "0.7"), ("3d", "0.5"), ("3d", "0.7"))
 MODE_LABELS = {"bev": "BEV", "3d": "3D"}
+# What every study says under its tables about the brackets and the stars.
+INTERVALS_NOTE = (
+  "AP in %, VOC all-point, global sort; [low, high]: its 95 % interval from a bootstrap over the split's "
+  "scenarios. Δ: a paired difference of AP on the same frames and resamples, * where its interval excludes zero."
+)
 
 
 def metric_label(mode: str, threshold: str) -> str:
@@ -19,9 +34,59 @@ def percent(fraction: float) -> str:
   return f"{100 * fraction:.1f}"
 
 
-def ap_cells(ap: dict, metrics: Iterable[tuple[str, str]] = METRICS) -> list[str]:
-  """``ap[mode][threshold]`` (fractions, an evaluation's `ap`) in % for each ``(mode, threshold)``."""
-  return [percent(ap[mode][threshold]) for mode, threshold in metrics]
+def interval(ap: float | None, bounds: Sequence[float] | None = None) -> str:
+  """``'55.9 [52.1, 59.8]'``: an AP (fraction) in % with its interval ``[low, high]``; ``'55.9'`` without one,
+  ``'–'`` for an AP that does not exist (a subset without labels)."""
+  if ap is None:
+    return "–"
+  return percent(ap) if bounds is None else f"{percent(ap)} [{percent(bounds[0])}, {percent(bounds[1])}]"
+
+
+def ap_cells(ap: dict, metrics: Iterable[tuple[str, str]] = METRICS, intervals: dict | None = None) -> list[str]:
+  """``ap[mode][threshold]`` (fractions, an evaluation's `ap`) in % for each ``(mode, threshold)``, each with its
+  interval from ``intervals[mode][threshold]`` (an evaluation's `ap_ci95`) when given."""
+  return [interval(ap[m][t], None if intervals is None else intervals[m][t]) for m, t in metrics]
+
+
+def results_cells(results: dict, metrics: Iterable[tuple[str, str]] = METRICS) -> list[str]:
+  """`ap_cells` of an evaluation's results (`results.json`: ``ap`` and, with intervals, ``ap_ci95``)."""
+  return ap_cells(results["ap"], metrics, results.get("ap_ci95"))
+
+
+def signed(fraction: float) -> str:
+  """A difference of AP (fractions) in %, signed: ``'+3.4'``."""
+  return f"{100 * fraction:+.1f}"
+
+
+def difference(diff: bootstrap.PairedDifference | None, value: float | None = None) -> str:
+  """``'+3.4 [+0.8, +6.1] *'``: a paired difference in % with its interval, ``*`` where it excludes zero.
+
+  ``value`` alone (no resamples: ``eval.bootstrap_samples = 0``) prints the difference only.
+  """
+  if diff is None:
+    return "—" if value is None else signed(value)
+  return f"{signed(diff.difference)} [{signed(diff.low)}, {signed(diff.high)}]" + (" *" if diff.excludes_zero else "")
+
+
+def paired_cells(
+  a: MatchSet,
+  b: MatchSet,
+  metrics: Iterable[tuple[str, str]],
+  samples: int,
+  seed: int,
+  subset: str = "all",
+) -> list[str]:
+  """`difference` cells of ``AP_a - AP_b`` for each ``(mode, threshold)``, on the same ``samples`` resamples
+  (``seed``); ValueError when the two sets are not of the same frames (`bootstrap.check_same_frames`)."""
+  cells = []
+  for mode, threshold in metrics:
+    if samples:
+      cells.append(difference(bootstrap.paired_difference(a, b, mode, float(threshold), subset, samples, seed)))
+    else:
+      bootstrap.check_same_frames(a, b)
+      ap = lambda m: m.curve(mode, float(threshold), subset).ap
+      cells.append(difference(None, ap(a) - ap(b)))
+  return cells
 
 
 def line(cells: Sequence[str]) -> str:
