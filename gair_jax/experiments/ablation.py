@@ -27,6 +27,7 @@ from gair_jax import demo as demo_lib
 from gair_jax.data import pipeline
 from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.evaluate import feature_plots
+from gair_jax.evaluate import matches
 from gair_jax.evaluate import plots
 from gair_jax.experiments import figures
 from gair_jax.experiments import paper
@@ -41,6 +42,8 @@ from gair_jax.train import checkpoint
 from gair_jax.train import training_logs
 
 COMBINATION = "v2v2u"  # every cell is evaluated with ours' 3 V + 2 U
+# Every cell's paired differences to the full model (CDSC + SOPT).
+PAIRED_METRICS = (("bev", "0.7"), ("3d", "0.7"))
 _CAPTURED = (("veh_encoder",), ("uav_encoder",), ("cdsc",))
 
 
@@ -284,6 +287,7 @@ class Ablation(study.Study):
           "use_cdsc": use_cdsc,
           "use_sopt": use_sopt,
           "ap": results["ap"],
+          "ap_ci95": results.get("ap_ci95"),
           "num_frames": results["num_frames"],
           "num_gt": results["num_gt"],
           # Which examples and labels were scored (evaluations written before these fields lack them).
@@ -330,13 +334,15 @@ class Ablation(study.Study):
       + " (`check_same_frames`: the same counts, and example lists and label digests where recorded)"
       + f". {ours_cell} CDSC −: the UAV encoder's BEV map goes to the frozen "
       "fusion as it is, bilinearly resampled onto the vehicle grid (no 1×1 convs, no ConvNeXt blocks). SOPT −: no SOPT, "
-      "no L_offset, no L_z_align, no t_z calibration. AP in %, VOC all-point, global sort; paper: OPV2V-Air.",
+      f"no L_offset, no L_z_align, no t_z calibration. {tables.INTERVALS_NOTE} Δ: to the full model (CDSC ✓ "
+      "SOPT ✓). Paper: OPV2V-Air.",
       "",
     ]
     columns = [
       "CDSC",
       "SOPT",
       *(tables.metric_label(m, t) for m, t in METRICS),
+      *(f"Δ {tables.metric_label(m, t)}" for m, t in PAIRED_METRICS),
       "paper 2D AP@0.5 / @0.7",
       "paper 3D AP@0.5 / @0.7",
       "BEV AP@0.3",
@@ -344,26 +350,30 @@ class Ablation(study.Study):
       "stage-2 trainable params",
       "stage-2 s",
     ]
-    at_03 = lambda ap: tables.ap_cells(ap, (("bev", "0.3"), ("3d", "0.3")))
+    at_03 = lambda r: tables.ap_cells(r["ap"], (("bev", "0.3"), ("3d", "0.3")), r.get("ap_ci95"))
+    paired = self.paired(rows)
     table_rows = []
     for r in rows:
+      r["paired"] = paired[r["cell"]]
       theirs = r["paper"]
       seconds = "?" if r["stage2_seconds"] is None else f"{r['stage2_seconds']:.0f}"
       table_rows.append(
         [
           _mark(r["cell"], "cdsc"),
           _mark(r["cell"], "sopt"),
-          *tables.ap_cells(r["ap"]),
+          *tables.ap_cells(r["ap"], METRICS, r["ap_ci95"]),
+          *r["paired"],
           f"{theirs['bev']['0.5']} / {theirs['bev']['0.7']}",
           f"{theirs['3d']['0.5']} / {theirs['3d']['0.7']}",
-          *at_03(r["ap"]),
+          *at_03(r),
           f"{r['stage2_trainable_params']:,}",
           seconds,
         ]
       )
     if vehicles is not None:
+      no_pair = ["—"] * len(PAIRED_METRICS)  # other labels (no UAV in the team): no paired difference
       table_rows.append(
-        ["3 V only, no UAV", "(stage 1)", *tables.ap_cells(vehicles["ap"]), "", "", *at_03(vehicles["ap"]), "", ""]
+        ["3 V only, no UAV", "(stage 1)", *tables.results_cells(vehicles), *no_pair, "", "", *at_03(vehicles), "", ""]
       )
     lines += tables.table(columns, table_rows)
     lines += [
@@ -377,6 +387,19 @@ class Ablation(study.Study):
       lines += ["## UAV BEV features before / after CDSC", "", "![features](ablation_features.png)", ""]
     data = {"frames": frames, "rows": rows, "vehicles_only": vehicles}
     return study.Report("\n".join(lines), data, bar_chart(rows))
+
+  def paired(self, rows: list[dict]) -> dict[str, list[str]]:
+    """``{cell: cells}``: `tables.paired_cells` of each cell to the full model's (``'—'`` for itself)."""
+    eval_c = self.config.ours.eval.eval
+    samples, seed = int(eval_c.bootstrap_samples), int(eval_c.bootstrap_seed)
+    sets = {r["cell"]: matches.load_matches(r["dirs"]["eval"]) for r in rows}
+    full = sets.get(ablation_config.OURS)
+    return {
+      cell: ["—"] * len(PAIRED_METRICS)
+      if full is None or cell == ablation_config.OURS
+      else tables.paired_cells(found, full, PAIRED_METRICS, samples, seed)
+      for cell, found in sets.items()
+    }
 
 
 def bar_chart(rows: list[dict]) -> Figure:

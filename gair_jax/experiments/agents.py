@@ -21,6 +21,7 @@ import tqdm
 from matplotlib.figure import Figure
 
 from gair_jax.evaluate import evaluate as evaluate_lib
+from gair_jax.evaluate import matches
 from gair_jax.experiments import figures
 from gair_jax.experiments import paper
 from gair_jax.experiments import study
@@ -29,6 +30,9 @@ from gair_jax.experiments import tables
 NAME = "agents"
 # (mode, IoU threshold) of the tables, the paper's (BEV AP@0.7) first.
 METRICS = (("bev", "0.7"), ("bev", "0.5"), ("3d", "0.5"), ("3d", "0.7"))
+# The cell every other is compared to (paired, on the same frames): the vehicles-only team, 3 V + 0 U.
+REFERENCE = (3, 0)
+PAIRED_METRICS = (("bev", "0.7"), ("3d", "0.7"))
 
 
 def cells(config: ml_collections.ConfigDict) -> list[tuple[int, int]]:
@@ -93,6 +97,23 @@ class Agents(study.Study):
     """Every cell's `results.json`, by ``(vehicles, uavs)``."""
     return {cell: json.loads(self.results_path(*cell).read_text()) for cell in cells(self.config)}
 
+  def paired(self, results: dict[tuple[int, int], dict]) -> dict[str, dict[str, str]]:
+    """``{"bev@0.7": {"V,U": cell}}``: each cell's AP minus `REFERENCE`'s, paired on the same frames and
+    resamples (`tables.paired_cells`); {} when the reference cell is not in the table."""
+    if REFERENCE not in results:
+      return {}
+    eval_c = self.config.ours.eval.eval
+    samples, seed = int(eval_c.bootstrap_samples), int(eval_c.bootstrap_seed)
+    reference = matches.load_matches(self.cell_dir(*REFERENCE))
+    out = {f"{m}@{t}": {} for m, t in PAIRED_METRICS}
+    for cell in results:
+      if cell == REFERENCE:
+        continue
+      diffs = tables.paired_cells(matches.load_matches(self.cell_dir(*cell)), reference, PAIRED_METRICS, samples, seed)
+      for (m, t), diff in zip(PAIRED_METRICS, diffs):
+        out[f"{m}@{t}"][f"{cell[0]},{cell[1]}"] = diff
+    return out
+
   def report(self, results: dict[tuple[int, int], dict]) -> study.Report:
     """agents.md (a Table III per metric, the paper's statements), agents.json and the heatmaps.
 
@@ -119,12 +140,13 @@ class Agents(study.Study):
       "require_agents": list(self.config.require_agents),
       "comm_range_m": first["agents"]["comm_range_m"],
       "cells": [
-        {"vehicles": v, "uavs": u, "ap": r["ap"], "num_detections": r["num_detections"]}
+        {"vehicles": v, "uavs": u, "ap": r["ap"], "ap_ci95": r.get("ap_ci95"), "num_detections": r["num_detections"]}
         for (v, u), r in results.items()
       ],
       "paper_bev_ap07": {str(v): {str(u): ap for u, ap in row.items()} for v, row in paper.TABLE3_BEV_AP07.items()},
     }
     summary["claims"] = claims(results)
+    summary["paired_to_reference"] = self.paired(results)
     return study.Report(markdown(results, summary, self.config), summary, heatmaps(results, self.config))
 
 
@@ -164,10 +186,10 @@ def claims(results: dict[tuple[int, int], dict]) -> list[dict]:
 
 
 def _cell_text(results, cell, mode, threshold, with_paper: bool) -> str:
-  ours = _ap(results, cell, mode, threshold)
-  if ours is None:
+  if cell not in results:
     return "—"
-  text = f"{ours:.1f}"
+  r = results[cell]
+  text = tables.ap_cells(r["ap"], ((mode, threshold),), r.get("ap_ci95"))[0]
   if with_paper:
     theirs = paper.TABLE3_BEV_AP07.get(cell[0], {}).get(cell[1])
     text += f" ({theirs})" if theirs is not None else " (—)"
@@ -192,7 +214,7 @@ def markdown(results: dict, summary: dict, config: ml_collections.ConfigDict) ->
     + f". Every cell: the same {summary['num_frames']} frames and {summary['num_gt']} GT boxes (the boxes "
     f"visible to any of the {v_req} V + {u_req} U; label digests identical), its first V vehicles (the ego "
     "first) and U UAVs (nearest first) sending features, the other agents masked out. V = 0: the UAVs "
-    "only, fused in the ego vehicle's frame. AP in %, VOC all-point, global sort.",
+    f"only, fused in the ego vehicle's frame. {tables.INTERVALS_NOTE} Ours in %, the paper's in parentheses.",
     "",
   ]
   for mode, threshold in METRICS:
@@ -202,6 +224,15 @@ def markdown(results: dict, summary: dict, config: ml_collections.ConfigDict) ->
     lines += tables.table(
       ["V \\ U", *(str(u) for u in columns)],
       [[str(v), *(_cell_text(results, (v, u), mode, threshold, with_paper) for u in columns)] for v in rows],
+    )
+    lines.append("")
+  for key, per_cell in summary["paired_to_reference"].items():
+    mode, threshold = key.split("@")
+    v_ref, u_ref = REFERENCE
+    lines += [f"## Δ {tables.metric_label(mode, threshold)} to {v_ref} V + {u_ref} U (paired)", ""]
+    lines += tables.table(
+      ["V \\ U", *(str(u) for u in columns)],
+      [[str(v), *(per_cell.get(f"{v},{u}", "—") for u in columns)] for v in rows],
     )
     lines.append("")
   lines += ["## The paper's statements, on ours", ""]

@@ -23,6 +23,7 @@ from matplotlib.figure import Figure
 from configs import common
 from gair_jax import demo as demo_lib
 from gair_jax.evaluate import evaluate as evaluate_lib
+from gair_jax.evaluate import matches
 from gair_jax.experiments import figures
 from gair_jax.experiments import paper
 from gair_jax.experiments import study
@@ -35,6 +36,8 @@ from gair_jax.train import training_logs
 
 COMBINATION = "v2v2u"
 THRESHOLDS = ("0.5", "0.7")
+# The paired differences of every row to each 1x row.
+PAIRED_METRICS = (("bev", "0.7"), ("3d", "0.7"))
 
 # A row of the table: (ratio, trained). (1, False) is the merged model as it is; every other row trains a
 # compressor at that ratio, (1, True) being the control that compresses nothing.
@@ -205,9 +208,11 @@ class Compression(study.Study):
           "bytes_float16": 2 * values,
           "steps": training_logs.trained_steps(self.train_dir(row)) if trained else 0,
           "ap": results["ap"],
+          "ap_ci95": results.get("ap_ci95"),
           "num_frames": results["num_frames"],
           "num_gt": results["num_gt"],
           "checkpoint": str(self.train_dir(row)),
+          "eval_dir": str(self.eval_dir(row)),
         }
       )
     return rows
@@ -237,8 +242,7 @@ class Compression(study.Study):
       f"{self.config.batch_size}, {self.config.train_agents[0]} V + {self.config.train_agents[1]} U vehicle-ego "
       f"samples) with every other group frozen.{control} Only non-ego agents' maps are compressed. Bytes: one "
       "agent's message per frame (H x W x C / ratio values); float16 is that message cast to float16 (the "
-      "evaluation runs it in float32). AP in %, VOC all-point, global sort. Kept: BEV / 3D AP@0.7 as % of "
-      "each 1x row.",
+      f"evaluation runs it in float32). {tables.INTERVALS_NOTE} Kept: BEV / 3D AP@0.7 as % of each 1x row.",
       "",
     ]
     columns = [
@@ -253,6 +257,21 @@ class Compression(study.Study):
       "paper kept (% of original)",
     ]
     lines += tables.table(columns, [_table_row(r, references) for r in rows])
+    paired = self.paired(rows, references)
+    for r in rows:
+      r["paired"] = paired[r["label"]]
+    lines += [
+      "",
+      "## Δ to each 1x row (paired: AP − the 1x row's AP on the same frames and resamples)",
+      "",
+      *tables.table(
+        [
+          "compression",
+          *(f"Δ {tables.metric_label(m, t)} to {ref['label']}" for ref in references for m, t in PAIRED_METRICS),
+        ],
+        [[r["label"], *(c for ref in references for c in paired[r["label"]][ref["label"]])] for r in rows],
+      ),
+    ]
     strided = [r for r in trained if r["stride"] > 1]
     if strided:
       lines += [
@@ -274,6 +293,22 @@ class Compression(study.Study):
       ]
     lines += ["", "![AP against bytes sent](compression.png)", ""]
     return study.Report("\n".join(lines), rows, ap_figure(rows))
+
+  def paired(self, rows: list[dict], references: list[dict]) -> dict[str, dict[str, list[str]]]:
+    """``{row label: {reference label: cells}}``: `tables.paired_cells` of each row to each 1x row
+    (``'—'`` for a row against itself)."""
+    eval_c = self.config.ours.eval.eval
+    samples, seed = int(eval_c.bootstrap_samples), int(eval_c.bootstrap_seed)
+    sets = {r["label"]: matches.load_matches(r["eval_dir"]) for r in rows}
+    return {
+      r["label"]: {
+        ref["label"]: ["—"] * len(PAIRED_METRICS)
+        if ref is r
+        else tables.paired_cells(sets[r["label"]], sets[ref["label"]], PAIRED_METRICS, samples, seed)
+        for ref in references
+      }
+      for r in rows
+    }
 
 
 def _table_row(r: dict, references: list[dict]) -> list[str]:
@@ -298,7 +333,7 @@ def _table_row(r: dict, references: list[dict]) -> list[str]:
     f"{r['bytes_float32']:,}",
     f"{r['bytes_float16']:,}",
     str(r["steps"]),
-    *tables.ap_cells(ap, [(m, t) for m in ("bev", "3d") for t in THRESHOLDS]),
+    *tables.ap_cells(ap, [(m, t) for m in ("bev", "3d") for t in THRESHOLDS], r["ap_ci95"]),
     *kept,
     paper_cells,
     paper_kept,

@@ -134,6 +134,7 @@ class Selection(study.Study):
           "name": name,
           "changes": flatten(overrides),
           "ap": results["ap"],
+          "ap_ci95": results.get("ap_ci95"),
           "score": criterion(results["ap"]),
           "num_frames": results["num_frames"],
           "num_gt": results["num_gt"],
@@ -158,7 +159,8 @@ class Selection(study.Study):
       f"Config `{self.config_name}`; synthetic preset `{self.config.ours.preset}`. "
       f"Every candidate: ours' stage 2 from ours' stage 1 with the changes listed, merged, evaluated with 3 V + 2 U "
       f"on the `{self.config.split}` split ({rows[0]['num_frames']} frames, {rows[0]['num_gt']} GT boxes, the same for "
-      f"every candidate). Score = mean of {crit} (fixed before any run). The test split is not read. AP in %.",
+      f"every candidate). Score = mean of {crit} (fixed before any run). The test split is not read. "
+      f"{tables.INTERVALS_NOTE}",
       "",
     ]
     metrics = [(m, t) for m in ("bev", "3d") for t in THRESHOLDS]
@@ -167,7 +169,7 @@ class Selection(study.Study):
         r["name"] + (" **(best)**" if r is best else ""),
         ", ".join(f"`{k}={v}`" for k, v in r["changes"].items()) or "none (ours' stage 2)",
         str(r["stage2_steps"]),
-        *tables.ap_cells(r["ap"], metrics),
+        *tables.ap_cells(r["ap"], metrics, r["ap_ci95"]),
         tables.percent(r["score"]),
         "?" if r["stage2_seconds"] is None else f"{r['stage2_seconds']:.0f}",
       ]
