@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 
 from configs.experiments import ablation as ablation_config
+from gair_jax.evaluate import matches
 from gair_jax.experiments import ablation, stage2_runs
+from gair_jax.experiments import tables
 from gair_jax.train import checkpoint
 
 # What a finished run leaves per sub-run; a second run must touch none of them.
@@ -27,6 +29,7 @@ def _bits_equal(a, b) -> bool:
   return len(leaves_a) == len(leaves_b) and all(np.array_equal(x, y) for x, y in zip(leaves_a, leaves_b))
 
 
+@pytest.mark.slow
 def test_ablation_tiny_runs_every_cell_and_resumes(tiny_tfds, copy_tiny_table2):
   workdir = copy_tiny_table2
   config = ablation_config.get_config("tiny")
@@ -82,6 +85,19 @@ def test_ablation_tiny_runs_every_cell_and_resumes(tiny_tfds, copy_tiny_table2):
     assert f"| {cdsc} | {sopt} |" in text
   assert "78 / 69 | 72 / 55" in text and "83 / 71 | 76 / 57" in text  # the paper's numbers beside ours
   assert "| 3 V only, no UAV |" in text
+  # Each AP with its interval, and the CDSC-off cell's paired differences to the full model.
+  eval_c = config.ours.eval.eval
+  sets = {r["cell"]: matches.load_matches(r["dirs"]["eval"]) for r in rows}
+  want = tables.paired_cells(
+    sets["cdsc0_sopt1"],
+    sets[ablation_config.OURS],
+    ablation.PAIRED_METRICS,
+    eval_c.bootstrap_samples,
+    eval_c.bootstrap_seed,
+  )
+  cells = tables.ap_cells(rows[0]["ap"], tables.METRICS, rows[0]["ap_ci95"])
+  assert f"| − | ✓ | {' | '.join(cells)} | {' | '.join(want)} | 78 / 69 |" in text
+  assert f"| ✓ | ✓ | {' | '.join(tables.ap_cells(rows[1]['ap'], tables.METRICS, rows[1]['ap_ci95']))} | — | — |" in text
   for png in ("ablation.png", "ablation_features.png"):
     assert (workdir / png).stat().st_size > 1000
 

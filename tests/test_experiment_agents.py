@@ -18,7 +18,9 @@ from configs.experiments import agents as agents_config
 from gair_jax.data import pipeline
 from gair_jax.data.frame import agents_in_range, parse_example
 from gair_jax.evaluate import evaluate
+from gair_jax.evaluate import matches
 from gair_jax.experiments import agents as agents_lib
+from gair_jax.experiments import tables
 from test_data_pipeline import SOURCE, data_config, first_batch
 
 
@@ -96,6 +98,7 @@ def test_config_checks_name_the_field():
     agents_lib.Agents(config, "unused")
 
 
+@pytest.mark.slow
 def test_agents_tiny_same_frames_every_cell_and_resumes(tiny_tfds, copy_tiny_table2):
   """Every cell on the same frames and boxes, a masked slot as a removed one; a rerun evaluates nothing."""
   import jax
@@ -120,10 +123,26 @@ def test_agents_tiny_same_frames_every_cell_and_resumes(tiny_tfds, copy_tiny_tab
   # Every cell of agents.json is its evaluation's AP.
   assert {(c["vehicles"], c["uavs"]): c["ap"] for c in summary["cells"]} == {k: r["ap"] for k, r in results.items()}
   text = markdown.read_text()
-  # The BEV AP@0.7 table's 3 V row: ours in %, the paper's in brackets.
-  row_3v = " | ".join(f"{100 * results[(3, u)]['ap']['bev']['0.7']:.1f} ({p})" for u, p in zip((0, 1, 2), (39, 63, 71)))
-  assert f"| 3 | {row_3v} |" in text
-  assert text.count("| V \\ U | 0 | 1 | 2 |") == len(agents_lib.METRICS)
+  # The BEV AP@0.7 table's 3 V row: ours in % with its interval, the paper's in parentheses.
+  bev07 = (("bev", "0.7"),)
+  row_3v = " | ".join(
+    f"{tables.results_cells(results[(3, u)], bev07)[0]} ({p})" for u, p in zip((0, 1, 2), (39, 63, 71))
+  )
+  assert f"| 3 | {row_3v} |" in text and "[" in row_3v
+  assert text.count("| V \\ U | 0 | 1 | 2 |") == len(agents_lib.METRICS) + len(agents_lib.PAIRED_METRICS)
+  # Every cell's paired difference to 3 V + 0 U, on the same frames and resamples.
+  eval_c = config.ours.eval.eval
+  reference = matches.load_matches(study.cell_dir(3, 0))
+  for vehicles, uavs in cells:
+    if (vehicles, uavs) == agents_lib.REFERENCE:
+      continue
+    own = matches.load_matches(study.cell_dir(vehicles, uavs))
+    want = tables.paired_cells(
+      own, reference, agents_lib.PAIRED_METRICS, eval_c.bootstrap_samples, eval_c.bootstrap_seed
+    )
+    got = [summary["paired_to_reference"][f"{m}@{t}"][f"{vehicles},{uavs}"] for m, t in agents_lib.PAIRED_METRICS]
+    assert got == want
+  assert "## Δ BEV AP@0.7 to 3 V + 0 U (paired)" in text
   for row in ("| 0 | — |", "| 1 |", "| 2 |", "| 3 |"):
     assert row in text
   assert "(63)" in text and "(39)" in text  # the paper's 1 V + 2 U and 3 V + 0 U beside ours

@@ -13,6 +13,8 @@ from configs.experiments import bandwidth as bandwidth_config
 from configs.experiments import table2 as table2_config
 from gair_jax.evaluate import evaluate
 from gair_jax.experiments import bandwidth as bandwidth_lib
+from gair_jax.experiments import records
+from gair_jax.experiments import tables
 
 
 def test_send_threshold_replaces_where2comms_and_is_refused_for_whole_map_fusions():
@@ -35,6 +37,7 @@ def test_config_checks_name_the_field(tmp_path):
       bandwidth_lib.Bandwidth(bad, tmp_path)
 
 
+@pytest.mark.slow
 def test_bandwidth_tiny_sends_less_above_a_higher_threshold_and_resumes(tiny_tfds, copy_tiny_table2):
   """Each threshold evaluated on the same frames, fewer bytes above a higher one; a rerun evaluates
   nothing; the table comes back from the record alone."""
@@ -51,11 +54,14 @@ def test_bandwidth_tiny_sends_less_above_a_higher_threshold_and_resumes(tiny_tfd
   assert all(0.0 <= r["sent_percent"] <= 100.0 for r in rows)
   for r in rows:  # each row's AP is its threshold's evaluation
     results = json.loads((workdir / "bandwidth" / f"threshold{r['threshold']:g}" / "eval" / "results.json").read_text())
-    assert r["ap"] == results["ap"]
+    assert r["ap"] == results["ap"] and r["ap_ci95"] == results["ap_ci95"]
   # The whole-map methods are the reference rows (Table II's records of the tiny workdir).
   assert {r["method"] for r in data["references"]} == set(table2_config.METHODS) - {"where2comm"}
   text = markdown.read_text()
   assert "| 0.01 (trained) |" in text and "| 0.5 |" in text and "| HEAL | " in text
+  cells = " | ".join(tables.ap_cells(rows[1]["ap"], tables.METRICS, rows[1]["ap_ci95"]))
+  assert f" | {cells} |" in text and "[" in cells  # every AP with its interval
+  assert data["dataset"] == records.dataset_identity(tiny_tfds)
   assert (workdir / "bandwidth.png").stat().st_size > 1000
   results = sorted((workdir / "bandwidth").glob("*/eval/results.json"))
   assert len(results) == 2

@@ -15,8 +15,10 @@ import pytest
 from flax import traverse_util
 
 from configs.experiments import compression as compression_config
+from gair_jax.evaluate import matches
 from gair_jax.experiments import compression
 from gair_jax.experiments import table2
+from gair_jax.experiments import tables
 from gair_jax.train import checkpoint
 
 
@@ -31,6 +33,7 @@ def _flat(tree) -> dict:
   return traverse_util.flatten_dict(tree, sep="/")
 
 
+@pytest.mark.slow
 def test_compression_tiny_writes_table_iv_and_resumes(study):
   config, workdir, markdown = study
   assert markdown == workdir / "compression.md"
@@ -60,12 +63,30 @@ def test_compression_tiny_writes_table_iv_and_resumes(study):
   for label in ("| 1x (original) |", "| 1x (trained, not compressed) |", "| 64x (1/2 resolution) |", "| 42 / 24 |"):
     assert label in text
   assert "kept (% of 1x (original)) | kept (% of 1x (trained, not compressed)) |" in text
-  table = [line for line in text.splitlines() if line.startswith("| ") and not line.startswith("| compression")]
+  main_table, paired_table = text.split("## Δ to each 1x row")
+  table = [line for line in main_table.splitlines() if line.startswith("| ") and not line.startswith("| compression")]
   assert len(table) == 3
   for line in table:
     assert line.count("|") == 14 and "nan" not in line, line
   # The paper has no control row: its paper cells are empty; the original's are the paper's 1x.
   assert table[0].endswith("| 71 / 57 | 100 / 100 |") and table[1].endswith("| — | — |")
+  # Every AP with its interval; every row's paired difference to each 1x row (itself: —).
+  assert f"| {' | '.join(tables.ap_cells(rows[2]['ap'], [('bev', '0.5')], rows[2]['ap_ci95']))} |" in table[2]
+  eval_c = config.ours.eval.eval
+  sets = [matches.load_matches(workdir / folder) for folder in evaluations]
+  for r, own in zip(rows, sets):
+    want = [
+      c
+      for ref, ref_set in zip(rows[:2], sets[:2])
+      for c in (
+        ["—", "—"]
+        if ref is r
+        else tables.paired_cells(
+          own, ref_set, compression.PAIRED_METRICS, eval_c.bootstrap_samples, eval_c.bootstrap_seed
+        )
+      )
+    ]
+    assert f"| {r['label']} | {' | '.join(want)} |" in paired_table
   assert (workdir / "compression.png").stat().st_size > 1000
 
   # Only the compressor trained: every merged group is bit-identical, params and batch statistics.

@@ -18,6 +18,7 @@ from gair_jax import geometry
 from gair_jax.data import pipeline
 from gair_jax.evaluate import evaluate
 from gair_jax.experiments import pose_noise as pose_noise_lib
+from gair_jax.experiments import records
 from gair_jax.experiments import table2 as table2_lib
 
 
@@ -100,6 +101,7 @@ def test_runs_evaluate_sigma_zero_once_and_config_checks_name_the_field(tmp_path
       pose_noise_lib.PoseNoise(bad, tmp_path)
 
 
+@pytest.mark.slow
 def test_pose_noise_tiny_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
   """Every method at every (sigma, seed), the draws shared, a table, a plot; a rerun evaluates nothing."""
 
@@ -126,10 +128,18 @@ def test_pose_noise_tiny_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
         results = [json.loads(study.results_path(method, sigma, seed).read_text()) for seed in seeds]
         assert per_seed == pytest.approx([100.0 * r["ap"][mode][threshold] for r in results])
         assert mean == pytest.approx(np.mean(per_seed))
+      # Beside each mean: one evaluation's interval, its ends averaged over the seeds.
+      for sigma, ci in zip(curve["sigma"], curve["ci95"]):
+        seeds = config.seeds[:1] if sigma == 0.0 else config.seeds
+        ends = [json.loads(study.results_path(method, sigma, s).read_text())["ap_ci95"][mode][threshold] for s in seeds]
+        assert ci == pytest.approx(list(100.0 * np.mean(ends, axis=0)))
   text = markdown.read_text()
   for label in ("OpenCOOD-Air (ours)", "HEAL", "V2VNet", "V2X-ViT", "CoBEVT", "Where2comm"):
     assert text.count(f"| {label} |") == len(pose_noise_lib.METRICS)
   assert "| σ = 0 | σ = 0.6 | retained at σ = 0.6 |" in text
+  clean = data["methods"]["heal"]["curves"]["bev@0.7"]
+  assert f"| HEAL | {clean['mean'][0]:.1f} [{clean['ci95'][0][0]:.1f}, {clean['ci95'][0][1]:.1f}] | " in text
+  assert data["dataset"] == records.dataset_identity(tiny_tfds)
   assert (workdir / "pose_noise.png").stat().st_size > 1000
   stamps = {p: p.stat().st_mtime_ns for p in workdir.glob("**/results.json")}
   stamps.update({p: p.stat().st_mtime_ns for p in workdir.glob("**/summary.json")})
@@ -144,6 +154,7 @@ def test_pose_noise_tiny_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
   assert json.loads((workdir / "pose_noise.json").read_text()) == data
 
 
+@pytest.mark.slow
 def test_each_method_is_recorded_before_the_next_one_trains(tiny_tfds, copy_tiny_table2, monkeypatch):
   """A training that stops (CoBEVT's, here) keeps the pose-noise records of the methods before it."""
   workdir = copy_tiny_table2

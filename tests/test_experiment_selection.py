@@ -8,6 +8,7 @@ import pytest
 
 from configs.experiments import selection as selection_config
 from gair_jax.experiments import selection
+from gair_jax.experiments import tables
 
 OUTPUTS = ("**/summary.json", "**/merge_done.json", "**/eval/results.json")
 
@@ -16,6 +17,7 @@ def _stamps(workdir) -> dict:
   return {p: p.stat().st_mtime_ns for pattern in OUTPUTS for p in workdir.glob(pattern)}
 
 
+@pytest.mark.slow
 def test_selection_tiny_scores_every_candidate_on_validate_and_resumes(tiny_tfds, copy_tiny_table2):
   workdir = copy_tiny_table2
   config = selection_config.get_config("tiny")
@@ -37,9 +39,12 @@ def test_selection_tiny_scores_every_candidate_on_validate_and_resumes(tiny_tfds
     results = json.loads((workdir / "selection" / row["name"] / "eval_validate" / "eval" / "results.json").read_text())
     assert results["split"] == "validate"
     assert row["score"] == pytest.approx(selection.criterion(results["ap"]))
+    assert row["ap_ci95"] == results["ap_ci95"]  # each AP printed with its interval
   assert data["best"] == max(rows.values(), key=lambda r: r["score"])["name"]
   text = markdown.read_text()
   assert "`train.steps=3`" in text and "**(best)**" in text and "The test split is not read" in text
+  default = rows[selection_config.DEFAULT]
+  assert " | ".join(tables.ap_cells(default["ap"], [("bev", "0.3"), ("bev", "0.5")], default["ap_ci95"])) in text
   assert (workdir / "selection.png").stat().st_size > 1000
 
 

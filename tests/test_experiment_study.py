@@ -5,9 +5,12 @@ from __future__ import annotations
 import json
 
 import ml_collections
+import numpy as np
 import pytest
 
 from configs import demo
+from gair_jax.evaluate import bootstrap
+from gair_jax.evaluate import matches
 from gair_jax.experiments import figures
 from gair_jax.experiments import study
 from gair_jax.experiments import tables
@@ -19,6 +22,35 @@ def test_a_table_is_a_header_a_separator_and_a_line_per_row_with_empty_cells_kep
   ap = {"bev": {"0.5": 0.25, "0.7": 0.125}, "3d": {"0.5": 0.5, "0.7": 0.0}}
   assert tables.ap_cells(ap) == ["25.0", "12.5", "50.0", "0.0"]
   assert tables.metric_label("3d", "0.5") == "3D AP@0.5"
+
+
+def test_every_ap_is_printed_with_its_interval_and_every_difference_signed_with_its_mark():
+  assert tables.interval(0.559, (0.521, 0.598)) == "55.9 [52.1, 59.8]"
+  assert tables.interval(0.559) == "55.9" and tables.interval(None) == "–"
+  ap = {"bev": {"0.5": 0.25, "0.7": 0.125}, "3d": {"0.5": 0.5, "0.7": 0.0}}
+  ci = {"bev": {"0.5": [0.2, 0.3], "0.7": [0.1, 0.15]}, "3d": {"0.5": [0.4, 0.6], "0.7": [0.0, 0.0]}}
+  assert tables.ap_cells(ap, (("bev", "0.7"),), ci) == ["12.5 [10.0, 15.0]"]
+  assert tables.results_cells({"ap": ap, "ap_ci95": ci}, (("3d", "0.5"),)) == ["50.0 [40.0, 60.0]"]
+  assert tables.results_cells({"ap": ap}, (("3d", "0.5"),)) == ["50.0"]  # evaluated without intervals
+  diff = lambda low, high: bootstrap.PairedDifference("bev", 0.7, "all", 0.5, 0.466, 0.034, low, high, 1000)
+  assert tables.difference(diff(0.008, 0.061)) == "+3.4 [+0.8, +6.1] *"
+  assert tables.difference(diff(-0.01, 0.061)) == "+3.4 [-1.0, +6.1]"
+  assert tables.difference(None, -0.02) == "-2.0" and tables.difference(None) == "—"
+
+
+def test_paired_cells_are_the_paired_differences_of_the_same_frames():
+  gt = np.array([[0, 0, 0, 4, 2, 1.5, 0], [10, 0, 0, 4, 2, 1.5, 0]], float)
+  frame = lambda boxes, scores: {"pred_boxes": np.asarray(boxes, float), "pred_scores": np.asarray(scores, float)}
+  both = [{**frame(gt, [0.9, 0.8]), "gt_boxes": gt}, {**frame(gt, [0.7, 0.6]), "gt_boxes": gt}]
+  half = [{**frame(gt[:1], [0.9]), "gt_boxes": gt}, {**frame(gt[:1], [0.7]), "gt_boxes": gt}]
+  a = matches.match_frames(both, (0.7,), scenarios=["s0", "s1"])
+  b = matches.match_frames(half, (0.7,), scenarios=["s0", "s1"])
+  want = bootstrap.paired_difference(a, b, "bev", 0.7, samples=200, seed=3)
+  assert tables.paired_cells(a, b, (("bev", "0.7"),), 200, 3) == [tables.difference(want)]
+  assert tables.paired_cells(a, b, (("bev", "0.7"),), 0, 3) == ["+50.0"]  # AP 1.0 against 0.5, no resamples
+  other = matches.match_frames(both[:1], (0.7,), scenarios=["s0"])
+  with pytest.raises(ValueError, match="same frames and labels"):
+    tables.paired_cells(a, other, (("bev", "0.7"),), 0, 3)
 
 
 class Toy(study.Study):

@@ -10,12 +10,16 @@ import signal
 import pytest
 
 from configs.experiments import table2 as table2_config
+from gair_jax.evaluate import matches
+from gair_jax.experiments import records
 from gair_jax.experiments import table2
+from gair_jax.experiments import tables
 from gair_jax.models.fusion import where2comm
 from gair_jax.train import preemption
 from gair_jax.train import train
 
 
+@pytest.mark.slow
 def test_table2_tiny_runs_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
   """The session's `tiny_table2` run (conftest) wrote a row per method; a rerun on a copy trains nothing."""
   workdir = copy_tiny_table2
@@ -29,15 +33,42 @@ def test_table2_tiny_runs_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
   assert len({(r["num_frames"], r["num_gt"]) for r in rows}) == 1
   study = table2.Table2(config, workdir)
   text = markdown.read_text()
+  lines = {line for line in text.splitlines() if line.startswith("| ")}
+  eval_c = config.ours.eval.eval
+  ours_set = matches.load_matches(study.eval_dir("opencood_air", "v2v2u"))
+  heal_set = matches.load_matches(study.eval_dir("heal", "v2v2u"))
   for row in rows:
     assert row["params"] > row["fusion_params"] > 0
     assert row["steps"] == config.baseline_steps
-    # A row's AP is its evaluation's, printed in % in the method's line of the table.
+    assert row["dataset"] == records.dataset_identity(tiny_tfds) and "matches" not in row
+    # A row's AP and intervals are its evaluation's (the intervals recomputed from the recorded match set on the
+    # same resamples), printed in % in the method's line of the AP table.
     results = json.loads((study.eval_dir(row["method"], "v2v2u") / "eval" / "results.json").read_text())
     assert row["ap"]["v2v2u"] == results["ap"]
-    line = next(line for line in text.splitlines() if line.startswith(f"| {row['label']} |"))
-    bev = " | ".join(f"{100 * results['ap']['bev'][t]:.1f}" for t in ("0.3", "0.5", "0.7"))
-    assert f" | {bev} | " in line, line
+    assert row["ap_ci95"]["v2v2u"] == results["ap_ci95"]
+    cells = tables.results_cells(results, [(m, t) for m in ("bev", "3d") for t in ("0.3", "0.5", "0.7")])
+    assert any(line.startswith(f"| {row['label']} | {' | '.join(cells)} | ") for line in lines), row["label"]
+    # AP by who sees the object, with the evaluation's label counts and APs.
+    for subset in ("vehicle_seen", "uav_only"):
+      assert row["visibility"][subset]["num_gt"] == results["visibility"]["num_gt"][subset]
+      for mode, threshold in table2.VISIBILITY_METRICS:
+        cell, want = row["visibility"][subset]["ap"][f"{mode}@{threshold}"], results["visibility"]["ap"][subset][mode]
+        assert (None if cell is None else cell["ap"]) == pytest.approx(want[threshold])
+    # The paired differences to ours and to HEAL: the same resamples as `tables.paired_cells` of the match sets.
+    own = matches.load_matches(study.eval_dir(row["method"], "v2v2u"))
+    for reference, reference_set in (("opencood_air", ours_set), ("heal", heal_set)):
+      if reference == row["method"]:
+        assert reference not in row["paired"]
+        continue
+      want = tables.paired_cells(
+        own, reference_set, table2.PAIRED_METRICS, eval_c.bootstrap_samples, eval_c.bootstrap_seed
+      )
+      assert row["paired"][reference] == want
+      assert f"| {row['label']} | {' | '.join(want)} |" in lines
+  for heading in ("## Δ to OpenCOOD-Air (ours)", "## Δ to HEAL", "## AP by who sees the object"):
+    assert heading in text
+  assert "| HEAL | — | — | — |" in lines  # HEAL against itself
+  assert "seen by a vehicle: BEV AP@0.7" in text and "seen only by a UAV: BEV AP@0.5" in text
   # Where2comm counts what its collaborators sent (tiny's few steps may leave it sending nothing), at most its
   # whole multi-level map; every other method sends its whole map.
   sent = {r["fusion"]: r["bytes_sent_per_agent"] for r in rows}
@@ -55,6 +86,7 @@ def test_table2_tiny_runs_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
   assert {p: p.stat().st_mtime_ns for p in workdir.glob("**/summary.json")} == stamps
 
 
+@pytest.mark.slow
 def test_table2_is_written_from_its_records_once_the_checkpoints_are_gone(tiny_tfds, copy_tiny_table2):
   """A workdir whose every method is recorded needs no checkpoint; a changed budget names record and field."""
   workdir = copy_tiny_table2
@@ -69,11 +101,28 @@ def test_table2_is_written_from_its_records_once_the_checkpoints_are_gone(tiny_t
   table2.run(config, workdir)
   assert json.loads((workdir / "table2.json").read_text()) == before
   assert not (workdir / "merged").exists() and not (workdir / "baselines").exists()
+  # Every record keeps what the table needs: its match sets (packed), and the identity of its data.
+  record = json.loads((workdir / "records" / "table2" / "heal.json").read_text())
+  assert record["dataset"] == records.dataset_identity(tiny_tfds)
+  assert set(record["payload"]["matches"]) == set(config.combinations)
+  # A record of other data never shares the table; and no method trains beside one.
+  path = workdir / "records" / "table2" / "v2vnet.json"
+  other = {**json.loads(path.read_text()), "dataset": {"name": "opv2v_air", "version": "2.0.0"}}
+  path.write_text(json.dumps(other))
+  with pytest.raises(
+    ValueError, match=r"two different datasets.*heal\.json was made from .*v2vnet\.json from .*2\.0\.0"
+  ):
+    table2.run(config, workdir)
+  (workdir / "records" / "table2" / "heal.json").unlink()
+  with pytest.raises(ValueError, match=r"v2vnet\.json: made from dataset .*2\.0\.0.*but the data now is"):
+    table2.run(config, workdir)
+  assert not (workdir / "baselines").exists()  # refused before HEAL trained again
   config.baseline_steps += 1
   with pytest.raises(ValueError, match=r"table2/opencood_air\.json: .*config\.baseline_steps is 4 in the record"):
     table2.run(config, workdir)
 
 
+@pytest.mark.slow
 def test_an_interrupted_baseline_is_carried_and_resumes_in_a_fresh_workdir(tiny_tfds, copy_tiny_table2, monkeypatch):
   """SIGTERM during HEAL's training carries its checkpoint beside the records; a new workdir resumes from it."""
   workdir = copy_tiny_table2

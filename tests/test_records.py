@@ -4,24 +4,32 @@ from __future__ import annotations
 
 import json
 import pathlib
+import shutil
 
+import numpy as np
 import pytest
 
 from configs.experiments import pose_noise as pose_noise_config
 from configs.experiments import table2 as table2_config
+from gair_jax.evaluate import matches
 from gair_jax.experiments import carry
 from gair_jax.experiments import records
+
+WORLD = {"name": "opv2v_air", "version": "1.0.0", "splits_sha256": "a" * 64}
+OTHER_WORLD = {"name": "opv2v_air", "version": "2.0.0", "splits_sha256": "b" * 64}
 
 
 def test_a_record_round_trips_with_its_provenance(tmp_path):
   config = records.recorded_config(table2_config.get_config("tiny"))
   store = records.Records(tmp_path, "table2")
   assert store.get("heal", config) is None
-  path = store.put("heal", config, {"ap": {"bev": {"0.7": 0.25}}})
+  path = store.put("heal", config, {"ap": {"bev": {"0.7": 0.25}}}, WORLD)
   assert path == tmp_path / "table2" / "heal.json"
   assert store.get("heal", config) == {"ap": {"bev": {"0.7": 0.25}}}
+  assert store.get("heal", config, WORLD) == {"ap": {"bev": {"0.7": 0.25}}}
+  assert store.read("heal", config) == records.Record(path, WORLD, {"ap": {"bev": {"0.7": 0.25}}})
   record = json.loads(path.read_text())
-  assert record["study"] == "table2" and record["method"] == "heal"
+  assert record["study"] == "table2" and record["method"] == "heal" and record["dataset"] == WORLD
   assert set(record["recorded"]) == {"commit", "dirty", "date_utc", "host"}
   assert not list(tmp_path.glob("**/*.tmp"))
 
@@ -50,13 +58,72 @@ def test_recorded_config_leaves_out_what_a_run_does_not_depend_on():
 def test_a_record_under_another_config_names_the_file_and_the_field(tmp_path):
   config = table2_config.get_config("tiny")
   store = records.Records(tmp_path, "table2")
-  store.put("v2vnet", records.recorded_config(config), {"ap": {}})
+  store.put("v2vnet", records.recorded_config(config), {"ap": {}}, WORLD)
   config.baseline_steps += 1
   with pytest.raises(ValueError, match=r"v2vnet\.json: .*config\.baseline_steps is 4 in the record, 5 now"):
     store.get("v2vnet", records.recorded_config(config))
   store.path("cobevt").write_text("{not json")
   with pytest.raises(ValueError, match=r"cobevt\.json: not a table2 record"):
     store.get("cobevt", records.recorded_config(config))
+  # The intervals' resamples are part of the config a record is made under: other resamples, another record.
+  recorded = records.recorded_config(config)
+  assert recorded["ours"]["eval"]["eval"]["bootstrap_samples"] == 1000
+  assert recorded["ours"]["eval"]["eval"]["bootstrap_seed"] == 0
+  other = table2_config.get_config("tiny")
+  store.put("heal", records.recorded_config(other), {"ap": {}}, WORLD)
+  other.ours.eval.eval.bootstrap_seed = 1
+  with pytest.raises(ValueError, match=r"heal\.json: .*config\.ours\.eval\.eval\.bootstrap_seed is 0 in the record"):
+    store.get("heal", records.recorded_config(other))
+
+
+def test_a_record_of_other_data_or_of_the_old_world_is_refused_naming_file_and_data(tmp_path):
+  config = records.recorded_config(table2_config.get_config("tiny"))
+  store = records.Records(tmp_path, "table2")
+  store.put("heal", config, {"ap": {}}, WORLD)
+  with pytest.raises(ValueError, match=r"heal\.json: made from dataset .*1\.0\.0.*, but the data now is .*2\.0\.0"):
+    store.get("heal", config, OTHER_WORLD)
+  # A record of the old layout (no dataset, no match sets, no intervals) is never used: it says to re-run.
+  old = json.loads(store.path("heal").read_text())
+  del old["dataset"]
+  store.path("v2vnet").write_text(json.dumps(old))
+  with pytest.raises(ValueError, match=r"v2vnet\.json: made before records carried .*delete the file to run v2vnet"):
+    store.get("v2vnet", config)
+  # Records of two datasets never share a table: the error names both records and both identities.
+  store.put("cobevt", config, {"ap": {}}, OTHER_WORLD)
+  same = [store.read("heal", config), store.read("heal", config)]
+  assert records.same_dataset(same) == WORLD and records.same_dataset([]) is None
+  with pytest.raises(ValueError, match=r"heal\.json was made from .*1\.0\.0.*cobevt\.json from .*2\.0\.0"):
+    records.same_dataset([store.read("heal", config), store.read("cobevt", config)])
+
+
+def test_dataset_identity_is_the_builds_and_changes_with_its_splits(tiny_tfds, tmp_path):
+  identity = records.dataset_identity(tiny_tfds)
+  assert identity["name"] == "opv2v_air" and identity["version"] == "1.0.0" and len(identity["splits_sha256"]) == 64
+  assert records.dataset_identity(tiny_tfds) == identity
+  # Another build (here: the same one with a split of other bytes, as another world would give) is other data.
+  other = pathlib.Path(shutil.copytree(tiny_tfds, tmp_path / "other"))
+  info_path = next(other.glob("opv2v_air/*/dataset_info.json"))
+  info = json.loads(info_path.read_text())
+  info["splits"][0]["numBytes"] = str(int(info["splits"][0]["numBytes"]) + 1)
+  info_path.write_text(json.dumps(info))
+  assert records.dataset_identity(other) != identity
+  with pytest.raises(FileNotFoundError, match="no complete opv2v_air build"):
+    records.dataset_identity(tmp_path / "empty")
+
+
+def test_a_match_set_round_trips_through_a_record():
+  frames = [
+    {"pred_boxes": np.array([[0, 0, 0, 4, 2, 1.5, 0.1]]), "pred_scores": np.array([0.9]), "gt_boxes": np.zeros((2, 7))},
+    {"pred_boxes": np.zeros((0, 7)), "pred_scores": np.zeros(0), "gt_boxes": np.array([[5, 5, 0, 4, 2, 1.5, 0]])},
+  ]
+  frames[0]["gt_boxes"][:, 3:6] = (4, 2, 1.5)
+  original = matches.match_frames(frames, (0.5, 0.7), scenarios=["a", "b"], examples=[3, 4])
+  text = records.pack_matches(original)
+  json.dumps(text)  # plain JSON text
+  back = records.unpack_matches(text, "heal.json: payload.matches.v2v2u")
+  for field in original.__dataclass_fields__:
+    assert np.array_equal(np.asarray(getattr(back, field)), np.asarray(getattr(original, field))), field
+  assert back.curve("bev", 0.5).ap == original.curve("bev", 0.5).ap
 
 
 def test_directory_is_the_configs_from_the_repository_root_or_the_workdirs(tmp_path, monkeypatch):
