@@ -110,7 +110,7 @@ def test_table2_is_written_from_its_records_once_the_checkpoints_are_gone(tiny_t
   other = {**json.loads(path.read_text()), "dataset": {"name": "opv2v_air", "version": "2.0.0"}}
   path.write_text(json.dumps(other))
   with pytest.raises(
-    ValueError, match=r"two different datasets.*heal\.json was made from .*v2vnet\.json from .*2\.0\.0"
+    ValueError, match=r"two different datasets.*opencood_air\.json was made from .*v2vnet\.json from .*2\.0\.0"
   ):
     table2.run(config, workdir)
   (workdir / "records" / "table2" / "heal.json").unlink()
