@@ -321,7 +321,8 @@ class Table2(study.Study):
       for reference in REFERENCES
       if reference in sets and reference != method
     }
-    return {"ap_ci95": intervals, "visibility": visibility, "paired": paired}
+    scenarios = len(set(v2v2u.frame_scenario.tolist()))
+    return {"ap_ci95": intervals, "visibility": visibility, "paired": paired, "num_scenarios": scenarios}
 
   def report(self, rows: list[dict]) -> study.Report:
     """table2.md: the methods (the paper's AP@0.7 and parameters beside ours), their AP with intervals, the
@@ -330,9 +331,13 @@ class Table2(study.Study):
     methods = [r["method"] for r in rows]
     ap_metrics = [(m, t) for m in ("bev", "3d") for t in THRESHOLDS]
     dataset = records_lib.describe_dataset(rows[0]["dataset"]) if rows else "none (no record)"
+    scenarios = min((r["num_scenarios"] for r in rows), default=0)
     resamples = (
-      f"{self.bootstrap_samples} resamples of the test split's scenarios, seed {self.bootstrap_seed}, the same for "
-      "every method"
+      f"{self.bootstrap_samples} resamples of the test split's {scenarios} scenario(s), seed {self.bootstrap_seed}, "
+      "the same for every method"
+      + (
+        " (one scenario: nothing to resample, every interval has zero width and says nothing)" if scenarios < 2 else ""
+      )
       if self.bootstrap_samples
       else "none: ours.eval.eval.bootstrap_samples = 0"
     )
