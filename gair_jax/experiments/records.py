@@ -34,6 +34,7 @@ methods are committed with the code; `tiny` keeps its records in the workdir.
 from __future__ import annotations
 
 import base64
+from collections.abc import Sequence
 import dataclasses
 import datetime
 import hashlib
@@ -43,7 +44,7 @@ import os
 import pathlib
 import platform
 import subprocess
-from typing import Any, Sequence
+from typing import Any
 
 import jax
 import ml_collections

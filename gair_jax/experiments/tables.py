@@ -84,8 +84,8 @@ def paired_cells(
       cells.append(difference(bootstrap.paired_difference(a, b, mode, float(threshold), subset, samples, seed)))
     else:
       bootstrap.check_same_frames(a, b)
-      ap = lambda m: m.curve(mode, float(threshold), subset).ap
-      cells.append(difference(None, ap(a) - ap(b)))
+      ap_a, ap_b = (m.curve(mode, float(threshold), subset).ap for m in (a, b))
+      cells.append(difference(None, ap_a - ap_b))
   return cells
 
 
