@@ -96,18 +96,19 @@ def test_a_record_of_other_data_or_of_the_old_world_is_refused_naming_file_and_d
     records.same_dataset([store.read("heal", config), store.read("cobevt", config)])
 
 
-def test_dataset_identity_is_the_builds_and_changes_with_its_splits(tiny_tfds, tmp_path):
+def test_dataset_identity_is_the_builds_and_changes_with_its_raw_data(tiny_tfds, tmp_path):
   identity = records.dataset_identity(tiny_tfds)
-  assert identity["name"] == "opv2v_air" and identity["version"] == "1.0.0" and len(identity["splits_sha256"]) == 64
+  assert identity["version"] == "2.0.0" and identity["raw"]["world_versions"] == [2]
+  assert len(identity["raw"]["protocol_sha256"]) == 64
   assert records.dataset_identity(tiny_tfds) == identity
-  # Another build (here: the same one with a split of other bytes, as another world would give) is other data.
+  # Another build (here: the same one whose raw data had another protocol, as another world or seed gives) is other data.
   other = pathlib.Path(shutil.copytree(tiny_tfds, tmp_path / "other"))
-  info_path = next(other.glob("opv2v_air/*/dataset_info.json"))
-  info = json.loads(info_path.read_text())
-  info["splits"][0]["numBytes"] = str(int(info["splits"][0]["numBytes"]) + 1)
-  info_path.write_text(json.dumps(info))
+  report_path = next(other.glob("opv2v_air/*/build_report.json"))
+  report = json.loads(report_path.read_text())
+  report["raw"]["protocol_sha256"] = "0" * 64
+  report_path.write_text(json.dumps(report))
   assert records.dataset_identity(other) != identity
-  with pytest.raises(FileNotFoundError, match="no complete opv2v_air build"):
+  with pytest.raises(FileNotFoundError, match="no complete opv2v_air"):
     records.dataset_identity(tmp_path / "empty")
 
 
