@@ -1,12 +1,17 @@
 """Builds the `opv2v_air` TFDS dataset from an OPV2V(-Air) folder, and reads it back.
 
-    python -m data_prep.build --raw RAW --data_dir TFDS_DIR [--splits=train,validate]
-        [--strict] [--allow-missing-depth]
+    python -m data_prep.build --raw RAW --data_dir TFDS_DIR [--splits=train,validate,test,test_culvercity]
+        [--depth_root DIR] [--visibility_root DIR] [--skip_rsus] [--strict] [--allow-missing-depth]
 
-Writes array_record shards to `TFDS_DIR/opv2v_air/2.0.0/` (no TensorFlow
-needed). Frames with bad input are skipped, counted and listed (file + reason)
+Writes array_record shards to `TFDS_DIR/opv2v_air/<version>/` (no TensorFlow
+needed). `--depth_root` and `--visibility_root` are trees with RAW's
+`<split>/<scenario>/<agent>/` layout holding the depth PNGs and visibility maps
+(OPV2V-H: HEAL's `OPV2V_Hetero` and `OPV2V/additional`; docs/data_format.md §4).
+Frames with bad input are skipped, counted and listed (file + reason)
 in the report printed at the end and written to
-`TFDS_DIR/opv2v_air/2.0.0/build_report.json`; `--strict` raises instead. The report's
+`TFDS_DIR/opv2v_air/<version>/build_report.json`; `--strict` raises instead.
+The report also lists the folders of RAW that are not splits (never read) and
+the cameras per agent kind, which the dataset's metadata records too. The report's
 `raw` entry (`raw_identity`) names the synthetic world the data came from; `dataset_identity` reads
 it back with the builder version, for records and caches to key on.
 
@@ -37,35 +42,55 @@ REPORT_NAME = "build_report.json"
 
 
 def build_dataset(
-  raw_dir, data_dir, splits: Sequence[str] | None = None, *, strict: bool = False, allow_missing_depth: bool = False
+  raw_dir,
+  data_dir,
+  splits: Sequence[str] | None = None,
+  *,
+  strict: bool = False,
+  allow_missing_depth: bool = False,
+  depth_root=None,
+  visibility_root=None,
+  skip_rsus: bool = False,
 ) -> dict[str, Any]:
   """Builds `opv2v_air` from `raw_dir` into `data_dir`; returns the build report.
 
   Args:
-    raw_dir: OPV2V(-Air) folder with `train/`, `validate/`, `test/` (some of them).
+    raw_dir: OPV2V(-Air) folder with some of the splits of `reader.SPLITS` as folders.
     data_dir: TFDS data_dir; the dataset goes to `data_dir/opv2v_air/<Opv2vAir.VERSION>/`.
     splits: splits to build; default: every split folder present in `raw_dir`.
     strict: raise `reader.DataError` on the first bad frame instead of skipping it.
     allow_missing_depth: cameras without `_depth{i}.png` get all-zero depth
       (= unknown) instead of making their frame bad.
+    depth_root: tree with RAW's layout holding the `_depth{i}.png` (HEAL's `OPV2V_Hetero`); None: the agent folders.
+    visibility_root: the same for `_bev_visibility.png` (HEAL's `additional`); None: the agent folders.
+    skip_rsus: leave RSU agents out of every frame (counted in the report) instead of reading them as
+      ground agents.
 
   Returns:
-    `{"dataset_dir", "already_built", "version", "raw": raw_identity(...), "splits": {split:
-    {"frames", "examples", "skipped", "agents_without_visibility", "cameras_without_depth"}},
+    `{"dataset_dir", "already_built", "version", "raw": raw_identity(...), "unknown_split_folders",
+    "cameras_per_kind": {kind name: cameras}, "splits": {split: {"frames", "examples", "skipped",
+    "agents_without_visibility", "cameras_without_depth", "agents_without_speed", "rsus_left_out"}},
     "skipped": [{"split", "scenario", "timestamp", "file", "field", "reason"}]}`,
     also saved as `build_report.json` in the dataset folder.
   """
   raw_dir = pathlib.Path(raw_dir)
   present = reader.list_splits(raw_dir)
   for split in splits or ():
+    if split not in reader.SPLITS:
+      raise reader.DataError(raw_dir / split, "splits", f"not a split of {reader.SPLITS}")
     if split not in present:
       raise reader.DataError(raw_dir / split, "splits", f"split folder missing (present: {present})")
+  for root, field in ((depth_root, "depth_root"), (visibility_root, "visibility_root")):
+    if root is not None and not pathlib.Path(root).is_dir():
+      raise reader.DataError(root, field, "folder does not exist")
   builder = Opv2vAir(
     data_dir=str(data_dir),
     file_format="array_record",
     splits=splits,
     strict=strict,
     allow_missing_depth=allow_missing_depth,
+    roots=reader.Roots(depth=depth_root, visibility=visibility_root),
+    skip_rsus=skip_rsus,
   )
   report_path = pathlib.Path(builder.data_dir) / REPORT_NAME
   if builder.is_prepared():
@@ -82,6 +107,10 @@ def build_dataset(
     "already_built": False,
     "version": str(builder.version),
     "raw": raw_identity(raw_dir, splits or present),
+    "depth_root": None if depth_root is None else str(depth_root),
+    "visibility_root": None if visibility_root is None else str(visibility_root),
+    "unknown_split_folders": reader.unknown_split_folders(raw_dir),
+    "cameras_per_kind": builder.cameras_per_kind,
     "splits": builder.counts,
     "skipped": builder.skipped,
   }
@@ -166,8 +195,14 @@ def format_report(report: dict[str, Any]) -> str:
     lines.append(
       f"  {split}: {c['examples']} examples from {c['frames']} frames, {c['skipped']} skipped, "
       f"{c['agents_without_visibility']} agent-frames without _bev_visibility.png (all visible), "
-      f"{c['cameras_without_depth']} cameras without depth"
+      f"{c['cameras_without_depth']} cameras without depth, "
+      f"{c.get('agents_without_speed', 0)} agent-frames without ego_speed, "
+      f"{c.get('rsus_left_out', 0)} RSU agent-frames left out (--skip_rsus)"
     )
+  if report.get("cameras_per_kind"):
+    lines.append("  cameras per agent kind: " + ", ".join(f"{k} {v}" for k, v in report["cameras_per_kind"].items()))
+  for name in report.get("unknown_split_folders", ()):
+    lines.append(f"  not read: {name}/ is not a split of {reader.SPLITS}")
   for s in report["skipped"]:
     lines.append(f"  skipped {s['split']}/{s['scenario']}/{s['timestamp']}: {s['file']}: {s['field']}: {s['reason']}")
   return "\n".join(lines)
@@ -181,7 +216,14 @@ def main(argv: Sequence[str]) -> int:
   f = flags.FLAGS
   try:
     report = build_dataset(
-      f.raw, f.data_dir, f.splits, strict=f.strict, allow_missing_depth=f["allow-missing-depth"].value
+      f.raw,
+      f.data_dir,
+      f.splits,
+      strict=f.strict,
+      allow_missing_depth=f["allow-missing-depth"].value,
+      depth_root=f.depth_root,
+      visibility_root=f.visibility_root,
+      skip_rsus=f.skip_rsus,
     )
   except reader.DataError as e:
     print(f"error: {e}", file=sys.stderr)
@@ -192,13 +234,20 @@ def main(argv: Sequence[str]) -> int:
 
 def define_flags() -> None:
   """The command's flags, defined only when this module is the program."""
-  flags.DEFINE_string("raw", None, "OPV2V(-Air) folder with train/validate/test.")
+  flags.DEFINE_string("raw", None, f"OPV2V(-Air) folder with split folders among {reader.SPLITS}.")
   flags.DEFINE_string("data_dir", None, "TFDS data_dir to write.")
   flags.DEFINE_list("splits", None, f"Comma-separated splits of {reader.SPLITS} to build (default: all present).")
   flags.DEFINE_boolean("strict", False, "Fail on the first bad frame.")
   flags.DEFINE_boolean(
     "allow-missing-depth", False, "Zero depth (unknown) for cameras without _depth{i}.png (plain OPV2V)."
   )
+  flags.DEFINE_string(
+    "depth_root", None, "Tree with RAW's split/scenario/agent layout holding _depth{i}.png (OPV2V-H: OPV2V_Hetero)."
+  )
+  flags.DEFINE_string(
+    "visibility_root", None, "Tree with RAW's layout holding _bev_visibility.png (OPV2V-H: OPV2V/additional)."
+  )
+  flags.DEFINE_boolean("skip_rsus", False, "Leave RSU agents out (counted) instead of reading them as ground agents.")
   flags.mark_flags_as_required(["raw", "data_dir"])
 
 

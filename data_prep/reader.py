@@ -5,19 +5,29 @@ named as the TFDS features of docs/data_format.md §2 (plus a few diagnostics),
 so the TFDS builder only re-encodes them.
 
 Conventions:
-- Agents are sorted by integer id (RSU-style negative ids allowed). An agent
-  yaml without `agent_type` is a vehicle (real OPV2V).
+- Agents are sorted by integer id. An agent yaml's `agent_type` names its kind
+  (`gair_jax.agents.KINDS`: `vehicle`, `uav` or `drone`, `rsu`); without one
+  it is an RSU if its id is negative (OpenCOOD's V2XSet convention), else a
+  vehicle (real OPV2V). `skip_rsus=True` leaves RSUs out of the frame (their
+  ids are returned in `rsus_left_out`).
 - Cameras are the yaml's `camera{i}` keys, in agent order then slot order;
   each must have its `<ts>_camera{i}.png`.
 - `camera_to_agent` is built from `cords` and `lidar_pose`; the yaml
   `extrinsic` is ignored, as HEAL does.
 - Objects are the union of all agents' `vehicles` by id; where several agents
   list the same id, the entry of the lowest agent id is used.
-- Depth is returned in metres. A missing `_depth{i}.png` (plain OPV2V has none)
-  raises `DataError` unless `allow_missing_depth=True`, which gives zeros
-  (= unknown) and sets `depth_missing[k]`.
+- Depth is returned in metres. The depth PNGs and visibility maps are read
+  from the agent folder, or from parallel trees with the same
+  `<split>/<scenario>/<agent>/` layout (`Roots`: HEAL's `OPV2V_Hetero/` for
+  depth, `additional/` for visibility). A missing `_depth{i}.png` (plain OPV2V
+  has none) raises `DataError` unless `allow_missing_depth=True`, which gives
+  zeros (= unknown) and sets `depth_missing[k]`.
 - A missing `_bev_visibility.png` makes every object visible to that agent;
-  such agents are listed in `visibility_missing`.
+  such agents are listed in `visibility_missing`. A map of another size than
+  256 x 256 is resampled to it (nearest pixel), the map being taken to cover
+  the same 100 m square around the agent.
+- A missing `ego_speed` (unused by the model) is NaN; such agents are listed in
+  `speed_missing`.
 
 Every problem with the input raises `DataError`, whose message names the file
 and the field.
@@ -39,7 +49,8 @@ import yaml
 from gair_jax import agents
 from gair_jax import geometry
 
-SPLITS = ("train", "validate", "test")
+# OPV2V's splits; `test_culvercity` is its held-out real-town test set.
+SPLITS = ("train", "validate", "test", "test_culvercity")
 VISIBILITY_SIZE = 256  # px, docs/data_format.md §1
 VISIBILITY_RESOLUTION = 0.39  # m/px
 _CARLA_DEPTH_SCALE = 1000.0 / (256**3 - 1)  # metres per unit of R + 256 G + 65536 B
@@ -122,9 +133,23 @@ class FrameRef:
   def split(self) -> str:
     return self.scenario_dir.parent.name
 
-  def agent_file(self, agent_dir: str, suffix: str) -> pathlib.Path:
-    """`RAW/<split>/<scenario>/<agent>/<timestamp><suffix>`."""
-    return self.scenario_dir / agent_dir / f"{self.timestamp}{suffix}"
+  def agent_file(self, agent_dir: str, suffix: str, root=None) -> pathlib.Path:
+    """`RAW/<split>/<scenario>/<agent>/<timestamp><suffix>`, or the same path under the tree `root`."""
+    scenario_dir = self.scenario_dir if root is None else pathlib.Path(root) / self.split / self.scenario
+    return scenario_dir / agent_dir / f"{self.timestamp}{suffix}"
+
+
+@dataclasses.dataclass(frozen=True)
+class Roots:
+  """Parallel trees with RAW's `<split>/<scenario>/<agent>/` layout; None = the agent folder itself.
+
+  Attributes:
+    depth: where `<timestamp>_depth{i}.png` lie (HEAL's `OPV2V_Hetero/`).
+    visibility: where `<timestamp>_bev_visibility.png` lie (HEAL's `additional/`).
+  """
+
+  depth: pathlib.Path | str | None = None
+  visibility: pathlib.Path | str | None = None
 
 
 def list_splits(raw_dir) -> list[str]:
@@ -133,6 +158,15 @@ def list_splits(raw_dir) -> list[str]:
   if not raw_dir.is_dir():
     raise DataError(raw_dir, "raw_dir", "folder does not exist")
   return [s for s in SPLITS if (raw_dir / s).is_dir()]
+
+
+def unknown_split_folders(raw_dir) -> list[str]:
+  """Folders directly under `raw_dir` that are not a split of `SPLITS` (nor hidden), sorted: never read."""
+  return sorted(
+    p.name
+    for p in pathlib.Path(raw_dir).iterdir()
+    if p.is_dir() and p.name not in SPLITS and not p.name.startswith(".")
+  )
 
 
 def list_frames(raw_dir, split: str) -> list[FrameRef]:
@@ -248,19 +282,30 @@ def read_depth(path, field: str = "depth") -> np.ndarray:
 
 
 def read_visibility(path) -> np.ndarray | None:
-  """`_bev_visibility.png` as a `(256, 256)` bool map, or None if absent."""
+  """`_bev_visibility.png` as a `(256, 256)` bool map, or None if absent.
+
+  A map of any other size `(H, W)` is taken to cover the same square and
+  resampled to 256 x 256 by nearest pixel (output pixel i reads source pixel
+  `floor((i + 0.5) H / 256)`).
+  """
   path = pathlib.Path(path)
   if not path.exists():
     return None
   im = _open_png(path, "bev_visibility")
   arr = np.asarray(im)
-  if arr.shape[:2] != (VISIBILITY_SIZE, VISIBILITY_SIZE):
-    raise DataError(path, "bev_visibility", f"expected {VISIBILITY_SIZE}x{VISIBILITY_SIZE} pixels, got {arr.shape[:2]}")
-  return arr.reshape(VISIBILITY_SIZE, VISIBILITY_SIZE, -1).any(axis=-1)
+  if arr.ndim not in (2, 3) or min(arr.shape[:2]) < 1:
+    raise DataError(path, "bev_visibility", f"expected a 2-D map, got shape {arr.shape}")
+  vis = arr.reshape(arr.shape[0], arr.shape[1], -1).any(axis=-1)
+  rows = ((np.arange(VISIBILITY_SIZE) + 0.5) * vis.shape[0] / VISIBILITY_SIZE).astype(np.int64)
+  cols = ((np.arange(VISIBILITY_SIZE) + 0.5) * vis.shape[1] / VISIBILITY_SIZE).astype(np.int64)
+  return vis[rows[:, None], cols[None, :]]
 
 
-def _agent_kind(data: dict, path) -> int:
-  kind = data.get("agent_type", "vehicle")
+def _agent_kind(data: dict, agent_id: int, path) -> int:
+  """`agent_type`'s kind; without one an RSU for a negative id (OpenCOOD), else a vehicle."""
+  if "agent_type" not in data:
+    return agents.RSU if agent_id < 0 else agents.VEHICLE
+  kind = data["agent_type"]
   if not isinstance(kind, str) or kind not in agents.KINDS:
     raise DataError(path, "agent_type", f"expected one of {sorted(agents.KINDS)}, got {kind!r}")
   return agents.KINDS[kind]
@@ -300,7 +345,14 @@ def _objects(data: dict, path) -> dict[int, np.ndarray]:
   return boxes
 
 
-def read_frame(ref: FrameRef, *, allow_missing_depth: bool = False, load_images: bool = True) -> dict[str, Any]:
+def read_frame(
+  ref: FrameRef,
+  *,
+  allow_missing_depth: bool = False,
+  load_images: bool = True,
+  roots: Roots = Roots(),
+  skip_rsus: bool = False,
+) -> dict[str, Any]:
   """Reads one frame.
 
   Args:
@@ -309,6 +361,8 @@ def read_frame(ref: FrameRef, *, allow_missing_depth: bool = False, load_images:
       `depth_missing` instead of raising.
     load_images: False skips camera and depth PNGs (`camera_images` and
       `camera_depths` are then empty lists), e.g. for inspection.
+    roots: parallel trees holding the depth PNGs and visibility maps.
+    skip_rsus: leave RSU agents out (listed in `rsus_left_out`).
 
   Returns:
     A dict with, for A agents, K cameras and M objects:
@@ -321,7 +375,10 @@ def read_frame(ref: FrameRef, *, allow_missing_depth: bool = False, load_images:
       K x float32 `(H, W)` metres, 0 = unknown; `box_ids` int64 `(M,)`;
       `boxes_world` float32 `(M, 7)` (world frame); `box_visible` bool
       `(M, A)`; and diagnostics `depth_missing` bool `(K,)`,
-      `visibility_missing` (agent ids without `_bev_visibility.png`).
+      `visibility_missing` (agent ids without `_bev_visibility.png`),
+      `speed_missing` (agent ids without `ego_speed`), `rsus_left_out` (ids),
+      `agent_yamls` (the yaml path of each kept agent, for messages).
+      `agent_kinds` holds `gair_jax.agents` kinds (0 vehicle, 1 UAV, 2 RSU).
 
   Raises:
     DataError: on any bad or missing input, naming the file and field.
@@ -330,15 +387,25 @@ def read_frame(ref: FrameRef, *, allow_missing_depth: bool = False, load_images:
   cam_agent, cam_slot, intrinsics, cam_to_agent = [], [], [], []
   images, depths, depth_missing = [], [], []
   objects: dict[int, np.ndarray] = {}
-  visibility_maps, visibility_missing = [], []
-  for a, agent_dir in enumerate(ref.agent_dirs):
+  visibility_maps, visibility_missing, speed_missing, rsus_left_out, yamls = [], [], [], [], []
+  for agent_dir in ref.agent_dirs:
     yaml_path = ref.agent_file(agent_dir, ".yaml")
     data = load_yaml(yaml_path)
+    kind = _agent_kind(data, int(agent_dir), yaml_path)
+    if skip_rsus and kind == agents.RSU:
+      rsus_left_out.append(int(agent_dir))
+      continue
+    a = len(agent_ids)
     agent_ids.append(int(agent_dir))
-    kinds.append(_agent_kind(data, yaml_path))
+    kinds.append(kind)
+    yamls.append(str(yaml_path))
     pose = _numbers(_field(data, "lidar_pose", yaml_path), (6,), yaml_path, "lidar_pose")
     poses.append(pose)
-    speeds.append(_numbers(_field(data, "ego_speed", yaml_path), (), yaml_path, "ego_speed"))
+    if "ego_speed" in data:
+      speeds.append(_numbers(data["ego_speed"], (), yaml_path, "ego_speed"))
+    else:
+      speeds.append(np.nan)
+      speed_missing.append(int(agent_dir))
     for slot, cords, intrinsic in _cameras(data, yaml_path):
       cam_agent.append(a)
       cam_slot.append(slot)
@@ -346,7 +413,7 @@ def read_frame(ref: FrameRef, *, allow_missing_depth: bool = False, load_images:
       cam_to_agent.append(geometry.camera_to_agent(cords, pose))
       if load_images:
         image = read_rgb(ref.agent_file(agent_dir, f"_camera{slot}.png"), f"camera{slot}")
-        depth_path = ref.agent_file(agent_dir, f"_depth{slot}.png")
+        depth_path = ref.agent_file(agent_dir, f"_depth{slot}.png", roots.depth)
         missing = allow_missing_depth and not depth_path.exists()
         depth = np.zeros(image.shape[:2], np.float32) if missing else read_depth(depth_path, f"depth{slot}")
         if depth.shape != image.shape[:2]:
@@ -358,14 +425,14 @@ def read_frame(ref: FrameRef, *, allow_missing_depth: bool = False, load_images:
         depth_missing.append(missing)
     for obj_id, box in _objects(data, yaml_path).items():
       objects.setdefault(obj_id, box)
-    vis = read_visibility(ref.agent_file(agent_dir, "_bev_visibility.png"))
+    vis = read_visibility(ref.agent_file(agent_dir, "_bev_visibility.png", roots.visibility))
     if vis is None:
       visibility_missing.append(int(agent_dir))
     visibility_maps.append(vis)
 
   box_ids = np.array(sorted(objects), dtype=np.int64)
   boxes_world = np.array([objects[i] for i in box_ids], dtype=np.float64).reshape(-1, 7)
-  poses_arr = np.array(poses, dtype=np.float64)
+  poses_arr = np.array(poses, dtype=np.float64).reshape(-1, 6)
   return {
     "scenario": ref.scenario,
     "timestamp": ref.timestamp,
@@ -384,7 +451,35 @@ def read_frame(ref: FrameRef, *, allow_missing_depth: bool = False, load_images:
     "box_visible": box_visibility(boxes_world, poses_arr, visibility_maps),
     "depth_missing": np.array(depth_missing, dtype=bool),
     "visibility_missing": visibility_missing,
+    "speed_missing": speed_missing,
+    "rsus_left_out": rsus_left_out,
+    "agent_yamls": yamls,
   }
+
+
+def cameras_per_agent(frame: dict[str, Any]) -> np.ndarray:
+  """`(A,)` int64: the number of cameras of each agent of a `read_frame` dict."""
+  return np.bincount(frame["camera_agent"], minlength=len(frame["agent_ids"])).astype(np.int64)
+
+
+def check_camera_counts(frame: dict[str, Any], counts: dict[str, int]) -> None:
+  """Checks every agent's camera count against `counts` (kind name -> cameras), adding kinds not yet in it.
+
+  The first agent of a kind seen fixes that kind's count; `counts` is updated
+  in place only when the whole frame agrees.
+
+  Raises:
+    DataError: naming the agent yaml, for an agent whose count differs from its kind's.
+  """
+  seen = dict(counts)
+  for kind, count, yaml_path in zip(frame["agent_kinds"], cameras_per_agent(frame), frame["agent_yamls"]):
+    name = agents.NAMES[int(kind)]
+    expected = seen.setdefault(name, int(count))
+    if count != expected:
+      raise DataError(
+        yaml_path, "camera{i}", f"a {name} with {count} cameras; this dataset's {name}s have {expected} (first seen)"
+      )
+  counts.update(seen)
 
 
 def box_visibility(

@@ -3,7 +3,10 @@
 Features are fixed by docs/data_format.md §2. The raw folder is TFDS's
 `manual_dir` (`data_prep.build.build_dataset` passes it). Bad frames
 (`reader.DataError`) are skipped and recorded in `Opv2vAir.skipped`, or
-re-raised with `strict=True`. Examples keep the order of
+re-raised with `strict=True`; so is a frame with an agent whose camera count
+differs from the one of its kind's first agent in the build. The counts per
+kind go to the dataset's metadata (`CAMERAS_KEY`, `cameras_per_kind`), where
+the input pipeline reads them. Examples keep the order of
 `reader.list_frames` (shuffling disabled); grain shuffles at read time.
 """
 
@@ -22,6 +25,8 @@ from data_prep import reader
 from data_prep.opv2v_air.depth_feature import DepthImage
 
 _MAX_DEPTH_CM = np.iinfo(np.uint16).max
+# Metadata key of the cameras per agent kind: `{kind name: count}` (`gair_jax.agents.NAMES`).
+CAMERAS_KEY = "cameras_per_kind"
 
 FEATURES = tfds.features.FeaturesDict(
   {
@@ -59,7 +64,7 @@ def depth_to_centimetres(depth_m: np.ndarray) -> np.ndarray:
 
 def to_example(frame: dict[str, Any]) -> dict[str, Any]:
   """A `reader.read_frame` dict -> the TFDS example (images as PIL images)."""
-  example = {key: frame[key] for key in FEATURES.keys() if key not in ("camera_images", "camera_depths")}
+  example = {key: frame[key] for key in FEATURES if key not in ("camera_images", "camera_depths")}
   example["camera_images"] = [PIL.Image.fromarray(img) for img in frame["camera_images"]]
   example["camera_depths"] = [PIL.Image.fromarray(depth_to_centimetres(d)) for d in frame["camera_depths"]]
   return example
@@ -68,12 +73,16 @@ def to_example(frame: dict[str, Any]) -> dict[str, Any]:
 class Opv2vAir(tfds.core.GeneratorBasedBuilder):
   """OPV2V(-Air) cooperative ground-air frames: agents, cameras, depth, boxes."""
 
-  VERSION = tfds.core.Version("2.0.0")
+  VERSION = tfds.core.Version("2.1.0")
   RELEASE_NOTES = {
     "1.0.0": "Initial release (docs/data_format.md §2).",
     "2.0.0": (
       "Same features; marks the synthetic world v2 (data_prep.synth WORLD_VERSION 2: streets at any heading, "
       "occluders seen from above, tilting UAVs). Builds record their raw data in build_report.json's `raw`."
+    ),
+    "2.1.0": (
+      "Same features; agent_kinds may be 2 (RSU); the metadata records the cameras per agent kind "
+      "(cameras_per_kind); splits may include test_culvercity."
     ),
   }
   MANUAL_DOWNLOAD_INSTRUCTIONS = (
@@ -81,12 +90,25 @@ class Opv2vAir(tfds.core.GeneratorBasedBuilder):
     "or run: python -m data_prep.build --raw RAW --data_dir TFDS_DIR"
   )
 
-  def __init__(self, *, splits=None, strict: bool = False, allow_missing_depth: bool = False, **kwargs):
+  def __init__(
+    self,
+    *,
+    splits=None,
+    strict: bool = False,
+    allow_missing_depth: bool = False,
+    roots: reader.Roots = reader.Roots(),
+    skip_rsus: bool = False,
+    **kwargs,
+  ):
     """Args beyond TFDS's: `splits` to build (default: those present), `strict`
-    (raise on a bad frame instead of skipping it), `allow_missing_depth`."""
+    (raise on a bad frame instead of skipping it), `allow_missing_depth`,
+    `roots` (parallel depth / visibility trees), `skip_rsus` (leave RSUs out)."""
     self._requested_splits = tuple(splits) if splits else None
     self._strict = strict
     self._allow_missing_depth = allow_missing_depth
+    self._roots = roots
+    self._skip_rsus = skip_rsus
+    self.cameras_per_kind: dict[str, int] = {}
     self.skipped: list[dict[str, str]] = []
     self.counts: dict[str, dict[str, int]] = {}
     super().__init__(**kwargs)
@@ -103,6 +125,7 @@ class Opv2vAir(tfds.core.GeneratorBasedBuilder):
       description=__doc__,
       features=FEATURES,
       disable_shuffling=True,
+      metadata=tfds.core.MetadataDict(),
     )
 
   def _split_generators(self, dl_manager: tfds.download.DownloadManager):
@@ -115,11 +138,22 @@ class Opv2vAir(tfds.core.GeneratorBasedBuilder):
   def _generate_examples(self, frames: list[reader.FrameRef], split: str) -> Iterator[tuple[str, dict]]:
     counts = self.counts.setdefault(
       split,
-      {"frames": len(frames), "examples": 0, "skipped": 0, "agents_without_visibility": 0, "cameras_without_depth": 0},
+      {
+        "frames": len(frames),
+        "examples": 0,
+        "skipped": 0,
+        "agents_without_visibility": 0,
+        "cameras_without_depth": 0,
+        "agents_without_speed": 0,
+        "rsus_left_out": 0,
+      },
     )
     for ref in tqdm.tqdm(frames, desc=f"opv2v_air {split}", unit="frame"):
       try:
-        frame = reader.read_frame(ref, allow_missing_depth=self._allow_missing_depth)
+        frame = reader.read_frame(
+          ref, allow_missing_depth=self._allow_missing_depth, roots=self._roots, skip_rsus=self._skip_rsus
+        )
+        reader.check_camera_counts(frame, self.cameras_per_kind)
       except reader.DataError as e:
         if self._strict:
           raise
@@ -138,6 +172,9 @@ class Opv2vAir(tfds.core.GeneratorBasedBuilder):
       counts["examples"] += 1
       counts["agents_without_visibility"] += len(frame["visibility_missing"])
       counts["cameras_without_depth"] += int(frame["depth_missing"].sum())
+      counts["agents_without_speed"] += len(frame["speed_missing"])
+      counts["rsus_left_out"] += len(frame["rsus_left_out"])
+      self.info.metadata[CAMERAS_KEY] = dict(sorted(self.cameras_per_kind.items()))
       yield f"{ref.scenario}/{ref.timestamp}", to_example(frame)
     if not counts["examples"]:  # TFDS cannot write an empty split; say why instead.
       _raise_empty_split(split, frames, [s for s in self.skipped if s["split"] == split])

@@ -1,7 +1,8 @@
 """One TFDS example (a scenario timestamp) as validated NumPy arrays, and agent selection.
 
 The example layout is docs/data_format.md §2. Agents are sorted by integer id,
-vehicles and UAVs mixed; `agent_kinds` holds `gair_jax.agents.VEHICLE` or `UAV`.
+kinds mixed; `agent_kinds` holds `gair_jax.agents.VEHICLE`, `UAV` or `RSU`
+(an RSU joins the vehicle group, `agents.GROUP_OF`, and is never an ego).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ class Frame:
 
   name: str  # "<scenario>/<timestamp>", used in error messages
   agent_ids: np.ndarray  # (A,) int64
-  agent_kinds: np.ndarray  # (A,) int32, agents.VEHICLE or agents.UAV
+  agent_kinds: np.ndarray  # (A,) int32, agents.VEHICLE, UAV or RSU
   lidar_poses: np.ndarray  # (A, 6) float64, world pose of each agent frame
   camera_agent: np.ndarray  # (K,) int32, index into the agent axis
   camera_slot: np.ndarray  # (K,) int32
@@ -36,13 +37,17 @@ class Frame:
   boxes_world: np.ndarray  # (M, 7) float64, world frame
   box_visible: np.ndarray  # (M, A) bool
 
-  def cameras_of(self, agent_index: int, num_cameras: int) -> np.ndarray:
-    """Camera indices `(num_cameras,)` of one agent, ordered by camera slot."""
+  def cameras_of(self, agent_index: int, max_cameras: int) -> np.ndarray:
+    """Camera indices `(C,)` of one agent, ordered by camera slot; `C <= max_cameras` (its group's camera axis).
+
+    Raises:
+      ValueError: the agent has more than `max_cameras` cameras.
+    """
     cams = np.flatnonzero(self.camera_agent == agent_index)
-    if cams.size != num_cameras:
+    if cams.size > max_cameras:
       raise ValueError(
         f"{self.name}: field 'camera_agent' gives agent {int(self.agent_ids[agent_index])} "
-        f"{cams.size} cameras, expected {num_cameras}"
+        f"{cams.size} cameras, more than its group's {max_cameras} (the dataset metadata's cameras_per_kind)"
       )
     return cams[np.argsort(self.camera_slot[cams], kind="stable")]
 
@@ -134,7 +139,8 @@ def select_agents(
 ) -> tuple[np.ndarray, np.ndarray]:
   """The sample's agents: the ego and collaborators within `comm_range`.
 
-  The ego takes slot 0 of its group; the other agents whose 2-D distance to the
+  Groups are `agents.GROUP_OF` (RSUs in the vehicle group). The ego takes slot 0 of its group; the other agents
+  whose 2-D distance to the
   ego is at most `comm_range` follow, nearest first (ties by id), until the
   group's maximum is reached.
 
@@ -142,7 +148,8 @@ def select_agents(
     `(vehicle_indices, uav_indices)`, int64 agent indices, at most
     `max_vehicles` and `max_uavs` long.
   """
-  ego_kind = frame.agent_kinds[ego_index]
+  groups_of_agents = agents.group_kinds(frame.agent_kinds)
+  ego_kind = int(groups_of_agents[ego_index])
   limits = {agents.VEHICLE: max_vehicles, agents.UAV: max_uavs}
   if limits[ego_kind] < 1:
     raise ValueError(f"{frame.name}: a {agents.NAMES[ego_kind]} ego needs data.max_{agents.NAMES[ego_kind]}s >= 1")
@@ -152,7 +159,7 @@ def select_agents(
   groups = []
   for kind, limit in limits.items():
     members = [ego_index] if kind == ego_kind else []
-    members += [i for i in nearby if frame.agent_kinds[i] == kind]
+    members += [i for i in nearby if groups_of_agents[i] == kind]
     groups.append(np.asarray(members[:limit], np.int64))
   return groups[0], groups[1]
 

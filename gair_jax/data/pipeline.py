@@ -19,6 +19,10 @@ one process with N M devices. `start_batch` skips global batches (resuming).
 Evaluation order: process `p` reads `index[p::N]` in file order, every sample
 kept (the last batch may be short). Two pipelines with the same arguments give
 identical batches.
+
+Camera axes: each group's is the most cameras of its agent kinds in the
+dataset's metadata (`cameras_per_kind`, recorded by the build; the defaults 4
+and 1 for a source without it), so the model's `C` comes from the data.
 """
 
 from __future__ import annotations
@@ -32,9 +36,11 @@ import numpy as np
 import tensorflow_datasets as tfds
 
 from gair_jax.data.frame import agents_in_range, ego_candidates, parse_example
-from gair_jax.data.sample import make_sample
+from gair_jax.data.sample import group_cameras, make_sample
 
 DATASET_NAME = "opv2v_air"
+# The build's metadata key of the cameras per agent kind (data_prep.opv2v_air.builder.CAMERAS_KEY).
+CAMERAS_KEY = "cameras_per_kind"
 # Image features kept as PNG bytes: only the cameras a sample uses are decoded,
 # and TFDS's NumPy decoder cannot read uint16 PNGs without OpenCV.
 ENCODED_FEATURES = ("camera_images", "camera_depths")
@@ -81,6 +87,14 @@ def open_split(data_dir, split: str):
     raise FileNotFoundError(f"{dataset_dir}: split {split!r} is not in the dataset: {e}") from e
 
 
+def cameras_per_kind(source) -> dict[str, int] | None:
+  """`{kind name: cameras}` from a TFDS source's metadata; None for a source without it (a list, an older build)."""
+  info = getattr(source, "dataset_info", None)
+  metadata = getattr(info, "metadata", None) or {}
+  counts = metadata.get(CAMERAS_KEY)
+  return None if counts is None else {str(k): int(v) for k, v in counts.items()}
+
+
 def build_index(source: Sequence[Any], ego_kind: str, all_egos: bool) -> np.ndarray:
   """`(P, 2)` int64 `(example index, ego agent index)` pairs; frames without a valid ego are skipped."""
   pairs = [
@@ -116,16 +130,23 @@ def example_scenarios(source: Sequence[Any], examples) -> list[str]:
 class _SampleTransform:
   """grain random map: `(example index, ego index)` and a generator -> one §3 sample."""
 
-  def __init__(self, source, data_config, lidar_range, augment_images: bool):
+  def __init__(self, source, data_config, lidar_range, augment_images: bool, cameras: dict[int, int]):
     self._source = source
     self._config = data_config
     self._lidar_range = np.asarray(lidar_range, np.float64)
     self._augment = augment_images
+    self._cameras = cameras
 
   def __call__(self, pair, rng: np.random.Generator) -> dict[str, np.ndarray]:
     frame = parse_example(self._source[int(pair[0])])
     return make_sample(
-      frame, int(pair[1]), self._config, lidar_range=self._lidar_range, augment_images=self._augment, rng=rng
+      frame,
+      int(pair[1]),
+      self._config,
+      lidar_range=self._lidar_range,
+      augment_images=self._augment,
+      rng=rng,
+      cameras=self._cameras,
     )
 
 
@@ -174,6 +195,7 @@ def dataset_from_source(
   num_epochs: int | None = 1,
   index: np.ndarray | None = None,
   start_batch: int = 0,
+  cameras: dict[str, int] | None = None,
 ) -> grain.IterDataset:
   """Batched samples from any random-access sequence of §2 examples.
 
@@ -193,6 +215,9 @@ def dataset_from_source(
       the caller already has them (building them reads every record).
     start_batch: global batches to skip (training only): a run resumed at step
       `s` starts at batch `s`.
+    cameras: `{kind name: cameras}` fixing each group's camera axis
+      (`sample.group_cameras`); default: the source's metadata
+      (`cameras_per_kind`), else 4 per vehicle and 1 per UAV.
 
   Returns:
     A grain IterDataset of dicts of `(B, ...)` NumPy arrays (§3); `B` is
@@ -209,7 +234,8 @@ def dataset_from_source(
     ds = ds.shuffle(seed=seed)
   if num_epochs != 1:
     ds = ds.repeat(num_epochs)
-  transform = _SampleTransform(source, data_config, lidar_range, train and data_config.augment)
+  group_axes = group_cameras(cameras_per_kind(source) if cameras is None else cameras)
+  transform = _SampleTransform(source, data_config, lidar_range, train and data_config.augment, group_axes)
   # Training: one generator stream for the whole (global) data; evaluation: one per shard.
   aug_seed = int(np.random.SeedSequence([seed, 0 if train else process_index]).generate_state(1)[0])
   ds = ds.random_map(transform, seed=aug_seed)

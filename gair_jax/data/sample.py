@@ -1,7 +1,13 @@
 """One model sample (docs/data_format.md §3, without the batch axis) from a frame and an ego.
 
-Vehicles and UAVs are separate groups (`veh`, `uav`) padded to `data.max_vehicles`
+Vehicles (with RSUs) and UAVs are separate groups (`veh`, `uav`) padded to `data.max_vehicles`
 and `data.max_uavs`; slot 0 of the ego's group is the ego. Everything is NumPy.
+
+Each group's camera axis is the most cameras of any agent kind in it, from the
+dataset's metadata (`group_cameras`); an agent with fewer (an RSU with 4 among
+6-camera vehicles) has its last slots filled with `parked` cameras: blank
+images, no depth, and a pose 1e6 m above the agent so that no frustum point
+falls in any BEV grid.
 """
 
 from __future__ import annotations
@@ -15,13 +21,48 @@ from gair_jax import geometry
 from gair_jax.data import augment, labels
 from gair_jax.data.frame import Frame, select_agents
 
+# OPV2V-Air's cameras per agent, for datasets whose metadata has no camera counts.
 VEHICLE_CAMERAS = 4
 UAV_CAMERAS = 1
-# (prefix, agent kind, cameras per agent, data-config field of the final image size)
+# Height (m, agent frame) of a parked camera slot: above every BEV grid's z range.
+_PARKED_HEIGHT = 1.0e6
+# (prefix, agent kind, default cameras per agent, data-config field of the final image size)
 GROUPS = (
   (agents.GROUPS[agents.VEHICLE], agents.VEHICLE, VEHICLE_CAMERAS, "veh_final_dim"),
   (agents.GROUPS[agents.UAV], agents.UAV, UAV_CAMERAS, "uav_final_dim"),
 )
+
+
+def group_cameras(cameras_per_kind=None) -> dict[int, int]:
+  """Camera-axis size of each group: the most cameras of the kinds in it.
+
+  Args:
+    cameras_per_kind: `{kind name: cameras}` (`agents.NAMES`), as a build's
+      metadata records them; None or a group without any kind in it: the
+      defaults (`VEHICLE_CAMERAS`, `UAV_CAMERAS`).
+
+  Returns:
+    `{agents.VEHICLE: Cv, agents.UAV: Cu}`.
+
+  Raises:
+    ValueError: an unknown kind name or a negative count.
+  """
+  cameras = {kind: None for _, kind, _, _ in GROUPS}
+  for name, count in (cameras_per_kind or {}).items():
+    if name not in agents.KINDS or int(count) < 0:
+      raise ValueError(
+        f"cameras_per_kind: {name!r}: {count!r}; expected kinds of {sorted(agents.KINDS)} -> counts >= 0"
+      )
+    group = agents.GROUP_OF[agents.KINDS[name]]
+    cameras[group] = max(cameras[group] or 0, int(count))
+  return {kind: default if cameras[kind] is None else cameras[kind] for _, kind, default, _ in GROUPS}
+
+
+def _parked_camera_to_agent() -> np.ndarray:
+  """`(4, 4)` pose of an unused camera slot: identity rotation, `_PARKED_HEIGHT` above the agent."""
+  pose = np.eye(4, dtype=np.float32)
+  pose[2, 3] = _PARKED_HEIGHT
+  return pose
 
 
 def _noisy_poses(poses, pos_std: float, yaw_std: float, rng: np.random.Generator) -> np.ndarray:
@@ -100,9 +141,13 @@ def _group(
   excluded = frame.agent_ids[sample_agents]
   for slot, agent in enumerate(indices):
     cams = frame.cameras_of(agent, num_cams)
-    block = _camera_block(frame, cams, (fh, fw), config, aug_rng)
-    for field, value in zip(("images", "depth", "intrinsics", "cam_to_agent", "post_rot", "post_trans"), block):
-      out[f"{prefix}_{field}"][slot] = value
+    if len(cams):
+      block = _camera_block(frame, cams, (fh, fw), config, aug_rng)
+      for field, value in zip(("images", "depth", "intrinsics", "cam_to_agent", "post_rot", "post_trans"), block):
+        out[f"{prefix}_{field}"][slot, : len(cams)] = value
+    out[f"{prefix}_intrinsics"][slot, len(cams) :] = np.eye(3)
+    out[f"{prefix}_cam_to_agent"][slot, len(cams) :] = _parked_camera_to_agent()
+    out[f"{prefix}_post_rot"][slot, len(cams) :] = np.eye(3)
     out[f"{prefix}_mask"][slot] = True
     out[f"{prefix}_ids"][slot] = frame.agent_ids[agent]
     out[f"{prefix}_pose"][slot] = frame.lidar_poses[agent]
@@ -115,7 +160,14 @@ def _group(
 
 
 def make_sample(
-  frame: Frame, ego_index: int, config, *, lidar_range, augment_images: bool, rng: np.random.Generator
+  frame: Frame,
+  ego_index: int,
+  config,
+  *,
+  lidar_range,
+  augment_images: bool,
+  rng: np.random.Generator,
+  cameras: dict[int, int] | None = None,
 ) -> dict[str, Any]:
   """Builds the §3 sample of `frame` seen from agent `ego_index`.
 
@@ -126,6 +178,7 @@ def make_sample(
     lidar_range: `(6,)` detection range in a vehicle's frame.
     augment_images: random camera augmentation (training), else HEAL's eval transform.
     rng: the sample's generator; augmentation and pose noise use independent children.
+    cameras: camera-axis size of each group (`group_cameras`); None: the defaults.
 
   Returns:
     Dict of NumPy arrays keyed by the §3 field names.
@@ -152,7 +205,8 @@ def make_sample(
     "gt_seen_by_vehicle": labels.seen_by(frame, gt_ids, vehicles),
     "gt_seen_by_uav": labels.seen_by(frame, gt_ids, uavs),
   }
-  for (prefix, kind, num_cams, dim_field), indices, max_agents in zip(
+  cameras = group_cameras() if cameras is None else cameras
+  for (prefix, kind, _, dim_field), indices, max_agents in zip(
     GROUPS, (vehicles, uavs), (config.max_vehicles, config.max_uavs)
   ):
     sample.update(
@@ -160,7 +214,7 @@ def make_sample(
         frame,
         prefix,
         kind,
-        num_cams,
+        cameras[kind],
         config[dim_field],
         indices,
         max_agents,
