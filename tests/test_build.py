@@ -77,6 +77,8 @@ def test_read_back_matches_reader(built):
     "skipped": 0,
     "agents_without_visibility": 0,
     "cameras_without_depth": 0,
+    "agents_without_speed": 0,
+    "rsus_left_out": 0,
   }
 
 
@@ -188,6 +190,8 @@ def test_plain_opv2v_without_depth_needs_allow_missing_depth(tmp_path):
     "skipped": 0,
     "agents_without_visibility": 4,
     "cameras_without_depth": 16,
+    "agents_without_speed": 0,
+    "rsus_left_out": 0,
   }
   example = build.load_split(tmp_path / "tfds", "train")[1]
   assert all(not d.any() for d in example["camera_depths"]) and example["box_visible"].all()
