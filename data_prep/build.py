@@ -1,7 +1,7 @@
 """Builds the `opv2v_air` TFDS dataset from an OPV2V(-Air) folder, and reads it back.
 
     python -m data_prep.build --raw RAW --data_dir TFDS_DIR [--splits=train,validate,test,test_culvercity]
-        [--depth_root DIR] [--visibility_root DIR] [--skip_rsus] [--strict] [--allow-missing-depth]
+        [--depth_root DIR] [--visibility_root DIR] [--skip_rsus] [--workers N] [--strict] [--allow-missing-depth]
 
 Writes array_record shards to `TFDS_DIR/opv2v_air/<version>/` (no TensorFlow
 needed). `--depth_root` and `--visibility_root` are trees with RAW's
@@ -11,7 +11,9 @@ Frames with bad input are skipped, counted and listed (file + reason)
 in the report printed at the end and written to
 `TFDS_DIR/opv2v_air/<version>/build_report.json`; `--strict` raises instead.
 The report also lists the folders of RAW that are not splits (never read) and
-the cameras per agent kind, which the dataset's metadata records too. The report's
+the cameras per agent kind, which the dataset's metadata records too.
+`--workers` (default: every core) processes read and encode the frames; the
+shards are the same for any count (`data_prep.opv2v_air.frame_encoder`). The report's
 `raw` entry (`raw_identity`) names the synthetic world the data came from; `dataset_identity` reads
 it back with the builder version, for records and caches to key on.
 
@@ -26,6 +28,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import pathlib
 import sys
 from typing import Any, Sequence
@@ -51,6 +54,7 @@ def build_dataset(
   depth_root=None,
   visibility_root=None,
   skip_rsus: bool = False,
+  workers: int = 1,
 ) -> dict[str, Any]:
   """Builds `opv2v_air` from `raw_dir` into `data_dir`; returns the build report.
 
@@ -65,6 +69,7 @@ def build_dataset(
     visibility_root: the same for `_bev_visibility.png` (HEAL's `additional`); None: the agent folders.
     skip_rsus: leave RSU agents out of every frame (counted in the report) instead of reading them as
       ground agents.
+    workers: processes that read and encode frames (1: this one); the output does not depend on it.
 
   Returns:
     `{"dataset_dir", "already_built", "version", "raw": raw_identity(...), "unknown_split_folders",
@@ -91,6 +96,7 @@ def build_dataset(
     allow_missing_depth=allow_missing_depth,
     roots=reader.Roots(depth=depth_root, visibility=visibility_root),
     skip_rsus=skip_rsus,
+    workers=workers,
   )
   report_path = pathlib.Path(builder.data_dir) / REPORT_NAME
   if builder.is_prepared():
@@ -224,6 +230,7 @@ def main(argv: Sequence[str]) -> int:
       depth_root=f.depth_root,
       visibility_root=f.visibility_root,
       skip_rsus=f.skip_rsus,
+      workers=f.workers,
     )
   except reader.DataError as e:
     print(f"error: {e}", file=sys.stderr)
@@ -246,6 +253,9 @@ def define_flags() -> None:
   )
   flags.DEFINE_string(
     "visibility_root", None, "Tree with RAW's layout holding _bev_visibility.png (OPV2V-H: OPV2V/additional)."
+  )
+  flags.DEFINE_integer(
+    "workers", os.cpu_count() or 1, "Processes that read and encode frames (default: every core).", lower_bound=1
   )
   flags.DEFINE_boolean("skip_rsus", False, "Leave RSU agents out (counted) instead of reading them as ground agents.")
   flags.mark_flags_as_required(["raw", "data_dir"])

@@ -87,6 +87,10 @@ class DataError(ValueError):
     self.problem = problem
     super().__init__(f"{self.file}: field {field!r}: {problem}")
 
+  def __reduce__(self):
+    """Pickles by its three parts, so that a DataError crosses from a build's worker processes."""
+    return type(self), (self.file, self.field, self.problem)
+
 
 class _YamlLoader(yaml.CSafeLoader if hasattr(yaml, "CSafeLoader") else yaml.SafeLoader):
   """Safe yaml loader that also reads `1e-05`-style floats as numbers.

@@ -188,3 +188,32 @@ def test_visibility_of_any_size_is_resampled_to_the_label_grid(tmp_path, size):
   want = np.zeros((256, 256), bool)
   want[:128, 128:] = True
   np.testing.assert_array_equal(got, want)
+
+
+def test_two_workers_write_the_same_shards_as_one(tmp_path):
+  hm.write(tmp_path / "raw", split="train", with_uav=True)
+  hm.write(tmp_path / "raw", split="validate", with_uav=True)
+  bad = tmp_path / "raw" / "validate" / hm.SCENARIO / "650" / "000070_camera1.png"
+  bad.write_bytes(bad.read_bytes()[:40])
+  reports = [build.build_dataset(tmp_path / "raw", tmp_path / f"w{n}", workers=n) for n in (1, 2)]
+  assert reports[0]["splits"] == reports[1]["splits"] and reports[0]["skipped"] == reports[1]["skipped"]
+  assert reports[1]["skipped"][0]["field"] == "camera1"  # a worker's DataError, with its file and field
+  shards = [sorted(pathlib.Path(r["dataset_dir"]).glob("*.array_record*")) for r in reports]
+  assert [p.name for p in shards[0]] == [p.name for p in shards[1]] and shards[0]
+  for one, two in zip(*shards):
+    assert one.read_bytes() == two.read_bytes(), one.name
+
+
+def test_encoded_bytes_are_those_tfds_writes_from_pil_images(tmp_path):
+  from data_prep.opv2v_air import builder, frame_encoder
+
+  hm.write(tmp_path, depth="uint16", with_uav=True)
+  frame = reader.read_frame(reader.list_frames(tmp_path, "train")[0])
+  ours = builder.FEATURES.encode_example(builder.to_example(frame))
+  pil = {
+    **builder.to_example(frame),
+    "camera_images": [PIL.Image.fromarray(i) for i in frame["camera_images"]],
+    "camera_depths": [PIL.Image.fromarray(frame_encoder.depth_to_centimetres(d)) for d in frame["camera_depths"]],
+  }
+  theirs = builder.FEATURES.encode_example(pil)
+  assert ours["camera_images"] == theirs["camera_images"] and ours["camera_depths"] == theirs["camera_depths"]

@@ -17,14 +17,14 @@ from typing import Any, Iterator
 
 from etils import epath
 import numpy as np
-import PIL.Image
 import tensorflow_datasets as tfds
 import tqdm
 
 from data_prep import reader
+from data_prep.opv2v_air import frame_encoder
 from data_prep.opv2v_air.depth_feature import DepthImage
+from data_prep.opv2v_air.frame_encoder import depth_to_centimetres  # noqa: F401  (part of this module's API)
 
-_MAX_DEPTH_CM = np.iinfo(np.uint16).max
 # Metadata key of the cameras per agent kind: `{kind name: count}` (`gair_jax.agents.NAMES`).
 CAMERAS_KEY = "cameras_per_kind"
 
@@ -51,23 +51,11 @@ FEATURES = tfds.features.FeaturesDict(
 )
 
 
-def depth_to_centimetres(depth_m: np.ndarray) -> np.ndarray:
-  """`(H, W)` metres -> `(H, W)` uint16 centimetres; 0 = no return.
-
-  Depths of 655.36 m or more (e.g. CARLA's 1000 m sky) and non-finite or
-  negative values become 0.
-  """
-  cm = np.round(np.asarray(depth_m, dtype=np.float64) * 100.0)
-  cm[~np.isfinite(cm) | (cm < 0) | (cm > _MAX_DEPTH_CM)] = 0
-  return cm.astype(np.uint16)
-
-
 def to_example(frame: dict[str, Any]) -> dict[str, Any]:
-  """A `reader.read_frame` dict -> the TFDS example (images as PIL images)."""
-  example = {key: frame[key] for key in FEATURES if key not in ("camera_images", "camera_depths")}
-  example["camera_images"] = [PIL.Image.fromarray(img) for img in frame["camera_images"]]
-  example["camera_depths"] = [PIL.Image.fromarray(depth_to_centimetres(d)) for d in frame["camera_depths"]]
-  return example
+  """A `reader.read_frame` dict, or one already `frame_encoder.encode`d -> the TFDS example (images as PNG bytes)."""
+  if frame["camera_images"] and not isinstance(frame["camera_images"][0], bytes):
+    frame = frame_encoder.encode(frame)
+  return {key: frame[key] for key in FEATURES}
 
 
 class Opv2vAir(tfds.core.GeneratorBasedBuilder):
@@ -98,16 +86,17 @@ class Opv2vAir(tfds.core.GeneratorBasedBuilder):
     allow_missing_depth: bool = False,
     roots: reader.Roots = reader.Roots(),
     skip_rsus: bool = False,
+    workers: int = 1,
     **kwargs,
   ):
     """Args beyond TFDS's: `splits` to build (default: those present), `strict`
     (raise on a bad frame instead of skipping it), `allow_missing_depth`,
-    `roots` (parallel depth / visibility trees), `skip_rsus` (leave RSUs out)."""
+    `roots` (parallel depth / visibility trees), `skip_rsus` (leave RSUs out), `workers` (processes that read and
+    encode frames; the shards do not depend on it)."""
     self._requested_splits = tuple(splits) if splits else None
     self._strict = strict
-    self._allow_missing_depth = allow_missing_depth
-    self._roots = roots
-    self._skip_rsus = skip_rsus
+    self._options = frame_encoder.ReadOptions(allow_missing_depth, roots, skip_rsus)
+    self._workers = workers
     self.cameras_per_kind: dict[str, int] = {}
     self.skipped: list[dict[str, str]] = []
     self.counts: dict[str, dict[str, int]] = {}
@@ -148,11 +137,11 @@ class Opv2vAir(tfds.core.GeneratorBasedBuilder):
         "rsus_left_out": 0,
       },
     )
-    for ref in tqdm.tqdm(frames, desc=f"opv2v_air {split}", unit="frame"):
+    encoded = frame_encoder.encode_frames(frames, self._options, self._workers)
+    for ref, frame in tqdm.tqdm(encoded, total=len(frames), desc=f"opv2v_air {split}", unit="frame"):
       try:
-        frame = reader.read_frame(
-          ref, allow_missing_depth=self._allow_missing_depth, roots=self._roots, skip_rsus=self._skip_rsus
-        )
+        if isinstance(frame, reader.DataError):
+          raise frame
         reader.check_camera_counts(frame, self.cameras_per_kind)
       except reader.DataError as e:
         if self._strict:
@@ -175,7 +164,7 @@ class Opv2vAir(tfds.core.GeneratorBasedBuilder):
       counts["agents_without_speed"] += len(frame["speed_missing"])
       counts["rsus_left_out"] += len(frame["rsus_left_out"])
       self.info.metadata[CAMERAS_KEY] = dict(sorted(self.cameras_per_kind.items()))
-      yield f"{ref.scenario}/{ref.timestamp}", to_example(frame)
+      yield f"{ref.scenario}/{ref.timestamp}", {key: frame[key] for key in FEATURES}
     if not counts["examples"]:  # TFDS cannot write an empty split; say why instead.
       _raise_empty_split(split, frames, [s for s in self.skipped if s["split"] == split])
 
