@@ -278,3 +278,52 @@ def test_fuzzed_inputs_raise_only_data_error(opv2v_carla24, tmp_path):
           field_prefix=str(key_path[0]),
         )
   assert not failures, "\n".join(failures[:20])
+
+
+@pytest.mark.slow
+def test_fuzzed_parallel_trees_and_agent_kinds_raise_only_data_error(tmp_path):
+  """OPV2V-H's parallel depth / visibility files damaged, and AirV2X-style yamls with wrong values in every field."""
+  import realdata_handmade as rd  # pylint: disable=g-import-not-at-top
+
+  trees = rd.write_opv2v_h(tmp_path / "opv2v_h")
+  roots = reader.Roots(depth=trees["depth_root"], visibility=trees["visibility_root"])
+  airv2x = tmp_path / "airv2x"
+  rd.write_airv2x(airv2x)
+  failures = []
+
+  def check(case: str, path, data: bytes, ref, **kwargs) -> None:
+    original = path.read_bytes()
+    path.write_bytes(data)
+    try:
+      reader.read_frame(ref, **kwargs)
+    except reader.DataError as e:
+      if not (e.file and e.field and str(e).startswith(e.file)):
+        failures.append(f"{case}: DataError without a file and field: {e}")
+    except Exception as e:  # pylint: disable=broad-except  (what the test looks for)
+      failures.append(f"{case}: {type(e).__name__}: {e}")
+    finally:
+      path.write_bytes(original)
+
+  rng = np.random.default_rng(1)
+  ref = reader.list_frames(trees["raw"], rd.CULVERCITY)[0]
+  files = sorted(trees["depth_root"].rglob("000068_*.png")) + sorted(trees["visibility_root"].rglob("000068_*.png"))
+  for number in range(120):
+    path = files[rng.integers(len(files))]
+    kind, data = _byte_mutations(rng, path.read_bytes())
+    check(f"#{number} {kind} {path.relative_to(tmp_path)}", path, data, ref, roots=roots)
+
+  ref = reader.list_frames(airv2x, "train")[0]
+  for agent in (rd.RSU_ID, rd.DRONE_ID):
+    path = airv2x / "train" / hm.SCENARIO / str(agent) / "000068.yaml"
+    parsed = yaml.safe_load(path.read_text())
+    for key_path in _yaml_key_paths(parsed):
+      for value in _WRONG_VALUES:
+        mutated = yaml.safe_load(path.read_text())
+        node = mutated
+        for key in key_path[:-1]:
+          node = node[key]
+        node[key_path[-1]] = value
+        case = f"{agent} {'.'.join(map(str, key_path))} = {str(value)[:20]}"
+        for skip_rsus in (False, True):
+          check(case, path, yaml.safe_dump(mutated).encode(), ref, skip_rsus=skip_rsus)
+  assert not failures, "\n".join(failures[:20])

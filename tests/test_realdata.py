@@ -217,3 +217,15 @@ def test_encoded_bytes_are_those_tfds_writes_from_pil_images(tmp_path):
   }
   theirs = builder.FEATURES.encode_example(pil)
   assert ours["camera_images"] == theirs["camera_images"] and ours["camera_depths"] == theirs["camera_depths"]
+
+
+def test_parked_camera_points_fall_above_every_bev_grid(airv2x):
+  from gair_jax.models import lift_splat
+
+  root, _ = airv2x
+  batch = _first_batch(root / "tfds", "train")
+  frustum = lift_splat.frustum((40, 56), 8, np.linspace(1.0, 60.0, 4))
+  fields = ("veh_intrinsics", "veh_cam_to_agent", "veh_post_rot", "veh_post_trans")
+  parked = [batch[f][0, 1, 4:] for f in fields]
+  points = np.asarray(lift_splat.frustum_to_agent(frustum, *parked, np.ones((2,), bool)))
+  assert np.isfinite(points).all() and (points[..., 2] > 1.0e5).all()
