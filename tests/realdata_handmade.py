@@ -110,3 +110,51 @@ def write_airv2x(root, *, vehicle_cameras_at_second_timestamp: int | None = None
         hm.encode_depth(hm.depth_metres(agent_id, slot), "uint8").save(agent_dir / f"{ts}_depth{slot}.png")
       PIL.Image.fromarray(np.full((256, 256), 255, np.uint8)).save(agent_dir / f"{ts}_bev_visibility.png")
   return scenario_dir
+
+
+# AirV2X-Perception's own layout (data_prep.convert): the scene of `write_airv2x`, one pedestrian-like
+# object of class 0 that AirV2X drops, agent bodies 1 m below their lidars.
+AIRV2X_CLASS = {7: 1, 8: 2, 641: 1, 55: 0}
+_LIDAR_ABOVE_BODY = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0]
+
+
+def _airv2x_object(obj_id: int) -> dict:
+  if obj_id == 55:
+    obj = dict(location=[3.0, 3.0, 0.0], center=[0.0, 0.0, 0.9], extent=[0.3, 0.3, 0.9], angle=[0.0, 0.0, 0.0])
+  else:
+    obj = {**hm.OBJECTS, 641: hm.AGENT_OBJECTS[641]}[obj_id]
+  return {
+    "class": AIRV2X_CLASS[obj_id],
+    "location": [*obj["location"], *obj["angle"]],
+    "center": np.asarray(obj["center"]),
+    "extent": obj["extent"],
+  }
+
+
+def write_airv2x_source(src) -> pathlib.Path:
+  """Writes `src/<SCENARIO>/timestamp_<t>/{objects.pkl, agent_<id>/...}`; returns the sequence folder."""
+  import pickle  # pylint: disable=g-import-not-at-top
+
+  from data_prep import convert  # pylint: disable=g-import-not-at-top
+
+  sequence = pathlib.Path(src) / hm.SCENARIO
+  for ts in hm.TIMESTAMPS:
+    ts_dir = sequence / f"timestamp_{ts}"
+    ts_dir.mkdir(parents=True, exist_ok=True)
+    (ts_dir / "objects.pkl").write_bytes(pickle.dumps({i: _airv2x_object(i) for i in AIRV2X_CLASS}))
+    for agent_id, kind in AIRV2X_TYPES.items():
+      agent_dir = ts_dir / f"agent_{agent_id:06d}"
+      agent_dir.mkdir(exist_ok=True)
+      body = np.array(AIRV2X_POSES[agent_id]) - np.array(_LIDAR_ABOVE_BODY)
+      metadata = {
+        "agent_type": kind,
+        "odometry": {"ego_pos": body.tolist()},
+        "lidar": {"lidar_pose": _LIDAR_ABOVE_BODY},
+      }
+      for slot, name in enumerate(convert.AIRV2X_CAMERAS[kind]):
+        cords = np.array(airv2x_camera_cords(agent_id, slot)) - body
+        metadata[f"{name}_camera"] = {"cords": cords.tolist(), "intrinsic": np.array(hm.INTRINSIC)}
+        PIL.Image.fromarray(hm.image_rgb(agent_id, slot)).save(agent_dir / f"{name}_camera.png")
+        hm.encode_depth(hm.depth_metres(agent_id, slot), "uint8").save(agent_dir / f"{name}_depth.png")
+      (agent_dir / "metadata.pkl").write_bytes(pickle.dumps(metadata))
+  return sequence

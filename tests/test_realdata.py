@@ -229,3 +229,51 @@ def test_parked_camera_points_fall_above_every_bev_grid(airv2x):
   parked = [batch[f][0, 1, 4:] for f in fields]
   points = np.asarray(lift_splat.frustum_to_agent(frustum, *parked, np.ones((2,), bool)))
   assert np.isfinite(points).all() and (points[..., 2] > 1.0e5).all()
+
+
+def test_airv2x_source_converts_builds_and_gives_the_ego_frame_boxes(tmp_path):
+  from data_prep import convert
+
+  rd.write_airv2x_source(tmp_path / "src")
+  summary = convert.convert_airv2x(tmp_path / "src", tmp_path / "raw")
+  assert summary["frames"] == 2 and summary["agent_frames"] == {"drone": 2, "rsu": 2, "vehicle": 2}
+  assert summary["classes"] == {0: 2, 1: 4, 2: 2} and summary["classes_kept"] == [1, 2, 3, 4, 5, 6]
+  # The converted folder reads as the hand-written AirV2X-style one.
+  rd.write_airv2x(tmp_path / "direct")
+  [converted], [direct] = (reader.list_frames(tmp_path / d, "train")[:1] for d in ("raw", "direct"))
+  got, want = reader.read_frame(converted), reader.read_frame(direct)
+  for key in ("agent_ids", "agent_kinds", "box_ids", "camera_agent", "camera_slot"):
+    np.testing.assert_array_equal(got[key], want[key], err_msg=key)
+  for key in ("lidar_poses", "boxes_world", "camera_to_agent", "camera_intrinsics"):
+    np.testing.assert_allclose(got[key], want[key], atol=1e-5, err_msg=key)
+  report = build.build_dataset(tmp_path / "raw", tmp_path / "tfds")
+  assert report["skipped"] == [] and report["cameras_per_kind"] == {"rsu": 4, "uav": 1, "vehicle": 6}
+  _assert_ego_boxes(_first_batch(tmp_path / "tfds", "train"))
+
+
+def test_airv2x_bad_pickles_name_file_and_field(tmp_path):
+  import pickle
+
+  from data_prep import convert
+
+  sequence = rd.write_airv2x_source(tmp_path / "src")
+  metadata = sequence / "timestamp_000068" / "agent_000700" / "metadata.pkl"
+  good = metadata.read_bytes()
+  metadata.write_bytes(good[: len(good) // 2])
+  with pytest.raises(reader.DataError, match="corrupt pickle") as info:
+    convert.convert_airv2x(tmp_path / "src", tmp_path / "raw")
+  assert (info.value.file, info.value.field) == (str(metadata), "<pickle>")
+  metadata.write_bytes(pickle.dumps({"agent_type": pathlib.Path("x")}))  # a global outside the allowed ones
+  with pytest.raises(reader.DataError, match="refusing to load"):
+    convert.convert_airv2x(tmp_path / "src", tmp_path / "raw")
+  data = pickle.loads(good)
+  data["agent_type"] = "blimp"
+  metadata.write_bytes(pickle.dumps(data))
+  with pytest.raises(reader.DataError) as info:
+    convert.convert_airv2x(tmp_path / "src", tmp_path / "raw")
+  assert (info.value.file, info.value.field) == (str(metadata), "agent_type")
+  del data["agent_type"], data["front_camera"]
+  metadata.write_bytes(pickle.dumps({**data, "agent_type": "rsu"}))
+  with pytest.raises(reader.DataError) as info:
+    convert.convert_airv2x(tmp_path / "src", tmp_path / "raw")
+  assert info.value.field == "front_camera"
