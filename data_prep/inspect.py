@@ -59,14 +59,17 @@ def _default_ego_id(frame: dict[str, Any]) -> int | None:
   return None if index is None else int(frame["agent_ids"][index])
 
 
-def print_frames(raw, split: str | None = None, scenario: str | None = None, ego: int | None = None) -> int:
+def print_frames(
+  raw, split: str | None = None, scenario: str | None = None, ego: int | None = None, visibility_root=None
+) -> int:
   """Prints one `frame_summary` JSON line per frame of `raw`; returns the exit status (1: a bad frame).
 
   Args:
-    raw: OPV2V(-Air) folder with train/validate/test.
+    raw: OPV2V(-Air) folder with split folders (`reader.SPLITS`).
     split: only this split; None: every split present.
     scenario: only this scenario folder; None: every scenario.
     ego: the ego's agent id; None: each frame's default ego.
+    visibility_root: tree with RAW's layout holding the `_bev_visibility.png` (OPV2V-H's `additional`).
   """
   try:
     splits = [split] if split else reader.list_splits(raw)
@@ -77,7 +80,7 @@ def print_frames(raw, split: str | None = None, scenario: str | None = None, ego
   failed = False
   for frame_split, ref in refs:
     try:
-      frame = reader.read_frame(ref, load_images=False)
+      frame = reader.read_frame(ref, load_images=False, roots=reader.Roots(visibility=visibility_root))
     except reader.DataError as e:
       print(f"error: {frame_split}/{ref.scenario}/{ref.timestamp}: {e}", file=sys.stderr)
       failed = True
@@ -93,7 +96,7 @@ def main(argv: Sequence[str]) -> int:
   if len(argv) != 2:
     raise app.UsageError("usage: python -m data_prep.inspect RAW [--split S] [--scenario NAME] [--ego AGENT_ID]")
   f = flags.FLAGS
-  return print_frames(argv[1], f.split, f.scenario, f.ego)
+  return print_frames(argv[1], f.split, f.scenario, f.ego, f.visibility_root)
 
 
 def define_flags() -> None:
@@ -101,6 +104,7 @@ def define_flags() -> None:
   flags.DEFINE_enum("split", None, reader.SPLITS, "Only this split (default: every split present).")
   flags.DEFINE_string("scenario", None, "Only this scenario folder.")
   flags.DEFINE_integer("ego", None, "Ego agent id (default: each frame's default ego, OpenCOOD's).")
+  flags.DEFINE_string("visibility_root", None, "Tree with RAW's layout holding _bev_visibility.png (OPV2V-H).")
 
 
 if __name__ == "__main__":
