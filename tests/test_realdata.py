@@ -277,3 +277,27 @@ def test_airv2x_bad_pickles_name_file_and_field(tmp_path):
   with pytest.raises(reader.DataError) as info:
     convert.convert_airv2x(tmp_path / "src", tmp_path / "raw")
   assert info.value.field == "front_camera"
+
+
+@pytest.mark.slow
+def test_parked_slots_leave_the_rsu_bev_unchanged(airv2x):
+  """Eval-mode encoder: the RSU's BEV from its 4 cameras equals that from 4 + 2 parked slots."""
+  import jax
+  import jax.numpy as jnp
+
+  from configs.model import model_config
+  from gair_jax.models import camera_encoder
+
+  cfg = model_config("tiny")
+  root, _ = airv2x
+  batch = _first_batch(root / "tfds", "train")
+  names = ("images", "intrinsics", "cam_to_agent", "post_rot", "post_trans")
+  parked = [jnp.asarray(batch[f"veh_{f}"][:1, 1:2]) for f in names]  # (1, 1, 6, ...): the RSU
+  real = [f[:, :, :4] for f in parked]
+  mask = jnp.ones((1, 1), bool)
+  encoder = camera_encoder.CameraEncoder(cfg.veh_encoder)
+  variables = encoder.init(jax.random.PRNGKey(0), *real, mask, train=False)
+  bev_real, _ = encoder.apply(variables, *real, mask, train=False)
+  bev_parked, _ = encoder.apply(variables, *parked, mask, train=False)
+  assert float(jnp.abs(bev_real).max()) > 0
+  np.testing.assert_allclose(np.asarray(bev_parked), np.asarray(bev_real), rtol=1e-5, atol=1e-6)
