@@ -163,10 +163,12 @@ def _release_compiled_programs():
 
 
 def _world_tag() -> str:
-  """The synthetic world's version, part of every cached fixture's name: a cache of another world is not reused."""
+  """The synthetic world's and the TFDS builder's versions, part of every cached fixture's name: a cache of another
+  world or another build format is not reused."""
+  from data_prep.opv2v_air import Opv2vAir
   from data_prep.synth import generator
 
-  return f"world{generator.WORLD_VERSION}"
+  return f"world{generator.WORLD_VERSION}_opv2v_air{Opv2vAir.VERSION}"
 
 
 @pytest.fixture(scope="session")

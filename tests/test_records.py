@@ -134,7 +134,7 @@ def test_directory_is_the_configs_from_the_repository_root_or_the_workdirs(tmp_p
   small = table2_config.get_config()
   repository = pathlib.Path(__file__).resolve().parents[1]
   assert records.directory(small, tmp_path) == repository / "results"
-  assert (records.directory(small, tmp_path) / "table2" / "heal.json").exists()
+  assert (records.directory(small, tmp_path) / "README.md").exists()  # the repository's own results folder
   small.records_dir = str(tmp_path / "elsewhere")
   assert records.directory(small, tmp_path) == tmp_path / "elsewhere"
 
