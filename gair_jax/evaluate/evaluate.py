@@ -647,6 +647,12 @@ def main(argv) -> None:
 
 def define_flags() -> None:
   """The command's flags; only `python -m gair_jax.evaluate` defines them, so importing this module defines none."""
-  config_flags.DEFINE_config_file("config", None, "eval config file, e.g. configs/eval.py:tiny", lock_config=True)
-  flags.DEFINE_string("workdir", None, "output folder (and default checkpoint folder)")
+  config_flags.DEFINE_config_file(
+    "config",
+    None,
+    "Eval config file: configs/eval.py with a variant after a colon (full, small, tiny; e.g. configs/eval.py:tiny); "
+    "override any field with --config.FIELD=VALUE (--config.eval.split=validate).",
+    lock_config=True,
+  )
+  flags.DEFINE_string("workdir", None, "Output folder (results in DIR/eval/) and the default checkpoint folder.")
   flags.mark_flags_as_required(["config", "workdir"])

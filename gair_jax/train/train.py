@@ -452,7 +452,11 @@ def main(argv):
 def define_flags() -> None:
   """The command's flags; only `python -m gair_jax.train` defines them, so importing this module defines none."""
   config_flags.DEFINE_config_file(
-    "config", None, "Training config file (configs/stage1.py or stage2.py).", lock_config=True
+    "config",
+    None,
+    "Training config file: configs/stage1.py or stage2.py, with a variant after a colon (full, small, tiny; "
+    "e.g. configs/stage1.py:tiny); override any field with --config.FIELD=VALUE (--config.train.steps=100).",
+    lock_config=True,
   )
   flags.DEFINE_string("workdir", None, "Run directory: checkpoints, logs, summary.")
   flags.mark_flags_as_required(["config", "workdir"])
