@@ -24,6 +24,21 @@ from configs import model
 VARIANTS = model.VARIANTS
 
 
+def postprocess_config(variant: str) -> ml_collections.ConfigDict:
+  """Post-processing of detections (HEAL voxel_postprocessor): score > 0.2, x/y extent < 6 m, z inside
+  lidar_range, rotated NMS at BEV IoU 0.15; `configs/eval.py`'s `eval` section and training's validation."""
+  c = ml_collections.ConfigDict()
+  c.score_threshold = 0.2
+  c.max_extent = 6.0
+  c.nms_threshold = 0.15
+  c.pre_nms_top_k = 1000
+  c.max_detections = 150
+  if variant == "tiny":
+    c.pre_nms_top_k = 256
+    c.max_detections = 64
+  return c
+
+
 def base_config(variant: str = "full") -> ml_collections.ConfigDict:
   """Returns the shared config for `variant` (one of VARIANTS)."""
   if variant not in VARIANTS:
@@ -125,6 +140,15 @@ def base_config(variant: str = "full") -> ml_collections.ConfigDict:
   c.train.process_id = -1  # -1 = from the cluster
   # A process that sends no heartbeat for this long counts as dead and ends the run.
   c.train.heartbeat_timeout_seconds = 100
+  # Validation while training (gair_jax.train.validation; one process, vehicle ego): every eval_every steps
+  # (and at the last step) BEV and 3D AP@0.5 / 0.7 of the first eval_frames vehicle-ego frames of eval_split,
+  # to TensorBoard (validate/...) and metrics.jsonl; the best model by best_metric ('bev' or '3d', '_ap@',
+  # the IoU) is kept in DIR/best/, which evaluation and the merge use unless told 'latest'. 0 = off.
+  c.train.eval_every = 0
+  c.train.eval_frames = 64
+  c.train.eval_split = "validate"
+  c.train.best_metric = "bev_ap@0.7"
+  c.train.eval_postprocess = postprocess_config(variant)
 
   # ------------------------------------------------------------- variants
   if variant == "small":
@@ -147,4 +171,5 @@ def base_config(variant: str = "full") -> ml_collections.ConfigDict:
     c.train.checkpoint_every = 10
     # Runs of a few dozen steps (tests, CI, the tiny demo and studies): compiling costs more than running.
     c.train.xla_optimizations = False
+    c.train.eval_frames = 8
   return c

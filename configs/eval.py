@@ -30,6 +30,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   c.eval = ml_collections.ConfigDict()
   # Workdir of the checkpoint to evaluate; '' = the --workdir itself.
   c.eval.checkpoint_dir = ""
+  # 'best': the run's best model by its validation while training (DIR/best, gair_jax.checkpoint.model_dir)
+  # where it kept one, else its latest checkpoint; 'latest': the latest checkpoint.
+  c.eval.checkpoint = "best"
   c.eval.split = "test"
   # 0 = every frame of the split.
   c.eval.max_frames = 0
@@ -43,13 +46,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   # vehicle's frame with UAV features only. () = every agent of the sample sends (data.max_vehicles / max_uavs).
   c.eval.senders = ()
   c.eval.batch_size = c.data.batch_size
-  # Post-processing (HEAL voxel_postprocessor): score > 0.2, x/y extent < 6 m,
-  # z inside lidar_range, rotated NMS at BEV IoU 0.15.
-  c.eval.score_threshold = 0.2
-  c.eval.max_extent = 6.0
-  c.eval.nms_threshold = 0.15
-  c.eval.pre_nms_top_k = 1000
-  c.eval.max_detections = 150
+  # Post-processing (HEAL's; common.postprocess_config): score_threshold, max_extent, nms_threshold,
+  # pre_nms_top_k, max_detections.
+  c.eval.update(common.postprocess_config(variant))
   # AP (OpenCOOD eval_utils): VOC all-point AP at these IoUs, BEV and 3D.
   c.eval.iou_thresholds = (0.3, 0.5, 0.7)
   # True = one score ranking over the whole split (HEAL); False = per frame (OpenCOOD's default).
@@ -70,7 +69,5 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   c.eval.send_threshold = ml_collections.config_dict.placeholder(float)
 
   if variant == "tiny":
-    c.eval.pre_nms_top_k = 256
-    c.eval.max_detections = 64
     c.eval.xla_optimizations = False
   return c

@@ -14,6 +14,14 @@ depends on the process count: a run on N processes resumes on any other
 number with the same global batch. Checkpoints of older runs also hold a
 `data` item (a grain iterator state); restoring ignores it.
 
+A run trained with validation (`train.eval_every`) also keeps its best
+model, by the criterion `train.best_metric` on the validate subset, as a
+model-only checkpoint in `DIR/best/checkpoints/<step>/` with `DIR/best/best.json`
+(step, criterion, value and every validation score). `model_dir(DIR, 'best')`
+names that folder where it holds a checkpoint and DIR otherwise, so evaluation,
+the merge and stage 2's start take the best model of a validated run and the
+latest of any other; `model_dir(DIR, 'latest')` is DIR.
+
 `load_model(workdir)` rebuilds the model of any of them (stage 1, stage 2 or
 `gair_jax.train.merge`'s output) for evaluation. Training, evaluation, the
 merge and the studies all read and write checkpoints through this module.
@@ -28,9 +36,13 @@ import jax
 import ml_collections
 import orbax.checkpoint as ocp
 
+from gair_jax import files
 from gair_jax import models
 
 CHECKPOINT_SUBDIR = "checkpoints"
+BEST_SUBDIR = "best"
+BEST_RECORD = "best.json"
+CHECKPOINT_CHOICES = ("best", "latest")
 
 
 def make_manager(workdir, max_to_keep: int = 2) -> ocp.CheckpointManager:
@@ -161,3 +173,49 @@ def load_model(workdir):
   """
   variables, config, _ = load_variables(workdir)
   return models.build_model(config.model), variables, config
+
+
+def has_checkpoint(workdir) -> bool:
+  """Whether `workdir/checkpoints` holds a finished step."""
+  directory = pathlib.Path(workdir).absolute() / CHECKPOINT_SUBDIR
+  return directory.is_dir() and ocp.CheckpointManager(directory).latest_step() is not None
+
+
+def model_dir(workdir, which: str = "best") -> pathlib.Path:
+  """The folder whose checkpoint is the run's model: `DIR/best` for `'best'` where it has one, else DIR.
+
+  Raises:
+    ValueError: `which` is not one of CHECKPOINT_CHOICES.
+  """
+  if which not in CHECKPOINT_CHOICES:
+    raise ValueError(f"checkpoint choice {which!r}; expected one of {CHECKPOINT_CHOICES}")
+  best = pathlib.Path(workdir) / BEST_SUBDIR
+  return best if which == "best" and has_checkpoint(best) else pathlib.Path(workdir)
+
+
+def best_record(workdir) -> dict | None:
+  """`DIR/best/best.json` (what `save_best` wrote last), or None when the run has kept no best model."""
+  path = pathlib.Path(workdir) / BEST_SUBDIR / BEST_RECORD
+  return json.loads(path.read_text()) if path.exists() else None
+
+
+def save_best(workdir, state: dict, config: ml_collections.ConfigDict, record: dict) -> None:
+  """Replaces the best model of `workdir` by the variables of `state`; `record` goes to `best.json` after it.
+
+  The step is `state['step']`; a step already saved (a resumed run validating
+  it again) keeps its files and only rewrites the record.
+  """
+  step = int(jax.device_get(state["step"]))
+  directory = pathlib.Path(workdir).absolute() / BEST_SUBDIR
+  manager = make_manager(directory, max_to_keep=1)
+  if step not in manager.all_steps():
+    manager.save(
+      step,
+      args=ocp.args.Composite(
+        variables=ocp.args.StandardSave({"params": state["params"], "batch_stats": state["batch_stats"]}),
+        config=ocp.args.JsonSave(config_to_json(config)),
+      ),
+    )
+    manager.wait_until_finished()
+  manager.close()
+  files.write_json_atomic(directory / BEST_RECORD, {**record, "step": step})

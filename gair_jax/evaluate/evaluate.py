@@ -5,7 +5,8 @@ r"""Evaluates a checkpoint on a split: BEV and 3D AP tables, PR curves and BEV p
       [--config.eval.require_agents='(3, 2)' --config.eval.senders='(1, 1)'] ...
 
 Runs the model of `eval.checkpoint_dir` (default DIR; a merged model or any
-stage's checkpoint) on `eval.split` with the config's agent combination (ego =
+stage's checkpoint; with `eval.checkpoint = 'best'`, the default, the run's best
+model by its validation while training where it kept one, `DIR/best`) on `eval.split` with the config's agent combination (ego =
 each frame's default ego, the first vehicle in OpenCOOD's order as
 `gair_jax.agents.default_ego` picks it; collaborators within
 `data.comm_range`, at most `data.max_vehicles` / `data.max_uavs`) and pose
@@ -137,6 +138,24 @@ def _detector(model_config_json: str, settings: postprocess.PostprocessSettings,
     return detections
 
   return detect
+
+
+def detector_for(model_config, settings: postprocess.PostprocessSettings, xla_optimizations: bool = True):
+  """The cached jitted detector of `model_config` (training's validation and `evaluate` share its compile)."""
+  return _detector(json.dumps(checkpoint.config_to_json(model_config), sort_keys=True), settings, xla_optimizations)
+
+
+def detected_frame(detections: dict[str, np.ndarray], batch: dict[str, np.ndarray], i: int) -> dict[str, np.ndarray]:
+  """Sample ``i``'s kept detections (``pred_boxes (N, 7)``, ``pred_scores (N,)``), labels (``gt_boxes (M, 7)``)
+  and label visibility (`matches.VISIBILITY_FIELDS`, ``(M,)``), boxes in the ego frame."""
+  keep = detections["mask"][i]
+  labels = batch["gt_mask"][i]
+  return {
+    "pred_boxes": detections["boxes"][i][keep],
+    "pred_scores": detections["scores"][i][keep],
+    "gt_boxes": batch["gt_boxes"][i][labels],
+    **{field: batch[field][i][labels] for field in matches.VISIBILITY_FIELDS},
+  }
 
 
 def select_frames(config: ml_collections.ConfigDict, source) -> tuple[np.ndarray, dict[str, Any]]:
@@ -501,7 +520,8 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
       f"config.data.source is {config.data.source!r}; evaluation reads the TFDS split of data.data_dir ('tfds')"
     )
   workdir = pathlib.Path(workdir)
-  checkpoint_dir = pathlib.Path(config.eval.checkpoint_dir or workdir)
+  checkpoint_choice = str(config.eval.get("checkpoint", "best"))
+  checkpoint_dir = checkpoint.model_dir(config.eval.checkpoint_dir or workdir, checkpoint_choice)
   run_config, variables, step = _load_checkpoint(checkpoint_dir)
   _check_matches_training(config, run_config, checkpoint_dir)
   source = pipeline.open_split(config.data.data_dir, config.eval.split)
@@ -512,11 +532,7 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
   eval_dir.mkdir(parents=True, exist_ok=True)
   settings = postprocess.settings_from_config(config)
   model_config = model_at_send_threshold(run_config.model, config.eval.get("send_threshold"), checkpoint_dir)
-  detect = _detector(
-    json.dumps(checkpoint.config_to_json(model_config), sort_keys=True),
-    settings,
-    bool(config.eval.get("xla_optimizations", True)),
-  )
+  detect = detector_for(model_config, settings, bool(config.eval.get("xla_optimizations", True)))
 
   batch_size, dataset = eval_dataset(config, source, index)
   max_frames = len(index)
@@ -531,13 +547,7 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
     padded, count = pad_batch(batch, batch_size)
     detections = jax.device_get(detect(variables, jax.device_put(padded)))
     for i in range(min(count, max_frames - len(frames))):
-      keep = detections["mask"][i]
-      frame = {
-        "pred_boxes": detections["boxes"][i][keep],
-        "pred_scores": detections["scores"][i][keep],
-        "gt_boxes": batch["gt_boxes"][i][batch["gt_mask"][i]],
-        **{field: batch[field][i][batch["gt_mask"][i]] for field in matches.VISIBILITY_FIELDS},
-      }
+      frame = detected_frame(detections, batch, i)
       if len(frames) < config.eval.num_plot_frames:
         plot_files += _plot_frame(
           eval_dir, len(frames), frame, _camera_view(batch, i), agents_in_ego(batch, i), config.lidar_range
@@ -584,7 +594,7 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
     "seed": int(config.seed),
     "inputs_sha256": {name: digest.hexdigest() for name, digest in digests.items()},
     "sort": sort,
-    "checkpoint": {"dir": str(checkpoint_dir.absolute()), "step": step},
+    "checkpoint": {"dir": str(checkpoint_dir.absolute()), "step": step, "choice": checkpoint_choice},
     "postprocess": {
       "score_threshold": settings.score_threshold,
       "nms_threshold": settings.nms_threshold,

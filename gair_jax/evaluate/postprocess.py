@@ -53,13 +53,19 @@ class PostprocessSettings:
 
 def settings_from_config(config) -> PostprocessSettings:
   """Reads ``config.eval.*`` and ``config.lidar_range`` into settings."""
+  return settings_from_fields(config.eval, config.lidar_range)
+
+
+def settings_from_fields(fields, lidar_range) -> PostprocessSettings:
+  """Settings from a config section with ``score_threshold``, ``nms_threshold``, ``max_extent``,
+  ``pre_nms_top_k`` and ``max_detections`` (``config.eval``, or training's ``config.train.eval_postprocess``)."""
   return PostprocessSettings(
-    score_threshold=float(config.eval.score_threshold),
-    nms_threshold=float(config.eval.nms_threshold),
-    max_extent=float(config.eval.max_extent),
-    detection_range=tuple(float(v) for v in config.lidar_range),
-    top_k=int(config.eval.pre_nms_top_k),
-    max_detections=int(config.eval.max_detections),
+    score_threshold=float(fields.score_threshold),
+    nms_threshold=float(fields.nms_threshold),
+    max_extent=float(fields.max_extent),
+    detection_range=tuple(float(v) for v in lidar_range),
+    top_k=int(fields.pre_nms_top_k),
+    max_detections=int(fields.max_detections),
   )
 
 

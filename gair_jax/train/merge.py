@@ -1,6 +1,6 @@
 r"""Stage 3: the deployable ground-air model from a stage-1 and a stage-2 run.
 
-  python -m gair_jax.merge --stage1 runs/stage1 --stage2 runs/stage2 --out runs/merged
+  python -m gair_jax.merge --stage1 runs/stage1 --stage2 runs/stage2 --out runs/merged [--checkpoint latest]
 
 The vehicle path (`veh_encoder`) and the fusion (`fusion`, `shrink`, `head`)
 come from stage 1, the UAV path (`uav_encoder`, and `cdsc` unless stage 2 ran
@@ -71,8 +71,15 @@ def _take(variables: dict, groups: Sequence[str], where) -> dict:
   return {c: {g: coll[g] for g in groups if g in coll} for c, coll in variables.items()}
 
 
-def merge(stage1_dir, stage2_dir, out_dir) -> dict:
-  """Writes the merged checkpoint to `out_dir`; returns `{'groups': {name: source}, 'config': ...}`."""
+def merge(stage1_dir, stage2_dir, out_dir, which: str = "best") -> dict:
+  """Writes the merged checkpoint to `out_dir`; returns `{'groups': {name: source}, 'config': ...}`.
+
+  `which` picks each run's model (`checkpoint.model_dir`): `'best'`, the run's best by its validation
+  while training where it kept one (`DIR/best`), else its latest checkpoint; `'latest'`, the latest. The
+  sources name the folders read.
+  """
+  stage1_dir = checkpoint.model_dir(stage1_dir, which)
+  stage2_dir = checkpoint.model_dir(stage2_dir, which)
   variables1, config1, _ = checkpoint.load_variables(stage1_dir)
   variables2, config2, step2 = checkpoint.load_variables(stage2_dir)
   part1 = _take(variables1, FROM_STAGE1, stage1_dir)
@@ -89,7 +96,7 @@ def main(argv):
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
   logging.set_verbosity(logging.WARNING)  # orbax logs every file it writes at INFO
-  result = merge(flags.FLAGS.stage1, flags.FLAGS.stage2, flags.FLAGS.out)
+  result = merge(flags.FLAGS.stage1, flags.FLAGS.stage2, flags.FLAGS.out, flags.FLAGS.checkpoint)
   for group, source in result["groups"].items():
     print(f"{group:<12} from {source}")
   print(f"merged model written to {pathlib.Path(flags.FLAGS.out).absolute()}")
@@ -100,4 +107,11 @@ def define_flags() -> None:
   flags.DEFINE_string("stage1", None, "Stage-1 workdir (vehicle path, fusion, head).")
   flags.DEFINE_string("stage2", None, "Stage-2 workdir (UAV encoder, CDSC).")
   flags.DEFINE_string("out", None, "Output dir of the merged model.")
+  flags.DEFINE_enum(
+    "checkpoint",
+    "best",
+    checkpoint.CHECKPOINT_CHOICES,
+    "Which model of each run: best (by its validation while training, DIR/best, where it kept one; else the "
+    "latest) or latest.",
+  )
   flags.mark_flags_as_required(["stage1", "stage2", "out"])

@@ -17,7 +17,12 @@ get no weight gradient, and a frozen group upstream of every trainable one
 
 Outputs in DIR: `checkpoints/` (orbax), `tb/` (TensorBoard: every loss term,
 lr, grad_norm), `metrics.jsonl`, `loss_curves.png` and `summary.json` (final
-losses and the parameter-group table, also printed).
+losses and the parameter-group table, also printed). With
+`train.eval_every = N` (`gair_jax.train.validation`) also the validate split's
+BEV / 3D AP@0.5 / 0.7 every N steps (TensorBoard `validate/...`,
+metrics.jsonl) and `best/` (the best model by `train.best_metric`, with
+`best/best.json`; summary `best`), which evaluation, the merge and stage 2
+take unless told `latest`.
 
 Parallelism: data parallel over every device, the `jax.pmap` pattern written
 as `jax.jit` over a `jax.make_mesh((n,), ('data',))` mesh (pmap is a wrapper
@@ -80,6 +85,7 @@ from gair_jax.train import mixed_precision
 from gair_jax.train import preemption
 from gair_jax.train import train_state
 from gair_jax.train import training_logs
+from gair_jax.train import validation
 from gair_jax.train import warm_start
 
 # Compiled init / train-step / forward functions, shared by every run of one
@@ -260,12 +266,16 @@ def initialize_distributed(train_config: ml_collections.ConfigDict) -> None:
 
 
 def load_stage1(config: ml_collections.ConfigDict):
-  """`(variables, step)` of `config.stage1_workdir`'s checkpoint, or None when the config has none (stage 1)."""
+  """`(variables, step)` of `config.stage1_workdir`'s model, or None when the config has none (stage 1).
+
+  The model is the run's best by its validation where it kept one (`checkpoint.model_dir`), the one the
+  merge takes its fusion and head from, else its latest checkpoint.
+  """
   stage1_workdir = config.get("stage1_workdir")
   if not stage1_workdir:
     return None
   try:
-    variables, _, step = checkpoint.load_variables(stage1_workdir)
+    variables, _, step = checkpoint.load_variables(checkpoint.model_dir(stage1_workdir, "best"))
   except FileNotFoundError as e:
     raise FileNotFoundError(
       f"stage 2 needs a stage-1 checkpoint in config.stage1_workdir={stage1_workdir!r} ({e}); make it with "
@@ -340,6 +350,7 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
     raise ValueError(
       f"config.data.batch_size={config.data.batch_size} is not divisible by the {jax.device_count()} devices"
     )
+  validation.check_config(config)
   manager = checkpoint.make_manager(workdir, config.train.max_to_keep)
   resuming = manager.latest_step() is not None
   init = None if resuming else load_init(config)
@@ -371,6 +382,9 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
   groups = train_state.parameter_groups(state["params"], compiled.frozen)
 
   log = training_logs.TrainingLog(workdir, enabled=jax.process_index() == 0)
+  eval_every = int(config.train.eval_every)
+  validator = validation.Validator(config, compiled.replicated) if eval_every else None
+  wanted, best = validation.criterion(config), checkpoint.best_record(workdir)
   last_metrics, last_saved, started = {}, manager.latest_step(), time.time()
   clock = preemption.CheckpointClock(config.train.checkpoint_minutes)
   with (
@@ -403,6 +417,14 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
         last_metrics["lr"] = float(compiled.schedule(step))
         log.write(done, last_metrics)
         progress.set_postfix(loss=f"{last_metrics['total']:.4f}")
+      if validator is not None and (done % eval_every == 0 or done == total_steps) and not stopping:
+        scores = validator({"params": state["params"], "batch_stats": state["batch_stats"]})
+        log.write(done, scores, prefix=validation.PREFIX)
+        if validation.is_better(scores, best, wanted):
+          best = validation.best_record(scores, wanted)
+          checkpoint.save_best(workdir, state, config, best)
+          best = checkpoint.best_record(workdir)
+        progress.write(f"step {done} {validation.PREFIX}: " + ", ".join(f"{k}={v:.4f}" for k, v in scores.items()))
       if done % config.train.checkpoint_every == 0 or done == total_steps or time_due or stopping:
         checkpoint.save_train_state(manager, state, config)
         last_saved = done
@@ -425,6 +447,7 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
     "final_metrics": last_metrics,
     "parameter_groups": groups,
     "warm_start": warm_report,
+    "best": best if eval_every else None,
   }
   log.finish(summary, train_state.format_parameter_groups(groups))
   return summary

@@ -3,7 +3,8 @@
 Files in the workdir:
 - `tb/`: TensorBoard event files (tensorboardX), one scalar per metric;
 - `metrics.jsonl`: one `{"step": s, <metric>: value, ...}` line per logged step,
-  appended across resumed runs (the latest line of a step wins);
+  and one `{"step": s, "validate/<metric>": value, ...}` line per validation,
+  appended across resumed runs (the latest value of a step's metric wins);
 - `loss_curves.png`: every metric against the step, written at the end;
 - `summary.json`: the run's summary dict.
 """
@@ -23,13 +24,14 @@ from gair_jax import files  # pylint: disable=g-import-not-at-top,wrong-import-p
 
 
 def read_metrics(path) -> dict[int, dict[str, float]]:
-  """`{step: metrics}` of a `metrics.jsonl`; a step logged twice (a resumed run) keeps its last line."""
+  """`{step: metrics}` of a `metrics.jsonl`: the lines of one step (training and validation) joined, a metric
+  logged twice (a resumed run) at its last value."""
   rows = {}
   path = pathlib.Path(path)
   if path.exists():
     for line in path.read_text().splitlines():
       row = json.loads(line)
-      rows[int(row.pop("step"))] = row
+      rows.setdefault(int(row.pop("step")), {}).update(row)
   return dict(sorted(rows.items()))
 
 
@@ -72,13 +74,15 @@ class TrainingLog:
   def metrics_path(self) -> pathlib.Path:
     return self.workdir / "metrics.jsonl"
 
-  def write(self, step: int, metrics: dict[str, float]) -> None:
+  def write(self, step: int, metrics: dict[str, float], prefix: str = "train") -> None:
+    """Logs `metrics` of `step`: TensorBoard `prefix/name`; metrics.jsonl `name` (`prefix/name` unless 'train')."""
     if not self.enabled:
       return
     for name, value in metrics.items():
-      self._writer.add_scalar(f"train/{name}", value, step)
+      self._writer.add_scalar(f"{prefix}/{name}", value, step)
+    named = metrics if prefix == "train" else {f"{prefix}/{k}": v for k, v in metrics.items()}
     with self.metrics_path.open("a") as f:
-      f.write(json.dumps({"step": step, **metrics}) + "\n")
+      f.write(json.dumps({"step": step, **named}) + "\n")
 
   def close(self) -> None:
     """Flushes and closes the TensorBoard writer (a run that stops early; `finish` calls it too)."""
