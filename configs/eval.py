@@ -59,6 +59,12 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   # Seeds the resamples (not config.seed, the pose noise's): evaluations of the same frames with the same seed
   # draw the same resamples, so their paired differences (gair_jax.evaluate.bootstrap.paired_difference) hold.
   c.eval.bootstrap_seed = 0
+  # The IoU of every detection/label pair of the first frames, recomputed with Shapely polygons: a difference
+  # above 1e-4 stops the evaluation (gair_jax/evaluate/shapely_check.py; results.json 'shapely_check'). 0 = off.
+  c.eval.shapely_check_frames = 3
+  # True: every frame's detections, labels and ego pose to DIR/eval/predictions/frame_<i>.npz (OpenCOOD's
+  # --save_npy; gair_jax/evaluate/predictions.py, docs/evaluation.md).
+  c.eval.save_predictions = False
   # BEV / camera plots of the first frames.
   c.eval.num_plot_frames = 3
   # False: the detector is compiled with XLA's optimisation passes off (`train.xla_optimizations`):

@@ -169,7 +169,7 @@ def tiny_checkpoint(tmp_path_factory):
 def test_evaluate_end_to_end(tiny_checkpoint, tiny_tfds, tmp_path):
   import json
   import PIL.Image
-  from gair_jax.evaluate import bootstrap, evaluate, matches
+  from gair_jax.evaluate import bootstrap, evaluate, matches, predictions
   from gair_jax.data import pipeline
 
   config = _eval_config(tiny_tfds)
@@ -204,6 +204,9 @@ def test_evaluate_end_to_end(tiny_checkpoint, tiny_tfds, tmp_path):
         assert 0.0 <= low <= high <= 1.0 and 0.0 <= vis["ap"][subset][mode][t] <= 1.0
   eval_dir = tmp_path / "eval"
   assert json.loads((eval_dir / "results.json").read_text()) == results
+  check = results["shapely_check"]
+  assert check["frames"] == min(3, num_frames) and check["pairs"] > 0
+  assert max(check["max_abs_diff"].values()) <= check["tolerance"] == 1e-4
   table = (eval_dir / "results.md").read_text()
   assert "| BEV (2D) |" in table and "| 3D |" in table
   assert "| seen only by a UAV |" in table and "1000 resamples" in table
@@ -225,7 +228,20 @@ def test_evaluate_end_to_end(tiny_checkpoint, tiny_tfds, tmp_path):
   with pytest.raises(ValueError, match="eval.bootstrap_samples is 1000, but eval.global_sort is False"):
     evaluate.evaluate(config, tmp_path / "noisy")
   config.eval.bootstrap_samples = 0
+  config.eval.save_predictions = True
   noisy = evaluate.evaluate(config, tmp_path / "noisy")
+  # Every frame's predictions, labels and ego pose, written out (OpenCOOD's --save_npy).
+  assert noisy["predictions"] == {"dir": "predictions", "frames": noisy["num_frames"]}
+  written = sorted((tmp_path / "noisy" / "eval" / "predictions").iterdir())
+  assert [p.name for p in written] == [f"frame_{i}.npz" for i in range(noisy["num_frames"])]
+  frames = [predictions.load_frame(p) for p in written]
+  assert sum(len(f["pred_boxes"]) for f in frames) == noisy["num_detections"]
+  assert sum(len(f["gt_boxes"]) for f in frames) == noisy["num_gt"]
+  assert [int(f["example"]) for f in frames] == noisy["frames"]["examples"]
+  for frame in frames:
+    assert frame["pred_boxes"].shape == (len(frame["pred_scores"]), 7) and frame["gt_boxes"].shape[1:] == (7,)
+    assert frame["ego_pose"].shape == (6,) and frame["scenario"]
+    assert np.all(np.diff(frame["pred_scores"]) <= 0)
   assert noisy["num_frames"] == min(3, num_frames)
   assert noisy["pose_noise"] == {"pos_std_m": 0.4, "yaw_std_deg": 0.4}
   assert noisy["sort"] == "per_frame"
@@ -251,3 +267,22 @@ def test_evaluate_reports_missing_dataset(tiny_checkpoint, tmp_path):
   config.eval.checkpoint_dir = str(tiny_checkpoint)
   with pytest.raises(FileNotFoundError, match="data_prep.build"):
     evaluate.evaluate(config, tmp_path)
+
+
+def test_shapely_check_passes_exact_ious_and_names_a_wrong_pair(monkeypatch):
+  from gair_jax.evaluate import metrics, shapely_check
+
+  frame = {
+    "pred_boxes": GT_BOXES + np.float32([0.3, -0.2, 0.1, 0, 0, 0, 0.2]),
+    "pred_scores": np.float32([0.9, 0.8, 0.7]),
+  }
+  frames = [{**frame, "gt_boxes": GT_BOXES}, {**frame, "gt_boxes": GT_BOXES[:0]}]
+  record = shapely_check.check_frames(frames, 5)
+  assert record["frames"] == 2 and record["pairs"] == 9 and record["overlapping_pairs"] == 3
+  assert max(record["max_abs_diff"].values()) <= 1e-4
+  assert shapely_check.check_frames(frames, 0)["pairs"] == 0
+
+  real = metrics.frame_ious
+  monkeypatch.setattr(metrics, "frame_ious", lambda checked, mode: [m + 1e-3 for m in real(checked, mode)])
+  with pytest.raises(RuntimeError, match=r"bev IoU of frame 0, prediction \d and label \d"):
+    shapely_check.check_frames(frames, 1)

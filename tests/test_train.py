@@ -24,6 +24,7 @@ import shutil
 import subprocess
 import sys
 
+import chex
 import jax
 import jax.numpy as jnp
 import ml_collections
@@ -40,6 +41,8 @@ from gair_jax.train import losses
 from gair_jax.train import merge
 from gair_jax.train import train
 from gair_jax.train import train_state
+from gair_jax.train import training_logs
+from gair_jax.train import validation
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 STAGE1_STEPS = 4
@@ -103,6 +106,14 @@ def stage1_run(tiny_tfds, tmp_path_factory):
   """An uninterrupted stage-1 run of STAGE1_STEPS steps (checkpoints every 2)."""
   workdir = tmp_path_factory.mktemp("stage1")
   config = _tiny(stage1_config_lib, tiny_tfds, steps=STAGE1_STEPS, checkpoint_every=2)
+  return config, workdir, train.train(config, workdir)
+
+
+@pytest.fixture(scope="module")
+def validated_stage1_run(tiny_tfds, stage1_run, tmp_path_factory):
+  """The stage-1 run validated every 2 steps on 4 frames (the same train step as `stage1_run`)."""
+  workdir = tmp_path_factory.mktemp("validated_stage1")
+  config = _tiny(stage1_config_lib, tiny_tfds, steps=STAGE1_STEPS, checkpoint_every=2, eval_every=2, eval_frames=4)
   return config, workdir, train.train(config, workdir)
 
 
@@ -395,3 +406,30 @@ def test_resuming_with_a_schedule_that_moved_a_taken_decay_is_refused(stage1_run
   with pytest.raises(ValueError, match=rf"{tmp_path}.*cannot resume at step {STAGE1_STEPS}.*learning-rate schedule"):
     train.train(moved, tmp_path)
   assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir() if p.name.isdigit()) == ["2", "4"]
+
+
+@pytest.mark.slow
+def test_validation_logs_ap_and_keeps_the_best_model_that_merge_takes(validated_stage1_run, stage2_run, tmp_path):
+  _, workdir, summary = validated_stage1_run
+  rows = training_logs.read_metrics(workdir / "metrics.jsonl")
+  names = {f"{validation.PREFIX}/{m}" for m in validation.METRICS}
+  assert [s for s, row in rows.items() if names <= set(row)] == [2, STAGE1_STEPS]
+  assert all(0.0 <= rows[s][n] <= 1.0 for s in (2, STAGE1_STEPS) for n in names)
+  best = json.loads((workdir / "best" / "best.json").read_text())
+  assert best == summary["best"]
+  metric = f"{validation.PREFIX}/{best['criterion']['metric']}"
+  # The best is the first step with the highest score (a tie keeps the earlier one).
+  assert best["step"] == max((2, STAGE1_STEPS), key=lambda s: (rows[s][metric], -s))
+  assert best["value"] == rows[best["step"]][metric]
+  events = [p for p in (workdir / "tb").iterdir() if p.name.startswith("events")]
+  assert any(b"validate/bev_ap@0.7" in p.read_bytes() for p in events)
+
+  best_vars, _, best_step = checkpoint.load_variables(workdir / "best")
+  latest_vars, _, latest_step = checkpoint.load_variables(workdir)
+  assert (best_step, latest_step) == (best["step"], STAGE1_STEPS)
+  _, stage2_dir, _ = stage2_run
+  for which, want in (("best", best_vars), ("latest", latest_vars)):
+    result = merge.merge(workdir, stage2_dir, tmp_path / which, which=which)
+    assert result["groups"]["fusion"] == str(checkpoint.model_dir(workdir, which))
+    merged, _, _ = checkpoint.load_variables(tmp_path / which)
+    chex.assert_trees_all_equal(merged["params"]["veh_encoder"], want["params"]["veh_encoder"])

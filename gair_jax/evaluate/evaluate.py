@@ -28,9 +28,13 @@ team. `v = 0` keeps the ego vehicle's frame but none of its features.
 
 Writes into DIR/eval/: `results.json` (all numbers as fractions in [0, 1],
 plus the agent combination, noise, split, frame count and checkpoint step),
-`results.md` (the tables, in percent), `matches.npz` (every detection's match
+`results.md` (the tables, in percent; `shapely_check`: the jnp IoU of every pair of the
+first `eval.shapely_check_frames` frames against Shapely's, an error past 1e-4,
+`gair_jax.evaluate.shapely_check`), `matches.npz` (every detection's match
 and every label's visibility, `gair_jax.evaluate.matches.MatchSet`: what a
-later paired comparison with another method needs), `pr_curves.png` and, for the first
+later paired comparison with another method needs), with `eval.save_predictions`
+`predictions/frame_<i>.npz` (each frame's boxes and scores in the ego frame, its
+labels and the ego pose: `gair_jax.evaluate.predictions`), `pr_curves.png` and, for the first
 `eval.num_plot_frames` frames, `frame_<i>_bev.png` (predictions with scores vs
 ground truth, agents drawn) and `frame_<i>_camera.png` (the ego's front camera
 with both box sets projected).
@@ -42,6 +46,7 @@ import functools
 import hashlib
 import json
 import pathlib
+import shutil
 import sys
 import warnings
 from typing import Any
@@ -58,7 +63,7 @@ from ml_collections import config_flags
 from gair_jax import agents, geometry, models, xla_options
 from gair_jax import checkpoint
 from gair_jax.data import augment, pipeline
-from gair_jax.evaluate import bootstrap, matches, postprocess
+from gair_jax.evaluate import bootstrap, matches, postprocess, predictions, shapely_check
 from gair_jax.evaluate import plots
 
 EVAL_SUBDIR = "eval"
@@ -538,6 +543,10 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
   max_frames = len(index)
   variables = jax.device_put(variables)
   frames, plot_files, sent_values = [], [], []
+  scenarios = pipeline.example_scenarios(source, index[:, 0])
+  save_predictions = bool(config.eval.get("save_predictions", False))
+  if save_predictions:  # a folder of an earlier evaluation may hold more frames
+    shutil.rmtree(eval_dir / predictions.PREDICTIONS_SUBDIR, ignore_errors=True)
   # What the model saw and what it was scored on: equal digests = the same poses / boxes.
   digests = {"agent_to_ego": hashlib.sha256(), "gt_boxes": hashlib.sha256()}
   progress = tqdm.tqdm(total=max_frames, desc=f"eval {config.eval.split}", unit="frame", file=sys.stdout)
@@ -548,6 +557,9 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
     detections = jax.device_get(detect(variables, jax.device_put(padded)))
     for i in range(min(count, max_frames - len(frames))):
       frame = detected_frame(detections, batch, i)
+      if save_predictions:
+        number = len(frames)
+        predictions.save_frame(eval_dir, number, frame, batch["ego_pose"][i], index[number, 0], scenarios[number])
       if len(frames) < config.eval.num_plot_frames:
         plot_files += _plot_frame(
           eval_dir, len(frames), frame, _camera_view(batch, i), agents_in_ego(batch, i), config.lidar_range
@@ -563,10 +575,9 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
   sort = "global" if config.eval.global_sort else "per_frame"
   thresholds = tuple(float(t) for t in config.eval.iou_thresholds)
   examples = index[: len(frames), 0]
-  match_set = matches.match_frames(
-    frames, thresholds, tuple(MODE_NAMES), pipeline.example_scenarios(source, examples), examples
-  )
+  match_set = matches.match_frames(frames, thresholds, tuple(MODE_NAMES), scenarios[: len(frames)], examples)
   match_set.save(eval_dir / matches.MATCHES_FILE)
+  iou_check = shapely_check.check_frames(frames, int(config.eval.get("shapely_check_frames", 0)))
   curves = {mode: {t: match_set.curve(mode, t, "all", sort) for t in thresholds} for mode in MODE_NAMES}
   results = {
     "ap": {mode: {str(t): float(c.ap) for t, c in per_mode.items()} for mode, per_mode in curves.items()},
@@ -631,6 +642,9 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
       "interval": "percentile",
     }
   results["matches"] = matches.MATCHES_FILE
+  results["shapely_check"] = iou_check
+  if save_predictions:
+    results["predictions"] = {"dir": predictions.PREDICTIONS_SUBDIR, "frames": len(frames)}
   if sent_values:
     results["communication"] = communication(sent_values, float(model_config.fusion.threshold))
   results["plots"] = plot_files
