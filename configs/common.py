@@ -142,12 +142,12 @@ def base_config(variant: str = "full") -> ml_collections.ConfigDict:
   c.train.heartbeat_timeout_seconds = 100
   # Validation while training (gair_jax.train.validation; one process, vehicle ego): every eval_every steps
   # (and at the last step) BEV and 3D AP@0.5 / 0.7 of the first eval_frames vehicle-ego frames of eval_split,
-  # to TensorBoard (validate/...) and metrics.jsonl; the best model by best_metric ('bev' or '3d', '_ap@',
+  # to TensorBoard (validate/...) and metrics.jsonl; the best model by best_metric ('bev' or '3d', '_ap_',
   # the IoU) is kept in DIR/best/, which evaluation and the merge use unless told 'latest'. 0 = off.
   c.train.eval_every = 0
   c.train.eval_frames = 64
   c.train.eval_split = "validate"
-  c.train.best_metric = "bev_ap@0.7"
+  c.train.best_metric = "bev_ap_0.7"
   c.train.eval_postprocess = postprocess_config(variant)
 
   # ------------------------------------------------------------- variants

@@ -189,8 +189,7 @@ def test_resumed_run_matches_uninterrupted_run(stage1_run, tmp_path):
   assert resumed["steps"] == STAGE1_STEPS
   full_vars, _, _ = checkpoint.load_variables(full_dir)
   resumed_vars, _, _ = checkpoint.load_variables(tmp_path)
-  for path, value in _flat(full_vars).items():
-    np.testing.assert_allclose(_flat(resumed_vars)[path], value, rtol=1e-5, atol=1e-7, err_msg=path)
+  chex.assert_trees_all_close(resumed_vars, full_vars, rtol=1e-5, atol=1e-7)
   full_log = [json.loads(x) for x in (full_dir / "metrics.jsonl").read_text().splitlines()]
   resumed_log = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
   assert [r["step"] for r in resumed_log] == [1, 2, 3, 4]
@@ -422,7 +421,7 @@ def test_validation_logs_ap_and_keeps_the_best_model_that_merge_takes(validated_
   assert best["step"] == max((2, STAGE1_STEPS), key=lambda s: (rows[s][metric], -s))
   assert best["value"] == rows[best["step"]][metric]
   events = [p for p in (workdir / "tb").iterdir() if p.name.startswith("events")]
-  assert any(b"validate/bev_ap@0.7" in p.read_bytes() for p in events)
+  assert any(b"validate/bev_ap_0.7" in p.read_bytes() for p in events)
 
   best_vars, _, best_step = checkpoint.load_variables(workdir / "best")
   latest_vars, _, latest_step = checkpoint.load_variables(workdir)

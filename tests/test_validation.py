@@ -26,8 +26,8 @@ def _validated(config_lib, **fields):
 def test_check_config_accepts_stage1_and_names_the_field_otherwise():
   validation.check_config(_validated(stage1_config_lib))
   validation.check_config(stage2_config_lib.get_config("tiny"))  # off: nothing to check
-  with pytest.raises(ValueError, match=r"train\.best_metric is 'bev_ap@0\.3'"):
-    validation.check_config(_validated(stage1_config_lib, best_metric="bev_ap@0.3"))
+  with pytest.raises(ValueError, match=r"train\.best_metric is 'bev_ap_0\.3'"):
+    validation.check_config(_validated(stage1_config_lib, best_metric="bev_ap_0.3"))
   with pytest.raises(ValueError, match=r"train\.eval_frames is 0"):
     validation.check_config(_validated(stage1_config_lib, eval_frames=0))
   with pytest.raises(ValueError, match=r"data\.ego_kind is 'uav'.*after the merge"):
@@ -40,13 +40,13 @@ def test_check_config_accepts_stage1_and_names_the_field_otherwise():
 
 def test_a_new_best_must_beat_the_record_of_the_same_criterion():
   wanted = validation.criterion(_validated(stage1_config_lib))
-  assert wanted == {"metric": "bev_ap@0.7", "split": "validate", "frames": 8}
+  assert wanted == {"metric": "bev_ap_0.7", "split": "validate", "frames": 8}
   scores = {name: 0.25 for name in validation.METRICS}
   assert validation.is_better(scores, None, wanted)
   record = {**validation.best_record(scores, wanted), "step": 2}
   assert record["value"] == 0.25
   assert not validation.is_better(scores, record, wanted)  # a tie keeps the earlier step
-  assert validation.is_better({**scores, "bev_ap@0.7": 0.3}, record, wanted)
+  assert validation.is_better({**scores, "bev_ap_0.7": 0.3}, record, wanted)
   assert validation.is_better(scores, record, {**wanted, "frames": 16})  # another subset: the record says nothing
 
 
@@ -70,9 +70,9 @@ def test_model_dir_takes_best_only_where_it_holds_a_checkpoint(tmp_path):
 def test_validation_lines_join_the_steps_training_line(tmp_path):
   log = training_logs.TrainingLog(tmp_path)
   log.write(2, {"total": 1.0})
-  log.write(2, {"bev_ap@0.7": 0.5}, prefix=validation.PREFIX)
+  log.write(2, {"bev_ap_0.7": 0.5}, prefix=validation.PREFIX)
   log.write(2, {"total": 0.9})  # a resumed run logs the step again
   log.close()
   lines = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
-  assert lines[1] == {"step": 2, "validate/bev_ap@0.7": 0.5}
-  assert training_logs.read_metrics(tmp_path / "metrics.jsonl") == {2: {"total": 0.9, "validate/bev_ap@0.7": 0.5}}
+  assert lines[1] == {"step": 2, "validate/bev_ap_0.7": 0.5}
+  assert training_logs.read_metrics(tmp_path / "metrics.jsonl") == {2: {"total": 0.9, "validate/bev_ap_0.7": 0.5}}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import chex
 import flax.linen as nn
 import jax
 
@@ -30,6 +31,7 @@ class AnchorHead(nn.Module):
 
   @nn.compact
   def __call__(self, x: jax.Array) -> dict:
+    chex.assert_rank(x, 4)
     b, h, w, _ = x.shape
     a = self.num_anchors
     return {

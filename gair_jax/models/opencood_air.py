@@ -9,6 +9,7 @@ vehicles first, warped into the ego frame with ``{g}_agent_to_ego`` and fused.
 
 from __future__ import annotations
 
+import chex
 import flax.linen as nn
 import jax.numpy as jnp
 import ml_collections
@@ -187,10 +188,17 @@ class OpenCOODAir(nn.Module):
       )(features, send)
     agent_to_ego = jnp.concatenate([batch[f"{g}_agent_to_ego"] for g in groups], axis=1)
     pairwise_theta = warp.pairwise_affine(agent_to_ego.astype(jnp.float32), grid_extent(cfg.veh_encoder))
+    # The fusion interface (docs/model_interface.md); chex checks shapes at trace time, nothing under jit.
+    n = features.shape[1]
+    chex.assert_rank(features, 5)
+    chex.assert_shape([mask, agent_kind], (b, n))
+    chex.assert_shape(pairwise_theta, (b, n, n, 2, 3))
     fusion_module = fusion.get(cfg.fusion.name).module
     fused, aux = fusion_module(cfg.fusion, "fusion" in self.frozen_modules, name="fusion")(
       features, mask, pairwise_theta, agent_kind, train
     )
+    chex.assert_rank(fused, 4)
+    chex.assert_axis_dimension(fused, 0, b)
     x = head.Shrink(cfg.shrink.channels, name="shrink")(fused)
     out.update(head.AnchorHead(len(cfg.anchor.yaws_deg), cfg.targets.num_dir_bins, name="head")(x))
     out.update(aux)

@@ -18,6 +18,7 @@ Shapes: `B` batch, `Hf x Wf x A` the anchor grid of the fused ego-frame output,
 
 from __future__ import annotations
 
+import chex
 import jax
 import jax.numpy as jnp
 import ml_collections
@@ -152,6 +153,12 @@ def compute_losses(
     scalars already multiplied by their weights.
   """
   anchors = anchor_lib.make_anchors(model_config)
+  # The head's outputs against the anchors, the labels against each other (trace-time checks only).
+  chex.assert_shape(out["cls_logits"], (None,) + anchors.shape[:3])
+  chex.assert_shape(out["reg"], out["cls_logits"].shape + (7,))
+  chex.assert_shape(out["dir_logits"], out["cls_logits"].shape + (model_config.targets.num_dir_bins,))
+  chex.assert_shape(batch["gt_boxes"], (out["cls_logits"].shape[0], None, 7))
+  chex.assert_shape(batch["gt_mask"], batch["gt_boxes"].shape[:2])
   targets = _assign(anchors, batch["gt_boxes"], batch["gt_mask"], model_config)
 
   with_sopt = "offset" in out

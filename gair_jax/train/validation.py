@@ -7,7 +7,7 @@ would take first, without augmentation, pose noise as `data.pose_noise_*`),
 post-processed with `train.eval_postprocess` (HEAL's settings), and computes
 BEV and 3D AP at IoU 0.5 and 0.7 with one global score ranking
 (`gair_jax.evaluate.matches`). The scores go to TensorBoard and `metrics.jsonl`
-as `validate/bev_ap@0.5`, ...; whenever `train.best_metric` beats the best so
+as `validate/bev_ap_0.5`, ...; whenever `train.best_metric` beats the best so
 far (strictly: a tie keeps the earlier step), the variables go to `DIR/best/`
 (`gair_jax.checkpoint.save_best`).
 
@@ -33,7 +33,7 @@ from gair_jax.evaluate import postprocess
 
 THRESHOLDS = (0.5, 0.7)
 MODES = ("bev", "3d")
-METRICS = tuple(f"{mode}_ap@{t}" for mode in MODES for t in THRESHOLDS)
+METRICS = tuple(f"{mode}_ap_{t}" for mode in MODES for t in THRESHOLDS)
 # Prefix of the validation scores in TensorBoard and metrics.jsonl.
 PREFIX = "validate"
 
@@ -124,7 +124,7 @@ class Validator:
       detections = jax.device_get(self.detect(variables, jax.device_put(padded, self.sharding)))
       frames += [evaluate.detected_frame(detections, batch, i) for i in range(count)]
     match_set = matches.match_frames(frames[: len(self.index)], THRESHOLDS, MODES, self.scenarios, self.examples)
-    return {f"{mode}_ap@{t}": float(match_set.curve(mode, t, "all", "global").ap) for mode in MODES for t in THRESHOLDS}
+    return {f"{mode}_ap_{t}": float(match_set.curve(mode, t, "all", "global").ap) for mode in MODES for t in THRESHOLDS}
 
 
 def is_better(scores: dict[str, float], best: dict | None, wanted: dict) -> bool:
