@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import jax
 import ml_collections
-import numpy as np
 
 from gair_jax.data import pipeline
 from gair_jax.evaluate import evaluate
