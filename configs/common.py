@@ -83,6 +83,11 @@ def base_config(variant: str = "full") -> ml_collections.ConfigDict:
 
   # ---------------------------------------------------------------- model
   c.model = model.model_config(variant)
+  # The camera encoders' image trunk: 'default' (sized by each encoder's `image` section, trained from scratch)
+  # or 'resnet18' (torchvision's layout, 64-512 channels); image_trunk_init = a folder written by
+  # `python -m gair_jax.models.convert_weights` (ImageNet weights) to start both encoders' trunks from; '' = none.
+  c.model.image_trunk = "default"
+  c.model.image_trunk_init = ""
 
   # ---------------------------------------------------------------- loss
   # HEAL's point_pillar_pyramid_loss / depth loss, plus the paper's L_offset

@@ -76,6 +76,7 @@ LATER_MODEL_OPTIONS = {
   "compression_ratio": 1,
   "compression_stride": 1,
   "compressor_at_ratio_1": False,
+  "image_trunk": "default",
 }
 
 

@@ -3,9 +3,10 @@
 `CameraEncoder` maps the images of ``N`` agents (``K`` cameras each) to
 per-agent BEV features in each agent's own frame; its config (a
 ``model.veh_encoder`` / ``model.uav_encoder`` section) fixes the grid, depth
-bins and widths. The image trunk is trained from scratch; it is the
-self-contained submodule ``image_trunk``, so weights converted from a
-pretrained network into its layout can replace that params subtree.
+bins and widths. The image trunk (`model.image_trunk`) is either the
+``image`` section's own, trained from scratch, or torchvision's ResNet-18,
+whose ImageNet weights `gair_jax.models.convert_weights` maps into the
+self-contained submodule ``image_trunk`` (`model.image_trunk_init`).
 """
 
 from __future__ import annotations
@@ -37,28 +38,52 @@ class UpMerge(nn.Module):
     return blocks.ConvBNReLU(self.features, 3, 1, self.use_running_average, name="conv2")(x, valid)
 
 
+# `model.image_trunk`: 'default', the trunk sized by the encoder's `image` section; 'resnet18', torchvision's
+# ResNet-18 layout (`gair_jax.models.convert_weights` maps its ImageNet weights in).
+IMAGE_TRUNKS = ("default", "resnet18")
+RESNET18_STAGES = ((64, 2), (128, 2), (256, 2), (512, 2))
+
+
 class ImageTrunk(nn.Module):
   """ResNet-style trunk with multi-scale up-merge and depth / feature heads (HEAL's ``CamEncode``).
 
-  Stem (3x3, stride 2) then four BasicBlock stages at strides 4, 8, 16, 32;
-  the /32 map is up-merged with /16 (and then /8 when ``downsample == 8``).
+  ``arch = 'default'``: stem (3x3, stride 2), then four BasicBlock stages at
+  strides 4, 8, 16, 32 of the ``image`` section's widths. ``arch = 'resnet18'``:
+  torchvision's ResNet-18 up to ``layer4`` (7x7 stride-2 ``conv1``, ``bn1``,
+  3x3 stride-2 max pool, ``layer1..4`` of two BasicBlocks, 64 to 512 wide), the
+  parameters named after torchvision's (``conv1``, ``layer2_block0/down_conv``,
+  ...). Either way the /32 map is up-merged with /16 (and then /8 when
+  ``downsample == 8``).
 
-  Input ``(M, H, W, 3)`` normalised images; returns depth logits
+  Input ``(M, H, W, 3)`` ImageNet-normalised images; returns depth logits
   ``(M, H/s, W/s, D)`` and features ``(M, H/s, W/s, C)``, ``s = downsample``.
   """
 
   config: ml_collections.ConfigDict
+  arch: str = "default"
 
   @nn.compact
   def __call__(self, images, valid, train: bool):
     cfg = self.config
     ura = not train
-    x = blocks.ConvBNReLU(cfg.stem_channels, 3, 2, ura, name="stem")(images, valid)
     endpoints = []
-    for stage, (width, num) in enumerate(zip(cfg.stage_channels, cfg.stage_blocks)):
-      for i in range(num):
-        x = blocks.BasicBlock(width, 2 if i == 0 else 1, ura, name=f"stage{stage}_block{i}")(x, valid)
-      endpoints.append(x)
+    if self.arch == "resnet18":
+      x = conv.Conv(64, (7, 7), strides=(2, 2), padding=3, use_bias=False, name="conv1")(images)
+      x = nn.relu(blocks.MaskedBatchNorm(ura, name="bn1")(x, valid))
+      x = nn.max_pool(x, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))
+      for stage, (width, num) in enumerate(RESNET18_STAGES):
+        for i in range(num):
+          stride = 2 if i == 0 and stage > 0 else 1
+          x = blocks.BasicBlock(width, stride, ura, name=f"layer{stage + 1}_block{i}")(x, valid)
+        endpoints.append(x)
+    elif self.arch == "default":
+      x = blocks.ConvBNReLU(cfg.stem_channels, 3, 2, ura, name="stem")(images, valid)
+      for stage, (width, num) in enumerate(zip(cfg.stage_channels, cfg.stage_blocks)):
+        for i in range(num):
+          x = blocks.BasicBlock(width, 2 if i == 0 else 1, ura, name=f"stage{stage}_block{i}")(x, valid)
+        endpoints.append(x)
+    else:
+      raise ValueError(f"model config: image_trunk must be one of {IMAGE_TRUNKS}, got {self.arch!r}")
     x = UpMerge(cfg.up_channels, ura, name="up1")(endpoints[3], endpoints[2], valid)
     if cfg.downsample == 8:
       x = UpMerge(cfg.up_channels, ura, name="up2")(x, endpoints[1], valid)
@@ -93,9 +118,12 @@ class CameraEncoder(nn.Module):
   encodes UAVs as pseudo-vehicles (OpenCOOD stacks every agent's cameras into
   one batch); two separate calls would train each group on its own batch
   statistics but test both on running averages of the mix.
+
+  ``image_trunk`` is `ImageTrunk`'s ``arch`` (`model.image_trunk`).
   """
 
   config: ml_collections.ConfigDict
+  image_trunk: str = "default"
 
   @nn.compact
   def __call__(
@@ -133,7 +161,7 @@ class CameraEncoder(nn.Module):
     h, w = images[0].shape[3:5]
     cam_valid = [jnp.broadcast_to(m[:, :, None], im.shape[:3]) for im, m in zip(images, agent_mask)]
     trunk_cfg = ml_collections.ConfigDict(dict(cfg.image, num_depth_bins=int(cfg.ddiscr[2])))
-    depth_flat, features_flat = ImageTrunk(trunk_cfg, name="image_trunk")(
+    depth_flat, features_flat = ImageTrunk(trunk_cfg, self.image_trunk, name="image_trunk")(
       jnp.concatenate([im.reshape((-1, h, w, 3)) for im in images]),
       jnp.concatenate([v.reshape(-1) for v in cam_valid]),
       train,

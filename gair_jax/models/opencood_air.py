@@ -87,7 +87,9 @@ class OpenCOODAir(nn.Module):
 
   def _encode(self, batch, group, train):
     """BEV features and depth logits of ``group``'s agents, by the group's own encoder."""
-    encoder = camera_encoder.CameraEncoder(self.config[f"{group}_encoder"], name=f"{group}_encoder")
+    encoder = camera_encoder.CameraEncoder(
+      self.config[f"{group}_encoder"], self.config.get("image_trunk", "default"), name=f"{group}_encoder"
+    )
     return encoder(*[batch[f"{group}_{f}"] for f in _CAMERA_FIELDS], train=train)
 
   def _pseudo_vehicle_features(self, batch, train, out, groups):
@@ -98,7 +100,9 @@ class OpenCOODAir(nn.Module):
     UAVs alike, the same in training and at test (`CameraEncoder`'s groups).
     Returns the BEV features ``(B, N_g, H, W, C)`` of each group, in order.
     """
-    encoder = camera_encoder.CameraEncoder(self.config.veh_encoder, name="veh_encoder")
+    encoder = camera_encoder.CameraEncoder(
+      self.config.veh_encoder, self.config.get("image_trunk", "default"), name="veh_encoder"
+    )
     bevs, depths = encoder(
       *[tuple(batch[f"{g}_{f}"] for g in groups) for f in _CAMERA_FIELDS],
       train=train,

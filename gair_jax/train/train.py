@@ -80,6 +80,7 @@ from gair_jax import data as data_lib
 from gair_jax import models
 from gair_jax import xla_options
 from gair_jax.data import synthetic
+from gair_jax.models import convert_weights
 from gair_jax.train import losses
 from gair_jax.train import mixed_precision
 from gair_jax.train import preemption
@@ -309,7 +310,9 @@ def initial_variables(
   """Fresh variables, warm-started from `stage1` or `init` (`(variables, step)`) if given; returns `(variables, report)`.
 
   `stage1` is stage 2's start (`config.stage1_workdir`); `init` is
-  `config.train.init_workdir`'s (`load_init`).
+  `config.train.init_workdir`'s (`load_init`). Without either, a
+  `config.model.image_trunk_init` folder (`gair_jax.models.convert_weights`)
+  gives the camera encoders' image trunks their converted (ImageNet) weights.
   """
   variables = compiled.init(jax.random.key(config.seed), batch)
   variables = {"params": variables["params"], "batch_stats": variables.get("batch_stats", {})}
@@ -319,7 +322,12 @@ def initial_variables(
     report["init_workdir"], report["init_step"] = str(config.train.init_workdir), init[1]
     return jax.device_put(variables, compiled.replicated), report
   if stage1 is None:
-    return variables, {}
+    trunk_init = config.model.get("image_trunk_init", "")
+    if not trunk_init:
+      return variables, {}
+    trunk = convert_weights.load_trunk_variables(trunk_init)
+    variables, report = warm_start.with_image_trunk(jax.device_get(variables), trunk, trunk_init)
+    return jax.device_put(variables, compiled.replicated), report
   variables, report = warm_start.stage2_from_stage1(jax.device_get(variables), stage1[0], config.stage1_workdir)
   report["stage1_step"] = stage1[1]
   return jax.device_put(variables, compiled.replicated), report

@@ -105,3 +105,36 @@ def from_run(variables: dict, run_variables: dict, where: str) -> tuple[dict, di
   variables, shared = _copy_shared_groups(variables, run_variables, where)
   groups = set(variables["params"])
   return variables, {"copied_from_init_workdir": shared, "fresh": sorted(groups - set(shared))}
+
+
+ENCODERS = ("veh_encoder", "uav_encoder")
+
+
+def with_image_trunk(variables: dict, trunk: dict, where: str) -> tuple[dict, dict]:
+  """Copies converted trunk weights (`gair_jax.models.convert_weights`) into every camera encoder's `image_trunk`.
+
+  Every leaf of `trunk` (`{'params', 'batch_stats'}`, paths inside `image_trunk`) must exist in each encoder's
+  trunk with the same shape (else ValueError naming `where` and `model.image_trunk`); the leaves it lacks (the
+  up-merge, the depth and feature heads) keep their fresh values.
+
+  Returns:
+    `(variables, report)`: the report names the folder, the encoders and the number of leaves copied into each.
+  """
+  new = {c: dict(variables.get(c, {})) for c in variables}
+  encoders = [g for g in ENCODERS if "image_trunk" in variables["params"].get(g, {})]
+  copied = 0
+  for collection in COLLECTIONS:
+    source = traverse_util.flatten_dict(trunk.get(collection, {}))
+    for group in encoders:
+      target = traverse_util.flatten_dict(variables[collection][group]["image_trunk"])
+      for path, value in source.items():
+        if path not in target or np.shape(target[path]) != np.shape(value):
+          shape = np.shape(target[path]) if path in target else "absent"
+          raise ValueError(
+            f"config field model.image_trunk_init={where!r}: {collection}/{'/'.join(path)} {np.shape(value)} does "
+            f"not fit {group}'s image trunk ({shape}); is config.model.image_trunk the converted architecture?"
+          )
+        target[path] = np.asarray(value)
+      new[collection][group] = {**variables[collection][group], "image_trunk": traverse_util.unflatten_dict(target)}
+    copied += len(source)
+  return new, {"image_trunk_init": where, "encoders": encoders, "leaves_per_encoder": copied}
