@@ -190,3 +190,18 @@ def test_converted_torchvision_resnet18_gives_the_same_features(tmp_path):
   _, state = trunk.apply(variables, images, valid, False, capture_intermediates=True)
   got = np.asarray(state["intermediates"]["layer4_block1"]["__call__"][0])
   np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4 * np.abs(want).max())
+
+
+def test_model_builds_with_the_resnet18_trunk_of_torchvisions_size():
+  from gair_jax import models
+  from gair_jax.data import synthetic
+
+  config = stage1_config_lib.get_config("tiny")
+  config.model.image_trunk = "resnet18"
+  model = models.build_model(config.model)
+  batch = synthetic.synthetic_batch(config, 1)
+  shapes = jax.eval_shape(lambda b: model.init({"params": jax.random.key(0)}, b, train=False), batch)
+  trunk = shapes["params"]["veh_encoder"]["image_trunk"]
+  resnet = [trunk[k] for k in trunk if k == "conv1" or k == "bn1" or k.startswith("layer")]
+  # torchvision's resnet18 has 11,689,512 parameters, 513,000 of them in the classifier (fc).
+  assert sum(leaf.size for leaf in jax.tree.leaves(resnet)) == 11_689_512 - 513_000
