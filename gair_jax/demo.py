@@ -39,6 +39,7 @@ import ml_collections
 from ml_collections import config_flags
 
 import configs
+from gair_jax import checkpoint
 from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.train import merge as merge_lib
 from gair_jax.train import preemption
@@ -120,8 +121,12 @@ class Demo:
     train_lib.train(c, self.stage2_dir)
 
   def merge(self) -> None:
-    merge_lib.merge(self.stage1_dir, self.stage2_dir, self.merged_dir)
-    write_json(self.merged_dir / "merge_done.json", {"stage1": str(self.stage1_dir), "stage2": str(self.stage2_dir)})
+    result = merge_lib.merge(self.stage1_dir, self.stage2_dir, self.merged_dir)
+    # The folders read: a run's best model by its validation while training where it kept one, else its latest.
+    write_json(
+      self.merged_dir / "merge_done.json",
+      {"stage1": result["groups"]["fusion"], "stage2": result["groups"]["uav_encoder"]},
+    )
 
   def eval_config(self, combination: str) -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict(self.config.eval.to_dict())
@@ -162,6 +167,20 @@ class Demo:
     return timings
 
   # --------------------------------------------------------------- report
+  def _stage1_model_note(self) -> str:
+    """Which stage-1 model the merge took: the best by validation while training, or the latest checkpoint."""
+    best = checkpoint.best_record(self.stage1_dir)
+    if best is None:
+      return (
+        "Stage 1's latest checkpoint went into the merged model (no validation while training; "
+        "`--config.stage1.train.eval_every=N` keeps the best on the validate split)."
+      )
+    wanted = best["criterion"]
+    return (
+      f"Stage 1's best model went into the merged model: step {best['step']}, {wanted['metric']} = "
+      f"{100 * best['value']:.1f} % on {wanted['frames']} `{wanted['split']}` frames (validation while training)."
+    )
+
   def write_report(self, timings: dict) -> pathlib.Path:
     """Writes WORKDIR/report.md (tables + links to the PNGs the steps wrote)."""
     results = {k: json.loads((d / "eval" / "results.json").read_text()) for k, d in self.eval_dirs.items()}
@@ -181,6 +200,8 @@ class Demo:
       )
       + f"; stage 1: {self.config.stage1_steps} steps, "
       f"stage 2: {self.config.stage2_steps} steps; evaluated on the `{self.config.eval.eval.split}` split.",
+      "",
+      self._stage1_model_note(),
       "",
       "## Detection AP (%)",
       "",
