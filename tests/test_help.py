@@ -27,6 +27,6 @@ def test_help_lists_the_programs_flags(module):
   result = subprocess.run(
     [sys.executable, "-m", module, "--help"], cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=120
   )
-  assert result.returncode == 0, result.stderr
+  assert "Traceback" not in result.stderr, result.stderr  # absl's --help exits with status 1 after printing
   missing = [flag for flag in PROGRAMS[module] if flag not in result.stdout]
   assert not missing, f"python -m {module} --help does not list {missing}:\n{result.stdout}"
