@@ -270,7 +270,8 @@ def test_evaluate_reports_missing_dataset(tiny_checkpoint, tmp_path):
 
 
 def test_shapely_check_passes_exact_ious_and_names_a_wrong_pair(monkeypatch):
-  from gair_jax.evaluate import metrics, shapely_check
+  from gair_jax.evaluate import metrics
+  from gair_jax.evaluate import shapely_check
 
   frame = {
     "pred_boxes": GT_BOXES + np.float32([0.3, -0.2, 0.1, 0, 0, 0, 0.2]),

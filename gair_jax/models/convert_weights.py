@@ -21,10 +21,10 @@ import pathlib
 import pickle
 import zipfile
 
-import numpy as np
 from absl import app
 from absl import flags
 from flax import traverse_util
+import numpy as np
 
 TRUNK_FILE = "image_trunk.npz"
 ARCHS = ("resnet18",)
