@@ -5,7 +5,8 @@ r"""Evaluates a checkpoint on a split: BEV and 3D AP tables, PR curves and BEV p
       [--config.eval.require_agents='(3, 2)' --config.eval.senders='(1, 1)'] ...
 
 Runs the model of `eval.checkpoint_dir` (default DIR; a merged model or any
-stage's checkpoint) on `eval.split` with the config's agent combination (ego =
+stage's checkpoint; with `eval.checkpoint = 'best'`, the default, the run's best
+model by its validation while training where it kept one, `DIR/best`) on `eval.split` with the config's agent combination (ego =
 each frame's default ego, the first vehicle in OpenCOOD's order as
 `gair_jax.agents.default_ego` picks it; collaborators within
 `data.comm_range`, at most `data.max_vehicles` / `data.max_uavs`) and pose
@@ -27,9 +28,13 @@ team. `v = 0` keeps the ego vehicle's frame but none of its features.
 
 Writes into DIR/eval/: `results.json` (all numbers as fractions in [0, 1],
 plus the agent combination, noise, split, frame count and checkpoint step),
-`results.md` (the tables, in percent), `matches.npz` (every detection's match
+`results.md` (the tables, in percent; `shapely_check`: the jnp IoU of every pair of the
+first `eval.shapely_check_frames` frames against Shapely's, an error past 1e-4,
+`gair_jax.evaluate.shapely_check`), `matches.npz` (every detection's match
 and every label's visibility, `gair_jax.evaluate.matches.MatchSet`: what a
-later paired comparison with another method needs), `pr_curves.png` and, for the first
+later paired comparison with another method needs), with `eval.save_predictions`
+`predictions/frame_<i>.npz` (each frame's boxes and scores in the ego frame, its
+labels and the ego pose: `gair_jax.evaluate.predictions`), `pr_curves.png` and, for the first
 `eval.num_plot_frames` frames, `frame_<i>_bev.png` (predictions with scores vs
 ground truth, agents drawn) and `frame_<i>_camera.png` (the ego's front camera
 with both box sets projected).
@@ -41,6 +46,7 @@ import functools
 import hashlib
 import json
 import pathlib
+import shutil
 import sys
 import warnings
 from typing import Any
@@ -57,7 +63,7 @@ from ml_collections import config_flags
 from gair_jax import agents, geometry, models, xla_options
 from gair_jax import checkpoint
 from gair_jax.data import augment, pipeline
-from gair_jax.evaluate import bootstrap, matches, postprocess
+from gair_jax.evaluate import bootstrap, matches, postprocess, predictions, shapely_check
 from gair_jax.evaluate import plots
 
 EVAL_SUBDIR = "eval"
@@ -137,6 +143,24 @@ def _detector(model_config_json: str, settings: postprocess.PostprocessSettings,
     return detections
 
   return detect
+
+
+def detector_for(model_config, settings: postprocess.PostprocessSettings, xla_optimizations: bool = True):
+  """The cached jitted detector of `model_config` (training's validation and `evaluate` share its compile)."""
+  return _detector(json.dumps(checkpoint.config_to_json(model_config), sort_keys=True), settings, xla_optimizations)
+
+
+def detected_frame(detections: dict[str, np.ndarray], batch: dict[str, np.ndarray], i: int) -> dict[str, np.ndarray]:
+  """Sample ``i``'s kept detections (``pred_boxes (N, 7)``, ``pred_scores (N,)``), labels (``gt_boxes (M, 7)``)
+  and label visibility (`matches.VISIBILITY_FIELDS`, ``(M,)``), boxes in the ego frame."""
+  keep = detections["mask"][i]
+  labels = batch["gt_mask"][i]
+  return {
+    "pred_boxes": detections["boxes"][i][keep],
+    "pred_scores": detections["scores"][i][keep],
+    "gt_boxes": batch["gt_boxes"][i][labels],
+    **{field: batch[field][i][labels] for field in matches.VISIBILITY_FIELDS},
+  }
 
 
 def select_frames(config: ml_collections.ConfigDict, source) -> tuple[np.ndarray, dict[str, Any]]:
@@ -501,7 +525,8 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
       f"config.data.source is {config.data.source!r}; evaluation reads the TFDS split of data.data_dir ('tfds')"
     )
   workdir = pathlib.Path(workdir)
-  checkpoint_dir = pathlib.Path(config.eval.checkpoint_dir or workdir)
+  checkpoint_choice = str(config.eval.get("checkpoint", "best"))
+  checkpoint_dir = checkpoint.model_dir(config.eval.checkpoint_dir or workdir, checkpoint_choice)
   run_config, variables, step = _load_checkpoint(checkpoint_dir)
   _check_matches_training(config, run_config, checkpoint_dir)
   source = pipeline.open_split(config.data.data_dir, config.eval.split)
@@ -512,16 +537,16 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
   eval_dir.mkdir(parents=True, exist_ok=True)
   settings = postprocess.settings_from_config(config)
   model_config = model_at_send_threshold(run_config.model, config.eval.get("send_threshold"), checkpoint_dir)
-  detect = _detector(
-    json.dumps(checkpoint.config_to_json(model_config), sort_keys=True),
-    settings,
-    bool(config.eval.get("xla_optimizations", True)),
-  )
+  detect = detector_for(model_config, settings, bool(config.eval.get("xla_optimizations", True)))
 
   batch_size, dataset = eval_dataset(config, source, index)
   max_frames = len(index)
   variables = jax.device_put(variables)
   frames, plot_files, sent_values = [], [], []
+  scenarios = pipeline.example_scenarios(source, index[:, 0])
+  save_predictions = bool(config.eval.get("save_predictions", False))
+  if save_predictions:  # a folder of an earlier evaluation may hold more frames
+    shutil.rmtree(eval_dir / predictions.PREDICTIONS_SUBDIR, ignore_errors=True)
   # What the model saw and what it was scored on: equal digests = the same poses / boxes.
   digests = {"agent_to_ego": hashlib.sha256(), "gt_boxes": hashlib.sha256()}
   progress = tqdm.tqdm(total=max_frames, desc=f"eval {config.eval.split}", unit="frame", file=sys.stdout)
@@ -531,13 +556,10 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
     padded, count = pad_batch(batch, batch_size)
     detections = jax.device_get(detect(variables, jax.device_put(padded)))
     for i in range(min(count, max_frames - len(frames))):
-      keep = detections["mask"][i]
-      frame = {
-        "pred_boxes": detections["boxes"][i][keep],
-        "pred_scores": detections["scores"][i][keep],
-        "gt_boxes": batch["gt_boxes"][i][batch["gt_mask"][i]],
-        **{field: batch[field][i][batch["gt_mask"][i]] for field in matches.VISIBILITY_FIELDS},
-      }
+      frame = detected_frame(detections, batch, i)
+      if save_predictions:
+        number = len(frames)
+        predictions.save_frame(eval_dir, number, frame, batch["ego_pose"][i], index[number, 0], scenarios[number])
       if len(frames) < config.eval.num_plot_frames:
         plot_files += _plot_frame(
           eval_dir, len(frames), frame, _camera_view(batch, i), agents_in_ego(batch, i), config.lidar_range
@@ -553,10 +575,9 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
   sort = "global" if config.eval.global_sort else "per_frame"
   thresholds = tuple(float(t) for t in config.eval.iou_thresholds)
   examples = index[: len(frames), 0]
-  match_set = matches.match_frames(
-    frames, thresholds, tuple(MODE_NAMES), pipeline.example_scenarios(source, examples), examples
-  )
+  match_set = matches.match_frames(frames, thresholds, tuple(MODE_NAMES), scenarios[: len(frames)], examples)
   match_set.save(eval_dir / matches.MATCHES_FILE)
+  iou_check = shapely_check.check_frames(frames, int(config.eval.get("shapely_check_frames", 0)))
   curves = {mode: {t: match_set.curve(mode, t, "all", sort) for t in thresholds} for mode in MODE_NAMES}
   results = {
     "ap": {mode: {str(t): float(c.ap) for t, c in per_mode.items()} for mode, per_mode in curves.items()},
@@ -584,7 +605,7 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
     "seed": int(config.seed),
     "inputs_sha256": {name: digest.hexdigest() for name, digest in digests.items()},
     "sort": sort,
-    "checkpoint": {"dir": str(checkpoint_dir.absolute()), "step": step},
+    "checkpoint": {"dir": str(checkpoint_dir.absolute()), "step": step, "choice": checkpoint_choice},
     "postprocess": {
       "score_threshold": settings.score_threshold,
       "nms_threshold": settings.nms_threshold,
@@ -621,6 +642,9 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
       "interval": "percentile",
     }
   results["matches"] = matches.MATCHES_FILE
+  results["shapely_check"] = iou_check
+  if save_predictions:
+    results["predictions"] = {"dir": predictions.PREDICTIONS_SUBDIR, "frames": len(frames)}
   if sent_values:
     results["communication"] = communication(sent_values, float(model_config.fusion.threshold))
   results["plots"] = plot_files
@@ -647,6 +671,12 @@ def main(argv) -> None:
 
 def define_flags() -> None:
   """The command's flags; only `python -m gair_jax.evaluate` defines them, so importing this module defines none."""
-  config_flags.DEFINE_config_file("config", None, "eval config file, e.g. configs/eval.py:tiny", lock_config=True)
-  flags.DEFINE_string("workdir", None, "output folder (and default checkpoint folder)")
+  config_flags.DEFINE_config_file(
+    "config",
+    None,
+    "Eval config file: configs/eval.py with a variant after a colon (full, small, tiny; e.g. configs/eval.py:tiny); "
+    "override any field with --config.FIELD=VALUE (--config.eval.split=validate).",
+    lock_config=True,
+  )
+  flags.DEFINE_string("workdir", None, "Output folder (results in DIR/eval/) and the default checkpoint folder.")
   flags.mark_flags_as_required(["config", "workdir"])

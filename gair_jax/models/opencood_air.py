@@ -9,6 +9,7 @@ vehicles first, warped into the ego frame with ``{g}_agent_to_ego`` and fused.
 
 from __future__ import annotations
 
+import chex
 import flax.linen as nn
 import jax.numpy as jnp
 import ml_collections
@@ -86,7 +87,9 @@ class OpenCOODAir(nn.Module):
 
   def _encode(self, batch, group, train):
     """BEV features and depth logits of ``group``'s agents, by the group's own encoder."""
-    encoder = camera_encoder.CameraEncoder(self.config[f"{group}_encoder"], name=f"{group}_encoder")
+    encoder = camera_encoder.CameraEncoder(
+      self.config[f"{group}_encoder"], self.config.get("image_trunk", "default"), name=f"{group}_encoder"
+    )
     return encoder(*[batch[f"{group}_{f}"] for f in _CAMERA_FIELDS], train=train)
 
   def _pseudo_vehicle_features(self, batch, train, out, groups):
@@ -97,7 +100,9 @@ class OpenCOODAir(nn.Module):
     UAVs alike, the same in training and at test (`CameraEncoder`'s groups).
     Returns the BEV features ``(B, N_g, H, W, C)`` of each group, in order.
     """
-    encoder = camera_encoder.CameraEncoder(self.config.veh_encoder, name="veh_encoder")
+    encoder = camera_encoder.CameraEncoder(
+      self.config.veh_encoder, self.config.get("image_trunk", "default"), name="veh_encoder"
+    )
     bevs, depths = encoder(
       *[tuple(batch[f"{g}_{f}"] for g in groups) for f in _CAMERA_FIELDS],
       train=train,
@@ -187,10 +192,17 @@ class OpenCOODAir(nn.Module):
       )(features, send)
     agent_to_ego = jnp.concatenate([batch[f"{g}_agent_to_ego"] for g in groups], axis=1)
     pairwise_theta = warp.pairwise_affine(agent_to_ego.astype(jnp.float32), grid_extent(cfg.veh_encoder))
+    # The fusion interface (docs/model_interface.md); chex checks shapes at trace time, nothing under jit.
+    n = features.shape[1]
+    chex.assert_rank(features, 5)
+    chex.assert_shape([mask, agent_kind], (b, n))
+    chex.assert_shape(pairwise_theta, (b, n, n, 2, 3))
     fusion_module = fusion.get(cfg.fusion.name).module
     fused, aux = fusion_module(cfg.fusion, "fusion" in self.frozen_modules, name="fusion")(
       features, mask, pairwise_theta, agent_kind, train
     )
+    chex.assert_rank(fused, 4)
+    chex.assert_axis_dimension(fused, 0, b)
     x = head.Shrink(cfg.shrink.channels, name="shrink")(fused)
     out.update(head.AnchorHead(len(cfg.anchor.yaws_deg), cfg.targets.num_dir_bins, name="head")(x))
     out.update(aux)

@@ -17,7 +17,12 @@ get no weight gradient, and a frozen group upstream of every trainable one
 
 Outputs in DIR: `checkpoints/` (orbax), `tb/` (TensorBoard: every loss term,
 lr, grad_norm), `metrics.jsonl`, `loss_curves.png` and `summary.json` (final
-losses and the parameter-group table, also printed).
+losses and the parameter-group table, also printed). With
+`train.eval_every = N` (`gair_jax.train.validation`) also the validate split's
+BEV / 3D AP@0.5 / 0.7 every N steps (TensorBoard `validate/...`,
+metrics.jsonl) and `best/` (the best model by `train.best_metric`, with
+`best/best.json`; summary `best`), which evaluation, the merge and stage 2
+take unless told `latest`.
 
 Parallelism: data parallel over every device, the `jax.pmap` pattern written
 as `jax.jit` over a `jax.make_mesh((n,), ('data',))` mesh (pmap is a wrapper
@@ -75,11 +80,13 @@ from gair_jax import data as data_lib
 from gair_jax import models
 from gair_jax import xla_options
 from gair_jax.data import synthetic
+from gair_jax.models import convert_weights
 from gair_jax.train import losses
 from gair_jax.train import mixed_precision
 from gair_jax.train import preemption
 from gair_jax.train import train_state
 from gair_jax.train import training_logs
+from gair_jax.train import validation
 from gair_jax.train import warm_start
 
 # Compiled init / train-step / forward functions, shared by every run of one
@@ -260,12 +267,16 @@ def initialize_distributed(train_config: ml_collections.ConfigDict) -> None:
 
 
 def load_stage1(config: ml_collections.ConfigDict):
-  """`(variables, step)` of `config.stage1_workdir`'s checkpoint, or None when the config has none (stage 1)."""
+  """`(variables, step)` of `config.stage1_workdir`'s model, or None when the config has none (stage 1).
+
+  The model is the run's best by its validation where it kept one (`checkpoint.model_dir`), the one the
+  merge takes its fusion and head from, else its latest checkpoint.
+  """
   stage1_workdir = config.get("stage1_workdir")
   if not stage1_workdir:
     return None
   try:
-    variables, _, step = checkpoint.load_variables(stage1_workdir)
+    variables, _, step = checkpoint.load_variables(checkpoint.model_dir(stage1_workdir, "best"))
   except FileNotFoundError as e:
     raise FileNotFoundError(
       f"stage 2 needs a stage-1 checkpoint in config.stage1_workdir={stage1_workdir!r} ({e}); make it with "
@@ -299,7 +310,9 @@ def initial_variables(
   """Fresh variables, warm-started from `stage1` or `init` (`(variables, step)`) if given; returns `(variables, report)`.
 
   `stage1` is stage 2's start (`config.stage1_workdir`); `init` is
-  `config.train.init_workdir`'s (`load_init`).
+  `config.train.init_workdir`'s (`load_init`). Without either, a
+  `config.model.image_trunk_init` folder (`gair_jax.models.convert_weights`)
+  gives the camera encoders' image trunks their converted (ImageNet) weights.
   """
   variables = compiled.init(jax.random.key(config.seed), batch)
   variables = {"params": variables["params"], "batch_stats": variables.get("batch_stats", {})}
@@ -309,7 +322,12 @@ def initial_variables(
     report["init_workdir"], report["init_step"] = str(config.train.init_workdir), init[1]
     return jax.device_put(variables, compiled.replicated), report
   if stage1 is None:
-    return variables, {}
+    trunk_init = config.model.get("image_trunk_init", "")
+    if not trunk_init:
+      return variables, {}
+    trunk = convert_weights.load_trunk_variables(trunk_init)
+    variables, report = warm_start.with_image_trunk(jax.device_get(variables), trunk, trunk_init)
+    return jax.device_put(variables, compiled.replicated), report
   variables, report = warm_start.stage2_from_stage1(jax.device_get(variables), stage1[0], config.stage1_workdir)
   report["stage1_step"] = stage1[1]
   return jax.device_put(variables, compiled.replicated), report
@@ -340,6 +358,7 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
     raise ValueError(
       f"config.data.batch_size={config.data.batch_size} is not divisible by the {jax.device_count()} devices"
     )
+  validation.check_config(config)
   manager = checkpoint.make_manager(workdir, config.train.max_to_keep)
   resuming = manager.latest_step() is not None
   init = None if resuming else load_init(config)
@@ -371,6 +390,9 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
   groups = train_state.parameter_groups(state["params"], compiled.frozen)
 
   log = training_logs.TrainingLog(workdir, enabled=jax.process_index() == 0)
+  eval_every = int(config.train.eval_every)
+  validator = validation.Validator(config, compiled.replicated) if eval_every else None
+  wanted, best = validation.criterion(config), checkpoint.best_record(workdir)
   last_metrics, last_saved, started = {}, manager.latest_step(), time.time()
   clock = preemption.CheckpointClock(config.train.checkpoint_minutes)
   with (
@@ -403,6 +425,14 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
         last_metrics["lr"] = float(compiled.schedule(step))
         log.write(done, last_metrics)
         progress.set_postfix(loss=f"{last_metrics['total']:.4f}")
+      if validator is not None and (done % eval_every == 0 or done == total_steps) and not stopping:
+        scores = validator({"params": state["params"], "batch_stats": state["batch_stats"]})
+        log.write(done, scores, prefix=validation.PREFIX)
+        if validation.is_better(scores, best, wanted):
+          best = validation.best_record(scores, wanted)
+          checkpoint.save_best(workdir, state, config, best)
+          best = checkpoint.best_record(workdir)
+        progress.write(f"step {done} {validation.PREFIX}: " + ", ".join(f"{k}={v:.4f}" for k, v in scores.items()))
       if done % config.train.checkpoint_every == 0 or done == total_steps or time_due or stopping:
         checkpoint.save_train_state(manager, state, config)
         last_saved = done
@@ -425,6 +455,7 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
     "final_metrics": last_metrics,
     "parameter_groups": groups,
     "warm_start": warm_report,
+    "best": best if eval_every else None,
   }
   log.finish(summary, train_state.format_parameter_groups(groups))
   return summary
@@ -452,7 +483,11 @@ def main(argv):
 def define_flags() -> None:
   """The command's flags; only `python -m gair_jax.train` defines them, so importing this module defines none."""
   config_flags.DEFINE_config_file(
-    "config", None, "Training config file (configs/stage1.py or stage2.py).", lock_config=True
+    "config",
+    None,
+    "Training config file: configs/stage1.py or stage2.py, with a variant after a colon (full, small, tiny; "
+    "e.g. configs/stage1.py:tiny); override any field with --config.FIELD=VALUE (--config.train.steps=100).",
+    lock_config=True,
   )
   flags.DEFINE_string("workdir", None, "Run directory: checkpoints, logs, summary.")
   flags.mark_flags_as_required(["config", "workdir"])
