@@ -69,3 +69,19 @@ def test_second_run_skips_finished_steps(demo_run):
   for step in STEPS:
     assert f"[demo] {step}: already done, skipped" in stdout
   assert (workdir / "report.md").exists()
+
+
+def test_a_workdir_of_another_world_is_refused(tmp_path):
+  import configs.demo
+  from data_prep.synth import generator
+  from gair_jax import demo
+
+  job = demo.Demo(configs.demo.get_config("tiny"), tmp_path)
+  assert not job._generated()  # nothing generated yet
+  (tmp_path / "raw").mkdir()
+  stats_path = tmp_path / "raw" / "generate_stats.json"
+  stats_path.write_text(json.dumps({"world_version": generator.WORLD_VERSION}))
+  assert job._generated()
+  stats_path.write_text(json.dumps({"total": {}}))  # world v1 wrote no version
+  with pytest.raises(ValueError, match="world_version 1"):
+    job._generated()
