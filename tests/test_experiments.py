@@ -10,6 +10,7 @@ import signal
 import pytest
 
 from configs.experiments import table2 as table2_config
+from data_prep.synth import generator
 from gair_jax.evaluate import matches
 from gair_jax.experiments import records
 from gair_jax.experiments import table2
@@ -168,7 +169,7 @@ def test_a_baseline_in_a_fresh_workdir_makes_the_dataset_before_training(tmp_pat
     def run():
       calls.append(name)
       marker.parent.mkdir(parents=True, exist_ok=True)
-      marker.write_text("{}")
+      marker.write_text(json.dumps({"world_version": generator.WORLD_VERSION}))  # as this world's steps write it
 
     return run
 
