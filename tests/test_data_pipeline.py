@@ -191,6 +191,20 @@ def test_range_and_visibility_filtering(eval_batch):
   assert not eval_batch["uav_gt_mask"][0, 0].any()  # UAV 21 sees nothing
 
 
+def test_no_agent_of_the_team_is_labelled_even_outside_the_sample():
+  # HEAL's rule: vehicle 11 is in range and seen by everyone, but it is one of the team's agents, so no sample
+  # labels it: not the vehicle-ego sample that leaves it out (max_vehicles = 1), nor the UAV-as-ego samples of
+  # stage 2 (no vehicle in the sample; 10 and 11 would otherwise be boxes under the UAV).
+  example = make_example((10, 11, 20, 21))
+  ego_only = first_batch(data_config(max_vehicles=1, batch_size=1), source=[example])
+  assert ego_only["veh_ids"][0].tolist() == [10]
+  assert sorted(ego_only["gt_ids"][0][ego_only["gt_mask"][0]]) == [100, 102]
+  uav_ego = first_batch(data_config(ego_kind="uav", max_vehicles=0, max_uavs=1, batch_size=1), source=[example])
+  assert uav_ego["uav_ids"][0].tolist() == [20]
+  assert sorted(uav_ego["gt_ids"][0][uav_ego["gt_mask"][0]]) == [102]
+  assert uav_ego["uav_gt_mask"][0, 0].sum() == 1  # its single-view labels: 102 alone as well
+
+
 def test_max_boxes_keeps_nearest_and_warns():
   with pytest.warns(UserWarning, match="max_boxes"):
     batch = first_batch(data_config(max_boxes=1, batch_size=1), source=[make_example((10, 20))])
@@ -229,8 +243,8 @@ def test_uav_offset_matches_hand_computation(eval_batch):
     for i, o, ids, m in zip(batch["uav_ids"][:, 0], batch["uav_offset_gt"][:, 0], batch["gt_ids"], batch["gt_mask"])
   }
   assert sorted(by_ego) == [20, 21]
-  # Vehicles outside the sample are objects: 10 and 11 are labelled, 12 is out of both UAVs' range.
-  for uav, labels in ((20, [10, 11, 102]), (21, [10, 11])):
+  # The team's vehicles are never objects, not even outside the sample (HEAL's rule): 10 and 11 stay unlabelled.
+  for uav, labels in ((20, [102]), (21, [])):
     np.testing.assert_allclose(by_ego[uav][0], offset(uav, 10), atol=1e-4)
     assert sorted(by_ego[uav][1]) == labels
 

@@ -62,6 +62,17 @@ def pad_boxes(boxes, ids, max_boxes: int, where: str):
   return out_boxes, mask, out_ids
 
 
+def team_ids(frame: Frame) -> np.ndarray:
+  """`(A,)` int64 ids of every agent of the frame (CAVs and UAVs): the objects no sample labels.
+
+  HEAL builds camera labels from each agent's yaml `vehicles` (OPV2V leaves every CAV of the scenario
+  out of them, OpenCOOD issue #141) filtered by that agent's `bev_visibility` map
+  (`generate_object_center_camera` -> `generate_visible_object_center`); labelling none of the team,
+  not only the sample's agents, is the same rule on data whose objects include the agents.
+  """
+  return np.asarray(frame.agent_ids, np.int64)
+
+
 def boxes_in_frame(frame: Frame, frame_agent: int, observers, excluded_ids, limits, max_boxes: int):
   """Labels in the frame of agent `frame_agent`, padded to `max_boxes`.
 
@@ -69,7 +80,7 @@ def boxes_in_frame(frame: Frame, frame_agent: int, observers, excluded_ids, limi
     frame: the scenario timestamp.
     frame_agent: agent index whose frame the boxes are written in.
     observers: agent indices; a box is kept if visible to at least one of them.
-    excluded_ids: object ids never labelled (the sample's own agents).
+    excluded_ids: object ids never labelled (`team_ids`: every agent of the frame).
     limits: `(6,)` range in that agent's frame.
     max_boxes: padded length.
 

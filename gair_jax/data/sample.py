@@ -71,13 +71,13 @@ def _group(
   indices,
   max_agents: int,
   ego_index: int,
-  sample_agents,
+  team_ids,
   config,
   lidar_range,
   aug_rng,
   noise_rng,
 ) -> dict[str, np.ndarray]:
-  """The `{prefix}_*` fields of one agent group, padded to `max_agents`."""
+  """The `{prefix}_*` fields of one agent group, padded to `max_agents`; `team_ids` are never labelled."""
   fh, fw = (int(v) for v in final_hw)
   n, m = max_agents, config.max_boxes
   out = {
@@ -97,7 +97,6 @@ def _group(
   ego_pose = frame.lidar_poses[ego_index]
   noisy = _noisy_poses(frame.lidar_poses[indices], config.pose_noise_pos_std, config.pose_noise_yaw_std, noise_rng)
   limits = labels.range_limits(lidar_range, kind, config.uav_label_z_range)
-  excluded = frame.agent_ids[sample_agents]
   for slot, agent in enumerate(indices):
     cams = frame.cameras_of(agent, num_cams)
     block = _camera_block(frame, cams, (fh, fw), config, aug_rng)
@@ -108,7 +107,7 @@ def _group(
     out[f"{prefix}_pose"][slot] = frame.lidar_poses[agent]
     seen_pose = ego_pose if agent == ego_index else noisy[slot]
     out[f"{prefix}_agent_to_ego"][slot] = geometry.relative_transform(seen_pose, ego_pose)
-    boxes, mask, _ = labels.boxes_in_frame(frame, agent, [agent], excluded, limits, m)
+    boxes, mask, _ = labels.boxes_in_frame(frame, agent, [agent], team_ids, limits, m)
     out[f"{prefix}_gt_boxes"][slot] = boxes
     out[f"{prefix}_gt_mask"][slot] = mask
   return out
@@ -139,9 +138,10 @@ def make_sample(
   sample_agents = np.concatenate([vehicles, uavs])
   ego_kind = int(frame.agent_kinds[ego_index])
   limits = labels.range_limits(lidar_range, ego_kind, config.uav_label_z_range)
-  gt_boxes, gt_mask, gt_ids = labels.boxes_in_frame(
-    frame, ego_index, sample_agents, frame.agent_ids[sample_agents], limits, config.max_boxes
-  )
+  # HEAL's rule (docs/data_format.md §3): no agent of the frame's team is ever labelled, whether or not it is
+  # one of this sample's agents (OPV2V's yaml `vehicles` lists leave out every CAV of the scenario).
+  team_ids = labels.team_ids(frame)
+  gt_boxes, gt_mask, gt_ids = labels.boxes_in_frame(frame, ego_index, sample_agents, team_ids, limits, config.max_boxes)
   sample = {
     "ego_kind": np.int32(ego_kind),
     "ego_pose": frame.lidar_poses[ego_index].astype(np.float32),
@@ -165,7 +165,7 @@ def make_sample(
         indices,
         max_agents,
         ego_index,
-        sample_agents,
+        team_ids,
         config,
         lidar_range,
         aug_rng if augment_images else None,
