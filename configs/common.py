@@ -6,13 +6,17 @@ override fields. Every file has the same variants (`demo.py`: `small`, `tiny`):
 
   full   the paper's / HEAL's setup: +-51.2 m, 384x512 images, batch 4,
          50 epochs; needs an accelerator.
-  small  the CPU demo (`python -m gair_jax.demo`, about 40 minutes on 2 cores):
-         +-25.6 m, 192x256 images, batch 4.
+  small  the CPU runs (demo, Table II, studies): +-25.6 m, 192x256 images,
+         batch 4, SMALL_EPOCHS epochs.
   tiny   tests and CI on a CPU in minutes: +-25.6 m, 96x128 images, batch 2,
-         2 epochs.
+         a few dozen steps.
 
-Each file states the `full` values first and then, in one block per variant,
-what that variant changes.
+The recipe is the paper's (docs/recipe.md): Adam 1e-3, x0.1 at 40 % and 80 %
+of each training, every training of Table II the same number of epochs, an
+epoch one pass over the training *frames* (`train.steps_per_epoch` = frames //
+batch, `TRAIN_FRAMES`; `total_steps` gives a training's length). Each file
+states the `full` values first and then, in one block per variant, what that
+variant changes.
 """
 
 from __future__ import annotations
@@ -22,6 +26,14 @@ import ml_collections
 from configs import model
 
 VARIANTS = model.VARIANTS
+# Frames of the train split of each variant's synthetic preset (data_prep/synth/presets.py: train_scenarios x
+# timestamps; tests/test_recipe.py checks them). On other data (a real OPV2V-Air build) set
+# `--config.train.steps_per_epoch=FRAMES // BATCH`.
+TRAIN_FRAMES = {"full": 20 * 40, "small": 72 * 3, "tiny": 3 * 5}
+# Epochs of every training of `small` (each of ours' two stages and each baseline of Table II); the paper: 50.
+# 30 is what the 2-core CPU allows (docs/recipe.md: stage 1 on 3 vehicles ~1.4 s a step, 1,620 steps) and keeps
+# stage 2 at the length the validate split chose (1,600 steps then; 30 x 54 = 1,620).
+SMALL_EPOCHS = 30
 
 
 def base_config(variant: str = "full") -> ml_collections.ConfigDict:
@@ -89,21 +101,27 @@ def base_config(variant: str = "full") -> ml_collections.ConfigDict:
   c.loss.offset_weight = 1.0
   c.loss.offset_beta = 1.0  # metres
   c.loss.z_align_weight = 1.0
+  # The dz of the t_z calibration on UAV-as-ego samples: "predicted" (the paper's: SOPT's Δz) or
+  # "true" (`uav_offset_gt`'s; a selection candidate, configs/experiments/selection.py).
+  c.loss.tz_delta_z = "predicted"
 
   # ---------------------------------------------------------------- train
-  # The paper's schedule: Adam 1e-3, x0.1 at epochs 20 and 40 of 50.
+  # The paper's schedule: Adam 1e-3 for 50 epochs, x0.1 at epochs 20 and 40 (40 % and 80 % of each training).
   c.train = ml_collections.ConfigDict()
   c.train.learning_rate = 1e-3
   c.train.epochs = 50
   c.train.lr_decay_epochs = (20, 40)
-  # Fractions of the total steps at which to decay instead (e.g. (0.7, 0.9)); () = use the epochs.
-  c.train.lr_decay_fractions = ()
+  # Fractions of the total steps at which to decay instead; () = use the epochs. Set in every variant, so a
+  # training whose length is given in steps (tiny, a selection candidate) keeps the paper's 40 % / 80 %.
+  c.train.lr_decay_fractions = (0.4, 0.8)
   c.train.lr_decay_factor = 0.1
-  # Optimizer steps per epoch; 0 = len(train split) // global batch size.
-  c.train.steps_per_epoch = 0
+  # Optimizer steps per epoch: one pass over the training frames; 0 = len(train samples) // global batch.
+  c.train.steps_per_epoch = TRAIN_FRAMES[variant] // c.data.batch_size
   # Total steps; 0 = epochs * steps_per_epoch.
   c.train.steps = 0
   c.train.log_every = 20
+  # Also log every step up to this one (stage 2: SOPT's predicted Δz, `sopt_dz`, over its first steps).
+  c.train.log_every_step_until = 0
   # False: the train step is compiled with XLA's optimisation passes off (about half the compile
   # time, about twice the step time on CPU): for runs of a few steps, such as CI's tiny studies.
   c.train.xla_optimizations = True
@@ -134,6 +152,7 @@ def base_config(variant: str = "full") -> ml_collections.ConfigDict:
     c.data.veh_final_dim = (192, 256)
     c.data.uav_final_dim = (192, 256)
     c.data.resize_lim = (0.8, 0.9)
+    c.train.epochs = SMALL_EPOCHS
   elif variant == "tiny":
     c.lidar_range = [-25.6, -25.6, -3.0, 25.6, 25.6, 1.0]
     c.data.data_dir = "data/tiny/tfds"
@@ -143,8 +162,16 @@ def base_config(variant: str = "full") -> ml_collections.ConfigDict:
     c.data.uav_final_dim = (96, 128)
     c.data.resize_lim = (0.8, 0.9)
     c.train.epochs = 2
+    c.train.steps_per_epoch = TRAIN_FRAMES[variant] // c.data.batch_size
     c.train.log_every = 1
     c.train.checkpoint_every = 10
     # Runs of a few dozen steps (tests, CI, the tiny demo and studies): compiling costs more than running.
     c.train.xla_optimizations = False
   return c
+
+
+def total_steps(train_config: ml_collections.ConfigDict) -> int:
+  """A training's length in steps: `train.steps`, or `epochs * steps_per_epoch` when it is 0 (the recipe's rule)."""
+  if not train_config.steps and not train_config.steps_per_epoch:
+    raise ValueError("config.train: steps and steps_per_epoch are both 0; the length needs the dataset's size")
+  return int(train_config.steps or train_config.epochs * train_config.steps_per_epoch)

@@ -3,18 +3,21 @@ r"""The main job: synthetic scenes -> TFDS -> stage 1 -> stage 2 -> merge -> eva
   python -m gair_jax.demo --workdir runs/demo [--config configs/demo.py[:tiny]] \
       [--config.stage1_steps=N] [--config.stage2_steps=N]
 
-`small` (default) trains on the `small` synthetic preset and is sized for a
-2-core CPU: about 45 minutes with the machine to itself (stage 1's 1,700 steps
-took 1,402 s there; stage 2 took 668 s at 1,200 steps, so about 890 s at
-today's 1,600, the length chosen on the validate split); `tiny` is the
-few-minute version CI runs. Scale up by raising the step counts or `preset` (`full` is the paper's
-sensor setup and needs an accelerator).
+Both stages follow the paper's recipe (docs/recipe.md): `small` (default)
+trains each stage `common.SMALL_EPOCHS` epochs (one epoch = one pass over the
+216 training frames at batch 4 = 54 steps: 1,620 steps a stage) on the `small`
+synthetic preset; stage 1 on all 3 vehicles, about 1.4 s a step on the 2-core
+CPU, so about 40 minutes, and stage 2 (about 0.56 s a step) about 15 (estimates
+from earlier step times; to be measured on a quiet machine). `tiny` is the
+few-minute version CI runs. Scale up with `preset` (`full` is the paper's
+sensor setup and needs an accelerator) or the step counts.
 """
 
 from __future__ import annotations
 
 import ml_collections
 
+from configs import common
 from configs import eval as eval_config
 from configs import stage1, stage2
 
@@ -33,8 +36,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   c.stage1 = stage1.get_config(variant)
   c.stage2 = stage2.get_config(variant)
   c.eval = eval_config.get_config(variant)
-  c.stage1_steps = c.stage1.train.steps
-  c.stage2_steps = c.stage2.train.steps
+  # Each stage's length: its `train.epochs` passes over the training frames (`common.total_steps`).
+  c.stage1_steps = common.total_steps(c.stage1.train)
+  c.stage2_steps = common.total_steps(c.stage2.train)
   # Agent combinations of the report: the paper's "Ours (Vehicles)" row and V2V2U.
   c.vehicles_only = (3, 0)
   c.vehicles_and_uavs = (3, 2)

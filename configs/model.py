@@ -54,7 +54,9 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
   )
   bev_filters, bev_blocks, bev_stride = 64, 3, 2
   shrink_channels = [256, 256]
-  cdsc_config = dict(dim=64, num_blocks=3)
+  # start: "random" (the paper's) or "identity" (a residual whose output projection starts at zero:
+  # the untrained CDSC passes the UAV map through; a selection candidate, configs/experiments/selection.py).
+  cdsc_config = dict(dim=64, num_blocks=3, start="random")
   sopt_config = dict(dim=128, num_layers=2, num_heads=4, mlp_ratio=4, patch=8, clip=70.0, output_scale=10.0)
   if variant == "small":
     # 0.8 m splat grid and a stride-1 BEV backbone: the head still sees 0.8 m cells (as HEAL)

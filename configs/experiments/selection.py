@@ -8,6 +8,15 @@ merged and evaluated with 3 V + 2 U on the `validate` split; `default` is ours'
 own stage 2 unchanged (never retrained). The candidate with the highest
 `CRITERION` is the one the main job's defaults should be; the test split is
 never read here.
+
+Issue 30 §4's candidates ask where ours loses: the stage-2 sample composition
+(`vehicle_ego`: vehicle-ego samples with the team's UAVs, the UAV map warped
+into the vehicle's frame and fused with the frozen vehicle path, labels in the
+vehicle frame, against UAV-as-ego samples), CDSC's start (`cdsc_identity`), the
+t_z calibration's Δz (`tz_true_dz`: the true Δz against SOPT's) and what
+stage 2 freezes (`frozen_fusion_only`: `shrink` and `head` train too). The
+budget is fixed before any run (`BUDGET`): each trains ours' stage-2 length
+(the recipe's epochs) from ours' stage 1, with ours' batch and schedule.
 """
 
 from __future__ import annotations
@@ -20,10 +29,30 @@ from configs.experiments import table2 as table2_config
 # (the four numbers every table of the README reports), 3 V + 2 U on the validate split.
 CRITERION = (("bev", "0.5"), ("bev", "0.7"), ("3d", "0.5"), ("3d", "0.7"))
 DEFAULT = "default"  # ours' own stage 2 (WORKDIR/stage2), as configs/stage2.py has it
+# Every §4 candidate's budget, fixed before any run: ours' stage-2 length (its epochs over the training frames,
+# configs/demo.py's `stage2_steps`), batch and schedule; only the `steps_*` candidates change the length.
+BUDGET = "ours' stage-2 steps, batch and schedule"
+
+# Issue 30 §4: one config switch each, every one from ours' stage 1 (the same checkpoint).
+SWITCHES = {
+  # Vehicle-ego samples with the team (3 V + up to 2 U) instead of UAV-as-ego ones: the UAV maps are warped
+  # into the ego vehicle's frame and fused with the frozen vehicle path; labels in the vehicle frame (no t_z
+  # calibration there: `losses.calibration_delta_z` is 0 for a vehicle ego).
+  "vehicle_ego": {
+    "data": {"ego_kind": "vehicle", "max_vehicles": 3, "max_uavs": 2},
+    "train": {"frozen_modules": ("veh_encoder", "fusion", "shrink", "head")},
+  },
+  # CDSC as a residual whose output projection starts at zero (the identity) instead of a random start.
+  "cdsc_identity": {"model": {"cdsc": {"start": "identity"}}},
+  # The t_z calibration with the true Δz (48.15 m on this data) instead of SOPT's prediction.
+  "tz_true_dz": {"loss": {"tz_delta_z": "true"}},
+  # Only `fusion` frozen: `shrink` and `head` train in stage 2 too (and the merge takes them from it).
+  "frozen_fusion_only": {"train": {"frozen_modules": ("fusion",)}},
+}
 
 
 def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
-  """`arg` is the variant: `small` (default) or `tiny` (CI: one 3-step candidate beside ours' 2 steps, 2 frames)."""
+  """`arg` is the variant: `small` (default) or `tiny` (CI: a 3-step candidate and the switches at ours' 2 steps)."""
   variant = arg or "small"
   c = ml_collections.ConfigDict()
   c.variant = variant
@@ -39,7 +68,8 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     "steps_1200": {"train": {"steps": 1200}},
     # Measured beside the 1,200-step default, so compared with `steps_1200`.
     "steps_1200_offset_weight_1": {"train": {"steps": 1200}, "loss": {"offset_weight": 1.0}},
+    **SWITCHES,
   }
   if variant == "tiny":
-    c.candidates = {DEFAULT: {}, "steps_3": {"train": {"steps": 3}}}
+    c.candidates = {DEFAULT: {}, "steps_3": {"train": {"steps": 3}}, **SWITCHES}
   return c

@@ -5,6 +5,8 @@ from __future__ import annotations
 import flax.linen as nn
 import jax
 
+STARTS = ("random", "identity")
+
 from gair_jax.models import conv
 from gair_jax.models import convnext
 
@@ -26,17 +28,38 @@ class CDSC(nn.Module):
   Input ``(N, H, W, C_in)`` UAV BEV features; output
   ``(N, round(H * scale), round(W * scale), out_channels)``, the fusion's
   input space (rows = y, cols = x, same physical extent).
+
+  ``start = "random"`` is the paper's converter, every layer at flax's default
+  initialisation. ``start = "identity"`` adds the rescaled input back (a
+  residual) and starts ``proj_out`` at zero, so the untrained converter passes
+  the UAV encoder's map through unchanged (needs ``C_in == out_channels``).
   """
 
   dim: int
   num_blocks: int
   out_channels: int
   scale: float
+  start: str = "random"
 
   @nn.compact
   def __call__(self, x: jax.Array) -> jax.Array:
-    x = rescale(x, self.scale)
-    x = conv.Conv(self.dim, (1, 1), name="proj_in")(x)
+    if self.start not in STARTS:
+      raise ValueError(f"model config: cdsc.start is {self.start!r}; expected one of {STARTS}")
+    identity = self.start == "identity"
+    if identity and x.shape[-1] != self.out_channels:
+      raise ValueError(
+        f"model config: cdsc.start='identity' adds CDSC's {x.shape[-1]}-channel input to its output, which has "
+        f"{self.out_channels} channels; make uav_encoder.bev.filters[-1] equal veh_encoder.bev.filters[-1]"
+      )
+    skip = rescale(x, self.scale)
+    x = conv.Conv(self.dim, (1, 1), name="proj_in")(skip)
     for i in range(self.num_blocks):
       x = convnext.ConvNeXtBlock(name=f"block{i}")(x)
-    return conv.Conv(self.out_channels, (1, 1), name="proj_out")(x)
+    zeros = nn.initializers.zeros
+    proj_out = (
+      conv.Conv(self.out_channels, (1, 1), kernel_init=zeros, bias_init=zeros, name="proj_out")
+      if identity
+      else conv.Conv(self.out_channels, (1, 1), name="proj_out")
+    )
+    x = proj_out(x)
+    return skip + x if identity else x

@@ -126,7 +126,9 @@ class OpenCOODAir(nn.Module):
     flat = bev.reshape((b * u,) + bev.shape[2:])
     fusion_channels = cfg.veh_encoder.bev.filters[-1]
     if cfg.use_cdsc:
-      converted = cdsc.CDSC(cfg.cdsc.dim, cfg.cdsc.num_blocks, fusion_channels, uav_scale(cfg), name="cdsc")(flat)
+      converted = cdsc.CDSC(
+        cfg.cdsc.dim, cfg.cdsc.num_blocks, fusion_channels, uav_scale(cfg), cfg.cdsc.get("start", "random"), name="cdsc"
+      )(flat)
     else:  # the ablation without CDSC: the encoder's map itself, on the vehicle grid
       if flat.shape[-1] != fusion_channels:
         raise ValueError(

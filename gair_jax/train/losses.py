@@ -62,6 +62,33 @@ def z_align_loss(reg: Array, reg_targets: Array, labels: Array, anchors: Array) 
   return jnp.sum(abs_err * positives) / jnp.maximum(jnp.sum(positives), 1.0)
 
 
+TZ_DELTA_Z = ("predicted", "true")
+
+
+def calibration_delta_z(out: dict, batch: dict, loss_config: ml_collections.ConfigDict) -> Array:
+  """`(B,)` the Δz (m) that `calibrate_tz` subtracts: the ego UAV's height above its reference vehicle, 0 for a
+  vehicle ego (its labels are in its own frame). `loss.tz_delta_z` picks SOPT's prediction (`out['offset']`,
+  the paper's) or the true `uav_offset_gt`.
+  """
+  source = loss_config.get("tz_delta_z", "predicted")
+  if source not in TZ_DELTA_Z:
+    raise ValueError(f"config.loss.tz_delta_z is {source!r}; expected one of {TZ_DELTA_Z}")
+  delta_z = (out["offset"] if source == "predicted" else batch["uav_offset_gt"])[:, 0, 2]
+  return jnp.where(batch["ego_kind"] == agents.UAV, delta_z, 0.0)
+
+
+def sopt_delta_z(out: dict, batch: dict) -> dict[str, Array]:
+  """SOPT's mean predicted Δz (m) over the batch's UAVs, and the true one, for the training log; {} without SOPT."""
+  if "offset" not in out:
+    return {}
+  mask = batch["uav_mask"].astype(out["offset"].dtype)
+  count = jnp.maximum(mask.sum(), 1.0)
+  return {
+    "sopt_dz": (out["offset"][..., 2] * mask).sum() / count,
+    "sopt_dz_true": (batch["uav_offset_gt"][..., 2] * mask).sum() / count,
+  }
+
+
 def offset_loss(offset: Array, offset_gt: Array, uav_mask: Array, beta: float) -> Array:
   """`L_offset = SmoothL1(Δp, Δp_gt)`, mean over valid UAVs and the 3 axes.
 
@@ -157,9 +184,7 @@ def compute_losses(
   with_sopt = "offset" in out
   reg = out["reg"]
   if with_sopt:
-    ego_is_uav = batch["ego_kind"] == agents.UAV
-    delta_z = jnp.where(ego_is_uav, out["offset"][:, 0, 2], 0.0)
-    reg = calibrate_tz(reg, delta_z, anchors)
+    reg = calibrate_tz(reg, calibration_delta_z(out, batch, loss_config), anchors)
   det = head_losses.detection_terms({**out, "reg": reg}, targets, loss_config)
   terms = {
     "cls": loss_config.cls_weight * det["cls"],

@@ -3,8 +3,9 @@ r"""Stage 3: the deployable ground-air model from a stage-1 and a stage-2 run.
   python -m gair_jax.merge --stage1 runs/stage1 --stage2 runs/stage2 --out runs/merged
 
 The vehicle path (`veh_encoder`) and the fusion (`fusion`, `shrink`, `head`)
-come from stage 1, the UAV path (`uav_encoder`, and `cdsc` unless stage 2 ran
-with `model.use_cdsc = False`) from stage 2; SOPT (training only) is dropped. DIR3 gets a model-only orbax checkpoint and its
+come from stage 1 (those that stage 2 trained rather than froze, from stage 2),
+the UAV path (`uav_encoder`, and `cdsc` unless stage 2 ran with
+`model.use_cdsc = False`) from stage 2; SOPT (training only) is dropped. DIR3 gets a model-only orbax checkpoint and its
 config (`use_sopt = False`; data: vehicles as ego with `data.max_uavs` UAVs,
 the paper's V = 3, U = 2 by default), loaded with
 `gair_jax.checkpoint.load_model(DIR3)`; its forward fuses both agent kinds.
@@ -76,7 +77,11 @@ def merge(stage1_dir, stage2_dir, out_dir) -> dict:
   variables1, config1, _ = checkpoint.load_variables(stage1_dir)
   variables2, config2, step2 = checkpoint.load_variables(stage2_dir)
   part1 = _take(variables1, FROM_STAGE1, stage1_dir)
-  groups2 = stage2_groups(config2.model)
+  # Stage 1's groups that stage 2 trained too (a selection candidate trains `shrink` and `head`) come from stage 2.
+  retrained = tuple(
+    g for g in FROM_STAGE1 if g in variables2["params"] and g not in tuple(config2.train.get("frozen_modules", ()))
+  )
+  groups2 = stage2_groups(config2.model) + retrained
   part2 = _take(variables2, groups2, stage2_dir)
   variables = {c: {**part1.get(c, {}), **part2.get(c, {})} for c in ("params", "batch_stats")}
   config = merged_config(config1, config2, stage1_dir, stage2_dir)

@@ -118,7 +118,8 @@ class Compiled:
       )
       out, new_stats = mixed_precision.outputs_to_float32((out, updates["batch_stats"]))
       terms = losses.compute_losses(out, batch, model_config, loss_config)
-      return terms["total"], (terms, new_stats)
+      # SOPT's Δz rides along with the loss terms into the log (not into `total`).
+      return terms["total"], ({**terms, **losses.sopt_delta_z(out, batch)}, new_stats)
 
     self.loss_fn = loss_fn
     grad_fn = train_state.grad_of_trainable(loss_fn, self.frozen)
@@ -398,7 +399,8 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
           f"The last good checkpoint is step {manager.latest_step()} in {manager.directory}."
         )
       done = step + 1
-      if done % config.train.log_every == 0 or done == total_steps or stopping:
+      every_step = done <= config.train.get("log_every_step_until", 0)  # stage 2: SOPT's Δz while it learns
+      if every_step or done % config.train.log_every == 0 or done == total_steps or stopping:
         last_metrics = {k: float(v) for k, v in jax.device_get(metrics).items() if k != "finite"}
         last_metrics["lr"] = float(compiled.schedule(step))
         log.write(done, last_metrics)

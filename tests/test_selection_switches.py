@@ -1,0 +1,115 @@
+"""The selection candidates' switches (configs/experiments/selection.py): each changes what it names and nothing else.
+
+CDSC's start (`model.cdsc.start`), the t_z calibration's Δz (`loss.tz_delta_z`),
+SOPT's Δz in the training log, the merge of a stage 2 that trains `shrink` and
+`head`, and the vehicle-ego stage-2 samples. Nothing here trains.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from configs import stage1 as stage1_config_lib
+from configs import stage2 as stage2_config_lib
+from configs.common import base_config
+from configs.experiments import selection as selection_config
+from gair_jax import checkpoint
+from gair_jax import models
+from gair_jax.data import synthetic
+from gair_jax.models import cdsc
+from gair_jax.train import losses
+from gair_jax.train import merge
+
+
+def _cdsc_output(start: str, x):
+  module = cdsc.CDSC(dim=8, num_blocks=1, out_channels=x.shape[-1], scale=2.0, start=start)
+  variables = module.init(jax.random.key(0), x)
+  return module.apply(variables, x)
+
+
+def test_identity_cdsc_starts_as_the_rescale_and_random_does_not():
+  x = jax.random.normal(jax.random.key(1), (2, 4, 4, 6))
+  np.testing.assert_allclose(_cdsc_output("identity", x), cdsc.rescale(x, 2.0), atol=1e-6)
+  assert not np.allclose(_cdsc_output("random", x), cdsc.rescale(x, 2.0), atol=1e-3)
+
+
+def test_identity_cdsc_needs_equal_channels_and_a_known_start():
+  x = jnp.zeros((1, 4, 4, 6))
+  with pytest.raises(ValueError, match="cdsc.start='identity'"):
+    cdsc.CDSC(dim=8, num_blocks=1, out_channels=5, scale=1.0, start="identity").init(jax.random.key(0), x)
+  with pytest.raises(ValueError, match="cdsc.start"):
+    cdsc.CDSC(dim=8, num_blocks=1, out_channels=6, scale=1.0, start="zero").init(jax.random.key(0), x)
+
+
+def _offsets_batch():
+  out = {"offset": jnp.array([[[1.0, 2.0, 40.0]], [[0.0, 0.0, 30.0]]])}
+  batch = {
+    "ego_kind": jnp.array([1, 0]),  # a UAV ego, then a vehicle ego
+    "uav_offset_gt": jnp.array([[[3.0, 4.0, 48.15]], [[0.0, 0.0, 48.0]]]),
+    "uav_mask": jnp.array([[True], [False]]),
+  }
+  return out, batch
+
+
+def test_tz_delta_z_switch_picks_the_predicted_or_the_true_dz_for_uav_egos_only():
+  out, batch = _offsets_batch()
+  loss = base_config("tiny").loss
+  np.testing.assert_allclose(losses.calibration_delta_z(out, batch, loss), [40.0, 0.0])
+  loss.tz_delta_z = "true"
+  np.testing.assert_allclose(losses.calibration_delta_z(out, batch, loss), [48.15, 0.0])
+  loss.tz_delta_z = "oracle"
+  with pytest.raises(ValueError, match="tz_delta_z"):
+    losses.calibration_delta_z(out, batch, loss)
+
+
+def test_sopt_dz_is_logged_over_the_present_uavs():
+  out, batch = _offsets_batch()
+  logged = losses.sopt_delta_z(out, batch)
+  assert float(logged["sopt_dz"]) == pytest.approx(40.0) and float(logged["sopt_dz_true"]) == pytest.approx(48.15)
+  assert losses.sopt_delta_z({}, batch) == {}
+  assert stage2_config_lib.get_config("tiny").train.log_every_step_until == 300
+
+
+def _init_shapes(model, batch):
+  return jax.eval_shape(lambda b: model.init({"params": jax.random.key(0)}, b, train=False), batch)
+
+
+def _filled(shapes, value: float):
+  return jax.tree.map(lambda s: np.full(s.shape, value, s.dtype), shapes)
+
+
+def test_merge_takes_shrink_and_head_from_a_stage_2_that_trained_them(tmp_path):
+  config1 = stage1_config_lib.get_config("tiny")
+  batch1 = synthetic.synthetic_batch(base_config("tiny"), 1, num_vehicles=1, num_uavs=0)
+  checkpoint.save_variables(tmp_path / "s1", 4, _filled(_init_shapes(models.build_model(config1.model), batch1), 0.0), config1)
+  config2 = stage2_config_lib.get_config("tiny")
+  config2.train.frozen_modules = ("fusion",)  # the candidate `frozen_fusion_only`
+  uav_config = base_config("tiny")
+  uav_config.data.ego_kind = "uav"
+  batch2 = synthetic.synthetic_batch(uav_config, 1, num_vehicles=0, num_uavs=1)
+  checkpoint.save_variables(tmp_path / "s2", 2, _filled(_init_shapes(models.build_model(config2.model), batch2), 1.0), config2)
+  result = merge.merge(tmp_path / "s1", tmp_path / "s2", tmp_path / "merged")
+  assert {g: result["groups"][g] == str(tmp_path / "s2") for g in ("veh_encoder", "fusion", "shrink", "head")} == {
+    "veh_encoder": False,
+    "fusion": False,
+    "shrink": True,
+    "head": True,
+  }
+  _, variables, _ = checkpoint.load_model(tmp_path / "merged")
+  assert all(np.all(x == 1.0) for x in jax.tree.leaves(variables["params"]["head"]))
+  assert all(np.all(x == 0.0) for x in jax.tree.leaves(variables["params"]["fusion"]))
+
+
+def test_every_candidate_changes_only_its_own_fields():
+  config = selection_config.get_config("small")
+  candidates = config.candidates
+  assert candidates["vehicle_ego"]["data"] == {"ego_kind": "vehicle", "max_vehicles": 3, "max_uavs": 2}
+  assert "veh_encoder" in candidates["vehicle_ego"]["train"]["frozen_modules"]
+  assert candidates["cdsc_identity"] == {"model": {"cdsc": {"start": "identity"}}}
+  assert candidates["tz_true_dz"] == {"loss": {"tz_delta_z": "true"}}
+  assert candidates["frozen_fusion_only"] == {"train": {"frozen_modules": ("fusion",)}}
+  tiny = selection_config.get_config("tiny").candidates
+  assert {"vehicle_ego", "cdsc_identity", "tz_true_dz", "frozen_fusion_only"} <= set(tiny)
