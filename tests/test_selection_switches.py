@@ -19,6 +19,7 @@ from configs.experiments import selection as selection_config
 from gair_jax import checkpoint
 from gair_jax import models
 from gair_jax.data import synthetic
+from gair_jax.experiments import selection
 from gair_jax.models import cdsc
 from gair_jax.train import losses
 from gair_jax.train import merge
@@ -84,13 +85,17 @@ def _filled(shapes, value: float):
 def test_merge_takes_shrink_and_head_from_a_stage_2_that_trained_them(tmp_path):
   config1 = stage1_config_lib.get_config("tiny")
   batch1 = synthetic.synthetic_batch(base_config("tiny"), 1, num_vehicles=1, num_uavs=0)
-  checkpoint.save_variables(tmp_path / "s1", 4, _filled(_init_shapes(models.build_model(config1.model), batch1), 0.0), config1)
+  checkpoint.save_variables(
+    tmp_path / "s1", 4, _filled(_init_shapes(models.build_model(config1.model), batch1), 0.0), config1
+  )
   config2 = stage2_config_lib.get_config("tiny")
   config2.train.frozen_modules = ("fusion",)  # the candidate `frozen_fusion_only`
   uav_config = base_config("tiny")
   uav_config.data.ego_kind = "uav"
   batch2 = synthetic.synthetic_batch(uav_config, 1, num_vehicles=0, num_uavs=1)
-  checkpoint.save_variables(tmp_path / "s2", 2, _filled(_init_shapes(models.build_model(config2.model), batch2), 1.0), config2)
+  checkpoint.save_variables(
+    tmp_path / "s2", 2, _filled(_init_shapes(models.build_model(config2.model), batch2), 1.0), config2
+  )
   result = merge.merge(tmp_path / "s1", tmp_path / "s2", tmp_path / "merged")
   assert {g: result["groups"][g] == str(tmp_path / "s2") for g in ("veh_encoder", "fusion", "shrink", "head")} == {
     "veh_encoder": False,
@@ -103,13 +108,30 @@ def test_merge_takes_shrink_and_head_from_a_stage_2_that_trained_them(tmp_path):
   assert all(np.all(x == 0.0) for x in jax.tree.leaves(variables["params"]["fusion"]))
 
 
-def test_every_candidate_changes_only_its_own_fields():
-  config = selection_config.get_config("small")
-  candidates = config.candidates
-  assert candidates["vehicle_ego"]["data"] == {"ego_kind": "vehicle", "max_vehicles": 3, "max_uavs": 2}
-  assert "veh_encoder" in candidates["vehicle_ego"]["train"]["frozen_modules"]
-  assert candidates["cdsc_identity"] == {"model": {"cdsc": {"start": "identity"}}}
-  assert candidates["tz_true_dz"] == {"loss": {"tz_delta_z": "true"}}
-  assert candidates["frozen_fusion_only"] == {"train": {"frozen_modules": ("fusion",)}}
-  tiny = selection_config.get_config("tiny").candidates
-  assert {"vehicle_ego", "cdsc_identity", "tz_true_dz", "frozen_fusion_only"} <= set(tiny)
+def _leaves(config) -> dict:
+  return selection.flatten(config.to_dict())
+
+
+def test_every_switch_changes_only_its_own_fields_of_ours_stage_2(tmp_path):
+  study = selection.Selection(selection_config.get_config("small"), tmp_path)
+  ours = _leaves(study.stage2_config(selection_config.DEFAULT))
+  expected = {
+    "vehicle_ego": {
+      "data.ego_kind": ("uav", "vehicle"),
+      "data.max_vehicles": (0, 3),
+      "data.max_uavs": (1, 2),
+      "train.frozen_modules": (("fusion", "shrink", "head"), ("veh_encoder", "fusion", "shrink", "head")),
+    },
+    "cdsc_identity": {"model.cdsc.start": ("random", "identity")},
+    "tz_true_dz": {"loss.tz_delta_z": ("predicted", "true")},
+    "frozen_fusion_only": {"train.frozen_modules": (("fusion", "shrink", "head"), ("fusion",))},
+  }
+  for name, changes in expected.items():
+    theirs = _leaves(study.stage2_config(name))
+    diff = {k: (ours[k], theirs[k]) for k in ours if ours[k] != theirs[k]}
+    assert {k: tuple(map(_tuple, v)) for k, v in diff.items()} == changes, name
+  assert set(expected) <= set(selection_config.get_config("tiny").candidates)
+
+
+def _tuple(value):
+  return tuple(value) if isinstance(value, (list, tuple)) else value

@@ -51,6 +51,17 @@ def flatten(overrides, prefix: str = "") -> dict:
   return flat
 
 
+def early_sopt_dz(stage2_dir: pathlib.Path, until: int = 300) -> dict | None:
+  """SOPT's predicted and true Δz (m) at the last logged step up to `until` of a stage-2 run; None without SOPT."""
+  metrics = stage2_dir / "metrics.jsonl"
+  rows = [json.loads(line) for line in metrics.read_text().splitlines()] if metrics.exists() else []
+  rows = [r for r in rows if "sopt_dz" in r and r["step"] <= until]
+  if not rows:
+    return None
+  last = max(rows, key=lambda r: r["step"])
+  return {"step": last["step"], "predicted": last["sopt_dz"], "true": last["sopt_dz_true"]}
+
+
 def criterion(ap: dict) -> float:
   """The selection score of an evaluation's `ap` (fractions): the mean of `selection_config.CRITERION`'s APs."""
   return float(np.mean([ap[mode][t] for mode, t in selection_config.CRITERION]))
@@ -141,6 +152,7 @@ class Selection(study.Study):
           "gt_sha256": results.get("inputs_sha256", {}).get("gt_boxes"),
           "stage2_steps": summary["steps"],
           "stage2_seconds": seconds,
+          "sopt_dz": early_sopt_dz(dirs["stage2"]),
           "dirs": {k: str(v) for k, v in dirs.items()},
         }
       )
@@ -170,11 +182,12 @@ class Selection(study.Study):
         *tables.ap_cells(r["ap"], metrics),
         tables.percent(r["score"]),
         "?" if r["stage2_seconds"] is None else f"{r['stage2_seconds']:.0f}",
+        _dz_cell(r["sopt_dz"]),
       ]
       for r in rows
     ]
     columns = ["candidate", "changes", "stage-2 steps", *(tables.metric_label(m, t) for m, t in metrics), "score"]
-    lines += tables.table([*columns, "stage-2 s"], table_rows)
+    lines += tables.table([*columns, "stage-2 s", "SOPT Δz / true (m), step ≤ 300"], table_rows)
     verdict = (
       f"The validate split keeps the defaults: `{selection_config.DEFAULT}` scores highest."
       if best is default
@@ -184,6 +197,10 @@ class Selection(study.Study):
     lines += ["", verdict, "", "![score per candidate](selection.png)", ""]
     data = {"split": self.config.split, "criterion": selection_config.CRITERION, "best": best["name"], "rows": rows}
     return study.Report("\n".join(lines), data, bar_chart(rows, best["name"]))
+
+
+def _dz_cell(dz: dict | None) -> str:
+  return "no SOPT" if dz is None else f"{dz['predicted']:.1f} / {dz['true']:.1f} (step {dz['step']})"
 
 
 def bar_chart(rows: list[dict], best: str) -> Figure:

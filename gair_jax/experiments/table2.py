@@ -30,6 +30,7 @@ from matplotlib.figure import Figure
 from configs.experiments import table2 as table2_config
 from gair_jax import checkpoint
 from gair_jax import demo as demo_lib
+from gair_jax.data import sample as sample_lib
 from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.experiments import carry
 from gair_jax.experiments import figures
@@ -202,6 +203,30 @@ class Table2(study.Study):
         self.evaluate_baseline(name, combination)
     return timings.get(name)
 
+  def trainings(self, name: str) -> list[tuple[pathlib.Path, ml_collections.ConfigDict]]:
+    """``(workdir, config)`` of each training of method ``name``: ours' two stages, a baseline's one."""
+    if name == "opencood_air":
+      return [(self.ours.stage1_dir, self.config.ours.stage1), (self.ours.stage2_dir, self.config.ours.stage2)]
+    config = table2_config.baseline_config(self.config.variant, name, self.config.baseline_steps)
+    return [(self._baseline_dir(name) / "train", config)]
+
+  def training_columns(self, name: str) -> dict:
+    """Epochs, images seen per agent kind and seconds of method ``name``'s trainings, from their summary.json.
+
+    ``epochs``: each training's steps / steps per epoch (one pass over the training frames). ``images_seen``:
+    ``{'vehicle': n, 'uav': n}``, steps x batch x agent slots x cameras per agent summed over the trainings
+    (slots: an agent out of comm range still counts). ``summary_seconds``: the trainings' wall seconds.
+    """
+    epochs, images, seconds = [], {"vehicle": 0, "uav": 0}, 0.0
+    for workdir, config in self.trainings(name):
+      summary = json.loads((workdir / "summary.json").read_text())
+      epochs.append(round(summary["steps"] / summary["steps_per_epoch"], 2))
+      samples = summary["steps"] * config.data.batch_size
+      images["vehicle"] += samples * config.data.max_vehicles * sample_lib.VEHICLE_CAMERAS
+      images["uav"] += samples * config.data.max_uavs * sample_lib.UAV_CAMERAS
+      seconds += summary["wall_seconds"]
+    return {"epochs": epochs, "images_seen": images, "summary_seconds": round(seconds, 1)}
+
   def row(self, name: str, train_seconds: float | None) -> dict:
     """Method ``name``'s row from its checkpoint and evaluations: parameters, bytes sent, steps, seconds, AP."""
     ckpt = self.checkpoint_dir(name)
@@ -225,6 +250,7 @@ class Table2(study.Study):
       "bytes_sent_per_agent": results["v2v2u"].get("communication", {}).get("bytes_per_agent_float32"),
       "steps": steps,
       "train_seconds": train_seconds,
+      **self.training_columns(name),
       "ap": {c: results[c]["ap"] for c in results},
       "num_frames": results["v2v2u"]["num_frames"],
       "num_gt": results["v2v2u"]["num_gt"],
@@ -239,7 +265,8 @@ class Table2(study.Study):
     """table2.md (one row per recorded method, the paper's AP@0.7 and parameters beside ours) and its bar chart."""
     frames = {(r["num_frames"], r["num_gt"]) for r in rows}
     columns = (
-      ["method", "fusion", "params (M)", "fusion params (M)", "bytes / agent / frame", "steps", "train s"]
+      ["method", "fusion", "params (M)", "fusion params (M)", "bytes / agent / frame", "steps", "epochs"]
+      + ["images seen V / U (k)", "train s"]
       + [tables.metric_label(m, t) for m in ("bev", "3d") for t in THRESHOLDS]
       + ["3 V only: BEV / 3D AP@0.7", "paper BEV / 3D AP@0.7", "paper params (M)"]
     )
@@ -249,7 +276,9 @@ class Table2(study.Study):
       f"Config `{self.config_name}`; synthetic preset "
       f"`{self.config.ours.preset}`; test frames / GT boxes: {sorted(frames)} (the same for every method). "
       f"Baselines: one stage on {self._baseline_vehicles()} V + 2 U samples, UAVs as pseudo-vehicles; OpenCOOD-Air: "
-      "stage 1 + stage 2 + merge. AP in %, VOC all-point, global sort.",
+      "stage 1 + stage 2 + merge; every training the same epochs (passes over the training frames). Images seen: "
+      "steps x batch x agent slots x cameras, vehicle / UAV cameras; train s: the trainings' summaries. "
+      "AP in %, VOC all-point, global sort.",
       "",
       *tables.table(columns, [self._table_row(r) for r in rows]),
       "",
@@ -264,7 +293,11 @@ class Table2(study.Study):
     ap, theirs = r["ap"]["v2v2u"], paper.TABLE2[r["method"]]
     veh = r["ap"].get("vehicles")
     vehicles_only = f"{100 * veh['bev']['0.7']:.1f} / {100 * veh['3d']['0.7']:.1f}" if veh else "not run"
-    seconds = "?" if r["train_seconds"] is None else f"{r['train_seconds']:.0f}"
+    seconds = r.get("summary_seconds", r["train_seconds"])  # the trainings' summaries; older records: the timings
+    seconds = "?" if seconds is None else f"{seconds:.0f}"
+    images = r.get("images_seen")
+    images = f"{images['vehicle'] / 1e3:.1f} / {images['uav'] / 1e3:.1f}" if images else "?"
+    epochs = " + ".join(f"{e:g}" for e in r.get("epochs", [])) or "?"
     return [
       r["label"],
       r["fusion"],
@@ -272,6 +305,8 @@ class Table2(study.Study):
       f"{r['fusion_params'] / 1e6:.2f}",
       sent_bytes(r),
       str(r["steps"]),
+      epochs,
+      images,
       seconds,
       *tables.ap_cells(ap, [(m, t) for m in ("bev", "3d") for t in THRESHOLDS]),
       vehicles_only,
