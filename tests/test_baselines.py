@@ -149,11 +149,10 @@ def test_every_batch_norm_runs_once_per_forward(name):
   assert {p for p in twice if not (allowed and p.startswith(allowed))} == set(), sorted(twice)
 
 
-def test_baselines_train_at_heals_learning_rate_relative_to_ours():
-  """Same steps, batch and decays as ours' stage 1; the base rate is ours' times HEAL's ratio."""
+def test_baselines_train_on_ours_optimizer_and_schedule():
+  """Same steps, batch, rate and decays as ours' stage 1 (the paper's Adam 1e-3, x0.1 at 40 % / 80 %)."""
   ours = table2.stage1.get_config("small").train
   for name in table2.BASELINES:
-    train = table2.baseline_config("small", name, steps=3300).train
-    assert train.learning_rate == pytest.approx(ours.learning_rate * table2.LEARNING_RATE_SCALE.get(name, 1.0))
-    assert (train.steps, tuple(train.lr_decay_fractions)) == (3300, tuple(ours.lr_decay_fractions))
-  assert table2.baseline_config("small", "v2vnet", steps=3300).train.learning_rate == pytest.approx(1e-3)
+    train = table2.baseline_config("small", name, steps=1620).train
+    assert train.learning_rate == pytest.approx(ours.learning_rate) == pytest.approx(1e-3)
+    assert (train.steps, tuple(train.lr_decay_fractions)) == (1620, tuple(ours.lr_decay_fractions))

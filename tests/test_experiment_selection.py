@@ -30,10 +30,12 @@ def test_selection_tiny_scores_every_candidate_on_validate_and_resumes(tiny_tfds
   assert _stamps(workdir) == after_first  # a second run redoes nothing
   data = json.loads((workdir / "selection.json").read_text())
   rows = {r["name"]: r for r in data["rows"]}
-  assert list(rows) == [selection_config.DEFAULT, "steps_3"]
+  assert sorted(rows) == sorted([selection_config.DEFAULT, "steps_3", *selection_config.SWITCHES])
   assert rows[selection_config.DEFAULT]["stage2_steps"] == config.ours.stage2_steps
   assert rows["steps_3"]["stage2_steps"] == 3 and rows["steps_3"]["changes"] == {"train.steps": 3}
   assert not (workdir / "selection" / selection_config.DEFAULT / "stage2").exists()  # ours' stage 2 is the default
+  # SOPT's Δz is logged from step 1 (every step of the first 300): each candidate's table cell reads it.
+  assert all(r["sopt_dz"] and r["sopt_dz"]["step"] == r["stage2_steps"] for r in rows.values())
   for row in rows.values():
     results = json.loads((workdir / "selection" / row["name"] / "eval_validate" / "eval" / "results.json").read_text())
     assert results["split"] == "validate"

@@ -72,7 +72,7 @@ def test_table2_is_written_from_its_records_once_the_checkpoints_are_gone(tiny_t
   assert json.loads((workdir / "table2.json").read_text()) == before
   assert not (workdir / "merged").exists() and not (workdir / "baselines").exists()
   config.baseline_steps += 1
-  with pytest.raises(ValueError, match=r"table2/opencood_air\.json: .*config\.baseline_steps is 4 in the record"):
+  with pytest.raises(ValueError, match=r"table2/opencood_air\.json: .*config\.baseline_steps is 2 in the record"):
     table2.run(config, workdir)
 
 

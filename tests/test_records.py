@@ -52,7 +52,7 @@ def test_a_record_under_another_config_names_the_file_and_the_field(tmp_path):
   store = records.Records(tmp_path, "table2")
   store.put("v2vnet", records.recorded_config(config), {"ap": {}})
   config.baseline_steps += 1
-  with pytest.raises(ValueError, match=r"v2vnet\.json: .*config\.baseline_steps is 4 in the record, 5 now"):
+  with pytest.raises(ValueError, match=r"v2vnet\.json: .*config\.baseline_steps is 2 in the record, 3 now"):
     store.get("v2vnet", records.recorded_config(config))
   store.path("cobevt").write_text("{not json")
   with pytest.raises(ValueError, match=r"cobevt\.json: not a table2 record"):

@@ -48,11 +48,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   c.cells = CELLS
   # Stage-2 steps of every cell; 0 = ours' (`ours.stage2_steps`), and then OURS is ours' own stage 2,
   # never trained here. Any other length trains OURS too, in WORKDIR/ablation/cdsc1_sopt1.
+  # Every variant: ours' stage-2 length (the recipe's epochs, docs/recipe.md), so the CDSC + SOPT cell is ours'
+  # own stage 2 and every cell has its budget (the records of the 1,200-step Table V are the old recipe's).
   c.stage2_steps = 0
-  if variant == "small":
-    # Table V was run at 1,200 steps, the main job's stage-2 length until the validate-split selection
-    # (`configs/experiments/selection.py`) chose 1,600; its four cells keep that equal budget.
-    c.stage2_steps = 1200
   # The figure (WORKDIR/ablation_features.png): for the first `num_frames` test frames with UAV
   # slot `uav_slot` in range, the ego vehicle's BEV map, that UAV's encoder map (before CDSC) and
   # CDSC's output (ours' merged model), and the UAV map the fusion gets in cell `cdsc_off_cell`

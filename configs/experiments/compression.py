@@ -40,8 +40,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   # Training of each compressor (ratio > 1): the same steps, batch and schedule for every ratio.
   # `small`: 500 steps (about 11 min per ratio on this 2-core CPU; docs/experiments/compression.md).
   c.steps = 500
-  c.learning_rate = 2e-3  # Adam, as stage 2 of `small`
-  c.lr_decay_fractions = (0.7, 0.9)  # x0.1 at 70 % and 90 % of the steps
+  # Adam and its decays as ours' stage 2 (the paper's recipe: 1e-3, x0.1 at 40 % and 80 % of the steps).
+  c.learning_rate = c.ours.stage2.train.learning_rate
+  c.lr_decay_fractions = tuple(c.ours.stage2.train.lr_decay_fractions)
   c.batch_size = c.ours.stage1.data.batch_size
   # Agents of the training samples (vehicles, UAVs; the ego is the first vehicle), as in evaluation.
   c.train_agents = tuple(c.ours.vehicles_and_uavs)
