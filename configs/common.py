@@ -72,6 +72,9 @@ def base_config(variant: str = "full") -> ml_collections.ConfigDict:
   # Training samples every vehicle (or UAV, stage 2) of a frame as ego; False, and
   # always in evaluation: only the frame's default ego (`gair_jax.agents.default_ego`).
   c.data.all_egos_train = True
+  # Training samples only from egos with at least (vehicles, UAVs) within comm_range, the ego counted in its
+  # kind (`pipeline.require_agents`); () = every ego. The `vehicle_ego` selection candidate: (1, 1).
+  c.data.train_require_agents = ()
   # z range (m) of labels in a UAV's own frame (x, y come from lidar_range).
   c.data.uav_label_z_range = (-60.0, 10.0)
   # grain: threads preparing samples, and batches prepared ahead.

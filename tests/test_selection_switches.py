@@ -120,6 +120,7 @@ def test_every_switch_changes_only_its_own_fields_of_ours_stage_2(tmp_path):
       "data.ego_kind": ("uav", "vehicle"),
       "data.max_vehicles": (0, 3),
       "data.max_uavs": (1, 2),
+      "data.train_require_agents": ((), (1, 1)),
       "train.frozen_modules": (("fusion", "shrink", "head"), ("veh_encoder", "fusion", "shrink", "head")),
     },
     "cdsc_identity": {"model.cdsc.start": ("random", "identity")},

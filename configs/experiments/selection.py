@@ -35,11 +35,12 @@ BUDGET = "ours' stage-2 steps, batch and schedule"
 
 # Issue 30 §4: one config switch each, every one from ours' stage 1 (the same checkpoint).
 SWITCHES = {
-  # Vehicle-ego samples with the team (3 V + up to 2 U) instead of UAV-as-ego ones: the UAV maps are warped
-  # into the ego vehicle's frame and fused with the frozen vehicle path; labels in the vehicle frame (no t_z
-  # calibration there: `losses.calibration_delta_z` is 0 for a vehicle ego).
+  # Vehicle-ego samples with the team (3 V + 1-2 U; egos without a UAV in range are left out) instead of
+  # UAV-as-ego ones: the UAV maps are warped into the ego vehicle's frame and fused with the frozen vehicle
+  # path; labels in the vehicle frame (no t_z calibration there: `losses.calibration_delta_z` is 0 for a
+  # vehicle ego).
   "vehicle_ego": {
-    "data": {"ego_kind": "vehicle", "max_vehicles": 3, "max_uavs": 2},
+    "data": {"ego_kind": "vehicle", "max_vehicles": 3, "max_uavs": 2, "train_require_agents": (1, 1)},
     "train": {"frozen_modules": ("veh_encoder", "fusion", "shrink", "head")},
   },
   # CDSC as a residual whose output projection starts at zero (the identity) instead of a random start.

@@ -212,6 +212,9 @@ def training_dataset(config: ml_collections.ConfigDict, start_step: int = 0):
     raise ValueError(f"config.data.source is {config.data.source!r}; expected 'tfds' or 'synthetic'")
   source = data_lib.open_split(config.data.data_dir, "train")
   index = data_lib.pipeline.build_index(source, config.data.ego_kind, config.data.all_egos_train)
+  required = tuple(config.data.get("train_require_agents", ()))
+  if required:  # sample composition: only egos with at least (vehicles, UAVs) in comm range
+    index = data_lib.pipeline.require_agents(source, index, config.data.comm_range, *required)
   num_samples = len(index)
   if num_samples == 0:
     raise ValueError(
