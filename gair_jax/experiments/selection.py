@@ -170,7 +170,8 @@ class Selection(study.Study):
       f"Config `{self.config_name}`; synthetic preset `{self.config.ours.preset}`. "
       f"Every candidate: ours' stage 2 from ours' stage 1 with the changes listed, merged, evaluated with 3 V + 2 U "
       f"on the `{self.config.split}` split ({rows[0]['num_frames']} frames, {rows[0]['num_gt']} GT boxes, the same for "
-      f"every candidate). Score = mean of {crit} (fixed before any run). The test split is not read. AP in %.",
+      f"every candidate). Score = mean of {crit} (fixed before any run); budget of every switch: "
+      f"{selection_config.BUDGET}. The test split is not read. AP in %.",
       "",
     ]
     metrics = [(m, t) for m in ("bev", "3d") for t in THRESHOLDS]
