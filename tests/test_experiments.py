@@ -32,7 +32,10 @@ def test_table2_tiny_runs_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
   text = markdown.read_text()
   for row in rows:
     assert row["params"] > row["fusion_params"] > 0
-    assert row["steps"] == config.baseline_steps
+    # The same epochs for every training: ours' two stages and each baseline's one.
+    trainings = 2 if row["method"] == "opencood_air" else 1
+    assert row["steps"] == trainings * config.baseline_steps and len(row["epochs"]) == trainings
+    assert row["images_seen"]["uav"] > 0 and row["summary_seconds"] > 0
     # A row's AP is its evaluation's, printed in % in the method's line of the table.
     results = json.loads((study.eval_dir(row["method"], "v2v2u") / "eval" / "results.json").read_text())
     assert row["ap"]["v2v2u"] == results["ap"]

@@ -266,7 +266,7 @@ class Table2(study.Study):
     frames = {(r["num_frames"], r["num_gt"]) for r in rows}
     columns = (
       ["method", "fusion", "params (M)", "fusion params (M)", "bytes / agent / frame", "steps", "epochs"]
-      + ["images seen V / U (k)", "train s"]
+      + ["images seen V / U", "train s"]
       + [tables.metric_label(m, t) for m in ("bev", "3d") for t in THRESHOLDS]
       + ["3 V only: BEV / 3D AP@0.7", "paper BEV / 3D AP@0.7", "paper params (M)"]
     )
@@ -296,7 +296,7 @@ class Table2(study.Study):
     seconds = r.get("summary_seconds", r["train_seconds"])  # the trainings' summaries; older records: the timings
     seconds = "?" if seconds is None else f"{seconds:.0f}"
     images = r.get("images_seen")
-    images = f"{images['vehicle'] / 1e3:.1f} / {images['uav'] / 1e3:.1f}" if images else "?"
+    images = f"{images['vehicle']:,} / {images['uav']:,}" if images else "?"
     epochs = " + ".join(f"{e:g}" for e in r.get("epochs", [])) or "?"
     return [
       r["label"],
