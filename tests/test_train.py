@@ -360,7 +360,7 @@ def test_data_parallel_step_matches_single_device_gradients_and_params(device_ru
 def test_lr_decay_fractions_place_the_decays_at_fractions_of_the_run():
   config = stage1_config_lib.get_config("tiny").train
   config.learning_rate, config.lr_decay_factor, config.steps = 1e-3, 0.1, 200
-  config.lr_decay_epochs = (1,)
+  config.lr_decay_fractions, config.lr_decay_epochs = (), (1,)  # the configs' default is the fractions
   assert train_state.lr_decay_steps(config, steps_per_epoch=50) == [50]
   config.lr_decay_fractions = (0.7, 0.9)
   assert train_state.lr_decay_steps(config, steps_per_epoch=50) == [140, 180]
