@@ -100,9 +100,13 @@ def _bits(x) -> bytes:
 
 @pytest.fixture(scope="module")
 def stage1_run(tiny_tfds, tmp_path_factory):
-  """An uninterrupted stage-1 run of STAGE1_STEPS steps (checkpoints every 2)."""
+  """An uninterrupted stage-1 run of STAGE1_STEPS steps (checkpoints every 2), its decays by epoch (none so soon).
+
+  Decays at fractions of the run (the configs' default) would sit elsewhere in a shorter run, which the
+  resume test uses as a "killed" run of the same schedule.
+  """
   workdir = tmp_path_factory.mktemp("stage1")
-  config = _tiny(stage1_config_lib, tiny_tfds, steps=STAGE1_STEPS, checkpoint_every=2)
+  config = _tiny(stage1_config_lib, tiny_tfds, steps=STAGE1_STEPS, checkpoint_every=2, lr_decay_fractions=())
   return config, workdir, train.train(config, workdir)
 
 
@@ -172,7 +176,9 @@ def test_stage1_writes_logs_checkpoints_and_summary(stage1_run):
 @pytest.mark.slow
 def test_resumed_run_matches_uninterrupted_run(stage1_run, tmp_path):
   config, full_dir, _ = stage1_run
-  half = _tiny(stage1_config_lib, config.data.data_dir, steps=STAGE1_STEPS // 2, checkpoint_every=2)
+  half = _tiny(
+    stage1_config_lib, config.data.data_dir, steps=STAGE1_STEPS // 2, checkpoint_every=2, lr_decay_fractions=()
+  )
   train.train(half, tmp_path)  # the "killed" run: its process state is gone after this
   resumed = train.train(config, tmp_path)
   assert resumed["steps"] == STAGE1_STEPS
