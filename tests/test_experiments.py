@@ -40,7 +40,10 @@ def test_table2_tiny_runs_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
   heal_set = matches.load_matches(study.eval_dir("heal", "v2v2u"))
   for row in rows:
     assert row["params"] > row["fusion_params"] > 0
-    assert row["steps"] == config.baseline_steps
+    # The same epochs for every training: ours' two stages and each baseline's one.
+    trainings = 2 if row["method"] == "opencood_air" else 1
+    assert row["steps"] == trainings * config.baseline_steps and len(row["epochs"]) == trainings
+    assert row["images_seen"]["uav"] > 0 and row["summary_seconds"] > 0
     assert row["dataset"] == records.dataset_identity(tiny_tfds) and "matches" not in row
     # A row's AP and intervals are its evaluation's (the intervals recomputed from the recorded match set on the
     # same resamples), printed in % in the method's line of the AP table.
@@ -119,7 +122,7 @@ def test_table2_is_written_from_its_records_once_the_checkpoints_are_gone(tiny_t
     table2.run(config, workdir)
   assert not (workdir / "baselines").exists()  # refused before HEAL trained again
   config.baseline_steps += 1
-  with pytest.raises(ValueError, match=r"table2/opencood_air\.json: .*config\.baseline_steps is 4 in the record"):
+  with pytest.raises(ValueError, match=r"table2/opencood_air\.json: .*config\.baseline_steps is 2 in the record"):
     table2.run(config, workdir)
 
 
