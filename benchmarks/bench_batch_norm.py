@@ -25,11 +25,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import layer_calls
 from configs import stage1
 from configs import stage2
 from configs.experiments import table2
 from gair_jax.models import batch_norm
+import layer_calls
 
 
 def batch_norm_calls(config) -> collections.Counter:

@@ -26,7 +26,9 @@ import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
-from data_prep import build, reader, synth  # pylint: disable=g-import-not-at-top,wrong-import-position
+from data_prep import build
+from data_prep import reader
+from data_prep import synth
 
 OPV2V_TRAIN_FRAMES = 6764
 OPV2V_AGENTS_PER_FRAME = 3.0  # assumed mean

@@ -21,10 +21,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import layer_calls
 from configs import stage1
 from configs import stage2
 from gair_jax.models import conv
+import layer_calls
 
 
 def conv_calls(config) -> collections.Counter:

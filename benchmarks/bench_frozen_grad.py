@@ -28,12 +28,13 @@ def main() -> None:
   parser.add_argument("--ratio", type=int, default=4)
   args = parser.parse_args()
 
-  import jax  # pylint: disable=g-import-not-at-top
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
-  from configs import stage1  # pylint: disable=g-import-not-at-top
-  from gair_jax.data import synthetic  # pylint: disable=g-import-not-at-top
-  from gair_jax.train import train  # pylint: disable=g-import-not-at-top
-  from gair_jax.train import train_state  # pylint: disable=g-import-not-at-top
+  import jax
+  import jax.numpy as jnp
+
+  from configs import stage1
+  from gair_jax.data import synthetic
+  from gair_jax.train import train
+  from gair_jax.train import train_state
 
   config = stage1.get_config(args.variant)
   config.data.max_vehicles, config.data.max_uavs = 3, 2
@@ -55,7 +56,7 @@ def main() -> None:
   state = jax.tree.map(jnp.copy, {**variables, "opt_state": compiled.opt_init(params), "step": step0})
   step_exe = compiled.step.lower(state, batch).compile()
   times = {name: [] for name in (*executables, "train_step")}
-  for name, exe in executables.items():  # warm-up
+  for exe in executables.values():  # warm-up
     jax.block_until_ready(exe(params, stats, batch, step0))
   state, _ = step_exe(state, batch)
   for _ in range(args.repeats):  # interleaved, so load on the machine hits both alike

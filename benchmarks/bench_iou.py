@@ -92,12 +92,12 @@ def main():
   for mode, layout, fn, boxes_a, boxes_b in cases:
     device_a, device_b = jax.device_put(boxes_a), jax.device_put(boxes_b)
     jax.block_until_ready(fn(device_a, device_b))  # compile and warm up
-    jnp_time, jnp_result = best_time(lambda: fn(device_a, device_b), args.repeats)
+    jnp_time, jnp_result = best_time(lambda fn=fn, a=device_a, b=device_b: fn(a, b), args.repeats)
     if layout == "pairwise":
       ref_a, ref_b = boxes_a[:, None, :], boxes_b[None, :, :]
     else:
       ref_a, ref_b = boxes_a, boxes_b
-    shapely_time, shapely_result = best_time(lambda: shapely_iou(ref_a, ref_b, mode), args.repeats)
+    shapely_time, shapely_result = best_time(lambda a=ref_a, b=ref_b, m=mode: shapely_iou(a, b, m), args.repeats)
     num_pairs = int(np.prod(shapely_result.shape))
     diff = float(np.max(np.abs(np.asarray(jnp_result, np.float64) - shapely_result)))
     row = (

@@ -20,9 +20,11 @@ import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
-from configs.common import base_config  # pylint: disable=g-import-not-at-top,wrong-import-position
-from data_prep import build, synth
-from gair_jax.data import iterate, make_dataset
+from configs.common import base_config
+from data_prep import build
+from data_prep import synth
+from gair_jax.data import iterate
+from gair_jax.data import make_dataset
 
 # Generator overrides that keep each size to a handful of training frames.
 SCENE_OVERRIDES = dict(train_scenarios=1, validate_scenarios=1, test_scenarios=1, timestamps=4)

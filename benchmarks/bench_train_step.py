@@ -75,7 +75,7 @@ PEAK_FLOPS = (
 
 
 def _time(fn, repeats: int) -> list[float]:
-  import jax  # pylint: disable=g-import-not-at-top
+  import jax
 
   times = []
   for _ in range(repeats):
@@ -110,7 +110,7 @@ def conv_implementation(name: str | None):
   """`gair_jax.models.conv.implementation(name)`, or no context when `name` is None."""
   if name is None:
     return contextlib.nullcontext()
-  from gair_jax.models import conv  # pylint: disable=g-import-not-at-top
+  from gair_jax.models import conv
 
   return conv.implementation(name)
 
@@ -154,11 +154,12 @@ def run_one(
   peak_flops: float | None,
 ) -> dict:
   """Measures one variant in this process; returns the figures."""
-  import jax  # pylint: disable=g-import-not-at-top
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
-  from configs import stage1  # pylint: disable=g-import-not-at-top
-  from gair_jax.data import synthetic  # pylint: disable=g-import-not-at-top
-  from gair_jax.train import train  # pylint: disable=g-import-not-at-top
+  import jax
+  import jax.numpy as jnp
+
+  from configs import stage1
+  from gair_jax.data import synthetic
+  from gair_jax.train import train
 
   config = stage1.get_config(variant)
   config.train.xla_optimizations = True  # the step as trainings run it (`tiny` turns the passes off for CI)
@@ -248,7 +249,7 @@ def twin_inputs(num_agents: int, hw: int, seed: int = 0):
   `gair_jax.models.warp.normalized_affine` of that pose on a square
   `TWIN_EXTENT` grid.
   """
-  import numpy as np  # pylint: disable=g-import-not-at-top
+  import numpy as np
 
   rng = np.random.default_rng(seed)
   features = rng.normal(size=(TWIN_BATCH, num_agents, TWIN_CHANNELS, hw, hw)).astype(np.float32)
@@ -265,7 +266,7 @@ def twin_inputs(num_agents: int, hw: int, seed: int = 0):
 
 def twin_pyramid_config() -> dict:
   """HEAL's Pyramid Fusion config: `model.fusion` of configs/model.py's full variant, without its name."""
-  from configs import model as model_configs  # pylint: disable=g-import-not-at-top
+  from configs import model as model_configs
 
   config = model_configs.model_config("full").fusion.to_dict()
   del config["name"]
@@ -274,12 +275,13 @@ def twin_pyramid_config() -> dict:
 
 def run_twin_jax(num_agents: int, hw: int, steps: int, conv_impl: str | None) -> dict:
   """Times PyramidFusion's train step (Adam 1e-3) and forward in this process; returns the figures."""
-  import jax  # pylint: disable=g-import-not-at-top
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
-  import ml_collections  # pylint: disable=g-import-not-at-top
-  import numpy as np  # pylint: disable=g-import-not-at-top
-  import optax  # pylint: disable=g-import-not-at-top
-  from gair_jax.models.fusion import pyramid  # pylint: disable=g-import-not-at-top
+  import jax
+  import jax.numpy as jnp
+  import ml_collections
+  import numpy as np
+  import optax
+
+  from gair_jax.models.fusion import pyramid
 
   features, agent_mask, theta = twin_inputs(num_agents, hw)
   # Pyramid Fusion reads row 0 of the pairwise matrices (every agent into the ego's frame).
@@ -384,7 +386,7 @@ def twin(args, conv_impls) -> int:
   # XLA:CPU sizes its thread pool by it).
   os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:TWIN_THREADS])
   sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-  import pyramid_twin_torch  # pylint: disable=g-import-not-at-top
+  import pyramid_twin_torch
 
   pyramid = twin_pyramid_config()
   torch_params = pyramid_twin_torch.parameter_count(pyramid_twin_torch.PyramidFusion(TWIN_CHANNELS, **pyramid))

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 import time
-from typing import Callable
 
 import flax.linen as nn
 import jax

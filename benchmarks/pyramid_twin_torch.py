@@ -22,8 +22,8 @@ import time
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import nn
+import torch.nn.functional as F
 
 
 class ResNeXtBottleneck(nn.Module):

@@ -19,7 +19,8 @@ import ml_collections
 
 from configs import common
 from configs import eval as eval_config
-from configs import stage1, stage2
+from configs import stage1
+from configs import stage2
 
 
 def get_config(arg: str | None = None) -> ml_collections.ConfigDict:

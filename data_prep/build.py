@@ -26,17 +26,18 @@ finished build, use a fresh `--data_dir`.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 import hashlib
 import json
 import os
 import pathlib
 import sys
-from typing import Any, Sequence
+from typing import Any
 
-import tensorflow_datasets as tfds
 from absl import app
 from absl import flags
 from absl import logging
+import tensorflow_datasets as tfds
 
 from data_prep import reader
 from data_prep.opv2v_air import Opv2vAir

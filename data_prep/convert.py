@@ -91,7 +91,7 @@ def load_pickle(path) -> dict:
 
 
 def _numbers(value, shape: tuple[int, ...], path, field: str) -> np.ndarray:
-  return reader._numbers(value, shape, path, field)  # pylint: disable=protected-access
+  return reader._numbers(value, shape, path, field)
 
 
 def _pose(value, path, field: str) -> list[float]:
@@ -99,7 +99,7 @@ def _pose(value, path, field: str) -> list[float]:
 
 
 def _get(data: dict, key: str, path, parent: str = "") -> Any:
-  return reader._field(data, key, path, parent)  # pylint: disable=protected-access
+  return reader._field(data, key, path, parent)
 
 
 def _add_poses(relative: list[float], base: list[float]) -> list[float]:

@@ -14,13 +14,14 @@ stderr (exit status 1) and the rest still printed.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 import json
 import sys
-from typing import Any, Sequence
+from typing import Any
 
-import numpy as np
 from absl import app
 from absl import flags
+import numpy as np
 
 from data_prep import reader
 from gair_jax import agents

@@ -39,8 +39,8 @@ import dataclasses
 import pathlib
 import re
 import struct
-import zlib
 from typing import Any
+import zlib
 
 import numpy as np
 import PIL.Image

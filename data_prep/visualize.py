@@ -19,11 +19,11 @@ from __future__ import annotations
 import pathlib
 import sys
 
-import numpy as np
 from absl import app
 from absl import flags
 from matplotlib import patches
 from matplotlib.figure import Figure
+import numpy as np
 
 from data_prep import reader
 from gair_jax import agents

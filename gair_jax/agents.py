@@ -22,7 +22,7 @@ agent; here the first agent of the wanted kind in that order.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

@@ -23,6 +23,7 @@ refused instead of reused. The other steps run in this process.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 import json
 import os
 import pathlib
@@ -30,7 +31,6 @@ import platform
 import subprocess
 import sys
 import time
-from typing import Callable
 
 from absl import app
 from absl import flags

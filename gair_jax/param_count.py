@@ -11,11 +11,11 @@ the variant's image sizes.
 
 from __future__ import annotations
 
-import jax
-import numpy as np
 from absl import app
 from absl import flags
 from absl import logging
+import jax
+import numpy as np
 
 from configs import common
 from configs.experiments import table2

@@ -11,9 +11,9 @@ pieces that scene is drawn with are `gair_jax.evaluate.plots`.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 import subprocess
 import sys
-from typing import Sequence
 
 
 def main(argv: Sequence[str]) -> int:

@@ -28,9 +28,9 @@ import signal
 import sys
 import time
 
-import jax
 from absl import flags
 from absl import logging
+import jax
 from jax.experimental import multihost_utils
 
 from configs import eval as eval_config_lib
@@ -157,7 +157,7 @@ def main_pair() -> None:
     if PROCESS_ID == 1 and call == 3:
       result["died_at"] = time.time()
       save_result()
-      os._exit(1)  # pylint: disable=protected-access
+      os._exit(1)
 
   global batch_hook
   batch_hook, _calls[0] = die_in_step_2, 0

@@ -19,10 +19,9 @@ from __future__ import annotations
 import pathlib
 
 import numpy as np
+import opv2v_handmade as hm
 import PIL.Image
 import yaml
-
-import opv2v_handmade as hm
 
 CULVERCITY = "test_culvercity"
 RSU_ID = 700
@@ -38,12 +37,12 @@ EGO_BOXES = {i: np.array(hm.BOXES_WORLD[i]) - np.array([0, 0, 1.8, 0, 0, 0, 0]) 
 
 
 def _dump(path: pathlib.Path, data: dict) -> None:
-  path.write_text(yaml.dump(data, Dumper=hm._NoAliasDumper))  # pylint: disable=protected-access
+  path.write_text(yaml.dump(data, Dumper=hm._NoAliasDumper))
 
 
 def _visibility_512(agent_id: int) -> PIL.Image.Image:
   """`opv2v_handmade`'s 256 x 256 map drawn at 512 x 512: each pixel a 2 x 2 block."""
-  small = np.asarray(hm._visibility_png(agent_id))  # pylint: disable=protected-access
+  small = np.asarray(hm._visibility_png(agent_id))
   return PIL.Image.fromarray(np.kron(small, np.ones((2, 2), np.uint8)))
 
 
@@ -133,9 +132,9 @@ def _airv2x_object(obj_id: int) -> dict:
 
 def write_airv2x_source(src) -> pathlib.Path:
   """Writes `src/<SCENARIO>/timestamp_<t>/{objects.pkl, agent_<id>/...}`; returns the sequence folder."""
-  import pickle  # pylint: disable=g-import-not-at-top
+  import pickle
 
-  from data_prep import convert  # pylint: disable=g-import-not-at-top
+  from data_prep import convert
 
   sequence = pathlib.Path(src) / hm.SCENARIO
   for ts in hm.TIMESTAMPS:

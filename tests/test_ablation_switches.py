@@ -19,13 +19,13 @@ from configs import stage2 as stage2_config_lib
 from configs.common import base_config
 from gair_jax import checkpoint
 from gair_jax import models
+from gair_jax import xla_options
 from gair_jax.data import synthetic
 from gair_jax.models import cdsc
 from gair_jax.models import opencood_air
 from gair_jax.train import losses
 from gair_jax.train import merge
 from gair_jax.train import train
-from gair_jax import xla_options
 
 SWITCHES = list(itertools.product((False, True), repeat=2))  # (use_cdsc, use_sopt)
 SWITCH_IDS = [f"cdsc{int(c)}_sopt{int(s)}" for c, s in SWITCHES]

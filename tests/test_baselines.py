@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import collections
 
+from flax import traverse_util
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
 import pytest
-from flax import traverse_util
 
 from configs.experiments import table2
 from gair_jax import models

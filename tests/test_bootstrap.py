@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gair_jax.evaluate import bootstrap, matches, metrics
+from gair_jax.evaluate import bootstrap
+from gair_jax.evaluate import matches
+from gair_jax.evaluate import metrics
 
 
 def _box(x=0.0, y=0.0, z=0.0, l=4.0, w=2.0, h=2.0, yaw=0.0):

@@ -10,10 +10,11 @@ import sys
 import textwrap
 
 import numpy as np
+import opv2v_handmade as hm
 import pytest
 
-import opv2v_handmade as hm
-from data_prep import build, reader
+from data_prep import build
+from data_prep import reader
 from data_prep.opv2v_air import builder as opv2v_air_builder
 
 REPO = pathlib.Path(__file__).resolve().parents[1]

@@ -7,24 +7,24 @@ one forward that compiles once with XLA's backend optimisations off.
 
 from __future__ import annotations
 
+from flax import traverse_util
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from flax import traverse_util
 
 from configs import common
 from configs import stage1 as stage1_config_lib
 from gair_jax import agents
 from gair_jax import checkpoint
 from gair_jax import models
+from gair_jax import xla_options
 from gair_jax.data import synthetic
 from gair_jax.models import compressor
 from gair_jax.train import losses
 from gair_jax.train import train
 from gair_jax.train import train_state
 from gair_jax.train import warm_start
-from gair_jax import xla_options
 
 FAST_COMPILE = xla_options.RUN_ONCE_COMPILER_OPTIONS
 MERGED_GROUPS = ("veh_encoder", "uav_encoder", "cdsc", "fusion", "shrink", "head")

@@ -4,19 +4,19 @@ from __future__ import annotations
 
 import flax.linen as nn
 import jax
+from jax import lax
 import jax.extend
 import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
-from jax import lax
 
 from configs import stage2
 from gair_jax import models
+from gair_jax import xla_options
 from gair_jax.data import synthetic
 from gair_jax.models import conv
 from gair_jax.train import losses
-from gair_jax import xla_options
 
 # XLA's backend optimisations off: compiles ~3x faster; these tests check values, not speed.
 FAST_COMPILE = xla_options.RUN_ONCE_COMPILER_OPTIONS

@@ -8,7 +8,11 @@ import pytest
 from configs.common import base_config
 from gair_jax import agents
 from gair_jax import geometry
-from gair_jax.data import augment, dataset_from_source, iterate, make_dataset, synthetic
+from gair_jax.data import augment
+from gair_jax.data import dataset_from_source
+from gair_jax.data import iterate
+from gair_jax.data import make_dataset
+from gair_jax.data import synthetic
 from gair_jax.data.frame import parse_example
 
 RAW_HW = (60, 80)
@@ -63,7 +67,7 @@ def make_example(agent_ids=(10, 11, 12, 20, 21), shift=(0.0, 0.0), name="2021_08
   ego_to_world = geometry.pose_to_matrix(EGO_POSE + offset)
   box_ids = [i for i in OBJECTS] + [i for i in agent_ids if kinds[list(agent_ids).index(i)] == 0]
   boxes, visible = [], []
-  for obj, (centre, seen_by) in OBJECTS.items():
+  for centre, seen_by in OBJECTS.values():
     world = geometry.transform_boxes(ego_to_world, [[*centre, 4.0, 2.0, 1.5, 0.1]])[0]
     boxes.append(world)
     visible.append([i in seen_by for i in agent_ids])

@@ -140,8 +140,9 @@ def tiny_checkpoint(tmp_path_factory):
   ``jax.eval_shape``, no compile), params drawn from N(0, 0.05^2), BatchNorm
   statistics (0, 1). No dataset is needed.
   """
-  import jax
   from flax import traverse_util
+  import jax
+
   from gair_jax import checkpoint
   from gair_jax import models
   from gair_jax.data import synthetic
@@ -168,9 +169,14 @@ def tiny_checkpoint(tmp_path_factory):
 @pytest.mark.slow
 def test_evaluate_end_to_end(tiny_checkpoint, tiny_tfds, tmp_path):
   import json
+
   import PIL.Image
-  from gair_jax.evaluate import bootstrap, evaluate, matches, predictions
+
   from gair_jax.data import pipeline
+  from gair_jax.evaluate import bootstrap
+  from gair_jax.evaluate import evaluate
+  from gair_jax.evaluate import matches
+  from gair_jax.evaluate import predictions
 
   config = _eval_config(tiny_tfds)
   config.eval.checkpoint_dir = str(tiny_checkpoint)

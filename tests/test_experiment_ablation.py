@@ -13,7 +13,8 @@ import pytest
 from configs.experiments import ablation as ablation_config
 from gair_jax import checkpoint
 from gair_jax.evaluate import matches
-from gair_jax.experiments import ablation, stage2_runs
+from gair_jax.experiments import ablation
+from gair_jax.experiments import stage2_runs
 from gair_jax.experiments import tables
 
 # What a finished run leaves per sub-run; a second run must touch none of them.

@@ -12,16 +12,19 @@ import json
 
 import numpy as np
 import pytest
+from test_data_pipeline import data_config
+from test_data_pipeline import first_batch
+from test_data_pipeline import SOURCE
 
 from configs import eval as eval_config_lib
 from configs.experiments import agents as agents_config
 from gair_jax.data import pipeline
-from gair_jax.data.frame import agents_in_range, parse_example
+from gair_jax.data.frame import agents_in_range
+from gair_jax.data.frame import parse_example
 from gair_jax.evaluate import evaluate
 from gair_jax.evaluate import matches
 from gair_jax.experiments import agents as agents_lib
 from gair_jax.experiments import tables
-from test_data_pipeline import SOURCE, data_config, first_batch
 
 
 def test_agents_in_range_counts_the_ego_and_stops_at_the_comm_range():

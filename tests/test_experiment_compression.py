@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import json
 
+from flax import traverse_util
 import numpy as np
 import pytest
-from flax import traverse_util
 
 from configs.experiments import compression as compression_config
 from gair_jax import checkpoint

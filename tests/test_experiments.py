@@ -180,10 +180,10 @@ def test_a_baseline_in_a_fresh_workdir_makes_the_dataset_before_training(tmp_pat
   monkeypatch.setattr(study.ours, "build", step("build", study.ours.tfds / "build_done.json"))
   monkeypatch.setattr(study, "train_baseline", lambda name: calls.append(f"train {name}"))
   monkeypatch.setattr(study, "evaluate_baseline", lambda name, combination: calls.append(f"evaluate {name}"))
-  study._run_baseline("heal")  # pylint: disable=protected-access
+  study._run_baseline("heal")
   assert calls == ["generate", "build", "train heal", "evaluate heal"]
   calls.clear()
-  study._run_baseline("v2vnet")  # pylint: disable=protected-access
+  study._run_baseline("v2vnet")
   assert calls == ["train v2vnet", "evaluate v2vnet"]
 
 
@@ -196,9 +196,9 @@ def test_a_baselines_seconds_restart_with_its_training_and_add_up_over_resumes(t
   monkeypatch.setattr(study, "evaluate_baseline", lambda name, combination: None)
   stale = 17_431.0
   study.timings_path.write_text(json.dumps({"heal": stale, "v2vnet": stale}))
-  assert study._run_baseline("heal") < stale  # pylint: disable=protected-access
-  resumed = study._baseline_dir("v2vnet") / "train" / "checkpoints" / "5"  # pylint: disable=protected-access
+  assert study._run_baseline("heal") < stale
+  resumed = study._baseline_dir("v2vnet") / "train" / "checkpoints" / "5"
   resumed.mkdir(parents=True)
   (resumed / "commit_success.txt").write_text("")
-  assert study._run_baseline("v2vnet") >= stale  # pylint: disable=protected-access
+  assert study._run_baseline("v2vnet") >= stale
   assert json.loads(study.timings_path.read_text())["v2vnet"] >= stale

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from configs import fusion as fusion_configs
-from gair_jax.models import warp
 from gair_jax.models import fusion as fusion_registry
+from gair_jax.models import warp
 from gair_jax.models.fusion import where2comm
 
 B, N, GRID, CHANNELS = 2, 3, 32, 16
@@ -63,14 +63,14 @@ def without_dropout(config):
   return config
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def initial_variables(name: str):
   """Parameters and BatchNorm state of ``name``'s tiny module (they do not depend on dropout)."""
   module = fusion_registry.get(name).module(fusion_configs.fusion_config(name, "tiny"))
   return jax.jit(lambda key: module.init({"params": key}, *default_inputs(), train=False))(jax.random.key(0))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def build(name: str, dropout: bool = False, random_topk: bool = False):
   """The tiny module of ``name`` with its variables and jitted eval / train calls (built once)."""
   config = fusion_configs.fusion_config(name, "tiny")

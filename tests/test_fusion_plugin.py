@@ -5,11 +5,11 @@ from __future__ import annotations
 import dataclasses
 import pathlib
 
+from flax import traverse_util
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from flax import traverse_util
 
 from configs import stage1
 from gair_jax import models
@@ -99,7 +99,7 @@ def test_every_registered_fusion_keeps_the_plugin_contract(name):
   )
   loss_config = stage1.get_config("tiny").loss
   for aux_loss in spec.aux_losses:
-    terms = jax.eval_shape(lambda a, t: aux_loss(a, t, config, loss_config), aux, targets)
+    terms = jax.eval_shape(lambda a, t, loss=aux_loss: loss(a, t, config, loss_config), aux, targets)
     assert terms and all(term.shape == () for term in terms.values()), terms
     assert not {"cls", "reg", "dir", "total"} & set(terms)
 

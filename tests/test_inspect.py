@@ -9,9 +9,9 @@ import pathlib
 import subprocess
 import sys
 
+import opv2v_handmade as hm
 import pytest
 
-import opv2v_handmade as hm
 from data_prep import inspect
 
 REPO = pathlib.Path(__file__).resolve().parents[1]

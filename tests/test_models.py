@@ -15,17 +15,17 @@ import pytest
 from configs.common import base_config
 from configs.model import model_config
 from gair_jax import models
+from gair_jax import xla_options
 from gair_jax.data import synthetic
 from gair_jax.models import bev_backbone
 from gair_jax.models import camera_encoder
 from gair_jax.models import cdsc
 from gair_jax.models import convnext
+from gair_jax.models import fusion
 from gair_jax.models import head
 from gair_jax.models import lift_splat
-from gair_jax.models import fusion
 from gair_jax.models import sopt
 from gair_jax.models import warp
-from gair_jax import xla_options
 
 IMAGE_HW = (96, 128)
 FAST_COMPILE = xla_options.RUN_ONCE_COMPILER_OPTIONS

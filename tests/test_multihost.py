@@ -53,7 +53,7 @@ def workers(tiny_tfds, tmp_path_factory):
     ("pair_1", "pair", 1, 1),
   ):
     env = dict(base_env, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
-    log = open(out / f"{name}.log", "w")  # pylint: disable=consider-using-with
+    log = open(out / f"{name}.log", "w")
     procs[name] = (
       subprocess.Popen(
         [sys.executable, str(WORKER), side, str(process_id), port, str(tiny_tfds), str(out)],

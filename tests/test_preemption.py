@@ -11,10 +11,10 @@ import json
 import os
 import signal
 
+from flax import traverse_util
 import jax
 import numpy as np
 import pytest
-from flax import traverse_util
 
 from configs import stage1 as stage1_config_lib
 from gair_jax import checkpoint

@@ -6,10 +6,10 @@ import math
 import shutil
 
 import numpy as np
+import opv2v_handmade as hm
 import pytest
 import yaml
 
-import opv2v_handmade as hm
 from data_prep import reader
 from gair_jax import geometry
 
@@ -245,7 +245,7 @@ def test_fuzzed_inputs_raise_only_data_error(opv2v_carla24, tmp_path):
         failures.append(f"{case}: DataError without a file and field: {e}")
       if field_prefix is not None and (e.file != str(path) or e.field.split(".")[0] != field_prefix):
         failures.append(f"{case}: DataError names {e.file} / {e.field!r}")
-    except Exception as e:  # pylint: disable=broad-except  (what the test looks for)
+    except Exception as e:  # what the test looks for
       failures.append(f"{case}: {type(e).__name__}: {e}")
     finally:
       path.write_bytes(original)
@@ -283,7 +283,7 @@ def test_fuzzed_inputs_raise_only_data_error(opv2v_carla24, tmp_path):
 @pytest.mark.slow
 def test_fuzzed_parallel_trees_and_agent_kinds_raise_only_data_error(tmp_path):
   """OPV2V-H's parallel depth / visibility files damaged, and AirV2X-style yamls with wrong values in every field."""
-  import realdata_handmade as rd  # pylint: disable=g-import-not-at-top
+  import realdata_handmade as rd
 
   trees = rd.write_opv2v_h(tmp_path / "opv2v_h")
   roots = reader.Roots(depth=trees["depth_root"], visibility=trees["visibility_root"])
@@ -299,7 +299,7 @@ def test_fuzzed_parallel_trees_and_agent_kinds_raise_only_data_error(tmp_path):
     except reader.DataError as e:
       if not (e.file and e.field and str(e).startswith(e.file)):
         failures.append(f"{case}: DataError without a file and field: {e}")
-    except Exception as e:  # pylint: disable=broad-except  (what the test looks for)
+    except Exception as e:  # what the test looks for
       failures.append(f"{case}: {type(e).__name__}: {e}")
     finally:
       path.write_bytes(original)

@@ -7,13 +7,14 @@ import json
 import pathlib
 
 import numpy as np
+import opv2v_handmade as hm
 import PIL.Image
 import pytest
-
-import opv2v_handmade as hm
 import realdata_handmade as rd
+
 from configs.common import base_config
-from data_prep import build, reader
+from data_prep import build
+from data_prep import reader
 from gair_jax import agents
 from gair_jax.data import pipeline
 
@@ -205,7 +206,8 @@ def test_two_workers_write_the_same_shards_as_one(tmp_path):
 
 
 def test_encoded_bytes_are_those_tfds_writes_from_pil_images(tmp_path):
-  from data_prep.opv2v_air import builder, frame_encoder
+  from data_prep.opv2v_air import builder
+  from data_prep.opv2v_air import frame_encoder
 
   hm.write(tmp_path, depth="uint16", with_uav=True)
   frame = reader.read_frame(reader.list_frames(tmp_path, "train")[0])

@@ -9,10 +9,10 @@ from __future__ import annotations
 import pathlib
 
 import numpy as np
+from PIL import Image
 import pytest
 import shapely
 import yaml
-from PIL import Image
 
 from data_prep import synth
 from data_prep.synth import generator

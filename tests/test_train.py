@@ -25,13 +25,13 @@ import subprocess
 import sys
 
 import chex
+from flax import traverse_util
 import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
 import optax
 import pytest
-from flax import traverse_util
 
 from configs import stage1 as stage1_config_lib
 from configs import stage2 as stage2_config_lib

@@ -12,8 +12,9 @@ the input pipeline reads them. Examples keep the order of
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 import pathlib
-from typing import Any, Iterator
+from typing import Any
 
 from etils import epath
 import numpy as np
@@ -84,7 +85,7 @@ class Opv2vAir(tfds.core.GeneratorBasedBuilder):
     splits=None,
     strict: bool = False,
     allow_missing_depth: bool = False,
-    roots: reader.Roots = reader.Roots(),
+    roots: reader.Roots | None = None,
     skip_rsus: bool = False,
     workers: int = 1,
     **kwargs,
@@ -95,7 +96,7 @@ class Opv2vAir(tfds.core.GeneratorBasedBuilder):
     encode frames; the shards do not depend on it)."""
     self._requested_splits = tuple(splits) if splits else None
     self._strict = strict
-    self._options = frame_encoder.ReadOptions(allow_missing_depth, roots, skip_rsus)
+    self._options = frame_encoder.ReadOptions(allow_missing_depth, roots or reader.Roots(), skip_rsus)
     self._workers = workers
     self.cameras_per_kind: dict[str, int] = {}
     self.skipped: list[dict[str, str]] = []

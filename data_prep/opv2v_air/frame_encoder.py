@@ -12,10 +12,11 @@ writer is slower than the workers.
 from __future__ import annotations
 
 import collections
+from collections.abc import Iterator, Sequence
 import dataclasses
 import io
 import multiprocessing
-from typing import Any, Iterator, Sequence
+from typing import Any
 
 import numpy as np
 import PIL.Image

@@ -6,6 +6,8 @@ docs/data_format.md §1.
 """
 
 from data_prep.synth.generator import generate
-from data_prep.synth.presets import PRESETS, SynthConfig, get_config
+from data_prep.synth.presets import get_config
+from data_prep.synth.presets import PRESETS
+from data_prep.synth.presets import SynthConfig
 
 __all__ = ["generate", "PRESETS", "SynthConfig", "get_config"]

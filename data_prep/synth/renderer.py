@@ -160,11 +160,11 @@ class ShadowMap:
   mask: np.ndarray
 
   @classmethod
-  def empty(cls, lo_xy, hi_xy, resolution: float) -> "ShadowMap":
+  def empty(cls, lo_xy, hi_xy, resolution: float) -> ShadowMap:
     shape = np.ceil((np.asarray(hi_xy) - np.asarray(lo_xy)) / resolution).astype(int)
     return cls(np.asarray(lo_xy, dtype=np.float64), resolution, np.zeros(tuple(shape), bool))
 
-  def with_boxes(self, boxes: np.ndarray, sun_dir: np.ndarray) -> "ShadowMap":
+  def with_boxes(self, boxes: np.ndarray, sun_dir: np.ndarray) -> ShadowMap:
     """A copy with the ground shadows of ``(N, 7)`` world boxes (above z = 0) added.
 
     A box's shadow is its footprint swept along the sun's ground shift

@@ -13,8 +13,8 @@ import pathlib
 import shutil
 
 import numpy as np
-import yaml
 from PIL import Image
+import yaml
 
 PARTIAL_SUFFIX = ".partial"
 _DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)  # libyaml is ~20x faster

@@ -7,8 +7,9 @@ kinds mixed; `agent_kinds` holds `gair_jax.agents.VEHICLE`, `UAV` or `RSU`
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 import dataclasses
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 

@@ -28,15 +28,19 @@ and 1 for a source without it), so the model's `C` comes from the data.
 from __future__ import annotations
 
 import collections.abc
+from collections.abc import Sequence
 import pathlib
-from typing import Any, Sequence
+from typing import Any
 
 import grain
 import numpy as np
 import tensorflow_datasets as tfds
 
-from gair_jax.data.frame import agents_in_range, ego_candidates, parse_example
-from gair_jax.data.sample import group_cameras, make_sample
+from gair_jax.data.frame import agents_in_range
+from gair_jax.data.frame import ego_candidates
+from gair_jax.data.frame import parse_example
+from gair_jax.data.sample import group_cameras
+from gair_jax.data.sample import make_sample
 
 DATASET_NAME = "opv2v_air"
 # The build's metadata key of the cameras per agent kind (data_prep.opv2v_air.builder.CAMERAS_KEY).
@@ -152,7 +156,7 @@ class _SampleTransform:
 
 def _process(process_index, process_count) -> tuple[int, int]:
   if process_index is None or process_count is None:
-    import jax  # pylint: disable=g-import-not-at-top  (only for the defaults)
+    import jax  # only for the defaults
 
     process_index = jax.process_index() if process_index is None else process_index
     process_count = jax.process_count() if process_count is None else process_count

@@ -18,8 +18,10 @@ import numpy as np
 
 from gair_jax import agents
 from gair_jax import geometry
-from gair_jax.data import augment, labels
-from gair_jax.data.frame import Frame, select_agents
+from gair_jax.data import augment
+from gair_jax.data import labels
+from gair_jax.data.frame import Frame
+from gair_jax.data.frame import select_agents
 
 # OPV2V-Air's cameras per agent, for datasets whose metadata has no camera counts.
 VEHICLE_CAMERAS = 4

@@ -40,8 +40,9 @@ Use from a study (two evaluations of the same frames, each with its
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 import dataclasses
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 

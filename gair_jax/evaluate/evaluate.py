@@ -48,23 +48,31 @@ import json
 import pathlib
 import shutil
 import sys
-import warnings
 from typing import Any
+import warnings
 
-import jax
-import ml_collections
-import numpy as np
-import tqdm
 from absl import app
 from absl import flags
 from absl import logging
+import jax
+import ml_collections
 from ml_collections import config_flags
+import numpy as np
+import tqdm
 
-from gair_jax import agents, geometry, models, xla_options
+from gair_jax import agents
 from gair_jax import checkpoint
-from gair_jax.data import augment, pipeline
-from gair_jax.evaluate import bootstrap, matches, postprocess, predictions, shapely_check
+from gair_jax import geometry
+from gair_jax import models
+from gair_jax import xla_options
+from gair_jax.data import augment
+from gair_jax.data import pipeline
+from gair_jax.evaluate import bootstrap
+from gair_jax.evaluate import matches
 from gair_jax.evaluate import plots
+from gair_jax.evaluate import postprocess
+from gair_jax.evaluate import predictions
+from gair_jax.evaluate import shapely_check
 
 EVAL_SUBDIR = "eval"
 # Model output of a fusion that sends part of each map (Where2comm): ``(B,)`` values one collaborator sends.

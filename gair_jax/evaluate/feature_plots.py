@@ -10,10 +10,10 @@ matplotlib only.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
-import numpy as np
 from matplotlib.figure import Figure
+import numpy as np
 
 from gair_jax.evaluate import plots
 

@@ -20,9 +20,9 @@ COCO treat ignored ground truth.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 import dataclasses
 import pathlib
-from typing import Mapping, Sequence
 
 import numpy as np
 

@@ -26,8 +26,8 @@ frame must be in the same frame of reference (usually the ego frame).
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 import dataclasses
-from typing import Mapping, Sequence
 
 import numpy as np
 

@@ -14,12 +14,12 @@ pyplot state), about 100 dpi.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 import pathlib
-from typing import Mapping
 
-import numpy as np
 from matplotlib import patches
 from matplotlib.figure import Figure
+import numpy as np
 
 from gair_jax import agents
 from gair_jax import geometry

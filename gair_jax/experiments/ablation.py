@@ -18,9 +18,9 @@ import pathlib
 
 import jax
 import jax.numpy as jnp
+from matplotlib.figure import Figure
 import ml_collections
 import numpy as np
-from matplotlib.figure import Figure
 
 from configs.experiments import ablation as ablation_config
 from gair_jax import checkpoint

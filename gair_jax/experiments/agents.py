@@ -15,10 +15,10 @@ from __future__ import annotations
 import json
 import pathlib
 
+from matplotlib.figure import Figure
 import ml_collections
 import numpy as np
 import tqdm
-from matplotlib.figure import Figure
 
 from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.evaluate import matches

@@ -16,9 +16,9 @@ import json
 import pathlib
 import time
 
+from matplotlib.figure import Figure
 import ml_collections
 import numpy as np
-from matplotlib.figure import Figure
 
 from configs import common
 from gair_jax import checkpoint

@@ -27,10 +27,10 @@ from __future__ import annotations
 import json
 import pathlib
 
+from matplotlib.figure import Figure
 import ml_collections
 import numpy as np
 import tqdm
-from matplotlib.figure import Figure
 
 from configs.experiments import table2 as table2_config
 from gair_jax.evaluate import evaluate as evaluate_lib
@@ -40,7 +40,8 @@ from gair_jax.experiments import records as records_lib
 from gair_jax.experiments import study
 from gair_jax.experiments import table2 as table2_lib
 from gair_jax.experiments import tables
-from gair_jax.experiments.tables import METRICS, MODE_LABELS
+from gair_jax.experiments.tables import METRICS
+from gair_jax.experiments.tables import MODE_LABELS
 
 NAME = "pose_noise"
 # What the table needs of an evaluation's results.json, and all its record keeps.

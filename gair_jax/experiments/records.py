@@ -121,7 +121,7 @@ def provenance() -> dict:
   return {
     "commit": git("rev-parse", "HEAD"),
     "dirty": bool(status) if status is not None else None,
-    "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    "date_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
     "host": {"platform": platform.platform(), "cpus": os.cpu_count(), "jax_backend": jax.default_backend()},
   }
 

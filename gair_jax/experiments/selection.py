@@ -14,9 +14,9 @@ from __future__ import annotations
 import json
 import pathlib
 
+from matplotlib.figure import Figure
 import ml_collections
 import numpy as np
-from matplotlib.figure import Figure
 
 from configs.experiments import selection as selection_config
 from gair_jax import demo as demo_lib

@@ -7,10 +7,10 @@ of such variants beside ours' own stage 2.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 import json
 import pathlib
 import time
-from collections.abc import Callable
 
 import ml_collections
 

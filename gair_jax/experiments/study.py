@@ -17,13 +17,13 @@ beside ours.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 import json
 import pathlib
-from dataclasses import dataclass
 from typing import Any, ClassVar
 
-import ml_collections
 from matplotlib.figure import Figure
+import ml_collections
 
 from gair_jax import demo as demo_lib
 from gair_jax.evaluate import plots

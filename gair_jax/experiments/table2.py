@@ -30,15 +30,15 @@ import pathlib
 import time
 
 import jax
+from matplotlib.figure import Figure
 import ml_collections
 import numpy as np
-from matplotlib.figure import Figure
 
 from configs.experiments import table2 as table2_config
 from gair_jax import checkpoint
 from gair_jax import demo as demo_lib
-from gair_jax.evaluate import bootstrap
 from gair_jax.data import sample as sample_lib
+from gair_jax.evaluate import bootstrap
 from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.evaluate import matches
 from gair_jax.experiments import carry

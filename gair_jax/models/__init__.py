@@ -5,7 +5,7 @@ The contract (inputs, outputs, parameter names) is docs/model_interface.md.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import ml_collections
 

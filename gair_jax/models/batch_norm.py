@@ -19,15 +19,13 @@ float32 too.
 
 from __future__ import annotations
 
-from typing import Optional
-
 import flax.linen as nn
 import jax
-import jax.numpy as jnp
 from jax import lax
+import jax.numpy as jnp
 
 
-def batch_moments(x: jax.Array, valid: Optional[jax.Array] = None) -> tuple[jax.Array, jax.Array]:
+def batch_moments(x: jax.Array, valid: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
   """Per-channel mean and biased variance of ``x`` over every axis but the last.
 
   Args:
@@ -63,7 +61,7 @@ class BatchNorm(nn.Module):
   epsilon: float = 1e-5
 
   @nn.compact
-  def __call__(self, x: jax.Array, valid: Optional[jax.Array] = None) -> jax.Array:
+  def __call__(self, x: jax.Array, valid: jax.Array | None = None) -> jax.Array:
     features = (x.shape[-1],)
     running_mean = self.variable("batch_stats", "mean", lambda s: jnp.zeros(s, jnp.float32), features)
     running_var = self.variable("batch_stats", "var", lambda s: jnp.ones(s, jnp.float32), features)

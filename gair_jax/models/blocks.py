@@ -8,8 +8,6 @@ is valid, all are used, so the statistics stay finite); the PyTorch defaults
 
 from __future__ import annotations
 
-from typing import Optional
-
 import flax.linen as nn
 import jax
 
@@ -25,7 +23,7 @@ class MaskedBatchNorm(nn.Module):
   epsilon: float = 1e-5
 
   @nn.compact
-  def __call__(self, x: jax.Array, valid: Optional[jax.Array] = None) -> jax.Array:
+  def __call__(self, x: jax.Array, valid: jax.Array | None = None) -> jax.Array:
     return batch_norm.BatchNorm(self.use_running_average, self.momentum, self.epsilon, name="bn")(x, valid)
 
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import flax.linen as nn
 import jax
 
-STARTS = ("random", "identity")
-
 from gair_jax.models import conv
 from gair_jax.models import convnext
+
+STARTS = ("random", "identity")
 
 
 def rescale(x: jax.Array, scale: float) -> jax.Array:

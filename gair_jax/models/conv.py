@@ -33,15 +33,15 @@ step). Shapes are NHWC / HWIO throughout.
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
 import contextlib
 import contextvars
 import functools
-from typing import Iterator, Sequence
 
 import flax.linen as nn
 import jax
-import jax.numpy as jnp
 from jax import lax
+import jax.numpy as jnp
 
 IMPLEMENTATIONS = ("auto", "xla", "gemm")
 

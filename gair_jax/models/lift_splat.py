@@ -14,7 +14,7 @@ Pure jnp functions (jittable). Conventions:
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp

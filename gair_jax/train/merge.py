@@ -13,14 +13,14 @@ the paper's V = 3, U = 2 by default), loaded with
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 import copy
 import pathlib
-from typing import Sequence
 
-import ml_collections
 from absl import app
 from absl import flags
 from absl import logging
+import ml_collections
 
 from gair_jax import checkpoint
 

@@ -14,14 +14,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 import signal
 import threading
 import time
-from typing import Sequence
 
 import jax
-import numpy as np
 from jax.experimental import multihost_utils
+import numpy as np
 
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
@@ -91,7 +91,7 @@ class StopRequests:
       flush=True,
     )
 
-  def __enter__(self) -> "StopRequests":
+  def __enter__(self) -> StopRequests:
     if threading.current_thread() is threading.main_thread():
       self._previous = {s: signal.signal(s, self._handle) for s in STOP_SIGNALS}
     return self

@@ -63,17 +63,17 @@ import pathlib
 import sys
 import time
 
-import jax
-import jax.numpy as jnp
-import ml_collections
-import numpy as np
-import tqdm
 from absl import app
 from absl import flags
 from absl import logging
+import jax
+import jax.numpy as jnp
 from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
+import ml_collections
 from ml_collections import config_flags
+import numpy as np
+import tqdm
 
 from gair_jax import checkpoint
 from gair_jax import data as data_lib
@@ -91,7 +91,7 @@ from gair_jax.train import warm_start
 
 # Compiled init / train-step / forward functions, shared by every run of one
 # process with the same model, loss, optimizer and devices (tests, benchmarks).
-_COMPILED: dict[str, "Compiled"] = {}
+_COMPILED: dict[str, Compiled] = {}
 
 
 class Compiled:
@@ -413,7 +413,7 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
         if step == start_step:
           clock.restart()  # the first step is mostly compilation, not work that a crash would lose
         stopping, time_due = preemption.agree((stop.requested, clock.due()))
-      except Exception as error:  # pylint: disable=broad-except  (re-raised, with the way out when multi-host)
+      except Exception as error:  # re-raised, with the way out when multi-host
         if jax.process_count() == 1:
           raise
         raise preemption.PeerFailure(step + 1, error, manager.latest_step(), manager.directory) from error
@@ -482,7 +482,7 @@ def main(argv):
     # Exits at once: a normal exit would wait in jax.distributed's shutdown barrier for the dead peer.
     print(f"error: {error}", file=sys.stderr, flush=True)
     sys.stdout.flush()
-    os._exit(3)  # pylint: disable=protected-access
+    os._exit(3)
 
 
 def define_flags() -> None:

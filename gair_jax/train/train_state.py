@@ -9,12 +9,12 @@ moments and never moves.
 
 from __future__ import annotations
 
+from flax import traverse_util
 import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
 import optax
-from flax import traverse_util
 
 TRAINABLE = "trainable"
 FROZEN = "frozen"

@@ -17,10 +17,10 @@ import pathlib
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top,wrong-import-position
-from tensorboardX import SummaryWriter  # pylint: disable=g-import-not-at-top,wrong-import-position
+import matplotlib.pyplot as plt
+from tensorboardX import SummaryWriter
 
-from gair_jax import files  # pylint: disable=g-import-not-at-top,wrong-import-position
+from gair_jax import files
 
 
 def read_metrics(path) -> dict[int, dict[str, float]]:

@@ -6,8 +6,8 @@ with the top-level groups of `docs/model_interface.md`.
 
 from __future__ import annotations
 
-import numpy as np
 from flax import traverse_util
+import numpy as np
 
 COLLECTIONS = ("params", "batch_stats")
 

@@ -12,7 +12,9 @@ from __future__ import annotations
 import importlib
 import pkgutil
 
-from gair_jax.models.fusion.interface import VARIANTS, AgentTargets, Fusion
+from gair_jax.models.fusion.interface import AgentTargets
+from gair_jax.models.fusion.interface import Fusion
+from gair_jax.models.fusion.interface import VARIANTS
 
 _REGISTRY: dict[str, Fusion] = {}
 

@@ -22,7 +22,7 @@ with CPU-sized widths, fed with the encoder's BEV map (``model.veh_encoder``:
 
 from __future__ import annotations
 
-from typing import Optional, Sequence
+from collections.abc import Sequence
 
 import flax.linen as nn
 import jax
@@ -32,7 +32,6 @@ import numpy as np
 
 from gair_jax.models import blocks
 from gair_jax.models import conv
-
 from gair_jax.models.fusion import interface
 
 _BN = dict(momentum=0.99, epsilon=1e-3)
@@ -187,7 +186,7 @@ class BaselineBackbone(nn.Module):
     ]
     self.shrink = Shrink(sh.kernels, sh.strides, sh.dims, name="shrink")
 
-  def encode(self, x: jax.Array, valid: Optional[jax.Array]) -> list:
+  def encode(self, x: jax.Array, valid: jax.Array | None) -> list:
     out = []
     for convs in self.levels:
       for layer in convs:
@@ -195,11 +194,11 @@ class BaselineBackbone(nn.Module):
       out.append(x)
     return out
 
-  def decode(self, levels: Sequence[jax.Array], valid: Optional[jax.Array]) -> jax.Array:
+  def decode(self, levels: Sequence[jax.Array], valid: jax.Array | None) -> jax.Array:
     ups = [deblock(x, valid) for deblock, x in zip(self.deblocks, levels)]
     return self.shrink(jnp.concatenate(ups, axis=-1))
 
-  def __call__(self, x: jax.Array, valid: Optional[jax.Array]) -> jax.Array:
+  def __call__(self, x: jax.Array, valid: jax.Array | None) -> jax.Array:
     return self.decode(self.encode(x, valid), valid)
 
 

@@ -20,8 +20,8 @@ added to the total beside the detection terms.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping, Sequence
 import dataclasses
-from typing import Callable, Mapping, Sequence
 
 import flax.linen as nn
 import flax.struct

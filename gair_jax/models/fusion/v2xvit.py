@@ -23,7 +23,7 @@ relative_pos_embedding, dropout), ``feed_forward`` (mlp_dim, dropout).
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import flax.linen as nn
 import jax

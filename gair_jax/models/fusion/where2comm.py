@@ -20,8 +20,6 @@ Config fields (`default_config`): ``backbone``, ``shrink``, ``num_anchors``,
 
 from __future__ import annotations
 
-from typing import Optional
-
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
@@ -74,7 +72,7 @@ def smoothed_confidence(confidence_logits: jax.Array, size: int, sigma: float) -
 
 
 def select_cells(
-  confidence: jax.Array, agent_mask: jax.Array, threshold: float, keep_fraction: Optional[jax.Array] = None
+  confidence: jax.Array, agent_mask: jax.Array, threshold: float, keep_fraction: jax.Array | None = None
 ) -> jax.Array:
   """Which cells each agent sends: ``(B, N, H, W)`` float 0 / 1.
 
