@@ -65,6 +65,7 @@ def _write_pth(path, tensors: dict, monkeypatch) -> None:
   for i, (name, (flat, offset, size, stride)) in enumerate(tensors.items()):
     storages[str(i)] = _FakeStorage(str(i), flat)
     state[name] = Tensor(storages[str(i)], offset, size, stride)
+  state._metadata = {"": {"version": 1}}  # as `Module.state_dict()` sets it: pickled as the OrderedDict's state
   buffer = io.BytesIO()
   Pickler(buffer, protocol=2).dump(state)
   with zipfile.ZipFile(path, "w") as archive:

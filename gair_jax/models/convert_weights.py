@@ -68,11 +68,15 @@ def _rebuild_parameter(data, requires_grad=False, hooks=None):
   return data
 
 
+class _StateDict(dict):
+  """The state_dict's `OrderedDict`: a dict that also takes the `_metadata` attribute torch pickles with it."""
+
+
 class _Unpickler(pickle.Unpickler):
   """Unpickles a state_dict's `data.pkl`, reading each storage from the zip's `data/<key>` record."""
 
   _GLOBALS = {
-    ("collections", "OrderedDict"): dict,
+    ("collections", "OrderedDict"): _StateDict,
     ("torch._utils", "_rebuild_tensor_v2"): _rebuild_tensor_v2,
     ("torch._utils", "_rebuild_parameter"): _rebuild_parameter,
   }
