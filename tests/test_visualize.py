@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 import PIL.Image
+import pytest
 
 from gair_jax import agents
 from gair_jax import geometry
@@ -130,3 +131,71 @@ def test_feature_map_is_drawn_with_x_up_and_y_right():
   assert shown.shape == (8, 4)
   assert np.unravel_index(shown.argmax(), shown.shape) == (6, 1)
   assert fig.axes[0].images[0].get_extent() == [-4.0, 4.0, -8.0, 8.0]
+
+
+def _write_predictions(eval_dir) -> pathlib.Path:
+  """Frame 0 of an evaluation with two detections and three labels, through the evaluation's own writer."""
+  from gair_jax.evaluate import predictions
+
+  frame = {
+    "pred_boxes": np.array([[10.0, 2.0, 0.8, 4.5, 2.0, 1.6, 0.3], [-5.0, 8.0, 0.8, 4.2, 1.9, 1.5, -1.2]]),
+    "pred_scores": np.array([0.91, 0.35]),
+    "gt_boxes": np.array(
+      [
+        [10.2, 2.1, 0.8, 4.5, 2.0, 1.6, 0.25],
+        [-5.3, 8.2, 0.8, 4.2, 1.9, 1.5, -1.1],
+        [20.0, -15.0, 0.8, 4.0, 1.8, 1.5, 0],
+      ]
+    ),
+    "gt_seen_by_vehicle": np.array([True, True, False]),
+    "gt_seen_by_uav": np.array([True, False, True]),
+  }
+  ego_pose = np.array([100.0, -20.0, 0.3, 0.0, 45.0, 0.0])
+  return predictions.save_frame(eval_dir, 0, frame, ego_pose, example=7, scenario="scenario_a")
+
+
+def test_predictions_command_draws_a_saved_frame(tmp_path, capsys):
+  from gair_jax import visualize
+  from gair_jax.evaluate import predictions
+
+  assert set(visualize.FIELD_SHAPES) == {*predictions.FIELDS, "example", "scenario"}
+  npz = _write_predictions(tmp_path / "eval")
+  assert npz == tmp_path / "eval" / "predictions" / "frame_0.npz"
+  out = tmp_path / "figures" / "frame0.png"
+  assert visualize.main(["predictions", str(npz), "--out", str(out), "--range", "25.6"]) == 0
+  assert f"wrote {out}" in capsys.readouterr().out
+  with PIL.Image.open(out) as image:
+    assert image.size == (int(visualize.FIGURE_SIDE * plots.DPI), int((visualize.FIGURE_SIDE + 0.5) * plots.DPI))
+
+  fig = visualize.predictions_figure(visualize.read_predictions(npz), bev_half_range=25.6)
+  ax = fig.axes[0]
+  assert ax.get_title() == "scenario_a example 7: 2 predictions, 3 GT (1 seen only by a UAV)"
+  assert ax.get_xlim() == (-25.6, 25.6) and ax.get_ylim() == (-25.6, 25.6)
+  legend = {text.get_text() for text in ax.get_legend().get_texts()}
+  assert {"ground truth (3)", "prediction (2)", "vehicle"} <= legend
+  assert [text.get_text() for text in ax.texts] == ["0.91", "0.35", "ego"]
+
+
+def test_predictions_command_names_the_file_and_the_missing_field(tmp_path, capsys):
+  from gair_jax import visualize
+
+  with np.load(_write_predictions(tmp_path / "eval")) as saved:
+    arrays = {name: saved[name] for name in saved.files if name != "pred_scores"}
+  bad = tmp_path / "no_scores.npz"
+  np.savez(bad, **arrays)
+  out = tmp_path / "bad.png"
+  assert visualize.main(["predictions", str(bad), "--out", str(out)]) == 2
+  error = capsys.readouterr().err
+  assert error.startswith(f"error: {bad}: pred_scores: missing")
+  assert not out.exists()
+
+  arrays["pred_scores"] = np.zeros(3, np.float32)  # three scores for two boxes
+  np.savez(bad, **arrays)
+  with pytest.raises(visualize.PredictionsFileError) as raised:
+    visualize.read_predictions(bad)
+  assert str(raised.value).startswith(f"{bad}: pred_scores: shape (3,), expected ('N',)")
+
+  not_npz = tmp_path / "frame_1.npz"
+  not_npz.write_text("not an archive")
+  assert visualize.main(["predictions", str(not_npz), "--out", str(out)]) == 2
+  assert capsys.readouterr().err.startswith(f"error: {not_npz}: file: not a readable predictions .npz")
