@@ -9,7 +9,9 @@ Both encoders use the same image trunk and the same number of depth bins so
 that stage 2 can initialise ``uav_encoder`` from ``veh_encoder`` parameter by
 parameter; they differ in grid, z range and depth range. The UAV grid is 2x
 coarser than the vehicle grid over the same extent, so CDSC's lambda = 2
-(`small`: the same grid, lambda = 1).
+(`small`: the same grid, lambda = 1). `uav_encoder.geometry` names the UAV
+z and depth range: unset or `opv2v_air` (the values here), or `airv2x`
+(`gair_jax.models.uav_geometry`).
 """
 
 from __future__ import annotations
@@ -92,6 +94,10 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
   bev = (bev_filters, bev_blocks, bev_stride)
   m.veh_encoder = _encoder(half, veh_step, [-10.0, 10.0, 20.0], [2.0, 50.0, num_bins], image, *bev)
   m.uav_encoder = _encoder(half, uav_grid_factor * veh_step, [-60.0, 10.0, 70.0], [*uav_depths, num_bins], image, *bev)
+  # The UAV geometry preset (gair_jax/models/uav_geometry.py): unset or "opv2v_air" = the zbound and ddiscr above
+  # (drones ~50 m up); "airv2x" = AirV2X-Perception's drones (z in [-150, -6] m, depths 6-150 m, the same D bins).
+  # Unset by default, so records made before the field keep matching (gair_jax/experiments/records.py).
+  m.uav_encoder.geometry = ml_collections.config_dict.placeholder(str)
   m.anchor = dict(l=3.9, w=1.6, h=1.56, z=-1.0, yaws_deg=[0.0, 90.0])
   m.targets = dict(pos_threshold=0.6, neg_threshold=0.45, dir_offset=0.7853, num_dir_bins=2)
   m.use_sopt = True

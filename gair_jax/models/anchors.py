@@ -14,6 +14,7 @@ import numpy as np
 
 from gair_jax.models import fusion
 from gair_jax.models import lift_splat
+from gair_jax.models import uav_geometry
 
 
 def feature_grid(model_config: ml_collections.ConfigDict):
@@ -187,7 +188,7 @@ def depth_bin_targets(depth_m: jax.Array, model_config: ml_collections.ConfigDic
   """
   if group not in ("veh", "uav"):
     raise ValueError(f"depth_bin_targets: group must be 'veh' or 'uav', got {group!r}")
-  enc = model_config[f"{group}_encoder"]
+  enc = uav_geometry.encoder_config(model_config, group)
   s = int(enc.image.downsample)
   sampled = depth_m[..., s // 2 :: s, s // 2 :: s]
   return lift_splat.lid_bin_index(sampled, enc.ddiscr)

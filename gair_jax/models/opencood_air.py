@@ -23,6 +23,7 @@ from gair_jax.models import fusion
 from gair_jax.models import head
 from gair_jax.models import lift_splat
 from gair_jax.models import sopt
+from gair_jax.models import uav_geometry
 from gair_jax.models import warp
 
 _CAMERA_FIELDS = ("images", "intrinsics", "cam_to_agent", "post_rot", "post_trans", "mask")
@@ -88,7 +89,9 @@ class OpenCOODAir(nn.Module):
   def _encode(self, batch, group, train):
     """BEV features and depth logits of ``group``'s agents, by the group's own encoder."""
     encoder = camera_encoder.CameraEncoder(
-      self.config[f"{group}_encoder"], self.config.get("image_trunk", "default"), name=f"{group}_encoder"
+      uav_geometry.encoder_config(self.config, group),
+      self.config.get("image_trunk", "default"),
+      name=f"{group}_encoder",
     )
     return encoder(*[batch[f"{group}_{f}"] for f in _CAMERA_FIELDS], train=train)
 
@@ -106,7 +109,7 @@ class OpenCOODAir(nn.Module):
     bevs, depths = encoder(
       *[tuple(batch[f"{g}_{f}"] for g in groups) for f in _CAMERA_FIELDS],
       train=train,
-      geometry=tuple(self.config[f"{g}_encoder"] for g in groups),
+      geometry=tuple(uav_geometry.encoder_config(self.config, g) for g in groups),
     )
     out["depth_logits"].update(zip(groups, depths))
     return list(bevs)
