@@ -89,12 +89,17 @@ train.global_batch = _hooked_global_batch
 
 
 def run(steps: int, workdir: pathlib.Path, hook=None) -> dict | None:
-  """`train.train` of the tiny stage 1 for `steps` (checkpoints every 3) in `workdir`."""
+  """`train.train` of the tiny stage 1 for `steps` (checkpoints every 3) in `workdir`.
+
+  Its decays sit at epochs (none so soon), not at fractions of the run (the configs' default), so a 3-step
+  and a 5-step run share one schedule and either side can resume the other's checkpoint.
+  """
   global batch_hook
   batch_hook, _calls[0] = hook, 0
   config = stage1.get_config("tiny")
   config.data.data_dir = DATA_DIR
   config.train.steps = steps
+  config.train.lr_decay_fractions = ()
   config.train.checkpoint_every = 3
   config.train.checkpoint_minutes = 0.0
   config.train.heartbeat_timeout_seconds = HEARTBEAT_SECONDS
