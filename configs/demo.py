@@ -36,7 +36,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   c.seed = 0
   c.stage1 = stage1.get_config(variant)
   c.stage2 = stage2.get_config(variant)
-  c.eval = eval_config.get_config(variant)
+  # The evaluation's own fields (configs/eval.py's `eval` block: split, frames, intervals, post-processing);
+  # its data and model settings are configs/eval.py's for this variant, each combination's agents set by the job.
+  c.eval = eval_config.get_config(variant).eval
   # Each stage's length: its `train.epochs` passes over the training frames (`common.total_steps`).
   c.stage1_steps = common.total_steps(c.stage1.train)
   c.stage2_steps = common.total_steps(c.stage2.train)

@@ -40,6 +40,7 @@ import ml_collections
 from ml_collections import config_flags
 
 import configs
+from configs import eval as eval_config_lib
 from data_prep.synth import generator
 from gair_jax import checkpoint
 from gair_jax.evaluate import evaluate as evaluate_lib
@@ -144,7 +145,8 @@ class Demo:
     )
 
   def eval_config(self, combination: str) -> ml_collections.ConfigDict:
-    c = ml_collections.ConfigDict(self.config.eval.to_dict())
+    c = eval_config_lib.get_config(self.config.variant)
+    c.eval = ml_collections.ConfigDict(self.config.eval.to_dict())
     c.data.data_dir = str(self.tfds)
     vehicles, uavs = self.config.vehicles_only if combination == "vehicles" else self.config.vehicles_and_uavs
     c.data.max_vehicles, c.data.max_uavs = vehicles, uavs
@@ -214,7 +216,7 @@ class Demo:
         else f"Synthetic preset `{self.config.preset}`, seed {self.config.seed}"
       )
       + f"; stage 1: {self.config.stage1_steps} steps, "
-      f"stage 2: {self.config.stage2_steps} steps; evaluated on the `{self.config.eval.eval.split}` split.",
+      f"stage 2: {self.config.stage2_steps} steps; evaluated on the `{self.config.eval.split}` split.",
       "",
       self._stage1_model_note(),
       "",

@@ -87,7 +87,7 @@ def test_ablation_tiny_runs_every_cell_and_resumes(tiny_tfds, copy_tiny_table2):
   assert "78 / 69 | 72 / 55" in text and "83 / 71 | 76 / 57" in text  # the paper's numbers beside ours
   assert "| 3 V only, no UAV |" in text
   # Each AP with its interval, and the CDSC-off cell's paired differences to the full model.
-  eval_c = config.ours.eval.eval
+  eval_c = config.ours.eval
   sets = {r["cell"]: matches.load_matches(r["dirs"]["eval"]) for r in rows}
   want = tables.paired_cells(
     sets["cdsc0_sopt1"],

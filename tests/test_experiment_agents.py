@@ -134,7 +134,7 @@ def test_agents_tiny_same_frames_every_cell_and_resumes(tiny_tfds, copy_tiny_tab
   assert f"| 3 | {row_3v} |" in text and "[" in row_3v
   assert text.count("| V \\ U | 0 | 1 | 2 |") == len(agents_lib.METRICS) + len(agents_lib.PAIRED_METRICS)
   # Every cell's paired difference to 3 V + 0 U, on the same frames and resamples.
-  eval_c = config.ours.eval.eval
+  eval_c = config.ours.eval
   reference = matches.load_matches(study.cell_dir(3, 0))
   for vehicles, uavs in cells:
     if (vehicles, uavs) == agents_lib.REFERENCE:

@@ -42,7 +42,7 @@ def test_compression_tiny_writes_table_iv_and_resumes(study):
   assert [(r["ratio"], r["trained"]) for r in rows] == [(1, False), (1, True), (64, True)]
   # The same test frames and boxes in every row; APs are fractions.
   assert len({(r["num_frames"], r["num_gt"]) for r in rows}) == 1
-  assert rows[0]["num_frames"] == config.ours.eval.eval.max_frames
+  assert rows[0]["num_frames"] == config.ours.eval.max_frames
   # Each row's AP is its evaluation's: the merged model's own for 1x, the compressor's for the others.
   evaluations = ("eval_v2v2u", "compression/ratio_1_trained/eval_v2v2u", "compression/ratio_64/eval_v2v2u")
   for row, folder in zip(rows, evaluations):
@@ -72,7 +72,7 @@ def test_compression_tiny_writes_table_iv_and_resumes(study):
   assert table[0].endswith("| 71 / 57 | 100 / 100 |") and table[1].endswith("| — | — |")
   # Every AP with its interval; every row's paired difference to each 1x row (itself: —).
   assert f"| {' | '.join(tables.ap_cells(rows[2]['ap'], [('bev', '0.5')], rows[2]['ap_ci95']))} |" in table[2]
-  eval_c = config.ours.eval.eval
+  eval_c = config.ours.eval
   sets = [matches.load_matches(workdir / folder) for folder in evaluations]
   for r, own in zip(rows, sets):
     want = [

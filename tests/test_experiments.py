@@ -35,7 +35,7 @@ def test_table2_tiny_runs_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
   study = table2.Table2(config, workdir)
   text = markdown.read_text()
   lines = {line for line in text.splitlines() if line.startswith("| ")}
-  eval_c = config.ours.eval.eval
+  eval_c = config.ours.eval
   ours_set = matches.load_matches(study.eval_dir("opencood_air", "v2v2u"))
   heal_set = matches.load_matches(study.eval_dir("heal", "v2v2u"))
   for row in rows:
@@ -138,9 +138,9 @@ def test_an_interrupted_baseline_is_carried_and_resumes_in_a_fresh_workdir(tiny_
   shutil.rmtree(workdir / "baselines" / "heal")
   real, calls = train.global_batch, []
 
-  def global_batch(local_batch, sharding):  # the shape probe, then one call per step: stop during step 2
+  def global_batch(local_batch, sharding):  # the shape probe, then one call per step: stop during step 1 of 2
     calls.append(None)
-    if len(calls) == 3:
+    if len(calls) == 2:
       os.kill(os.getpid(), signal.SIGTERM)
     return real(local_batch, sharding)
 
@@ -148,8 +148,9 @@ def test_an_interrupted_baseline_is_carried_and_resumes_in_a_fresh_workdir(tiny_
   with pytest.raises(preemption.TrainingInterrupted):
     table2.run(config, workdir)
   carried = workdir / "records" / "unfinished" / "table2" / "heal"
-  assert json.loads((carried / "carry.json").read_text())["step"] == 2
-  assert [p.name for p in (carried / "checkpoints").iterdir()] == ["2"]
+  assert config.baseline_steps == 2
+  assert json.loads((carried / "carry.json").read_text())["step"] == 1
+  assert [p.name for p in (carried / "checkpoints").iterdir()] == ["1"]
   monkeypatch.setattr(train, "global_batch", real)
   shutil.rmtree(workdir / "baselines" / "heal")  # another machine: nothing of the run in its workdir
   table2.run(config, workdir)

@@ -49,11 +49,11 @@ def test_recorded_config_leaves_out_what_a_run_does_not_depend_on():
   assert records.recorded_config(pose_noise_config.get_config("tiny"), keys) == records.recorded_config(base)
   # An option left unset (None) is left out, so adding one to the configs keeps the records made before it;
   # once set, it is recorded.
-  assert base.ours.eval.eval.send_threshold is None
-  assert "send_threshold" not in records.recorded_config(base)["ours"]["eval"]["eval"]
+  assert base.ours.eval.send_threshold is None
+  assert "send_threshold" not in records.recorded_config(base)["ours"]["eval"]
   other = table2_config.get_config("tiny")
-  other.ours.eval.eval.send_threshold = 0.2
-  assert records.recorded_config(other)["ours"]["eval"]["eval"]["send_threshold"] == 0.2
+  other.ours.eval.send_threshold = 0.2
+  assert records.recorded_config(other)["ours"]["eval"]["send_threshold"] == 0.2
 
 
 def test_a_record_under_another_config_names_the_file_and_the_field(tmp_path):
@@ -68,12 +68,12 @@ def test_a_record_under_another_config_names_the_file_and_the_field(tmp_path):
     store.get("cobevt", records.recorded_config(config))
   # The intervals' resamples are part of the config a record is made under: other resamples, another record.
   recorded = records.recorded_config(config)
-  assert recorded["ours"]["eval"]["eval"]["bootstrap_samples"] == 1000
-  assert recorded["ours"]["eval"]["eval"]["bootstrap_seed"] == 0
+  assert recorded["ours"]["eval"]["bootstrap_samples"] == 1000
+  assert recorded["ours"]["eval"]["bootstrap_seed"] == 0
   other = table2_config.get_config("tiny")
   store.put("heal", records.recorded_config(other), {"ap": {}}, WORLD)
-  other.ours.eval.eval.bootstrap_seed = 1
-  with pytest.raises(ValueError, match=r"heal\.json: .*config\.ours\.eval\.eval\.bootstrap_seed is 0 in the record"):
+  other.ours.eval.bootstrap_seed = 1
+  with pytest.raises(ValueError, match=r"heal\.json: .*config\.ours\.eval\.bootstrap_seed is 0 in the record"):
     store.get("heal", records.recorded_config(other))
 
 

@@ -60,17 +60,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   c.ours = table2_config.get_config(variant).ours
   c.split = "validate"
   # Candidate name -> the fields of ours' stage-2 config it changes (nested like the config);
-  # DEFAULT changes nothing. The stage-2 length and the weight of L_offset are the two settings
-  # earlier sessions had picked by looking at test AP. The first selection ran with 1,200 steps as
-  # the default and chose `steps_1600` (now the default; the 1,200-step run is `steps_1200`).
-  c.candidates = {
-    DEFAULT: {},
-    "steps_800": {"train": {"steps": 800}},
-    "steps_1200": {"train": {"steps": 1200}},
-    # Measured beside the 1,200-step default, so compared with `steps_1200`.
-    "steps_1200_offset_weight_1": {"train": {"steps": 1200}, "loss": {"offset_weight": 1.0}},
-    **SWITCHES,
-  }
+  # DEFAULT changes nothing. Issue 30 §4's switches, each at ours' own stage-2 length (the recipe's epochs):
+  # the step-count candidates of the earlier recipe went with it (docs/experiments/selection.md keeps them).
+  c.candidates = {DEFAULT: {}, **SWITCHES}
   if variant == "tiny":
     c.candidates = {DEFAULT: {}, "steps_3": {"train": {"steps": 3}}, **SWITCHES}
   return c

@@ -75,8 +75,8 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   if variant == "tiny":  # CI: the plumbing of every method, a few steps each, 3 V + 2 U only
     c.ours.stage1_steps = 2
     c.ours.stage2_steps = 2
-    c.ours.eval.eval.max_frames = 2
-    c.ours.eval.eval.num_plot_frames = 0
+    c.ours.eval.max_frames = 2
+    c.ours.eval.num_plot_frames = 0
     c.combinations = ("v2v2u",)
     c.records_dir = ""
   c.baseline_steps = c.ours.stage1_steps

@@ -107,8 +107,11 @@ PRESETS = {
     image_width=320,
     image_height=240,
     train_scenarios=72,
-    validate_scenarios=8,
-    test_scenarios=12,
+    # Sized for the intervals (issue 34): a scenario's frames are correlated, so an AP's bootstrap interval
+    # narrows with the scenarios, not the frames (12 test scenarios gave intervals several times wider).
+    # Validate chooses the defaults (selection, validation while training); test is read once per table.
+    validate_scenarios=24,
+    test_scenarios=96,
     timestamps=3,
     num_cavs=3,
     num_uavs=2,

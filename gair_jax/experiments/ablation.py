@@ -250,7 +250,7 @@ class Ablation(study.Study):
     for j, frame in enumerate(data["frame"]):
       rows.append(
         {
-          "title": f"{self.config.ours.eval.eval.split} example {int(frame)}",
+          "title": f"{self.config.ours.eval.split} example {int(frame)}",
           "panels": [(title, data[key][j]) for key, title in columns if key in data],
           "gt_boxes": data[f"gt_boxes_{j}"],
           "agents": (data[f"agent_positions_{j}"], data[f"agent_kinds_{j}"]),
@@ -390,7 +390,7 @@ class Ablation(study.Study):
 
   def paired(self, rows: list[dict]) -> dict[str, list[str]]:
     """``{cell: cells}``: `tables.paired_cells` of each cell to the full model's (``'—'`` for itself)."""
-    eval_c = self.config.ours.eval.eval
+    eval_c = self.config.ours.eval
     samples, seed = int(eval_c.bootstrap_samples), int(eval_c.bootstrap_seed)
     sets = {r["cell"]: matches.load_matches(r["dirs"]["eval"]) for r in rows}
     full = sets.get(ablation_config.OURS)

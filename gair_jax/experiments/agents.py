@@ -102,7 +102,7 @@ class Agents(study.Study):
     resamples (`tables.paired_cells`); {} when the reference cell is not in the table."""
     if REFERENCE not in results:
       return {}
-    eval_c = self.config.ours.eval.eval
+    eval_c = self.config.ours.eval
     samples, seed = int(eval_c.bootstrap_samples), int(eval_c.bootstrap_seed)
     reference = matches.load_matches(self.cell_dir(*REFERENCE))
     out = {f"{m}@{t}": {} for m, t in PAIRED_METRICS}
@@ -207,7 +207,7 @@ def markdown(results: dict, summary: dict, config: ml_collections.ConfigDict) ->
     "",
     f"Config `{summary['config']}`; the merged OpenCOOD-Air model of `{summary['checkpoint']['dir']}` "
     f"(step {summary['checkpoint']['step']}); synthetic preset `{config.ours.preset}`, split "
-    f"`{config.ours.eval.eval.split}`. Frames: the {frames['qualifying']} of {frames['with_vehicle_ego']} whose "
+    f"`{config.ours.eval.split}`. Frames: the {frames['qualifying']} of {frames['with_vehicle_ego']} whose "
     f"default ego has at least {v_req} vehicles (itself counted) and {u_req} UAVs within "
     f"{summary['comm_range_m']:g} m"
     + (f", the first {frames['evaluated']} evaluated" if frames["evaluated"] < frames["qualifying"] else "")

@@ -297,7 +297,7 @@ class Compression(study.Study):
   def paired(self, rows: list[dict], references: list[dict]) -> dict[str, dict[str, list[str]]]:
     """``{row label: {reference label: cells}}``: `tables.paired_cells` of each row to each 1x row
     (``'—'`` for a row against itself)."""
-    eval_c = self.config.ours.eval.eval
+    eval_c = self.config.ours.eval
     samples, seed = int(eval_c.bootstrap_samples), int(eval_c.bootstrap_seed)
     sets = {r["label"]: matches.load_matches(r["eval_dir"]) for r in rows}
     return {

@@ -20,7 +20,7 @@ Layout: ``DIR/STUDY/METHOD.json``, each file written atomically:
 
 A record made under another config is never used: `Records.get` raises
 naming the file and the first field that differs. The config includes
-``ours.eval.eval.bootstrap_samples`` / ``bootstrap_seed``: a record's intervals
+``ours.eval.bootstrap_samples`` / ``bootstrap_seed``: a record's intervals
 were made with them, so records of other resamples never share a table. A record
 without ``dataset`` (made before records carried it, on the world-v1 data and
 without intervals) is refused, naming the file to delete and re-run; and

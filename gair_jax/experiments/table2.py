@@ -13,7 +13,7 @@ again, even in a fresh workdir, and the table is written from the records.
 A record keeps each evaluation's match set (`matches.npz`, packed), so every
 interval and paired difference of the table is computed from the records
 alone, on the same scenario resamples for every method
-(`ours.eval.eval.bootstrap_samples` / `bootstrap_seed`); and the identity of
+(`ours.eval.bootstrap_samples` / `bootstrap_seed`); and the identity of
 the data it was made from: the table refuses records of two datasets, and a
 run that is about to train a method first refuses records of other data than
 today's. A
@@ -105,8 +105,8 @@ class Table2(study.Study):
     # A record depends on Table II's own fields only (a study built on Table II, as the
     # pose-noise one, adds fields of its own to the config).
     self.record_config = records_lib.recorded_config(config, keys=table2_config.get_config(config.variant).keys())
-    self.bootstrap_samples = int(config.ours.eval.eval.bootstrap_samples)
-    self.bootstrap_seed = int(config.ours.eval.eval.bootstrap_seed)
+    self.bootstrap_samples = int(config.ours.eval.bootstrap_samples)
+    self.bootstrap_seed = int(config.ours.eval.bootstrap_seed)
 
   def check(self) -> None:
     """Raises ValueError naming `methods` when it lists a method Table II does not have."""
@@ -365,7 +365,7 @@ class Table2(study.Study):
         " (one scenario: nothing to resample, every interval has zero width and says nothing)" if scenarios < 2 else ""
       )
       if self.bootstrap_samples
-      else "none: ours.eval.eval.bootstrap_samples = 0"
+      else "none: ours.eval.bootstrap_samples = 0"
     )
     lines = [
       "# Table II: collaborative detection, 3 vehicles + 2 UAVs (gair_jax)",
