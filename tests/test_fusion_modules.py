@@ -101,6 +101,7 @@ def fusion(request):
   return build(request.param)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["v2xvit", "cobevt"])
 def test_dropout_is_active_in_training(name):
   fusion = build(name, dropout=True)
@@ -213,6 +214,7 @@ def test_agent_feature_lands_in_the_warped_ego_cell(fusion):
   assert np.all(np.abs(centroid - expected) <= 1.0), (centroid, expected)
 
 
+@pytest.mark.slow
 def test_gradients_are_finite(fusion):
   """Train-mode gradients w.r.t. parameters and features are finite; absent slots get none."""
   features, agent_mask, theta, kind = fusion.inputs

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
+import pytest
 
 from configs import stage1 as stage1_config_lib
 from gair_jax import checkpoint
@@ -80,6 +81,7 @@ def _toy_config(data_dir):
   return config
 
 
+@pytest.mark.slow
 def test_a_fusion_registered_by_its_own_file_trains_and_applies(tmp_path):
   assert "toy_mean" in fusion.names() and "toy_mean" not in fusion.NAMES
   config = _toy_config(tmp_path / "no_dataset")

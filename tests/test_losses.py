@@ -162,6 +162,7 @@ def test_occupancy_labels_or_positives_and_all_negatives():
     pyramid.occupancy_labels(jnp.asarray(labels), (3, 3))
 
 
+@pytest.mark.slow
 def test_occupancy_and_depth_losses_skip_padded_agents(loss_config):
   rng = np.random.default_rng(1)
   anchor_labels = jnp.asarray(rng.integers(-1, 2, size=(1, 2, 4, 4, 2)), jnp.int32)

@@ -204,6 +204,7 @@ def test_module_output_shapes(tiny):
   assert out["sopt"] == (2, 3)
 
 
+@pytest.mark.slow
 def test_frozen_modules_keep_their_batch_stats_in_training(tiny):
   cfg, _, variables = tiny
   frozen = ("fusion", "shrink", "head")  # stage 2's train.frozen_modules

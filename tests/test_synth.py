@@ -189,6 +189,7 @@ def test_vehicle_agents_drive_on_roads_near_each_other(tiny_raw):
     assert gaps.max() <= 55.0
 
 
+@pytest.mark.slow
 def test_uavs_hover_near_50m_tilting_with_a_body_fixed_down_camera(tiny_raw):
   seen = 0
   tilts = []

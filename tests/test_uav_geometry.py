@@ -50,6 +50,7 @@ def test_an_unknown_or_misplaced_geometry_is_refused():
     uav_geometry.encoder_config(cfg, "veh")
 
 
+@pytest.mark.slow
 def test_tiny_model_runs_with_airv2x_geometry():
   config = base_config("tiny")
   batch = synthetic.synthetic_batch(config, 1, num_vehicles=2, num_uavs=1)

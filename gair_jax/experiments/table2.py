@@ -244,9 +244,11 @@ class Table2(study.Study):
 
     ``epochs``: each training's steps / steps per epoch (one pass over the training frames). ``images_seen``:
     ``{'vehicle': n, 'uav': n}``, steps x batch x agent slots x cameras per agent summed over the trainings
-    (slots: an agent out of comm range still counts). ``summary_seconds``: the trainings' wall seconds.
+    (slots: an agent out of comm range still counts). ``summary_seconds`` / ``summary_cpu_seconds``: the
+    trainings' wall and CPU seconds (of each training's last process; None for a summary written before CPU
+    seconds were logged).
     """
-    epochs, images, seconds = [], {"vehicle": 0, "uav": 0}, 0.0
+    epochs, images, seconds, cpu_seconds = [], {"vehicle": 0, "uav": 0}, 0.0, 0.0
     for workdir, config in self.trainings(name):
       summary = json.loads((workdir / "summary.json").read_text())
       epochs.append(round(summary["steps"] / summary["steps_per_epoch"], 2))
@@ -254,7 +256,15 @@ class Table2(study.Study):
       images["vehicle"] += samples * config.data.max_vehicles * sample_lib.VEHICLE_CAMERAS
       images["uav"] += samples * config.data.max_uavs * sample_lib.UAV_CAMERAS
       seconds += summary["wall_seconds"]
-    return {"epochs": epochs, "images_seen": images, "summary_seconds": round(seconds, 1)}
+      cpu_seconds = (
+        None if cpu_seconds is None or "cpu_seconds" not in summary else cpu_seconds + summary["cpu_seconds"]
+      )
+    return {
+      "epochs": epochs,
+      "images_seen": images,
+      "summary_seconds": round(seconds, 1),
+      "summary_cpu_seconds": None if cpu_seconds is None else round(cpu_seconds, 1),
+    }
 
   def row(self, name: str, train_seconds: float | None) -> dict:
     """Method ``name``'s row from its checkpoint and evaluations: parameters, bytes sent, steps, seconds, AP."""
@@ -374,12 +384,14 @@ class Table2(study.Study):
       f"`{self.config.ours.preset}`; data {dataset}; test frames / GT boxes: {sorted(frames)} (the same for every "
       f"method). Baselines: one stage on {self._baseline_vehicles()} V + 2 U samples, UAVs as pseudo-vehicles; "
       "OpenCOOD-Air: stage 1 + stage 2 + merge; every training the same epochs (passes over the training frames). "
-      "Images seen: steps x batch x agent slots x cameras, vehicle / UAV cameras; train s: the trainings' summaries. "
+      "Images seen: steps x batch x agent slots x cameras, vehicle / UAV cameras; train s / CPU s: the trainings' "
+      "wall and CPU seconds (their summaries; CPU s counts every thread and does not change when another job "
+      "shares the machine). "
       f"Intervals: {resamples}. {tables.INTERVALS_NOTE}",
       "",
       *tables.table(
         ["method", "fusion", "params (M)", "fusion params (M)", "bytes / agent / frame", "steps", "epochs"]
-        + ["images seen V / U", "train s", "paper BEV / 3D AP@0.7", "paper params (M)"],
+        + ["images seen V / U", "train s", "CPU s", "paper BEV / 3D AP@0.7", "paper params (M)"],
         [self._method_row(r) for r in rows],
       ),
       "",
@@ -433,8 +445,10 @@ class Table2(study.Study):
   def _method_row(r: dict) -> list[str]:
     """The cells of one method's line of table2.md's first table: what it is, its cost, the paper's numbers."""
     theirs = paper.TABLE2[r["method"]]
-    seconds = r.get("summary_seconds", r["train_seconds"])  # the trainings' summaries
+    seconds = r.get("summary_seconds", r["train_seconds"])  # the trainings' summaries (wall)
     seconds = "?" if seconds is None else f"{seconds:.0f}"
+    cpu_seconds = r.get("summary_cpu_seconds")
+    cpu_seconds = "?" if cpu_seconds is None else f"{cpu_seconds:.0f}"
     images = r.get("images_seen")
     images = f"{images['vehicle']:,} / {images['uav']:,}" if images else "?"
     epochs = " + ".join(f"{e:g}" for e in r.get("epochs", [])) or "?"
@@ -448,6 +462,7 @@ class Table2(study.Study):
       epochs,
       images,
       seconds,
+      cpu_seconds,
       f"{theirs['bev']} / {theirs['iou3d']}",
       str(theirs["params_m"]),
     ]

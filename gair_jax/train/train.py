@@ -398,6 +398,7 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
   validator = validation.Validator(config, compiled.replicated) if eval_every else None
   wanted, best = validation.criterion(config), checkpoint.best_record(workdir)
   last_metrics, last_saved, started = {}, manager.latest_step(), time.time()
+  cpu_started = time.process_time()
   clock = preemption.CheckpointClock(config.train.checkpoint_minutes)
   with (
     preemption.StopRequests() as stop,
@@ -457,6 +458,9 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
     "devices": jax.device_count(),
     "checkpoint_step": last_saved,
     "wall_seconds": round(time.time() - started, 2),
+    # CPU seconds of this process (every thread; compiles included): a training's cost that another job on
+    # the machine, or a paused process, does not change the way it changes the wall time.
+    "cpu_seconds": round(time.process_time() - cpu_started, 2),
     "final_metrics": last_metrics,
     "parameter_groups": groups,
     "warm_start": warm_report,
