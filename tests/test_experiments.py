@@ -43,7 +43,7 @@ def test_table2_tiny_runs_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
     # The same epochs for every training: ours' two stages and each baseline's one.
     trainings = 2 if row["method"] == "opencood_air" else 1
     assert row["steps"] == trainings * config.baseline_steps and len(row["epochs"]) == trainings
-    assert row["images_seen"]["uav"] > 0 and row["summary_seconds"] > 0
+    assert row["images_seen"]["uav"] > 0 and row["summary_seconds"] > 0 < row["summary_cpu_seconds"]
     assert row["dataset"] == records.dataset_identity(tiny_tfds) and "matches" not in row
     # A row's AP and intervals are its evaluation's (the intervals recomputed from the recorded match set on the
     # same resamples), printed in % in the method's line of the AP table.
