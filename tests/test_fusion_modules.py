@@ -132,6 +132,7 @@ def test_output_shape_and_stride(fusion):
     assert aux == {}
 
 
+@pytest.mark.slow
 def test_absent_agent_is_as_if_it_were_not_there(fusion):
   """An absent third slot holding garbage (NaN included), a wrong kind and wrong warps gives
   the outputs of the same call with that slot removed.

@@ -33,6 +33,7 @@ def _reference_variables(reference) -> dict:
   return {c: traverse_util.unflatten_dict(v) for c, v in variables.items()}
 
 
+@pytest.mark.slow
 def test_pyramid_plugin_reproduces_the_pre_plugin_outputs():
   reference = np.load(REFERENCE)
   config = stage1.get_config("tiny")

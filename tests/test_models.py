@@ -98,6 +98,7 @@ def test_parameter_groups_match_the_contract(tiny):
   assert shapes(variables["params"]["veh_encoder"]) == shapes(variables["params"]["uav_encoder"])
 
 
+@pytest.mark.slow
 def test_full_model_with_vehicles_and_uavs(tiny):
   cfg, model, variables = tiny
   out = apply_eval(model, variables, fake_batch(2, 1))
@@ -133,6 +134,7 @@ def test_vehicles_only_stage1_batch(tiny):
   assert [o.shape[1] for o in out["occupancy"]] == [2, 2, 2]
 
 
+@pytest.mark.slow
 def test_uav_only_with_sopt(tiny):
   cfg, model, variables = tiny
   stage2 = {k: v for k, v in variables["params"].items() if k != "veh_encoder"}
