@@ -17,6 +17,7 @@ PROGRAMS = {
   "gair_jax.merge": ("--stage1", "--stage2", "--out", "--checkpoint"),
   "gair_jax.demo": ("--config", "--workdir"),
   "gair_jax.experiments": ("--config", "--workdir"),
+  "gair_jax.evaluate.split_size": ("--mode", "--iou", "--target", "--sizes"),
 }
 
 
