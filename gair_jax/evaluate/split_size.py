@@ -1,6 +1,6 @@
 r"""How many test scenarios an AP interval of a given width needs, measured on an evaluation's own matches.
 
-  python -m gair_jax.evaluate.split_size RUN_DIR [--mode bev] [--iou 0.7] [--target 0.03] [--sizes 6 12 24 48]
+  python -m gair_jax.evaluate.split_size RUN_DIR [--mode bev] [--iou 0.7] [--target 0.03] [--sizes 6,12,24,48]
 
 RUN_DIR is an evaluation's workdir (its ``eval/matches.npz``) on a split of S
 scenarios. For each size k of ``--sizes`` (at most S) it draws ``--draws``
