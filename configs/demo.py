@@ -6,9 +6,9 @@ r"""The main job: synthetic scenes -> TFDS -> stage 1 -> stage 2 -> merge -> eva
 Both stages follow the paper's recipe (docs/recipe.md): `small` (default)
 trains each stage `common.SMALL_EPOCHS` epochs (one epoch = one pass over the
 216 training frames at batch 4 = 54 steps: 1,620 steps a stage) on the `small`
-synthetic preset; stage 1 on all 3 vehicles, about 1.4 s a step on the 2-core
-CPU, so about 40 minutes, and stage 2 (about 0.56 s a step) about 15 (estimates
-from earlier step times; to be measured on a quiet machine). `tiny` is the
+synthetic preset; stage 1 on all 3 vehicles, about 2.3 s a step on the 2-core
+CPU (its first 60 steps, the machine otherwise idle, 2026-12-22), so about an
+hour; stage 2 not yet measured on the current defaults. `tiny` is the
 few-minute version CI runs. Scale up with `preset` (`full` is the paper's
 sensor setup and needs an accelerator) or the step counts.
 """
