@@ -69,7 +69,9 @@ def timestamp_name(k: int) -> str:
   return f"{FIRST_TIMESTAMP + TIMESTAMP_STEP * k:06d}"
 
 
-def generate(preset: str, out_dir, seed: int = 0, *, progress: bool = False, workers: int = 1, **overrides) -> dict:
+def generate(
+  preset: str, out_dir, seed: int = 0, *, progress: bool = False, workers: int = 1, splits=SPLITS, **overrides
+) -> dict:
   """Generates a dataset into ``out_dir/{train,validate,test}/<scenario>/``.
 
   Complete scenarios already present are kept; ``*.partial`` ones are redone.
@@ -82,6 +84,8 @@ def generate(preset: str, out_dir, seed: int = 0, *, progress: bool = False, wor
     seed: dataset seed; the same seed gives the same bytes.
     progress: show a tqdm bar over frames.
     workers: processes rendering scenarios side by side (1 = in this process).
+    splits: the splits to write (default all); a split's scenarios keep their names and random streams,
+      so its folders are those a generation of every split writes (with the same ``overrides``).
     **overrides: `presets.SynthConfig` fields to change.
 
   Returns:
@@ -91,11 +95,15 @@ def generate(preset: str, out_dir, seed: int = 0, *, progress: bool = False, wor
     seen only by vehicles / only by UAVs, UAV presence).
   """
   cfg = presets.get_config(preset, **overrides)
+  unknown = sorted(set(splits) - set(SPLITS))
+  if unknown:
+    raise ValueError(f"data_prep/synth/generator.py: splits {unknown} are not among {SPLITS}")
   out = pathlib.Path(out_dir)
   jobs = []
   for split_index, split in enumerate(SPLITS):
     for k in range(cfg.scenarios_per_split()[split]):
       jobs.append(_Job(split_index, split, k, out / split / scenario_name(seed, len(jobs))))
+  jobs = [job for job in jobs if job.split in splits]  # named and seeded above as in a whole generation
   bar = tqdm.tqdm(total=len(jobs) * cfg.timestamps, unit="frame", disable=not progress)
   seconds = {job.final: 0.0 for job in jobs}
   for job in jobs:

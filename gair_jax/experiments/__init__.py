@@ -10,6 +10,8 @@ compressed 4x to 64x (HEAL's naive compressor).
 `bandwidth` (`gair_jax.experiments.bandwidth`): Where2comm's Table II model at several send thresholds,
 AP against the bytes each collaborator sends.
 `selection` (`gair_jax.experiments.selection`): the main job's stage-2 settings, chosen on the validate split.
+`altitude` (`gair_jax.experiments.altitude`, beyond the paper): ours and HEAL tested on UAVs at 30-70 m,
+and ours' stage 2 retrained on a 40-60 m range.
 Every experiment is a `study.Study` (its runs, its rows, its report): it skips
 the runs whose outputs already exist, writes `NAME.md` (our numbers beside the
 paper's, from `paper.py`, in `tables`' markdown tables), `NAME.json` and a PNG,
