@@ -10,8 +10,9 @@ regenerated with every UAV at each of `altitudes` (`uav_altitude = A`,
 `WORKDIR/altitude/test_A/`). A third model, ours' stage 2 retrained from ours'
 stage 1 on the training split regenerated with UAVs at `range_altitude` ±
 `range_spread` (`WORKDIR/altitude/train_range/`), merged, is tested at every
-altitude too. The labels of every regenerated test split are the main test
-split's (the objects the team sees at the default altitude, docs/experiments/altitude.md).
+altitude too. Every regenerated test split is labelled with the main test
+split's labels (the objects the team sees at the default altitude,
+docs/experiments/altitude.md).
 
 Cost on `small` (the generator renders about a frame a second on 2 cores):
 each altitude's test split is 96 scenarios x 3 frames, about 5 minutes to

@@ -3,7 +3,8 @@
 Layout: Table II's runs (`gair_jax.experiments.table2.Table2`: ours in the
 workdir root, baselines in `baselines/NAME/train`), then under `altitude/`:
 
-  test_A/raw, test_A/tfds   the main test split regenerated with every UAV at A m (`altitude_A` below)
+  test_A/raw, test_A/tfds   the main test split regenerated with every UAV at A m, and its build
+  test_A/visibility         the visibility maps that build labels with (`default_visibility`)
   train_range/raw, /tfds    the main training split regenerated with UAVs at range_altitude ± range_spread
   range/stage2, range/merged  ours' stage 2 on `train_range` from ours' stage 1, merged
   MODEL/alt_A/eval/         MODEL's evaluation (3 V + 2 U) on `test_A`; MODEL is a Table II method or `range`
@@ -19,9 +20,10 @@ draw of it whatever the spread, so only the UAVs' heights change; the test
 split is generated alone (`generator.generate(splits=...)`) under the names a
 whole generation gives it. The labels are those a box visible to an agent of
 the sample gets, and what a UAV sees depends on its height: each test split
-is built with the main dataset's visibility maps (`build_dataset(visibility_root=...)`),
-so every altitude is scored on the objects the team sees at the default
-altitude. `checks` asserts it from the evaluations' label digests.
+is built with visibility maps painted with the boxes each agent sees at the
+default altitude (`default_visibility`, `build_dataset(visibility_root=...)`),
+so every altitude is scored on the main test split's labels. `checks` asserts
+it from the evaluations' label digests.
 """
 
 from __future__ import annotations
@@ -37,9 +39,13 @@ import numpy as np
 
 from configs.experiments import table2 as table2_config
 from data_prep import build as build_lib
+from data_prep import reader
 from data_prep import synth
 from data_prep.opv2v_air import Opv2vAir
+from data_prep.synth import visibility as visibility_lib
+from data_prep.synth import writer
 from gair_jax import demo as demo_lib
+from gair_jax import geometry
 from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.evaluate import matches as matches_lib
 from gair_jax.experiments import figures
@@ -69,8 +75,7 @@ class Altitude(study.Study):
     self.dir = self.workdir / NAME
     self.timings_path = self.dir / "timings.json"
     self.altitudes = sorted(float(a) for a in config.altitudes)
-    self.synth = synth.get_config(config.ours.preset)
-    self.reference = float(self.synth.uav_altitude)
+    self.reference = float(synth.get_config(config.ours.preset).uav_altitude)  # m, the models' training altitude
     self.models = [*config.methods, RANGE]
     self.range_dirs = {"stage2": self.dir / RANGE / "stage2", "merged": self.dir / RANGE / "merged"}
     self.bootstrap_samples = int(config.ours.eval.bootstrap_samples)
@@ -116,9 +121,49 @@ class Altitude(study.Study):
       )
     return raw
 
+  def default_visibility(self, altitude: float, main_raw: pathlib.Path) -> pathlib.Path:
+    """``altitude/test_A/visibility``: a `_bev_visibility.png` per agent and frame of ``altitude``'s test split,
+    painted with the footprints of the boxes the agent sees at the default altitude (``main_raw``'s frames).
+
+    A box is labelled where its centre falls on a painted pixel of an agent's map, in that agent's frame
+    (`data_prep.reader.box_visibility`). A tilted UAV higher or lower sees the ground shifted by a constant
+    (a box's centre moves by its height change times the tilt), so the default altitude's maps would label
+    other boxes; these maps, drawn in each agent's frame at ``altitude``, label the same ones.
+    Raises RuntimeError when a frame's agents or boxes differ from the main test split's.
+    """
+    root = self.test_dir(altitude) / "visibility"
+    done = root / "visibility_done.json"
+    if done.exists():
+      return root
+    print(f"[{NAME}] painting the default altitude's visibility in the {altitude:g} m frames", flush=True)
+    main_frames = {(r.scenario, r.timestamp): r for r in reader.list_frames(main_raw, "test")}
+    frames = reader.list_frames(self.test_dir(altitude) / "raw", "test")
+    for ref in frames:
+      main_ref = main_frames.get((ref.scenario, ref.timestamp))
+      main = None if main_ref is None else reader.read_frame(main_ref, load_images=False)
+      here = reader.read_frame(ref, load_images=False)
+      if (
+        main is None
+        or main_ref.agent_dirs != ref.agent_dirs
+        or not np.array_equal(main["boxes_world"], here["boxes_world"])
+      ):
+        raise RuntimeError(
+          f"[{NAME}] {ref.scenario_dir} timestamp {ref.timestamp}: its agents or boxes (yaml fields vehicles, "
+          f"lidar_pose) are not those of the main test split's frame in {main_raw / 'test'}: not the same scenes"
+        )
+      for a, agent_dir in enumerate(ref.agent_dirs):
+        to_agent = np.linalg.inv(geometry.pose_to_matrix(here["lidar_poses"][a]))
+        boxes = geometry.transform_boxes(to_agent, main["boxes_world"][main["box_visible"][:, a]].astype(np.float64))
+        path = ref.agent_file(agent_dir, "_bev_visibility.png", root)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        writer.write_grey(path, visibility_lib.bev_visibility_map(boxes))
+    demo_lib.write_json(done, {"main_raw": str(main_raw), "frames": len(frames)})
+    return root
+
   def make_data(self, folder: pathlib.Path, splits: tuple[str, ...], visibility_root, timings: dict, **overrides):
     """Generates ``splits`` of the main dataset (preset, seed) with ``overrides`` into ``folder/raw`` and builds
-    them into ``folder/tfds`` (labels from ``visibility_root``'s maps when given); each step skipped when done."""
+    them into ``folder/tfds``, the labels from the maps of the tree ``visibility_root()`` returns (None: the
+    agent folders'); each step skipped when done."""
     raw, tfds = folder / "raw", folder / "tfds"
     seconds = timings.setdefault(folder.name, {})
     if not (raw / "generate_stats.json").exists():
@@ -133,7 +178,7 @@ class Altitude(study.Study):
     if not (tfds / "build_done.json").exists():
       print(f"[{NAME}] building {folder.name}", flush=True)
       begin = time.perf_counter()
-      report = build_lib.build_dataset(raw, tfds, splits=splits, visibility_root=visibility_root)
+      report = build_lib.build_dataset(raw, tfds, splits=splits, visibility_root=visibility_root())
       demo_lib.write_json(tfds / "build_done.json", {"splits": report["splits"]})
       seconds["build_seconds"] = round(time.perf_counter() - begin, 1)
       demo_lib.write_json(self.timings_path, timings)
@@ -175,16 +220,21 @@ class Altitude(study.Study):
           f"[{NAME}] no checkpoint in {path} (its Table II record came from another workdir); delete the "
           f"record in {self.table2.records.dir} to train it again, then run {NAME} in the same workdir"
         )
-    visibility = self.main_raw()
     for altitude in self.altitudes:
       overrides = {"uav_altitude": altitude, "uav_altitude_spread": 0.0}
-      self.make_data(self.test_dir(altitude), ("test",), visibility, timings, **overrides)
+      self.make_data(
+        self.test_dir(altitude),
+        ("test",),
+        lambda a=altitude: self.default_visibility(a, self.main_raw()),
+        timings,
+        **overrides,
+      )
     range_splits = ("train", "validate") if int(self.config.ours.stage2.train.eval_every) else ("train",)
     overrides = {
       "uav_altitude": float(self.config.range_altitude),
       "uav_altitude_spread": float(self.config.range_spread),
     }
-    self.make_data(self.dir / "train_range", range_splits, None, timings, **overrides)
+    self.make_data(self.dir / "train_range", range_splits, lambda: None, timings, **overrides)
     stage2_runs.train_merge_evaluate(
       f"{NAME}] [{RANGE}",
       self.range_stage2_config(),
