@@ -11,7 +11,6 @@ import yaml
 from configs.experiments import altitude as altitude_config
 from data_prep import build
 from data_prep import synth
-from data_prep.synth import presets
 from gair_jax.evaluate import evaluate
 from gair_jax.experiments import altitude as altitude_lib
 from gair_jax.train import train
@@ -51,8 +50,10 @@ def test_altitude_study_tests_every_model_at_every_altitude_on_the_same_labels(
     "default_altitude_is_main_test_split": True,
   }
   assert len({r["inputs_sha256"]["gt_boxes"] for r in data["rows"]}) == 1
-  assert all(r["paired_to_reference"] is None for r in data["rows"] if r["altitude"] == 50.0)
-  assert all(len(r["paired_to_reference"]) == 2 for r in data["rows"] if r["altitude"] != 50.0)
+  reference = data["reference_altitude"]  # the preset's 50 m, where the models were trained
+  assert reference == 50.0
+  assert all(r["paired_to_reference"] is None for r in data["rows"] if r["altitude"] == reference)
+  assert all(len(r["paired_to_reference"]) == 2 for r in data["rows"] if r["altitude"] != reference)
   text = md.read_text()
   for row in data["rows"]:
     assert f"| {row['label']} | {row['altitude']:g} |" in text
@@ -64,7 +65,6 @@ def test_altitude_study_tests_every_model_at_every_altitude_on_the_same_labels(
   heights = _uav_heights(workdir / "altitude" / "train_range" / "raw")
   low, high = config.range_altitude - config.range_spread, config.range_altitude + config.range_spread
   assert heights and low - BOB_M <= min(heights) and max(heights) <= high + BOB_M
-  assert presets.get_config("tiny").uav_altitude == 50.0
   # A rerun finds everything done: no generation, build, training or evaluation.
   for module, name in ((synth, "generate"), (build, "build_dataset"), (train, "train"), (evaluate, "evaluate")):
     monkeypatch.setattr(module, name, _fail)
