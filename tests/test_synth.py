@@ -516,3 +516,13 @@ def test_bad_settings_raise():
     synth.get_config("tiny", uav_heading="north")
   with pytest.raises(ValueError, match="uav_presence"):
     synth.get_config("tiny", uav_presence=1.5)
+
+
+def test_generating_one_split_writes_the_folders_of_a_whole_generation(mini_runs, tmp_path):
+  root, _ = mini_runs
+  stats = synth.generate("tiny", tmp_path, seed=1, splits=("validate",), **_MINI)
+  assert sorted(p.name for p in tmp_path.iterdir()) == ["validate"]
+  assert _tree_bytes(tmp_path / "validate") == _tree_bytes(root / "a" / "validate")
+  assert stats["train"]["scenarios"] == 0 and stats["validate"]["frames"] == 2
+  with pytest.raises(ValueError, match="splits"):
+    synth.generate("tiny", tmp_path, seed=1, splits=("val",), **_MINI)
