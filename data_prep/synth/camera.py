@@ -140,7 +140,9 @@ class PinholeCamera:
     d_cam = pixel_directions(self.width, self.height, *np.asarray(self.intrinsic).reshape(-1)[[0, 4, 2, 5]])
     m = self.world_from_opencv
     r = m[:3, :3]
-    dirs = d_cam[:, 0:1] * r[:, 0] + d_cam[:, 1:2] * r[:, 1] + r[:, 2]
+    dirs = d_cam[:, 0:1] * r[:, 0]  # (x r0 + y r1) + r2, summed in place: no (H * W, 3) temporaries
+    dirs += d_cam[:, 1:2] * r[:, 1]
+    dirs += r[:, 2]
     return m[:3, 3].copy(), dirs
 
   def project_world(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -12,12 +12,16 @@ distance haze. Occlusion is exact: every ray keeps its nearest hit.
 
 Speed: each box is tested only against the rays inside its projected screen
 rectangle (corners clipped at the near plane), so the cost scales with the
-pixels a box covers, not pixels x boxes.
+pixels a box covers, not pixels x boxes; ray-box tests work one axis at a time
+and pixels are shaded in cache-sized chunks. None of it changes a pixel:
+`tests/test_renderer.py` casts every ray against every box and compares, and a
+change of the output bytes is a new `generator.WORLD_VERSION`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -27,6 +31,7 @@ from gair_jax import geometry
 
 _NEAR = 0.05
 _BATCH_MAX_PIXELS = 4096  # boxes covering at most this many pixels are cast in one batch
+_SHADE_CHUNK = 32768  # pixels shaded together
 _EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6], [3, 7]])
 _GLASS = np.array([0.09, 0.11, 0.14])
 _TYRE = np.array([0.05, 0.05, 0.05])
@@ -67,6 +72,11 @@ class Solids:
   def is_vehicle(self) -> np.ndarray:
     """``(N,)`` bool."""
     return self.kind == VEHICLE
+
+  @functools.cached_property
+  def cos_sin_yaws(self) -> tuple[np.ndarray, np.ndarray]:
+    """``(N,)`` cosines and sines of the yaws, computed once per set of solids."""
+    return np.cos(self.yaws), np.sin(self.yaws)
 
   @property
   def boxes(self) -> np.ndarray:
@@ -252,16 +262,24 @@ def intersect_box(origin: np.ndarray, dirs: np.ndarray, center: np.ndarray, half
   Returns:
     ``(R,)`` t > 0 of the entry point, inf where the ray misses.
   """
-  c, s = np.cos(yaw), np.sin(yaw)
+  return _intersect_rotated(origin, dirs, center, half, np.cos(yaw), np.sin(yaw))
+
+
+def _intersect_rotated(origin, dirs, center, half, c, s) -> np.ndarray:
+  """`intersect_box` with the yaws given by their cosines `c` and sines `s` (same shapes as `yaw`)."""
   o = origin - center
-  o_local = np.stack([c * o[..., 0] + s * o[..., 1], -s * o[..., 0] + c * o[..., 1], o[..., 2]], -1)
-  d_local = np.stack([c * dirs[:, 0] + s * dirs[:, 1], -s * dirs[:, 0] + c * dirs[:, 1], dirs[:, 2]], -1)
-  d_local = np.where(np.abs(d_local) < 1e-12, 1e-12, d_local)
-  inv = 1.0 / d_local
-  t1 = (-half - o_local) * inv
-  t2 = (half - o_local) * inv
-  t_near = np.minimum(t1, t2).max(axis=1)
-  t_far = np.maximum(t1, t2).min(axis=1)
+  o_local = (c * o[..., 0] + s * o[..., 1], -s * o[..., 0] + c * o[..., 1], o[..., 2])
+  d_local = (c * dirs[:, 0] + s * dirs[:, 1], -s * dirs[:, 0] + c * dirs[:, 1], dirs[:, 2])
+  t_near = t_far = None
+  for axis in range(3):  # one axis at a time: no (R, 3) temporaries
+    d = d_local[axis]
+    inv = 1.0 / np.where(np.abs(d) < 1e-12, 1e-12, d)
+    h = half[..., axis]
+    t1 = (-h - o_local[axis]) * inv
+    t2 = (h - o_local[axis]) * inv
+    lo, hi = np.minimum(t1, t2), np.maximum(t1, t2)
+    t_near = lo if t_near is None else np.maximum(t_near, lo)
+    t_far = hi if t_far is None else np.minimum(t_far, hi)
   return np.where((t_far >= t_near) & (t_near > 1e-6), t_near, np.inf)
 
 
@@ -327,7 +345,10 @@ def cast_camera(cam: camera_lib.PinholeCamera, solids: Solids):
     obj = np.repeat(small, sizes)
     offset = np.arange(sizes.sum()) - np.repeat(np.cumsum(sizes) - sizes, sizes)
     pix = (rects[obj, 0] + offset // cols[obj]) * cam.width + rects[obj, 2] + offset % cols[obj]
-    t = intersect_box(origin, flat_dirs[pix], solids.centers[obj], solids.half_sizes[obj], solids.yaws[obj])
+    cos_yaw, sin_yaw = solids.cos_sin_yaws
+    t = _intersect_rotated(
+      origin, flat_dirs[pix], solids.centers[obj], solids.half_sizes[obj], cos_yaw[obj], sin_yaw[obj]
+    )
     found = np.isfinite(t)
     pix, obj, t = pix[found], obj[found], t[found]
     flat_depth, flat_hit = depth.reshape(-1), hit.reshape(-1)
@@ -354,38 +375,53 @@ def render(scene: Scene, cam: camera_lib.PinholeCamera) -> Render:
   flat_dirs = dirs.reshape(-1, 3)
   flat_depth = depth.reshape(-1)
   flat_hit = hit.reshape(-1)
-  colour = np.empty((flat_hit.size, 3), np.float32)
-  sky = np.flatnonzero(flat_hit == -2)
-  colour[sky] = _sky(scene.lighting, flat_dirs[sky, 2] / camera_lib.pixel_ray_lengths(cam)[sky])
-  ground = np.flatnonzero(flat_hit == -1)
-  if len(ground):
-    t = flat_depth[ground]
-    gx = origin[0] + t * flat_dirs[ground, 0]
-    gy = origin[1] + t * flat_dirs[ground, 1]
-    lit = ~scene.shadows.lookup(gx, gy)
-    albedo = town_lib.ground_albedo(scene.town, gx, gy)
-    light = scene.lighting.ambient + scene.lighting.sun * scene.lighting.sun_dir[2] * lit
-    colour[ground] = albedo * (light[:, None] * scene.lighting.tint)
-  boxes = np.flatnonzero(flat_hit >= 0)
-  if len(boxes):
-    idx = flat_hit[boxes]
-    p = origin + flat_depth[boxes, None] * flat_dirs[boxes]
-    albedo, normal = _surface(scene.solids, idx, p)
-    lambert = np.clip(normal @ scene.lighting.sun_dir, 0.0, None)
-    light = scene.lighting.ambient * (0.85 + 0.15 * normal[:, 2]) + scene.lighting.sun * lambert
-    colour[boxes] = albedo * (light[:, None] * scene.lighting.tint)
-  hit_any = np.flatnonzero(flat_hit != -2)
-  if len(hit_any):
-    # Ray directions have unit optical-axis z; their lengths are those of the camera-frame directions.
-    dist = flat_depth[hit_any] * camera_lib.pixel_ray_lengths(cam)[hit_any]
-    haze = (1.0 - np.exp(-dist / 900.0))[:, None].astype(np.float32)
-    colour[hit_any] += haze * (scene.lighting.sky_horizon.astype(np.float32) - colour[hit_any])
-  rgb = np.round(255.0 * np.sqrt(np.clip(colour, 0, 1))).astype(np.uint8)
+  ray_lengths = camera_lib.pixel_ray_lengths(cam)
+  rgb = np.empty((flat_hit.size, 3), np.uint8)
+  for start in range(0, flat_hit.size, _SHADE_CHUNK):
+    chunk = slice(start, start + _SHADE_CHUNK)
+    rgb[chunk] = _shade(scene, origin, flat_dirs[chunk], flat_depth[chunk], flat_hit[chunk], ray_lengths[chunk])
   instance = np.zeros(flat_hit.size, np.uint16)
+  boxes = np.flatnonzero(flat_hit >= 0)
   instance[boxes] = scene.solids.instance[flat_hit[boxes]].astype(np.uint16)
   return Render(
     rgb.reshape(cam.height, cam.width, 3), depth.astype(np.float32), instance.reshape(cam.height, cam.width)
   )
+
+
+def _shade(
+  scene: Scene, origin: np.ndarray, dirs: np.ndarray, depth: np.ndarray, hit: np.ndarray, ray_lengths: np.ndarray
+) -> np.ndarray:
+  """``(P, 3)`` uint8 colours of P pixels from their world rays ``(P, 3)``, depth, hit and ray lengths ``(P,)``.
+
+  Every pixel is shaded on its own, so an image is shaded in chunks that keep the temporaries in cache.
+  """
+  colour = np.empty((hit.size, 3), np.float32)
+  sky = np.flatnonzero(hit == -2)
+  colour[sky] = _sky(scene.lighting, dirs[sky, 2] / ray_lengths[sky])
+  ground = np.flatnonzero(hit == -1)
+  if len(ground):
+    t = depth[ground]
+    gx = origin[0] + t * dirs[ground, 0]
+    gy = origin[1] + t * dirs[ground, 1]
+    lit = ~scene.shadows.lookup(gx, gy)
+    albedo = town_lib.ground_albedo(scene.town, gx, gy)
+    light = scene.lighting.ambient + scene.lighting.sun * scene.lighting.sun_dir[2] * lit
+    colour[ground] = albedo * (light[:, None] * scene.lighting.tint)
+  boxes = np.flatnonzero(hit >= 0)
+  if len(boxes):
+    idx = hit[boxes]
+    p = origin + depth[boxes, None] * dirs[boxes]
+    albedo, normal = _surface(scene.solids, idx, p)
+    lambert = np.clip(normal @ scene.lighting.sun_dir, 0.0, None)
+    light = scene.lighting.ambient * (0.85 + 0.15 * normal[:, 2]) + scene.lighting.sun * lambert
+    colour[boxes] = albedo * (light[:, None] * scene.lighting.tint)
+  # Haze on every hit (none on the sky). Ray directions have unit optical-axis z; their lengths are those of
+  # the camera-frame directions. Adding 0 * (...) to a sky pixel leaves it as it is.
+  with np.errstate(invalid="ignore"):
+    dist = depth * ray_lengths
+    haze = np.where(hit != -2, 1.0 - np.exp(-dist / 900.0), 0.0).astype(np.float32)
+  colour += haze[:, None] * (scene.lighting.sky_horizon.astype(np.float32) - colour)
+  return np.round(255.0 * np.sqrt(np.clip(colour, 0, 1))).astype(np.uint8)
 
 
 def _sky(lighting: Lighting, up: np.ndarray) -> np.ndarray:
@@ -396,9 +432,8 @@ def _sky(lighting: Lighting, up: np.ndarray) -> np.ndarray:
 
 def _surface(solids: Solids, idx: np.ndarray, p_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
   """Albedo ``(K, 3)`` and world normal ``(K, 3)`` at hit points ``(K, 3)`` on solids ``idx``."""
-  yaw = solids.yaws[idx]
   half = solids.half_sizes[idx]
-  c, s = np.cos(yaw), np.sin(yaw)
+  c, s = (v[idx] for v in solids.cos_sin_yaws)
   rel = p_world - solids.centers[idx]
   local = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2]], -1)
   q = local / half
@@ -407,7 +442,7 @@ def _surface(solids: Solids, idx: np.ndarray, p_world: np.ndarray) -> tuple[np.n
   n_local = np.zeros_like(q)
   n_local[np.arange(len(q)), axis] = sign
   normal = np.stack([c * n_local[:, 0] - s * n_local[:, 1], s * n_local[:, 0] + c * n_local[:, 1], n_local[:, 2]], -1)
-  albedo = solids.albedos[idx].copy()
+  albedo = solids.albedos[idx]  # a fancy-indexed copy: styling below writes into it
   height = local[:, 2] + half[:, 2]  # metres above the box bottom
   kind = solids.kind[idx]
   veh = kind == VEHICLE

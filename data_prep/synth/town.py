@@ -568,12 +568,10 @@ def ground_albedo(town: Town, x: np.ndarray, y: np.ndarray) -> np.ndarray:
   on_count = np.zeros(x.shape, np.int8)
   band_count = np.zeros(x.shape, np.int8)
   per_road = []  # (point indices, along, |lateral|) of each street's candidates
-  if town.roads:
-    normals = np.array([road.base_axes[1] for road in town.roads])  # (R, 2)
-    offsets = np.array([road.base_axes[1] @ road.origin for road in town.roads])
-    base_lateral = normals @ np.stack([x, y]) - offsets[:, None]  # (R, N): across each street's base line
-  for r, road in enumerate(town.roads):
-    cand = np.flatnonzero(np.abs(base_lateral[r]) < CURB + 3.5 + road.amplitude)
+  for road in town.roads:
+    normal = road.base_axes[1]
+    base_lateral = normal[0] * x + normal[1] * y - normal @ road.origin  # across the street's base line
+    cand = np.flatnonzero(np.abs(base_lateral) < CURB + 3.5 + road.amplitude)
     along, lateral = road.local(x[cand], y[cand])
     lateral = np.abs(lateral)
     per_road.append((cand, along, lateral))
