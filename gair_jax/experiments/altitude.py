@@ -390,18 +390,14 @@ def curves_figure(rows: list[dict], models: list[str], reference: float) -> Figu
       own = [r for r in rows if r["model"] == model]
       altitude = np.array([r["altitude"] for r in own])
       ap = np.array([100 * r["ap"][mode][threshold] for r in own])
-      (line,) = ax.plot(altitude, ap, marker="o", markersize=3, label=own[0]["label"])
+      low = high = None
       if all(r["ap_ci95"] is not None for r in own):
         low, high = (np.array([100 * r["ap_ci95"][mode][threshold][end] for r in own]) for end in (0, 1))
-        ax.fill_between(altitude, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
+      figures.line_with_band(ax, altitude, ap, low, high, label=own[0]["label"])
     ax.axvline(reference, color="0.6", linestyle=":", linewidth=1)
-    ax.set_xlabel("UAV altitude (m)")
-    ax.set_ylabel("AP (%)")
-    ax.set_title(f"{MODE_LABELS[mode]} AP@{threshold}")
-    ax.set_ylim(bottom=0)
-    ax.grid(alpha=0.3)
-    if i == 0:
-      ax.legend(fontsize=8)
+    figures.ap_axes(
+      ax, "UAV altitude (m)", f"{MODE_LABELS[mode]} AP@{threshold}", legend_fontsize=8 if i == 0 else None
+    )
   fig.suptitle(f"AP vs UAV altitude (3 V + 2 U; trained at {reference:g} m; bands: 95 % intervals)")
   fig.tight_layout()
   return fig

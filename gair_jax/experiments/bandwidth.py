@@ -195,12 +195,8 @@ def bandwidth_figure(rows: list[dict], references: list[dict]) -> Figure:
     for r in rows:
       ax.annotate(f"{r['threshold']:g}", (max(r["bytes_per_agent"], 1.0), 100 * r["ap"][mode]["0.5"]), fontsize=7)
     ax.set_xscale("log")
-    ax.set_xlabel("bytes one collaborator sends per frame (float32; 0 drawn at 1)")
-    ax.set_ylabel("AP (%)")
-    ax.set_title(f"{MODE_LABELS[mode]} AP (labels: send threshold)")
-    ax.set_ylim(bottom=0)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=6)
+    xlabel = "bytes one collaborator sends per frame (float32; 0 drawn at 1)"
+    figures.ap_axes(ax, xlabel, f"{MODE_LABELS[mode]} AP (labels: send threshold)", legend_fontsize=6)
   fig.suptitle("Where2comm: AP against bandwidth (3 V + 2 U; synthetic data)")
   fig.tight_layout()
   return fig

@@ -353,15 +353,10 @@ def curves_figure(methods: dict, seeds: list[int]) -> Figure:
       curve = entry["curves"][f"{mode}@{threshold}"]
       sigma, mean, std = (np.asarray(curve[k], float) for k in ("sigma", "mean", "std"))
       ours = method == "opencood_air"
-      (line,) = ax.plot(sigma, mean, marker="o", markersize=3, linewidth=2.2 if ours else 1.2, label=entry["label"])
-      ax.fill_between(sigma, mean - std, mean + std, color=line.get_color(), alpha=0.2, linewidth=0)
-    ax.set_xlabel("σ (m on x, y; ° on yaw)")
-    ax.set_ylabel("AP (%)")
-    ax.set_title(f"{MODE_LABELS[mode]} AP@{threshold}")
-    ax.set_ylim(bottom=0)
-    ax.grid(alpha=0.3)
-    if i == 0:
-      ax.legend(fontsize=8)
+      width = 2.2 if ours else 1.2
+      figures.line_with_band(ax, sigma, mean, mean - std, mean + std, linewidth=width, label=entry["label"])
+    title = f"{MODE_LABELS[mode]} AP@{threshold}"
+    figures.ap_axes(ax, "σ (m on x, y; ° on yaw)", title, legend_fontsize=8 if i == 0 else None)
   fig.suptitle(f"AP vs pose noise (3 V + 2 U; bands: mean ± std over seeds {seeds}; ours: synthetic data)")
   fig.tight_layout()
   return fig
