@@ -31,7 +31,7 @@ def test_selection_tiny_scores_every_candidate_on_validate_and_resumes(tiny_tfds
   assert _stamps(workdir) == after_first  # a second run redoes nothing
   data = json.loads((workdir / "selection.json").read_text())
   rows = {r["name"]: r for r in data["rows"]}
-  assert sorted(rows) == sorted([selection_config.DEFAULT, "steps_3", *selection_config.SWITCHES])
+  assert sorted(rows) == sorted(config.candidates) and {"steps_3", "vehicle_ego", "cdsc_identity"} <= set(rows)
   assert rows[selection_config.DEFAULT]["stage2_steps"] == config.ours.stage2_steps
   assert rows["steps_3"]["stage2_steps"] == 3 and rows["steps_3"]["changes"] == {"train.steps": 3}
   assert not (workdir / "selection" / selection_config.DEFAULT / "stage2").exists()  # ours' stage 2 is the default

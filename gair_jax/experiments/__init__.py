@@ -12,6 +12,8 @@ AP against the bytes each collaborator sends.
 `selection` (`gair_jax.experiments.selection`): the main job's stage-2 settings, chosen on the validate split.
 `altitude` (`gair_jax.experiments.altitude`, beyond the paper): ours and HEAL tested on UAVs at 30-70 m,
 and ours' stage 2 retrained on a 40-60 m range.
+`seeds` (`gair_jax.experiments.seeds`): ours and HEAL trained again with other world and training seeds,
+the spread of their AP and whether ours − HEAL keeps its sign.
 Every experiment is a `study.Study` (its runs, its rows, its report): it skips
 the runs whose outputs already exist, writes `NAME.md` (our numbers beside the
 paper's, from `paper.py`, in `tables`' markdown tables), `NAME.json` and a PNG,

@@ -145,6 +145,7 @@ class Table2(study.Study):
   def train_baseline(self, name: str) -> None:
     c = table2_config.baseline_config(self.config.variant, name, self.config.baseline_steps)
     c.data.data_dir = str(self.ours.tfds)
+    c.seed = int(self.config.ours.stage1.seed)  # the run's training seed (the seed study varies it)
     train_lib.train(c, self._baseline_dir(name) / "train")
 
   def evaluate_baseline(self, name: str, combination: str) -> None:
