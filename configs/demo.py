@@ -8,7 +8,7 @@ trains each stage `common.SMALL_EPOCHS` epochs (one epoch = one pass over the
 216 training frames at batch 4 = 54 steps: 1,620 steps a stage) on the `small`
 synthetic preset; stage 1 on all 3 vehicles, about 2.3 s a step on the 2-core
 CPU (its first 60 steps, the machine otherwise idle, 2026-12-22), so about an
-hour; stage 2 not yet measured on the current defaults. `tiny` is the
+hour (6,648 CPU s in all); stage 2 2,403 CPU s, about 20 minutes. `tiny` is the
 few-minute version CI runs. Scale up with `preset` (`full` is the paper's
 sensor setup and needs an accelerator) or the step counts.
 """
