@@ -217,6 +217,26 @@ def tiny_table2(tiny_tfds, tmp_path_factory) -> pathlib.Path:
 
 
 @pytest.fixture
+def forbid_reruns(monkeypatch):
+  """A function to call after a study's first run: from then on, generating scenes, building a dataset,
+  training or evaluating fails the test (a rerun of a finished study must find every step done)."""
+
+  def arm() -> None:
+    from data_prep import build
+    from data_prep import synth
+    from gair_jax.evaluate import evaluate
+    from gair_jax.train import train
+
+    def fail(*args, **kwargs):
+      raise AssertionError("a rerun of a finished study ran a step again")
+
+    for module, name in ((synth, "generate"), (build, "build_dataset"), (train, "train"), (evaluate, "evaluate")):
+      monkeypatch.setattr(module, name, fail)
+
+  return arm
+
+
+@pytest.fixture
 def copy_tiny_table2(tiny_table2, tmp_path) -> pathlib.Path:
   """A private, writable copy of the `tiny_table2` workdir (checkpoints, evaluations, table)."""
   return pathlib.Path(shutil.copytree(tiny_table2, tmp_path / "experiments"))

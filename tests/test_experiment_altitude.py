@@ -9,11 +9,7 @@ import pytest
 import yaml
 
 from configs.experiments import altitude as altitude_config
-from data_prep import build
-from data_prep import synth
-from gair_jax.evaluate import evaluate
 from gair_jax.experiments import altitude as altitude_lib
-from gair_jax.train import train
 
 BOB_M = 0.5  # a UAV bobs by up to this much around its mean height (presets.SynthConfig)
 
@@ -28,13 +24,9 @@ def _uav_heights(raw: pathlib.Path) -> list[float]:
   return heights
 
 
-def _fail(*args, **kwargs):
-  raise AssertionError("a rerun of a finished study ran a step again")
-
-
 @pytest.mark.slow
 def test_altitude_study_tests_every_model_at_every_altitude_on_the_same_labels(
-  copy_tiny_table2, tiny_tfds, monkeypatch
+  copy_tiny_table2, tiny_tfds, forbid_reruns
 ):
   config = altitude_config.get_config("tiny")
   config.ours.data_dir = str(tiny_tfds)
@@ -66,7 +58,6 @@ def test_altitude_study_tests_every_model_at_every_altitude_on_the_same_labels(
   low, high = config.range_altitude - config.range_spread, config.range_altitude + config.range_spread
   assert heights and low - BOB_M <= min(heights) and max(heights) <= high + BOB_M
   # A rerun finds everything done: no generation, build, training or evaluation.
-  for module, name in ((synth, "generate"), (build, "build_dataset"), (train, "train"), (evaluate, "evaluate")):
-    monkeypatch.setattr(module, name, _fail)
+  forbid_reruns()
   altitude_lib.run(config, workdir)
   assert json.loads((workdir / "altitude.json").read_text())["rows"] == data["rows"]

@@ -7,22 +7,14 @@ import json
 import pytest
 
 from configs.experiments import seeds as seeds_config
-from data_prep import build
-from data_prep import synth
 from gair_jax import checkpoint
-from gair_jax.evaluate import evaluate
 from gair_jax.experiments import paper
 from gair_jax.experiments import seeds as seeds_lib
-from gair_jax.train import train
-
-
-def _fail(*args, **kwargs):
-  raise AssertionError("a rerun of a finished study ran a step again")
 
 
 @pytest.mark.slow
 def test_seed_study_trains_the_pair_again_on_another_world_and_seed_and_reports_the_spread(
-  copy_tiny_table2, tiny_tfds, monkeypatch
+  copy_tiny_table2, tiny_tfds, forbid_reruns
 ):
   config = seeds_config.get_config("tiny")
   config.ours.data_dir = str(tiny_tfds)
@@ -68,8 +60,7 @@ def test_seed_study_trains_the_pair_again_on_another_world_and_seed_and_reports_
   assert "holds?" in text
   assert (workdir / "seeds.png").stat().st_size > 0
   # A rerun finds everything recorded: no generation, build, training or evaluation.
-  for module, name in ((synth, "generate"), (build, "build_dataset"), (train, "train"), (evaluate, "evaluate")):
-    monkeypatch.setattr(module, name, _fail)
+  forbid_reruns()
   seeds_lib.run(config, workdir)
   assert json.loads((workdir / "seeds.json").read_text())["rows"] == rows
 
