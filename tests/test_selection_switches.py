@@ -131,7 +131,8 @@ def test_every_switch_changes_only_its_own_fields_of_ours_stage_2(tmp_path):
     theirs = _leaves(study.stage2_config(name))
     diff = {k: (ours[k], theirs[k]) for k in ours if ours[k] != theirs[k]}
     assert {k: tuple(map(_tuple, v)) for k, v in diff.items()} == changes, name
-  assert set(expected) <= set(selection_config.get_config("tiny").candidates)
+  # Every switch is checked here, and every one is a candidate of `small` (tiny runs only some of them).
+  assert set(expected) == set(selection_config.SWITCHES) <= set(selection_config.get_config("small").candidates)
 
 
 def _tuple(value):
