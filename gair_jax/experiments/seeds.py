@@ -145,7 +145,7 @@ class Seeds(study.Study):
     if not self.bootstrap_samples:
       return None
     computed = bootstrap.ap_intervals(match_set, ("all",), samples=self.bootstrap_samples, seed=self.bootstrap_seed)
-    return {m: {t: [i.low, i.high] for t, i in per.items()} for m, per in computed["all"].items()}
+    return bootstrap.intervals_record(computed)["all"]
 
   def differences(self, ours, reference) -> dict:
     """``{'bev@0.7': {'difference', 'low', 'high', 'excludes_zero'}}``: ours − HEAL on the same frames (the
@@ -299,15 +299,8 @@ class Seeds(study.Study):
 
   @staticmethod
   def _difference_cells(paired: dict) -> list[str]:
-    cells = []
-    for mode, threshold in PAIRED_METRICS:
-      d = paired[f"{mode}@{threshold}"]
-      if d["low"] is None:
-        cells.append(tables.signed(d["difference"]))
-      else:
-        star = " *" if d["excludes_zero"] else ""
-        cells.append(f"{tables.signed(d['difference'])} [{tables.signed(d['low'])}, {tables.signed(d['high'])}]{star}")
-    return cells
+    cells = (paired[f"{mode}@{threshold}"] for mode, threshold in PAIRED_METRICS)
+    return [tables.signed_interval(d["difference"], d["low"], d["high"]) for d in cells]
 
   @staticmethod
   def _excludes_cell(conclusion: dict) -> str:

@@ -336,8 +336,8 @@ class Table2(study.Study):
     intervals = {}
     if samples:
       for combination, match_set in own.items():
-        computed = bootstrap.ap_intervals(match_set, ("all",), samples=samples, seed=seed)["all"]
-        intervals[combination] = {m: {t: [i.low, i.high] for t, i in per.items()} for m, per in computed.items()}
+        computed = bootstrap.ap_intervals(match_set, ("all",), samples=samples, seed=seed)
+        intervals[combination] = bootstrap.intervals_record(computed)["all"]
     v2v2u = own["v2v2u"]
     visibility = {}
     for subset in SUBSET_LABELS:

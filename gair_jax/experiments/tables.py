@@ -65,7 +65,15 @@ def difference(diff: bootstrap.PairedDifference | None, value: float | None = No
   """
   if diff is None:
     return "—" if value is None else signed(value)
-  return f"{signed(diff.difference)} [{signed(diff.low)}, {signed(diff.high)}]" + (" *" if diff.excludes_zero else "")
+  return signed_interval(diff.difference, diff.low, diff.high)
+
+
+def signed_interval(value: float, low: float | None, high: float | None) -> str:
+  """``'+3.4 [+0.8, +6.1] *'`` of a difference and its interval (fractions; ``*`` where it excludes zero),
+  ``'+3.4'`` without an interval (``low`` None)."""
+  if low is None:
+    return signed(value)
+  return f"{signed(value)} [{signed(low)}, {signed(high)}]" + (" *" if low > 0.0 or high < 0.0 else "")
 
 
 def paired_cells(
