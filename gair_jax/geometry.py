@@ -81,6 +81,17 @@ def transform_boxes(matrix, boxes) -> np.ndarray:
   return out
 
 
+# A heading this far (degrees) from every multiple of 90 deg is "off the grid" of the frame's axes: the world's
+# summary counts such boxes, the evaluation scores them as the ``angled`` subset.
+OFF_GRID_DEG = 10.0
+
+
+def off_grid(yaw_rad) -> np.ndarray:
+  """Bool array: yaws (radians, any shape) at least `OFF_GRID_DEG` from every multiple of 90 deg."""
+  rem = np.mod(np.rad2deg(np.asarray(yaw_rad, dtype=np.float64)), 90.0)
+  return np.minimum(rem, 90.0 - rem) >= OFF_GRID_DEG - 1e-9
+
+
 def wrap_angle(angle):
   """Wraps radians into ``[-pi, pi)``."""
   return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi

@@ -171,6 +171,32 @@ def test_ap_by_visibility_on_a_handmade_frame():
     assert bootstrap.weighted_ap(match_set, "bev", 0.5, ones, subset)[0] == pytest.approx(want)
 
 
+def test_ap_by_heading_on_a_handmade_frame():
+  # An aligned label (yaw 90° + 9°: within 10° of an axis), an angled one (30°) and one just past the limit
+  # (-100° = 80° off the ego's x: 10° from the y axis counts as angled); ranked: hit on the angled, a miss,
+  # hit on the aligned; the third label is missed. Needs no visibility flags: the heading is in the boxes.
+  aligned, angled, edge = (
+    _box(yaw=np.deg2rad(99.0)),
+    _box(x=20.0, yaw=np.deg2rad(30.0)),
+    _box(x=40.0, yaw=np.deg2rad(-100.0)),
+  )
+  frame = {
+    "pred_boxes": np.array([angled, _box(x=-40.0), aligned], np.float32),
+    "pred_scores": np.array([0.9, 0.8, 0.7]),
+    "gt_boxes": np.array([aligned, angled, edge], np.float32),
+  }
+  match_set = matches.match_frames([frame], (0.5,))
+  np.testing.assert_array_equal(match_set.subset_mask("angled"), [False, True, True])
+  np.testing.assert_array_equal(match_set.subset_mask("aligned"), [True, False, False])
+  # Aligned: the hit on the angled label is left out: FP then TP over one label.
+  assert match_set.curve("bev", 0.5, "aligned").ap == pytest.approx(0.5)
+  # Angled: TP then FP over two labels, the second never found.
+  angled_curve = match_set.curve("bev", 0.5, "angled")
+  assert angled_curve.ap == pytest.approx(0.5) and angled_curve.num_gt == 2
+  intervals = bootstrap.ap_intervals(match_set, matches.HEADING_SUBSETS, samples=10)
+  assert intervals["angled"]["bev"]["0.5"].ap == pytest.approx(0.5)
+
+
 def test_visibility_flags_are_all_or_nothing():
   plain = {"pred_boxes": np.zeros((0, 7)), "pred_scores": np.zeros(0), "gt_boxes": np.array([_box()])}
   no_flags = matches.match_frames([plain], (0.5,))

@@ -172,6 +172,7 @@ def test_evaluate_end_to_end(tiny_checkpoint, tiny_tfds, tmp_path):
 
   import PIL.Image
 
+  from gair_jax import geometry
   from gair_jax.data import pipeline
   from gair_jax.evaluate import bootstrap
   from gair_jax.evaluate import evaluate
@@ -194,20 +195,26 @@ def test_evaluate_end_to_end(tiny_checkpoint, tiny_tfds, tmp_path):
     assert all(0.0 <= ap <= 1.0 for ap in results["ap"][mode].values())
     # A stricter IoU never gives a higher AP.
     assert results["ap"][mode]["0.3"] >= results["ap"][mode]["0.5"] >= results["ap"][mode]["0.7"]
-  # Intervals from scenario resamples, and AP by who sees the object; every label is seen by some agent.
+  # Intervals from scenario resamples, AP by who sees the object (every label is seen by some agent) and by
+  # heading (every label is aligned with the ego's axes or angled; tiny's world has both).
   assert results["bootstrap"]["samples"] == 1000 and results["bootstrap"]["unit"] == "scenario"
-  vis = results["visibility"]
+  vis, heading = results["visibility"], results["heading"]
   assert vis["num_gt"]["vehicle_seen"] + vis["num_gt"]["uav_only"] == results["num_gt"]
+  assert heading["num_gt"]["aligned"] + heading["num_gt"]["angled"] == results["num_gt"]
+  assert min(heading["num_gt"].values()) > 0
+  saved = matches.load_matches(tmp_path)
+  assert heading["num_gt"]["angled"] == int(geometry.off_grid(saved.gt_boxes[:, 6]).sum())
   for mode in ("bev", "3d"):
     for t in ("0.3", "0.5", "0.7"):
       low, high = results["ap_ci95"][mode][t]
       assert 0.0 <= low <= high <= 1.0
-      for subset in ("vehicle_seen", "uav_only"):
-        if not vis["num_gt"][subset]:  # tiny's test frames: every label in range is seen by a vehicle
-          assert vis["ap"][subset][mode][t] is None and vis["ap_ci95"][subset] is None
-          continue
-        low, high = vis["ap_ci95"][subset][mode][t]
-        assert 0.0 <= low <= high <= 1.0 and 0.0 <= vis["ap"][subset][mode][t] <= 1.0
+      for part in (vis, heading):
+        for subset in part["num_gt"]:
+          if not part["num_gt"][subset]:  # tiny's test frames: every label in range is seen by a vehicle
+            assert part["ap"][subset][mode][t] is None and part["ap_ci95"][subset] is None
+            continue
+          low, high = part["ap_ci95"][subset][mode][t]
+          assert 0.0 <= low <= high <= 1.0 and 0.0 <= part["ap"][subset][mode][t] <= 1.0
   eval_dir = tmp_path / "eval"
   assert json.loads((eval_dir / "results.json").read_text()) == results
   check = results["shapely_check"]
@@ -215,8 +222,7 @@ def test_evaluate_end_to_end(tiny_checkpoint, tiny_tfds, tmp_path):
   assert max(check["max_abs_diff"].values()) <= check["tolerance"] == 1e-4
   table = (eval_dir / "results.md").read_text()
   assert "| BEV (2D) |" in table and "| 3D |" in table
-  assert "| seen only by a UAV |" in table and "1000 resamples" in table
-  saved = matches.load_matches(tmp_path)
+  assert "| seen only by a UAV |" in table and "| 10° or more off the axes |" in table and "1000 resamples" in table
   assert saved.num_frames == num_frames and saved.has_visibility
   assert saved.curve("bev", 0.5).ap == pytest.approx(results["ap"]["bev"]["0.5"])
   assert bootstrap.paired_difference(saved, saved, "3d", 0.7, samples=100).difference == 0.0

@@ -52,12 +52,14 @@ def test_table2_tiny_runs_every_method_and_resumes(tiny_tfds, copy_tiny_table2):
     assert row["ap_ci95"]["v2v2u"] == results["ap_ci95"]
     cells = tables.results_cells(results, [(m, t) for m in ("bev", "3d") for t in ("0.3", "0.5", "0.7")])
     assert any(line.startswith(f"| {row['label']} | {' | '.join(cells)} | ") for line in lines), row["label"]
-    # AP by who sees the object, with the evaluation's label counts and APs.
-    for subset in ("vehicle_seen", "uav_only"):
-      assert row["visibility"][subset]["num_gt"] == results["visibility"]["num_gt"][subset]
-      for mode, threshold in table2.VISIBILITY_METRICS:
-        cell, want = row["visibility"][subset]["ap"][f"{mode}@{threshold}"], results["visibility"]["ap"][subset][mode]
-        assert (None if cell is None else cell["ap"]) == pytest.approx(want[threshold])
+    # AP by who sees the object and by heading, with the evaluation's label counts and APs.
+    for record, subsets in table2.SUBSET_RECORDS.items():
+      for subset in subsets:
+        assert row[record][subset]["num_gt"] == results[record]["num_gt"][subset]
+        for mode, threshold in table2.SUBSET_METRICS:
+          cell, want = row[record][subset]["ap"][f"{mode}@{threshold}"], results[record]["ap"][subset][mode]
+          assert (None if cell is None else cell["ap"]) == pytest.approx(want[threshold])
+    assert sum(row["heading"][s]["num_gt"] for s in matches.HEADING_SUBSETS) == results["num_gt"]
     # The paired differences to ours and to HEAL: the same resamples as `tables.paired_cells` of the match sets.
     own = matches.load_matches(study.eval_dir(row["method"], "v2v2u"))
     for reference, reference_set in (("opencood_air", ours_set), ("heal", heal_set)):

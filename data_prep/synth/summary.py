@@ -6,7 +6,7 @@ turned into shares by `shares`:
 
 * ``off_grid_share_vehicle_ego`` / ``off_grid_share_uav_ego``: of the boxes a
   vehicle (UAV) agent's yaml labels, the share whose yaw in that agent's frame
-  is at least `OFF_GRID_DEG` from every multiple of 90 deg;
+  is at least `geometry.OFF_GRID_DEG` from every multiple of 90 deg (`geometry.off_grid`);
 * ``vehicle_only_share`` / ``uav_only_share``: of the objects seen (visible,
   `visibility`) by at least one agent in a frame that has both vehicles and
   UAVs, the share seen by vehicles only / by UAVs only;
@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-OFF_GRID_DEG = 10.0
+from gair_jax import geometry
+
 COUNT_KEYS = (
   "vehicle_ego_boxes",
   "vehicle_ego_off_grid",
@@ -29,12 +30,6 @@ COUNT_KEYS = (
   "uav_frames",
   "uav_frames_possible",
 )
-
-
-def off_grid(yaw_rad) -> np.ndarray:
-  """Bool array: yaws (radians, any shape) at least `OFF_GRID_DEG` from every multiple of 90 deg."""
-  rem = np.mod(np.rad2deg(np.asarray(yaw_rad, dtype=np.float64)), 90.0)
-  return np.minimum(rem, 90.0 - rem) >= OFF_GRID_DEG - 1e-9
 
 
 def empty_counts() -> dict[str, int]:
@@ -63,7 +58,7 @@ def frame_counts(
   for kind in ("vehicle", "uav"):
     yaws = np.concatenate([np.asarray(y, dtype=np.float64).reshape(-1) for y in labelled_yaws.get(kind, [])] or [[]])
     counts[f"{kind}_ego_boxes"] = int(yaws.size)
-    counts[f"{kind}_ego_off_grid"] = int(off_grid(yaws).sum())
+    counts[f"{kind}_ego_off_grid"] = int(geometry.off_grid(yaws).sum())
   by_vehicles = set().union(*seen.get("vehicle", []))
   by_uavs = set().union(*seen.get("uav", []))
   if seen.get("vehicle") and seen.get("uav"):

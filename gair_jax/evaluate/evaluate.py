@@ -12,8 +12,9 @@ each frame's default ego, the first vehicle in OpenCOOD's order as
 `data.comm_range`, at most `data.max_vehicles` / `data.max_uavs`) and pose
 noise, post-processes (`gair_jax.evaluate.postprocess`) and computes AP at
 `eval.iou_thresholds` with `gair_jax.evaluate.metrics` for BEV (2D) and 3D IoU:
-of all labels, and of the labels seen by a vehicle of the team and of those
-seen only by its UAVs (`gair_jax.evaluate.matches.SUBSETS`), each with a 95 %
+of all labels, of the labels seen by a vehicle of the team and of those
+seen only by its UAVs, and of the labels along the ego's axes and of those at
+an angle to them (`gair_jax.evaluate.matches.SUBSETS`), each with a 95 %
 interval from `eval.bootstrap_samples` resamples of the split's scenarios
 (`gair_jax.evaluate.bootstrap`; docs/evaluation.md).
 
@@ -78,6 +79,14 @@ EVAL_SUBDIR = "eval"
 # Model output of a fusion that sends part of each map (Where2comm): ``(B,)`` values one collaborator sends.
 SENT_VALUES = "sent_values"
 MODE_NAMES = {"bev": "BEV (2D)", "3d": "3D"}
+# results.md's tables of label subsets: the results.json record -> its heading; each subset's row label.
+SUBSET_TABLES = {"visibility": "By who sees the object", "heading": "By heading in the ego frame"}
+SUBSET_LABELS = {
+  "vehicle_seen": "seen by a vehicle",
+  "uav_only": "seen only by a UAV",
+  "aligned": f"within {geometry.OFF_GRID_DEG:g}° of the ego's axes",
+  "angled": f"{geometry.OFF_GRID_DEG:g}° or more off the axes",
+}
 TRAIN_COMMANDS = (
   "python -m gair_jax.train --config configs/stage1.py --workdir DIR (a stage-1 model), or for "
   "the merged ground-air model also configs/stage2.py and "
@@ -368,13 +377,12 @@ def check_bootstrap(config: ml_collections.ConfigDict) -> int:
   return samples
 
 
-def visibility_record(match_set: matches.MatchSet, thresholds, sort: str) -> dict[str, Any]:
-  """``results['visibility']`` without intervals: labels and AP of each visibility subset.
+def subsets_record(match_set: matches.MatchSet, subsets, thresholds, sort: str) -> dict[str, Any]:
+  """``results['visibility']`` or ``results['heading']`` without intervals: labels and AP of each subset.
 
-  ``{'num_gt': {subset: count}, 'ap': {subset: {mode: {str(threshold): AP}}}}`` for the subsets
-  ``vehicle_seen`` and ``uav_only`` (`gair_jax.evaluate.matches`); AP is None for a subset without labels.
+  ``{'num_gt': {subset: count}, 'ap': {subset: {mode: {str(threshold): AP}}}}`` for ``subsets``
+  (`gair_jax.evaluate.matches.VISIBILITY_SUBSETS` or ``HEADING_SUBSETS``); AP is None for a subset without labels.
   """
-  subsets = [s for s in matches.SUBSETS if s != "all"]
   num_gt = {s: int(match_set.num_gt_per_frame(s).sum()) for s in subsets}
   return {
     "num_gt": num_gt,
@@ -467,20 +475,22 @@ def format_table(results: dict[str, Any]) -> str:
   intervals = results.get("ap_ci95")
   for mode, name in MODE_NAMES.items():
     lines.append(f"| {name} | " + _ap_cells(results["ap"][mode], intervals and intervals[mode], thresholds) + " |")
-  if "visibility" in results:
-    vis = results["visibility"]
+  for record, title in SUBSET_TABLES.items():
+    if record not in results:
+      continue
+    part = results[record]
     lines += [
       "",
-      "By who sees the object (a detection matched to a label of the other group is left out):",
+      f"{title} (a detection matched to a label of the other group is left out):",
       "",
       "| labels | GT | IoU | " + " | ".join(f"AP@{t}" for t in thresholds) + " |",
       "|---|---|---|" + "---|" * len(thresholds),
     ]
-    for subset, label in (("vehicle_seen", "seen by a vehicle"), ("uav_only", "seen only by a UAV")):
+    for subset in part["num_gt"]:
       for mode, name in MODE_NAMES.items():
-        bounds = (vis.get("ap_ci95", {}).get(subset) or {}).get(mode)
-        row = _ap_cells(vis["ap"][subset][mode], bounds, thresholds)
-        lines.append(f"| {label} | {vis['num_gt'][subset]} | {name} | {row} |")
+        bounds = (part.get("ap_ci95", {}).get(subset) or {}).get(mode)
+        row = _ap_cells(part["ap"][subset][mode], bounds, thresholds)
+        lines.append(f"| {SUBSET_LABELS[subset]} | {part['num_gt'][subset]} | {name} | {row} |")
   lines += ["", _intervals_note(results)]
   if "communication" in results:
     sent = results["communication"]
@@ -500,9 +510,10 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
     The ``results.json`` dict: ``ap`` = ``{'bev' | '3d': {str(threshold): AP}}``
     (fractions); with ``eval.bootstrap_samples`` > 0 ``ap_ci95`` (the same
     keys, ``[low, high]``) and ``bootstrap`` (samples, seed, unit, scenario
-    count, confidence; ``{'samples': 0}`` without); ``visibility``
-    (`visibility_record`: ``num_gt`` and ``ap`` of the ``vehicle_seen`` and
-    ``uav_only`` labels, and their ``ap_ci95``); ``matches`` (the file name of
+    count, confidence; ``{'samples': 0}`` without); ``visibility`` and
+    ``heading`` (`subsets_record`: ``num_gt`` and ``ap`` of the ``vehicle_seen``
+    and ``uav_only`` labels, of the ``aligned`` and ``angled`` ones, and their
+    ``ap_ci95``); ``matches`` (the file name of
     the saved `gair_jax.evaluate.matches.MatchSet`); ``split``, ``num_frames``, ``num_gt``, ``num_detections``,
     ``agents`` (with the ``senders``), ``frames`` (`select_frames`' record),
     ``pose_noise``, ``seed`` (the noise's), ``inputs_sha256`` (digests of the
@@ -590,7 +601,8 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
   results = {
     "ap": {mode: {str(t): float(c.ap) for t, c in per_mode.items()} for mode, per_mode in curves.items()},
     "iou_thresholds": list(thresholds),
-    "visibility": visibility_record(match_set, thresholds, sort),
+    "visibility": subsets_record(match_set, matches.VISIBILITY_SUBSETS, thresholds, sort),
+    "heading": subsets_record(match_set, matches.HEADING_SUBSETS, thresholds, sort),
     "bootstrap": {"samples": bootstrap_samples},
     "split": config.eval.split,
     "data_dir": str(config.data.data_dir),
@@ -637,10 +649,8 @@ def evaluate(config: ml_collections.ConfigDict, workdir) -> dict[str, Any]:
       bootstrap.ap_intervals(match_set, matches.SUBSETS, samples=bootstrap_samples, seed=seed)
     )
     results["ap_ci95"] = intervals.pop("all")
-    results["visibility"]["ap_ci95"] = {
-      subset: per_subset if results["visibility"]["num_gt"][subset] else None
-      for subset, per_subset in intervals.items()
-    }
+    for record, subsets in (("visibility", matches.VISIBILITY_SUBSETS), ("heading", matches.HEADING_SUBSETS)):
+      results[record]["ap_ci95"] = {s: intervals[s] if results[record]["num_gt"][s] else None for s in subsets}
     results["bootstrap"] = {
       "samples": bootstrap_samples,
       "seed": seed,

@@ -16,6 +16,12 @@ and to no vehicle. AP of a subset scores its objects only: a detection
 matched to an object outside the subset is left out (neither a true nor a
 false positive), an unmatched detection stays a false positive, as KITTI and
 COCO treat ignored ground truth.
+
+Objects by heading in the ego frame (from ``gt_boxes``, so every saved match
+set has them): ``aligned`` = within `geometry.OFF_GRID_DEG` of one of the ego's
+axes, ``angled`` = farther from all four (`geometry.off_grid`, the world
+summary's off-grid boxes). OpenCOOD's anchors lie along the axes (0° and 90°),
+so this split shows how much of a method's AP rests on aligned cars.
 """
 
 from __future__ import annotations
@@ -26,10 +32,13 @@ import pathlib
 
 import numpy as np
 
+from gair_jax import geometry
 from gair_jax.evaluate import metrics
 
 MATCHES_FILE = "matches.npz"
-SUBSETS = ("all", "vehicle_seen", "uav_only")
+VISIBILITY_SUBSETS = ("vehicle_seen", "uav_only")
+HEADING_SUBSETS = ("aligned", "angled")
+SUBSETS = ("all", *VISIBILITY_SUBSETS, *HEADING_SUBSETS)
 VISIBILITY_FIELDS = ("gt_seen_by_vehicle", "gt_seen_by_uav")
 
 
@@ -81,6 +90,9 @@ class MatchSet:
       raise ValueError(f"gair_jax/evaluate/matches.py: subset must be one of {SUBSETS}; got {subset!r}")
     if subset == "all":
       return np.ones(len(self.gt_frame), bool)
+    if subset in HEADING_SUBSETS:
+      angled = geometry.off_grid(self.gt_boxes[:, 6]) if len(self.gt_boxes) else np.zeros(0, bool)
+      return angled if subset == "angled" else ~angled
     if not self.has_visibility:
       raise ValueError(
         f"gair_jax/evaluate/matches.py: subset {subset!r} needs the frames' {VISIBILITY_FIELDS}, "

@@ -37,6 +37,7 @@ import numpy as np
 from configs.experiments import table2 as table2_config
 from gair_jax import checkpoint
 from gair_jax import demo as demo_lib
+from gair_jax import geometry
 from gair_jax.data import sample as sample_lib
 from gair_jax.evaluate import bootstrap
 from gair_jax.evaluate import evaluate as evaluate_lib
@@ -57,8 +58,9 @@ THRESHOLDS = ("0.3", "0.5", "0.7")
 REFERENCES = ("opencood_air", "heal")
 # The differences and the AP by who sees the object that the table prints (3 V + 2 U).
 PAIRED_METRICS = (("bev", "0.5"), ("bev", "0.7"), ("3d", "0.7"))
-VISIBILITY_METRICS = (("bev", "0.5"), ("bev", "0.7"))
-SUBSET_LABELS = {"vehicle_seen": "seen by a vehicle", "uav_only": "seen only by a UAV"}
+SUBSET_METRICS = (("bev", "0.5"), ("bev", "0.7"))
+# The row's record of AP by label subset -> its subsets (`gair_jax.evaluate.matches`).
+SUBSET_RECORDS = {"visibility": matches.VISIBILITY_SUBSETS, "heading": matches.HEADING_SUBSETS}
 
 
 def _parameters(checkpoint_dir: pathlib.Path) -> tuple[int, int]:
@@ -339,27 +341,34 @@ class Table2(study.Study):
         computed = bootstrap.ap_intervals(match_set, ("all",), samples=samples, seed=seed)
         intervals[combination] = bootstrap.intervals_record(computed)["all"]
     v2v2u = own["v2v2u"]
-    visibility = {}
-    for subset in SUBSET_LABELS:
-      count = int(v2v2u.num_gt_per_frame(subset).sum()) if v2v2u.has_visibility else 0
-      cells = {}
-      for mode, threshold in VISIBILITY_METRICS:
-        if not count:
-          cells[f"{mode}@{threshold}"] = None
-          continue
-        if samples:
-          i = bootstrap.ap_interval(v2v2u, mode, float(threshold), subset, samples, seed)
-          cells[f"{mode}@{threshold}"] = {"ap": i.ap, "ci95": [i.low, i.high]}
-        else:
-          cells[f"{mode}@{threshold}"] = {"ap": v2v2u.curve(mode, float(threshold), subset).ap, "ci95": None}
-      visibility[subset] = {"num_gt": count, "ap": cells}
+    by_subset = {record: self.subset_cells(v2v2u, subsets) for record, subsets in SUBSET_RECORDS.items()}
     paired = {
       reference: tables.paired_cells(v2v2u, sets[reference]["v2v2u"], PAIRED_METRICS, samples, seed)
       for reference in REFERENCES
       if reference in sets and reference != method
     }
     scenarios = len(set(v2v2u.frame_scenario.tolist()))
-    return {"ap_ci95": intervals, "visibility": visibility, "paired": paired, "num_scenarios": scenarios}
+    return {"ap_ci95": intervals, **by_subset, "paired": paired, "num_scenarios": scenarios}
+
+  def subset_cells(self, v2v2u: matches.MatchSet, subsets) -> dict:
+    """``{subset: {'num_gt', 'ap': {'mode@threshold': {'ap', 'ci95'} | None}}}`` at `SUBSET_METRICS` (None: no
+    label of the subset; ``ci95`` None without resamples)."""
+    samples, seed = self.bootstrap_samples, self.bootstrap_seed
+    out = {}
+    for subset in subsets:
+      available = v2v2u.has_visibility or subset in matches.HEADING_SUBSETS
+      count = int(v2v2u.num_gt_per_frame(subset).sum()) if available else 0
+      cells = {}
+      for mode, threshold in SUBSET_METRICS:
+        if not count:
+          cells[f"{mode}@{threshold}"] = None
+        elif samples:
+          i = bootstrap.ap_interval(v2v2u, mode, float(threshold), subset, samples, seed)
+          cells[f"{mode}@{threshold}"] = {"ap": i.ap, "ci95": [i.low, i.high]}
+        else:
+          cells[f"{mode}@{threshold}"] = {"ap": v2v2u.curve(mode, float(threshold), subset).ap, "ci95": None}
+      out[subset] = {"num_gt": count, "ap": cells}
+    return out
 
   def report(self, rows: list[dict]) -> study.Report:
     """table2.md: the methods (the paper's AP@0.7 and parameters beside ours), their AP with intervals, the
@@ -417,26 +426,22 @@ class Table2(study.Study):
         ),
         "",
       ]
-    counts = {s: rows[0]["visibility"][s]["num_gt"] for s in SUBSET_LABELS} if rows else {}
-    lines += [
+    lines += self._subset_table(
+      rows,
+      "visibility",
       "## AP by who sees the object, 3 V + 2 U",
-      "",
       "A label is seen by a vehicle when a camera of one of the team's vehicles sees it, seen only by a UAV when "
-      "no vehicle does; a detection matched to a label of the other group is left out (docs/evaluation.md). "
-      + ", ".join(f"{SUBSET_LABELS[s]}: {n} GT boxes" for s, n in counts.items())
-      + " ('–': no label of the group).",
-      "",
-      *tables.table(
-        [
-          "method",
-          *(f"{SUBSET_LABELS[s]}: {tables.metric_label(m, t)}" for s in SUBSET_LABELS for m, t in VISIBILITY_METRICS),
-        ],
-        [
-          [r["label"], *(self._visibility_cell(r, s, m, t) for s in SUBSET_LABELS for m, t in VISIBILITY_METRICS)]
-          for r in rows
-        ],
-      ),
-      "",
+      "no vehicle does; a detection matched to a label of the other group is left out (docs/evaluation.md).",
+    )
+    lines += self._subset_table(
+      rows,
+      "heading",
+      "## AP by heading in the ego frame, 3 V + 2 U",
+      "The anchors lie along the ego's axes (0° and 90°); a label is aligned when its yaw is within "
+      f"{geometry.OFF_GRID_DEG:g}° of one of them, angled otherwise; a detection matched to a label of the other "
+      "group is left out.",
+    )
+    lines += [
       "![AP@0.7 per method](table2.png)",
       "",
     ]
@@ -480,9 +485,24 @@ class Table2(study.Study):
     return [r["label"], *cells]
 
   @staticmethod
-  def _visibility_cell(r: dict, subset: str, mode: str, threshold: str) -> str:
-    cell = r["visibility"][subset]["ap"][f"{mode}@{threshold}"]
-    return tables.interval(None if cell is None else cell["ap"], None if cell is None else cell["ci95"])
+  def _subset_table(rows: list[dict], record: str, title: str, text: str) -> list[str]:
+    """The lines of one table of AP by label subset (``record``: a `SUBSET_RECORDS` key), every method a row."""
+    subsets = SUBSET_RECORDS[record]
+    labels = evaluate_lib.SUBSET_LABELS
+    counts = ", ".join(f"{labels[s]}: {rows[0][record][s]['num_gt']} GT boxes" for s in subsets) if rows else ""
+    cell = lambda r, s, m, t: r[record][s]["ap"][f"{m}@{t}"] or {"ap": None, "ci95": None}
+    text_cell = lambda c: tables.interval(c["ap"], c["ci95"])
+    return [
+      title,
+      "",
+      f"{text} {counts} ('–': no label of the group).",
+      "",
+      *tables.table(
+        ["method", *(f"{labels[s]}: {tables.metric_label(m, t)}" for s in subsets for m, t in SUBSET_METRICS)],
+        [[r["label"], *(text_cell(cell(r, s, m, t)) for s in subsets for m, t in SUBSET_METRICS)] for r in rows],
+      ),
+      "",
+    ]
 
 
 def bar_chart(rows: list[dict]) -> Figure:
