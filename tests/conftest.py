@@ -34,10 +34,12 @@ from __future__ import annotations
 import atexit
 import contextlib
 import fcntl
+import json
 import os
 import pathlib
 import shutil
 import tempfile
+import time
 
 import pytest
 
@@ -143,6 +145,20 @@ def pytest_collection_modifyitems(config, items):
     return _LONG_MODULES.index(module) if module in _LONG_MODULES else len(_LONG_MODULES)
 
   items.sort(key=rank)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+  """With GAIR_TEST_TIMELINE=FILE, appends each test's worker, start and end (setup to teardown) to FILE as a
+  JSON line: `python benchmarks/suite_timeline.py FILE` shows where each worker's time went."""
+  del nextitem
+  start = time.time()
+  yield
+  path = os.environ.get("GAIR_TEST_TIMELINE")
+  if path:
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+    with open(path, "a") as timeline:
+      timeline.write(json.dumps({"worker": worker, "test": item.nodeid, "start": start, "end": time.time()}) + "\n")
 
 
 @pytest.fixture(autouse=True, scope="module")
