@@ -42,9 +42,16 @@ def test_selection_tiny_scores_every_candidate_on_validate_and_resumes(tiny_tfds
     assert results["split"] == "validate"
     assert row["score"] == pytest.approx(selection.criterion(results["ap"]))
     assert row["ap_ci95"] == results["ap_ci95"]  # each AP printed with its interval
+    # AP by heading, from the candidate's match set, with the evaluation's label counts and APs.
+    for subset in ("aligned", "angled"):
+      assert row["heading"][subset]["num_gt"] == results["heading"]["num_gt"][subset]
+      cell = row["heading"][subset]["ap"]["bev@0.5"]
+      want = results["heading"]["ap"][subset]["bev"]["0.5"]
+      assert (None if cell is None else cell["ap"]) == pytest.approx(want)
   assert data["best"] == max(rows.values(), key=lambda r: r["score"])["name"]
   text = markdown.read_text()
   assert "`train.steps=3`" in text and "**(best)**" in text and "The test split is not read" in text
+  assert "| candidate | aligned: BEV AP@0.5 |" in text
   default = rows[selection_config.DEFAULT]
   assert " | ".join(tables.ap_cells(default["ap"], [("bev", "0.3"), ("bev", "0.5")], default["ap_ci95"])) in text
   assert (workdir / "selection.png").stat().st_size > 1000

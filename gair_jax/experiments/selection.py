@@ -20,6 +20,7 @@ import numpy as np
 
 from configs.experiments import selection as selection_config
 from gair_jax import demo as demo_lib
+from gair_jax.evaluate import matches
 from gair_jax.experiments import figures
 from gair_jax.experiments import stage2_runs
 from gair_jax.experiments import study
@@ -27,6 +28,8 @@ from gair_jax.experiments import tables
 
 COMBINATION = "v2v2u"  # every candidate is scored with ours' 3 V + 2 U
 THRESHOLDS = ("0.3", "0.5", "0.7")
+# AP by heading (aligned with the ego's axes / angled), a second table: where a candidate wins or loses.
+HEADING_METRICS = (("bev", "0.5"), ("bev", "0.7"))
 
 
 def apply_overrides(config: ml_collections.ConfigDict, overrides, where: str) -> None:
@@ -135,6 +138,14 @@ class Selection(study.Study):
       if results["split"] != self.config.split:
         raise ValueError(f"{dirs['eval']} holds an evaluation of split {results['split']!r}, not {self.config.split!r}")
       summary = json.loads((dirs["stage2"] / "summary.json").read_text())
+      resamples = results.get("bootstrap", {})
+      heading = tables.subset_aps(
+        matches.load_matches(dirs["eval"]),
+        matches.HEADING_SUBSETS,
+        HEADING_METRICS,
+        resamples.get("samples", 0),
+        resamples.get("seed", 0),
+      )
       seconds = (
         demo_timings.get("stage2", {}).get("seconds")
         if name == selection_config.DEFAULT
@@ -146,6 +157,7 @@ class Selection(study.Study):
           "changes": flatten(overrides),
           "ap": results["ap"],
           "ap_ci95": results.get("ap_ci95"),
+          "heading": heading,
           "score": criterion(results["ap"]),
           "num_frames": results["num_frames"],
           "num_gt": results["num_gt"],
@@ -190,6 +202,30 @@ class Selection(study.Study):
     ]
     columns = ["candidate", "changes", "stage-2 steps", *(tables.metric_label(m, t) for m, t in metrics), "score"]
     lines += tables.table([*columns, "stage-2 s", "SOPT Δz / true (m), step ≤ 300"], table_rows)
+    counts = ", ".join(f"{s}: {rows[0]['heading'][s]['num_gt']} GT boxes" for s in matches.HEADING_SUBSETS)
+    lines += [
+      "",
+      "By heading in the ego frame (aligned: within 10° of the ego's axes, where the anchors lie; angled: the rest; "
+      f"a detection matched to a label of the other group is left out; {counts}):",
+      "",
+      *tables.table(
+        [
+          "candidate",
+          *(f"{s}: {tables.metric_label(m, t)}" for s in matches.HEADING_SUBSETS for m, t in HEADING_METRICS),
+        ],
+        [
+          [
+            r["name"],
+            *(
+              tables.subset_cell(r["heading"][s]["ap"][f"{m}@{t}"])
+              for s in matches.HEADING_SUBSETS
+              for m, t in HEADING_METRICS
+            ),
+          ]
+          for r in rows
+        ],
+      ),
+    ]
     verdict = (
       f"The validate split keeps the defaults: `{selection_config.DEFAULT}` scores highest."
       if best is default

@@ -341,7 +341,10 @@ class Table2(study.Study):
         computed = bootstrap.ap_intervals(match_set, ("all",), samples=samples, seed=seed)
         intervals[combination] = bootstrap.intervals_record(computed)["all"]
     v2v2u = own["v2v2u"]
-    by_subset = {record: self.subset_cells(v2v2u, subsets) for record, subsets in SUBSET_RECORDS.items()}
+    by_subset = {
+      record: tables.subset_aps(v2v2u, subsets, SUBSET_METRICS, samples, seed)
+      for record, subsets in SUBSET_RECORDS.items()
+    }
     paired = {
       reference: tables.paired_cells(v2v2u, sets[reference]["v2v2u"], PAIRED_METRICS, samples, seed)
       for reference in REFERENCES
@@ -349,26 +352,6 @@ class Table2(study.Study):
     }
     scenarios = len(set(v2v2u.frame_scenario.tolist()))
     return {"ap_ci95": intervals, **by_subset, "paired": paired, "num_scenarios": scenarios}
-
-  def subset_cells(self, v2v2u: matches.MatchSet, subsets) -> dict:
-    """``{subset: {'num_gt', 'ap': {'mode@threshold': {'ap', 'ci95'} | None}}}`` at `SUBSET_METRICS` (None: no
-    label of the subset; ``ci95`` None without resamples)."""
-    samples, seed = self.bootstrap_samples, self.bootstrap_seed
-    out = {}
-    for subset in subsets:
-      available = v2v2u.has_visibility or subset in matches.HEADING_SUBSETS
-      count = int(v2v2u.num_gt_per_frame(subset).sum()) if available else 0
-      cells = {}
-      for mode, threshold in SUBSET_METRICS:
-        if not count:
-          cells[f"{mode}@{threshold}"] = None
-        elif samples:
-          i = bootstrap.ap_interval(v2v2u, mode, float(threshold), subset, samples, seed)
-          cells[f"{mode}@{threshold}"] = {"ap": i.ap, "ci95": [i.low, i.high]}
-        else:
-          cells[f"{mode}@{threshold}"] = {"ap": v2v2u.curve(mode, float(threshold), subset).ap, "ci95": None}
-      out[subset] = {"num_gt": count, "ap": cells}
-    return out
 
   def report(self, rows: list[dict]) -> study.Report:
     """table2.md: the methods (the paper's AP@0.7 and parameters beside ours), their AP with intervals, the
@@ -490,8 +473,6 @@ class Table2(study.Study):
     subsets = SUBSET_RECORDS[record]
     labels = evaluate_lib.SUBSET_LABELS
     counts = ", ".join(f"{labels[s]}: {rows[0][record][s]['num_gt']} GT boxes" for s in subsets) if rows else ""
-    cell = lambda r, s, m, t: r[record][s]["ap"][f"{m}@{t}"] or {"ap": None, "ci95": None}
-    text_cell = lambda c: tables.interval(c["ap"], c["ci95"])
     return [
       title,
       "",
@@ -499,7 +480,13 @@ class Table2(study.Study):
       "",
       *tables.table(
         ["method", *(f"{labels[s]}: {tables.metric_label(m, t)}" for s in subsets for m, t in SUBSET_METRICS)],
-        [[r["label"], *(text_cell(cell(r, s, m, t)) for s in subsets for m, t in SUBSET_METRICS)] for r in rows],
+        [
+          [
+            r["label"],
+            *(tables.subset_cell(r[record][s]["ap"][f"{m}@{t}"]) for s in subsets for m, t in SUBSET_METRICS),
+          ]
+          for r in rows
+        ],
       ),
       "",
     ]

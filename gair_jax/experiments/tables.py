@@ -13,6 +13,7 @@ from collections.abc import Iterable, Sequence
 
 from gair_jax.evaluate import bootstrap
 from gair_jax.evaluate.matches import MatchSet
+from gair_jax.evaluate.matches import VISIBILITY_SUBSETS
 
 # The AP columns the studies tabulate, and how a mode is written in their tables.
 METRICS = (("bev", "0.5"), ("bev", "0.7"), ("3d", "0.5"), ("3d", "0.7"))
@@ -95,6 +96,39 @@ def paired_cells(
       ap_a, ap_b = (m.curve(mode, float(threshold), subset).ap for m in (a, b))
       cells.append(difference(None, ap_a - ap_b))
   return cells
+
+
+def subset_aps(
+  match_set: MatchSet, subsets: Iterable[str], metrics: Iterable[tuple[str, str]], samples: int, seed: int
+) -> dict:
+  """AP of label subsets (`gair_jax.evaluate.matches.SUBSETS`) of one evaluation, for a study's table.
+
+  Returns:
+    ``{subset: {'num_gt': count, 'ap': {'mode@threshold': {'ap', 'ci95'} | None}}}``: None for a subset
+    without labels (or whose visibility flags the match set lacks); ``ci95`` ``[low, high]`` from ``samples``
+    scenario resamples (``seed``), None when ``samples`` is 0.
+  """
+  out = {}
+  metrics = tuple(metrics)
+  for subset in subsets:
+    available = match_set.has_visibility or subset not in VISIBILITY_SUBSETS
+    count = int(match_set.num_gt_per_frame(subset).sum()) if available else 0
+    cells = {}
+    for mode, threshold in metrics:
+      if not count:
+        cells[f"{mode}@{threshold}"] = None
+      elif samples:
+        i = bootstrap.ap_interval(match_set, mode, float(threshold), subset, samples, seed)
+        cells[f"{mode}@{threshold}"] = {"ap": i.ap, "ci95": [i.low, i.high]}
+      else:
+        cells[f"{mode}@{threshold}"] = {"ap": match_set.curve(mode, float(threshold), subset).ap, "ci95": None}
+    out[subset] = {"num_gt": count, "ap": cells}
+  return out
+
+
+def subset_cell(cell: dict | None) -> str:
+  """One `subset_aps` cell as `interval` text ('–' for None)."""
+  return interval(None, None) if cell is None else interval(cell["ap"], cell["ci95"])
 
 
 def line(cells: Sequence[str]) -> str:
