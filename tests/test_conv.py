@@ -47,8 +47,13 @@ def _xla(x, kernel, strides, padding, groups):
 
 
 def _value_and_grads(fn, x, kernel, dy):
-  y, vjp = jax.vjp(fn, x, kernel)
-  return (y,) + vjp(dy)
+  """`fn`'s value and both vector-Jacobian products, compiled as one program (fewer compiles than op by op)."""
+
+  def both(x, kernel, dy):
+    y, vjp = jax.vjp(fn, x, kernel)
+    return (y,) + vjp(dy)
+
+  return jax.jit(both).lower(x, kernel, dy).compile(FAST_COMPILE)(x, kernel, dy)
 
 
 @pytest.fixture

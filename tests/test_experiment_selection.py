@@ -31,9 +31,9 @@ def test_selection_tiny_scores_every_candidate_on_validate_and_resumes(tiny_tfds
   assert _stamps(workdir) == after_first  # a second run redoes nothing
   data = json.loads((workdir / "selection.json").read_text())
   rows = {r["name"]: r for r in data["rows"]}
-  assert sorted(rows) == sorted(config.candidates) and {"steps_3", "vehicle_ego", "cdsc_identity"} <= set(rows)
-  assert rows[selection_config.DEFAULT]["stage2_steps"] == config.ours.stage2_steps
-  assert rows["steps_3"]["stage2_steps"] == 3 and rows["steps_3"]["changes"] == {"train.steps": 3}
+  assert sorted(rows) == sorted(config.candidates) and {"vehicle_ego", "cdsc_identity"} <= set(rows)
+  assert all(r["stage2_steps"] == config.ours.stage2_steps for r in rows.values())
+  assert rows["cdsc_identity"]["changes"] == {"model.cdsc.start": "identity"}
   assert not (workdir / "selection" / selection_config.DEFAULT / "stage2").exists()  # ours' stage 2 is the default
   # SOPT's Δz is logged from step 1 (every step of the first 300): each candidate's table cell reads it.
   assert all(r["sopt_dz"] and r["sopt_dz"]["step"] == r["stage2_steps"] for r in rows.values())
@@ -50,7 +50,7 @@ def test_selection_tiny_scores_every_candidate_on_validate_and_resumes(tiny_tfds
       assert (None if cell is None else cell["ap"]) == pytest.approx(want)
   assert data["best"] == max(rows.values(), key=lambda r: r["score"])["name"]
   text = markdown.read_text()
-  assert "`train.steps=3`" in text and "**(best)**" in text and "The test split is not read" in text
+  assert "`model.cdsc.start=identity`" in text and "**(best)**" in text and "The test split is not read" in text
   assert "| candidate | aligned: BEV AP@0.5 |" in text
   default = rows[selection_config.DEFAULT]
   assert " | ".join(tables.ap_cells(default["ap"], [("bev", "0.3"), ("bev", "0.5")], default["ap_ci95"])) in text

@@ -53,7 +53,7 @@ SWITCHES = {
 
 
 def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
-  """`arg` is the variant: `small` (default) or `tiny` (CI: a 3-step candidate and two switches at ours' 2 steps)."""
+  """`arg` is the variant: `small` (default) or `tiny` (CI: two switches at ours' 2 steps)."""
   variant = arg or "small"
   c = ml_collections.ConfigDict()
   c.variant = variant
@@ -64,11 +64,8 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   # the step-count candidates of the earlier recipe went with it (docs/experiments/selection.md keeps them).
   c.candidates = {DEFAULT: {}, **SWITCHES}
   if variant == "tiny":
-    # CI's plumbing: a length change and the two switches that change the samples or the start; `tz_true_dz`
-    # and `frozen_fusion_only` (a train step each to compile) are left to tests/test_selection_switches.py.
-    c.candidates = {
-      DEFAULT: {},
-      "steps_3": {"train": {"steps": 3}},
-      **{name: SWITCHES[name] for name in ("vehicle_ego", "cdsc_identity")},
-    }
+    # CI's plumbing: the two switches that change the samples or the start (`cdsc_identity` reuses ours' compiled
+    # train step); `tz_true_dz` and `frozen_fusion_only` (a train step each to compile) are left to
+    # tests/test_selection_switches.py. No length change: its decay steps are constants of the compiled step.
+    c.candidates = {DEFAULT: {}, **{name: SWITCHES[name] for name in ("vehicle_ego", "cdsc_identity")}}
   return c

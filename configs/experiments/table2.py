@@ -72,9 +72,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   # Every training's length (ours' two stages and each baseline): the same epochs, one pass = the training
   # frames // batch (`common.total_steps`), so each baseline trains as many steps as each of ours' stages.
   c.epochs = int(c.ours.stage1.train.epochs)
-  if variant == "tiny":  # CI: the plumbing of every method, a few steps each, 3 V + 2 U only
-    c.ours.stage1_steps = 2
-    c.ours.stage2_steps = 2
+  if variant == "tiny":  # CI: the plumbing of every method, the tiny demo's 2 steps each, 3 V + 2 U only
     c.ours.eval.max_frames = 2
     c.ours.eval.num_plot_frames = 0
     c.combinations = ("v2v2u",)
