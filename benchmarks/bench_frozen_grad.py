@@ -42,7 +42,7 @@ def main() -> None:
   config.model.compression_ratio = args.ratio
   config.train.frozen_modules = ("cdsc", "fusion", "head", "shrink", "uav_encoder", "veh_encoder")
   mesh = train.make_mesh()
-  compiled = train.compiled_for(config, steps_per_epoch=1000, mesh=mesh)
+  compiled = train.compiled_for(config, mesh=mesh)
   batch = train.global_batch(synthetic.synthetic_batch(config, config.data.batch_size), compiled.batch_sharding)
   variables = compiled.init(jax.random.key(0), batch)
   params, stats = variables["params"], variables.get("batch_stats", {})
@@ -54,18 +54,19 @@ def main() -> None:
   executables = {name: fn.lower(params, stats, batch, step0).compile() for name, fn in grads.items()}
   # The step donates its state: give it copies, so `params` and `stats` stay alive for the gradients.
   state = jax.tree.map(jnp.copy, {**variables, "opt_state": compiled.opt_init(params), "step": step0})
-  step_exe = compiled.step.lower(state, batch).compile()
+  rate = jnp.float32(config.train.learning_rate)
+  step_exe = compiled.step.lower(state, batch, rate).compile()
   times = {name: [] for name in (*executables, "train_step")}
   for exe in executables.values():  # warm-up
     jax.block_until_ready(exe(params, stats, batch, step0))
-  state, _ = step_exe(state, batch)
+  state, _ = step_exe(state, batch, rate)
   for _ in range(args.repeats):  # interleaved, so load on the machine hits both alike
     for name, exe in executables.items():
       start = time.perf_counter()
       jax.block_until_ready(exe(params, stats, batch, step0))
       times[name].append(time.perf_counter() - start)
     start = time.perf_counter()
-    state, metrics = step_exe(state, batch)
+    state, metrics = step_exe(state, batch, rate)
     jax.block_until_ready(metrics["total"])
     times["train_step"].append(time.perf_counter() - start)
   median = {name: statistics.median(t) for name, t in times.items()}

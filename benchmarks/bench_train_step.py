@@ -170,7 +170,7 @@ def run_one(
   if conv_impl is not None:
     config.model.conv_impl = conv_impl
   mesh = train.make_mesh()
-  compiled = train.compiled_for(config, steps_per_epoch=1000, mesh=mesh)
+  compiled = train.compiled_for(config, mesh=mesh)
   local_batch = synthetic.synthetic_batch(config, config.data.batch_size)
   images_per_step = sum(int(local_batch[f"{g}_images"][..., 0, 0, 0].size) for g in ("veh", "uav"))
   batch = train.global_batch(local_batch, compiled.batch_sharding)
@@ -191,13 +191,14 @@ def run_one(
     "step": jax.device_put(jnp.zeros((), jnp.int32), compiled.replicated),
   }
   start = time.perf_counter()
-  step_exe = compiled.step.lower(state, batch).compile()
+  rate = jnp.float32(config.train.learning_rate)
+  step_exe = compiled.step.lower(state, batch, rate).compile()
   compile_s = time.perf_counter() - start
   flops = step_flops(step_exe)
   holder = {"state": state}
 
   def one_step():
-    holder["state"], metrics = step_exe(holder["state"], batch)
+    holder["state"], metrics = step_exe(holder["state"], batch, rate)
     return metrics["total"]
 
   calls = {name: functools.partial(exe, variables, batch) for name, exe in executables.items()}

@@ -43,8 +43,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   c.stage1_steps = common.total_steps(c.stage1.train)
   c.stage2_steps = common.total_steps(c.stage2.train)
   if variant == "tiny":
-    # CI's plumbing: 2 steps a stage, as Table II's tiny runs ours (the schedule's decay steps are constants of
-    # the compiled train step, so equal lengths let the test session compile each stage once).
+    # CI's plumbing: 2 steps a stage, as Table II's tiny runs ours (whose trained workdir the tests reuse).
     c.stage1_steps = c.stage2_steps = 2
   # Agent combinations of the report: the paper's "Ours (Vehicles)" row and V2V2U.
   c.vehicles_only = (3, 0)

@@ -98,9 +98,9 @@ def test_stage2_training_step_without_sopt(use_cdsc):
   """Stage 2's whole step (gradients, frozen groups, Adam) traces, and logs no SOPT term."""
   config = _stage2_config(use_cdsc, False)
   config.data.source = "synthetic"
-  compiled = train.Compiled(config, 10, train.make_mesh())
+  compiled = train.Compiled(config, train.make_mesh())
   batch = synthetic.synthetic_batch(config)
-  state, metrics = jax.eval_shape(compiled.step, train.abstract_state(compiled, config, batch), batch)
+  state, metrics = jax.eval_shape(compiled.step, train.abstract_state(compiled, config, batch), batch, np.float32(1e-3))
   assert set(state["params"]) == {"uav_encoder", "fusion", "shrink", "head"} | _present("cdsc", use_cdsc)
   assert {"cls", "reg", "dir", "depth_uav", "occ_0", "total", "grad_norm"} <= set(metrics)
   assert not {"offset", "z_align"} & set(metrics)

@@ -65,12 +65,13 @@ config.data.batch_size = 4
 mesh = train.make_mesh()
 dataset, num_samples = train.training_dataset(config)
 steps_per_epoch, _ = train_state.resolve_schedule_steps(config.train, num_samples, 4)
-compiled = train.compiled_for(config, steps_per_epoch, mesh)
+compiled = train.compiled_for(config, mesh)
+rate = train.learning_rate(train_state.learning_rate_schedule(config.train, steps_per_epoch), 0)
 batch = train.global_batch(next(iter(dataset)), compiled.batch_sharding)
 variables = jax.device_put(checkpoint.load_variables(stage1_dir)[0], compiled.replicated)
 state = {**variables, "opt_state": compiled.opt_init(variables["params"]),
          "step": jax.device_put(np.int32(0), compiled.replicated)}
-state, metrics = compiled.step(state, batch)
+state, metrics = compiled.step(state, batch, rate)
 adam, = [s for s in jax.tree.leaves(state["opt_state"], is_leaf=lambda s: isinstance(s, optax.ScaleByAdamState))
          if isinstance(s, optax.ScaleByAdamState)]
 flat = traverse_util.flatten_dict({"params": state["params"], "batch_stats": state["batch_stats"],
@@ -207,7 +208,7 @@ def test_resumed_run_matches_uninterrupted_run(stage1_run, tmp_path):
 @pytest.mark.slow
 def test_one_batch_overfits(stage1_run):
   config, _, summary = stage1_run
-  compiled = train.compiled_for(config, summary["steps_per_epoch"], train.make_mesh())
+  compiled = train.compiled_for(config, train.make_mesh())
   batch = _first_batch(config, compiled)
   variables, _ = train.initial_variables(compiled, config, batch)
   state = {
@@ -217,8 +218,9 @@ def test_one_batch_overfits(stage1_run):
   }
   watched = ("total", "reg", "occ_0")
   first, last = None, None
+  rate = train.learning_rate(train_state.learning_rate_schedule(config.train, summary["steps_per_epoch"]), 0)
   for _ in range(300):
-    state, metrics = compiled.step(state, batch)
+    state, metrics = compiled.step(state, batch, rate)
     last = {k: float(metrics[k]) for k in watched}
     first = first or last
     if all(last[k] <= 0.2 * first[k] for k in watched):
@@ -230,13 +232,13 @@ def test_one_batch_overfits(stage1_run):
 @pytest.mark.slow
 def test_non_finite_loss_stops_and_keeps_last_good_checkpoint(stage1_run, tmp_path, monkeypatch):
   config, _, summary = stage1_run
-  compiled = train.compiled_for(config, summary["steps_per_epoch"], train.make_mesh())  # the one train() uses
+  compiled = train.compiled_for(config, train.make_mesh())  # the one train() uses
   real_step = compiled.step
 
-  def nan_images_at_step_3(state, batch):
+  def nan_images_at_step_3(state, batch, learning_rate):
     if int(state["step"]) == 2:  # the state after step 2 goes into step 3
       batch = {**batch, "veh_images": jnp.full_like(batch["veh_images"], jnp.nan)}
-    return real_step(state, batch)
+    return real_step(state, batch, learning_rate)
 
   monkeypatch.setattr(compiled, "step", nan_images_at_step_3)
   with pytest.raises(FloatingPointError, match=r"at step 3 .*last good checkpoint is step 2"):
@@ -283,7 +285,7 @@ def test_stage2_freezes_fusion_and_trains_uav_path(stage1_run, stage2_run):
   # The UAV encoder moved away from its copy of the vehicle encoder; CDSC and SOPT from their init.
   veh, uav = _flat(v1["params"]["veh_encoder"]), _flat(v2["params"]["uav_encoder"])
   assert any(veh[p].shape == uav[p].shape and not np.array_equal(veh[p], uav[p]) for p in uav if p in veh)
-  compiled = train.compiled_for(config, summary["steps_per_epoch"], train.make_mesh())
+  compiled = train.compiled_for(config, train.make_mesh())
   fresh = compiled.init(jax.random.key(config.seed), _first_batch(config, compiled))["params"]
   for group in ("cdsc", "sopt"):
     init, trained = _flat(fresh[group]), _flat(v2["params"][group])
@@ -293,7 +295,7 @@ def test_stage2_freezes_fusion_and_trains_uav_path(stage1_run, stage2_run):
 @pytest.mark.slow
 def test_offset_loss_gradient_reaches_cdsc_and_uav_encoder(stage2_run):
   config, workdir, summary = stage2_run
-  compiled = train.compiled_for(config, summary["steps_per_epoch"], train.make_mesh())
+  compiled = train.compiled_for(config, train.make_mesh())
   batch = _first_batch(config, compiled)
   variables, _, _ = checkpoint.load_variables(workdir)
   model = compiled.model
@@ -401,6 +403,28 @@ def test_schedule_check_allows_lengthening_before_a_decay_and_refuses_a_moved_de
   by_epochs.lr_decay_fractions, by_epochs.lr_decay_epochs = (), (5,)  # decay at step 50
   with pytest.raises(ValueError, match="at step 50"):
     train_state.check_schedule_matches(saved, 10, by_epochs, 10, done_steps=60, where="ckpt")
+
+
+def test_runs_of_any_schedule_share_one_compiled_step_which_applies_the_rate_it_is_given():
+  short = stage1_config_lib.get_config("tiny")
+  long = ml_collections.ConfigDict(short.to_dict())
+  long.train.steps, long.train.lr_decay_fractions, long.train.learning_rate = 400, (0.5,), 5e-4
+  mesh = train.make_mesh()
+  assert train.compiled_for(short, mesh) is train.compiled_for(long, mesh)
+
+  params = {"veh_encoder": {"w": jnp.ones(3)}, "fusion": {"w": jnp.ones(2)}}
+  grads = jax.tree.map(lambda p: 2.0 * p, params)
+  for rate in (1e-3, 1e-4):
+    optimizer = train_state.make_optimizer(("fusion",), rate)
+    updates, _ = optimizer.update(grads, optimizer.init(params), params)
+    np.testing.assert_allclose(updates["veh_encoder"]["w"], -rate, rtol=1e-4)  # Adam's first step: -rate * sign
+    np.testing.assert_array_equal(updates["fusion"]["w"], 0.0)  # frozen
+  # The state keeps optax's count as with the schedule inside Adam: earlier checkpoints restore into it.
+  inside = optax.multi_transform(
+    {train_state.TRAINABLE: optax.adam(optax.constant_schedule(1e-3)), train_state.FROZEN: optax.set_to_zero()},
+    lambda p: train_state.param_labels(p, ("fusion",)),
+  )
+  assert jax.tree.structure(optimizer.init(params)) == jax.tree.structure(inside.init(params))
 
 
 @pytest.mark.slow

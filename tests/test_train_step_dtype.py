@@ -32,7 +32,7 @@ def test_bfloat16_step_keeps_float32_state_and_close_loss():
   variables, results = None, {}
   for dtype in ("float32", "bfloat16"):
     config = _tiny_config(dtype)
-    compiled = train.compiled_for(config, steps_per_epoch=10, mesh=mesh)
+    compiled = train.compiled_for(config, mesh=mesh)
     batch = train.global_batch(synthetic_batch(config, 1), compiled.batch_sharding)
     if variables is None:
       variables = compiled.init(jax.random.key(0), batch)
@@ -43,7 +43,7 @@ def test_bfloat16_step_keeps_float32_state_and_close_loss():
       "opt_state": compiled.opt_init(fresh["params"]),
       "step": jax.device_put(jnp.zeros((), jnp.int32), compiled.replicated),
     }
-    new_state, metrics = compiled.step(state, batch)
+    new_state, metrics = compiled.step(state, batch, np.float32(config.train.learning_rate))
     results[dtype] = (float(metrics["total"]), bool(metrics["finite"]), new_state)
 
   loss32, finite32, _ = results["float32"]

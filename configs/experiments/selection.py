@@ -66,6 +66,6 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   if variant == "tiny":
     # CI's plumbing: the two switches that change the samples or the start (`cdsc_identity` reuses ours' compiled
     # train step); `tz_true_dz` and `frozen_fusion_only` (a train step each to compile) are left to
-    # tests/test_selection_switches.py. No length change: its decay steps are constants of the compiled step.
+    # tests/test_selection_switches.py.
     c.candidates = {DEFAULT: {}, **{name: SWITCHES[name] for name in ("vehicle_ego", "cdsc_identity")}}
   return c

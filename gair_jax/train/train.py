@@ -57,6 +57,7 @@ and exits with status 128 + the signal (`gair_jax.train.preemption`); besides ev
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import pathlib
@@ -97,11 +98,12 @@ _COMPILED: dict[str, Compiled] = {}
 class Compiled:
   """The jitted functions of one (model, loss, optimizer, mesh)."""
 
-  def __init__(self, config: ml_collections.ConfigDict, steps_per_epoch: int, mesh: jax.sharding.Mesh):
+  def __init__(self, config: ml_collections.ConfigDict, mesh: jax.sharding.Mesh):
     self.model = models.build_model(config.model, config.train.frozen_modules)
-    self.schedule = train_state.learning_rate_schedule(config.train, steps_per_epoch)
-    self.tx = train_state.make_optimizer(config.train, steps_per_epoch)
     self.frozen = tuple(config.train.frozen_modules)
+    # The optimizer at a given rate; its state does not depend on the rate (`train_state.make_optimizer`).
+    self.optimizer = functools.partial(train_state.make_optimizer, self.frozen)
+    self.tx = self.optimizer(0.0)  # for the state's initial value and structure only
     self.replicated = NamedSharding(mesh, P())
     self.batch_sharding = NamedSharding(mesh, P("data"))
     model_config, loss_config = config.model, config.loss
@@ -131,9 +133,9 @@ class Compiled:
     self.loss_fn = loss_fn
     grad_fn = train_state.grad_of_trainable(loss_fn, self.frozen)
 
-    def step(state, batch):
+    def step(state, batch, learning_rate):
       grads, (terms, new_stats) = grad_fn(state["params"], state["batch_stats"], batch, state["step"])
-      updates, opt_state = self.tx.update(grads, state["opt_state"], state["params"])
+      updates, opt_state = self.optimizer(learning_rate).update(grads, state["opt_state"], state["params"])
       params = train_state.apply_updates(state["params"], updates, self.frozen)
       batch_stats = {k: (v if k in self.frozen else new_stats[k]) for k, v in state["batch_stats"].items()}
       grad_norm = train_state.trainable_grad_norm(grads, self.frozen)
@@ -151,7 +153,7 @@ class Compiled:
     self.opt_init = jax.jit(self.tx.init, out_shardings=self.replicated)
     self.step = jax.jit(
       step,
-      in_shardings=(self.replicated, self.batch_sharding),
+      in_shardings=(self.replicated, self.batch_sharding, self.replicated),
       out_shardings=(self.replicated, self.replicated),
       donate_argnums=0,
       compiler_options=xla_options.compiler_options(config.train.get("xla_optimizations", True)),
@@ -166,29 +168,30 @@ class Compiled:
     )
 
 
-def compiled_for(config: ml_collections.ConfigDict, steps_per_epoch: int, mesh: jax.sharding.Mesh) -> Compiled:
-  """The cached `Compiled` of this config's model, loss and optimizer on `mesh`."""
+def compiled_for(config: ml_collections.ConfigDict, mesh: jax.sharding.Mesh) -> Compiled:
+  """The cached `Compiled` of this config's model, loss and frozen groups on `mesh` (any schedule: the step's
+  learning rate is an argument)."""
   train = config.train
   key = json.dumps(
     {
       "model": checkpoint.config_to_json(config.model),
       "loss": checkpoint.config_to_json(config.loss),
       "seed": config.seed,
-      "optimizer": [
-        train.learning_rate,
-        train_state.lr_decay_steps(train, steps_per_epoch),
-        train.lr_decay_factor,
-        steps_per_epoch,
-        list(train.frozen_modules),
-      ],
+      "frozen_modules": list(train.frozen_modules),
       "xla_optimizations": bool(train.get("xla_optimizations", True)),
       "devices": [d.id for d in mesh.devices.flat],
     },
     sort_keys=True,
   )
   if key not in _COMPILED:
-    _COMPILED[key] = Compiled(config, steps_per_epoch, mesh)
+    _COMPILED[key] = Compiled(config, mesh)
   return _COMPILED[key]
+
+
+def learning_rate(schedule, step: int) -> np.float32:
+  """The rate of 0-based step `step` under `schedule` (`train_state.learning_rate_schedule`): the train step's
+  third argument."""
+  return np.float32(schedule(step))
 
 
 def make_mesh() -> jax.sharding.Mesh:
@@ -369,7 +372,8 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
   stage1 = None if resuming else load_stage1(config)
   dataset, num_samples = training_dataset(config, manager.latest_step() or 0)
   steps_per_epoch, total_steps = train_state.resolve_schedule_steps(config.train, num_samples, config.data.batch_size)
-  compiled = compiled_for(config, steps_per_epoch, mesh)
+  compiled = compiled_for(config, mesh)
+  schedule = train_state.learning_rate_schedule(config.train, steps_per_epoch)
   data_iter = data_lib.iterate(dataset)
   start_position = data_iter.get_state()
   first_batch = global_batch(next(data_iter), compiled.batch_sharding)
@@ -409,7 +413,7 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
     for step in range(start_step, total_steps):
       try:
         batch = global_batch(next(data_iter), compiled.batch_sharding)
-        state, metrics = compiled.step(state, batch)
+        state, metrics = compiled.step(state, batch, learning_rate(schedule, step))
         finite = bool(metrics["finite"])
         if step == start_step:
           clock.restart()  # the first step is mostly compilation, not work that a crash would lose
@@ -428,7 +432,7 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
       every_step = done <= config.train.get("log_every_step_until", 0)  # stage 2: SOPT's Δz while it learns
       if every_step or done % config.train.log_every == 0 or done == total_steps or stopping:
         last_metrics = {k: float(v) for k, v in jax.device_get(metrics).items() if k != "finite"}
-        last_metrics["lr"] = float(compiled.schedule(step))
+        last_metrics["lr"] = float(learning_rate(schedule, step))
         log.write(done, last_metrics)
         progress.set_postfix(loss=f"{last_metrics['total']:.4f}")
       if validator is not None and (done % eval_every == 0 or done == total_steps) and not stopping:

@@ -115,10 +115,16 @@ def check_frozen_modules(params, frozen_modules) -> None:
     )
 
 
-def make_optimizer(train_config: ml_collections.ConfigDict, steps_per_epoch: int) -> optax.GradientTransformation:
-  """Adam with the MultiStep schedule on the trainable groups, `set_to_zero` on the frozen ones."""
-  adam = optax.adam(learning_rate_schedule(train_config, steps_per_epoch))
-  frozen = tuple(train_config.frozen_modules)
+def make_optimizer(frozen_modules, learning_rate) -> optax.GradientTransformation:
+  """Adam at `learning_rate` on the trainable groups, `set_to_zero` on the frozen ones.
+
+  `learning_rate` is this step's rate, a scalar: inside the train step it is an argument the host computes from
+  `learning_rate_schedule` at each step, so the compiled step does not depend on the schedule (runs of any
+  length or decay steps share one program). It enters Adam as a schedule that ignores its count, so the
+  optimizer state keeps optax's step count (`ScaleByScheduleState`), as with the schedule inside.
+  """
+  adam = optax.adam(lambda count: learning_rate)
+  frozen = tuple(frozen_modules)
   return optax.multi_transform(
     {TRAINABLE: adam, FROZEN: optax.set_to_zero()}, lambda params: param_labels(params, frozen)
   )
