@@ -135,6 +135,24 @@ def test_paired_difference_separates_a_better_method():
   assert bootstrap.format_interval(0.419, 0.382, 0.45) == "41.9 [38.2, 45.0]"
 
 
+def test_paired_mean_difference_is_the_paired_difference_of_a_score_of_several_aps():
+  rng = np.random.default_rng(2)
+  frames = _random_frames(rng, 40)
+  scenarios = [f"s{k // 4}" for k in range(40)]
+  perfect = [dict(f, pred_boxes=f["gt_boxes"], pred_scores=np.linspace(0.9, 0.5, len(f["gt_boxes"]))) for f in frames]
+  good = matches.match_frames(perfect, (0.5, 0.7), scenarios=scenarios)
+  noisy = matches.match_frames(frames, (0.5, 0.7), scenarios=scenarios)
+  one = bootstrap.paired_difference(good, noisy, "bev", 0.7, samples=300, seed=3)
+  assert bootstrap.paired_mean_difference(good, noisy, [("bev", 0.7)], samples=300, seed=3) == pytest.approx(
+    (one.difference, one.low, one.high)
+  )
+  metrics = [("bev", 0.5), ("bev", 0.7), ("3d", 0.5), ("3d", 0.7)]
+  difference, low, high = bootstrap.paired_mean_difference(good, noisy, metrics, samples=300, seed=3)
+  each = [bootstrap.paired_difference(good, noisy, m, t, samples=300, seed=3).difference for m, t in metrics]
+  assert difference == pytest.approx(np.mean(each)) and 0.0 < low <= difference <= high
+  assert bootstrap.paired_mean_difference(good, good, metrics, samples=300, seed=3) == (0.0, 0.0, 0.0)
+
+
 def test_paired_difference_refuses_different_frames(random_set):
   frames, scenarios, match_set = random_set
   fewer = matches.match_frames(frames[:-1], (0.3, 0.5, 0.7), scenarios=scenarios[:-1])

@@ -49,10 +49,14 @@ def test_selection_tiny_scores_every_candidate_on_validate_and_resumes(tiny_tfds
       want = results["heading"]["ap"][subset]["bev"]["0.5"]
       assert (None if cell is None else cell["ap"]) == pytest.approx(want)
   assert data["best"] == max(rows.values(), key=lambda r: r["score"])["name"]
+  # Each candidate's score against the default's, paired on the same resamples: the default's own is zero.
+  default = rows[selection_config.DEFAULT]
+  assert default["score_vs_default"] == {"difference": 0.0, "low": 0.0, "high": 0.0}
+  for row in rows.values():
+    assert row["score_vs_default"]["difference"] == pytest.approx(row["score"] - default["score"], abs=1e-9)
   text = markdown.read_text()
   assert "`model.cdsc.start=identity`" in text and "**(best)**" in text and "The test split is not read" in text
-  assert "| candidate | aligned: BEV AP@0.5 |" in text
-  default = rows[selection_config.DEFAULT]
+  assert "| candidate | aligned: BEV AP@0.5 |" in text and "Δ score to the default" in text
   assert " | ".join(tables.ap_cells(default["ap"], [("bev", "0.3"), ("bev", "0.5")], default["ap_ci95"])) in text
   assert (workdir / "selection.png").stat().st_size > 1000
 

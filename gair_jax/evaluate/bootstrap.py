@@ -248,6 +248,32 @@ def paired_difference(
   return PairedDifference(mode, float(iou_threshold), subset, ap_a, ap_b, ap_a - ap_b, low, high, int(samples))
 
 
+def paired_mean_difference(
+  a: MatchSet,
+  b: MatchSet,
+  metrics: Sequence[tuple[str, float]],
+  samples: int = 1000,
+  seed: int = 0,
+  confidence: float = CONFIDENCE,
+) -> tuple[float, float, float]:
+  """``(difference, low, high)`` of ``mean_m AP_a(m) - mean_m AP_b(m)`` over ``metrics`` (``(mode, IoU)`` pairs,
+  e.g. a selection score), its interval from the same scenario resamples for every metric and both sets.
+
+  Raises:
+    ValueError: the two sets are not of the same frames (`check_same_frames`).
+  """
+  check_same_frames(a, b)
+  ones = np.ones((1, a.num_frames))
+  weights = resample_weights(a.frame_scenario, samples, seed)
+
+  def mean_ap(match_set: MatchSet, w: np.ndarray) -> np.ndarray:
+    return np.mean([weighted_ap(match_set, mode, float(t), w) for mode, t in metrics], axis=0)
+
+  difference = float((mean_ap(a, ones) - mean_ap(b, ones))[0])
+  low, high = _percentiles(mean_ap(a, weights) - mean_ap(b, weights), confidence)
+  return difference, low, high
+
+
 def format_interval(value: float, low: float, high: float, digits: int = 1) -> str:
   """``'41.9 [38.2, 45.0]'``: a fraction and its interval in percent, for tables."""
   return f"{100 * value:.{digits}f} [{100 * low:.{digits}f}, {100 * high:.{digits}f}]"

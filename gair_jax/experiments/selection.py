@@ -20,6 +20,7 @@ import numpy as np
 
 from configs.experiments import selection as selection_config
 from gair_jax import demo as demo_lib
+from gair_jax.evaluate import bootstrap
 from gair_jax.evaluate import matches
 from gair_jax.experiments import figures
 from gair_jax.experiments import stage2_runs
@@ -131,7 +132,7 @@ class Selection(study.Study):
     """One dict per candidate: its changes, validate AP, score, frames, stage-2 steps and seconds."""
     timings = self.timings()
     demo_timings = json.loads(self.ours.timings_path.read_text()) if self.ours.timings_path.exists() else {}
-    rows = []
+    rows, match_sets = [], {}
     for name, overrides in self.config.candidates.items():
       dirs = self.dirs(name)
       results = json.loads((dirs["eval"] / "eval" / "results.json").read_text())
@@ -139,8 +140,9 @@ class Selection(study.Study):
         raise ValueError(f"{dirs['eval']} holds an evaluation of split {results['split']!r}, not {self.config.split!r}")
       summary = json.loads((dirs["stage2"] / "summary.json").read_text())
       resamples = results.get("bootstrap", {})
+      match_sets[name] = matches.load_matches(dirs["eval"])
       heading = tables.subset_aps(
-        matches.load_matches(dirs["eval"]),
+        match_sets[name],
         matches.HEADING_SUBSETS,
         HEADING_METRICS,
         resamples.get("samples", 0),
@@ -170,7 +172,22 @@ class Selection(study.Study):
         }
       )
     stage2_runs.check_same_frames(rows, "the selection's candidates")
+    for row in rows:
+      row["score_vs_default"] = self.score_difference(match_sets[row["name"]], match_sets[selection_config.DEFAULT])
     return rows
+
+  def score_difference(self, candidate: matches.MatchSet, default: matches.MatchSet) -> dict:
+    """``{'difference', 'low', 'high'}`` of the candidate's score minus the default's, the interval from the same
+    scenario resamples (`eval.bootstrap_samples`; ``low`` and ``high`` None without resamples)."""
+    eval_c = self.config.ours.eval
+    samples, seed = int(eval_c.bootstrap_samples), int(eval_c.bootstrap_seed)
+    metrics = [(mode, float(t)) for mode, t in selection_config.CRITERION]
+    if not samples:
+      bootstrap.check_same_frames(candidate, default)
+      difference = np.mean([candidate.curve(m, t).ap - default.curve(m, t).ap for m, t in metrics])
+      return {"difference": float(difference), "low": None, "high": None}
+    difference, low, high = bootstrap.paired_mean_difference(candidate, default, metrics, samples, seed)
+    return {"difference": difference, "low": low, "high": high}
 
   def report(self, rows: list[dict]) -> study.Report:
     """selection.md (a row per candidate, the best marked, the verdict), its data and bar chart."""
@@ -195,12 +212,20 @@ class Selection(study.Study):
         str(r["stage2_steps"]),
         *tables.ap_cells(r["ap"], metrics, r["ap_ci95"]),
         tables.percent(r["score"]),
+        "—" if r is default else _difference_cell(r["score_vs_default"]),
         "?" if r["stage2_seconds"] is None else f"{r['stage2_seconds']:.0f}",
         _dz_cell(r["sopt_dz"]),
       ]
       for r in rows
     ]
-    columns = ["candidate", "changes", "stage-2 steps", *(tables.metric_label(m, t) for m, t in metrics), "score"]
+    columns = [
+      "candidate",
+      "changes",
+      "stage-2 steps",
+      *(tables.metric_label(m, t) for m, t in metrics),
+      "score",
+      "Δ score to the default",
+    ]
     lines += tables.table([*columns, "stage-2 s", "SOPT Δz / true (m), step ≤ 300"], table_rows)
     counts = ", ".join(f"{s}: {rows[0]['heading'][s]['num_gt']} GT boxes" for s in matches.HEADING_SUBSETS)
     lines += [
@@ -230,11 +255,26 @@ class Selection(study.Study):
       f"The validate split keeps the defaults: `{selection_config.DEFAULT}` scores highest."
       if best is default
       else f"The validate split prefers `{best['name']}` ({', '.join(f'{k}={v}' for k, v in best['changes'].items())}) "
-      f"over the defaults ({100 * best['score']:.1f} vs {100 * default['score']:.1f})."
+      f"over the defaults ({100 * best['score']:.1f} vs {100 * default['score']:.1f}; paired difference "
+      f"{_difference_cell(best['score_vs_default'])}{_resolved(best['score_vs_default'])})."
     )
     lines += ["", verdict, "", "![score per candidate](selection.png)", ""]
     data = {"split": self.config.split, "criterion": selection_config.CRITERION, "best": best["name"], "rows": rows}
     return study.Report("\n".join(lines), data, bar_chart(rows, best["name"]))
+
+
+def _difference_cell(diff: dict) -> str:
+  """``'+1.9 [-1.2, +5.0]'``: a score difference and its interval in %, ``*`` where it excludes zero."""
+  return tables.signed_interval(diff["difference"], diff["low"], diff["high"])
+
+
+def _resolved(diff: dict) -> str:
+  """What the score difference's interval says of the preference, for the verdict."""
+  if diff["low"] is None:
+    return ", no interval: `eval.bootstrap_samples` is 0"
+  if diff["low"] > 0.0 or diff["high"] < 0.0:
+    return ": its interval excludes zero"
+  return ": its interval includes zero, so the split does not resolve the two; the rule, fixed before any run, still takes the higher score"
 
 
 def _dz_cell(dz: dict | None) -> str:
