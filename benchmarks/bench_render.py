@@ -1,6 +1,6 @@
 """Renderer speed: paper timestamps per second, this tree's renderer against a reference revision's.
 
-Run: ``python benchmarks/bench_render.py [--reference bd4f3e4] [--processes 2] [--repeats 3]``
+Run: ``python benchmarks/bench_render.py [--reference 82fb081] [--processes 2] [--repeats 3]``
 
 A paper timestamp is what the paper's setup renders per frame: 3 vehicles
 (4 cameras each) and 2 UAVs (1 camera each) at 800 x 600, every camera's RGB,
@@ -8,7 +8,7 @@ depth and instance buffer, and each agent's visible-object counts (the input
 of its visibility map). Each side draws its own `full`-preset world from the
 same seed (3 CAVs, 2 UAVs) with its own generator, so a side pays for its own
 world's content. The reference is the renderer of a git revision (default: the
-last one before world v2), extracted with ``git archive`` into a temporary
+last one of world v2), extracted with ``git archive`` into a temporary
 folder and run from there; both sides run as fresh subprocesses, alternately,
 ``--processes`` of them side by side (the generator's ``--workers``), and the
 figure is timestamps rendered per wall-clock second over all of them.
@@ -29,7 +29,7 @@ import tempfile
 import time
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-DEFAULT_REFERENCE = "bd4f3e4"  # the axis-aligned world v1 and its renderer
+DEFAULT_REFERENCE = "82fb081"  # world v2's renderer (float64 shading); bd4f3e4 is world v1's
 PAPER = dict(num_cavs=3, num_uavs=2, image_width=800, image_height=600)
 
 

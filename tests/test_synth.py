@@ -101,7 +101,11 @@ def test_calibration_projects_boxes_onto_their_instance_pixels(tiny_raw):
 
   Corners are pulled 10 % toward the box centre and kept where their pixel lies
   at least a pixel inside the box's projected outline (a distant car is only a
-  few pixels wide at 160 x 120, so a 10 % pull alone can be sub-pixel).
+  few pixels wide at 160 x 120, so a 10 % pull alone can be sub-pixel). A corner
+  counts as unoccluded where the depth map agrees with its depth: within 1.5 m
+  for vehicle cameras; UAV cameras look down on the top face, so only its four
+  corners are used there, within 0.5 m (a bottom corner 1.5 m below a car's roof
+  would pass a hedge's top beside the car as the car).
   """
   checked = {"vehicle": 0, "uav": 0, "tilted_uav": 0}
   hits = {"vehicle": 0, "uav": 0, "tilted_uav": 0}
@@ -130,8 +134,11 @@ def test_calibration_projects_boxes_onto_their_instance_pixels(tiny_raw):
         & (v[front] < h)
         & (_inner_margin_px(u_box[front], v_box[front], u[front], v[front]) >= 1.0)
       )
+      if meta["agent_type"] == "uav":
+        ok[:, :4] = False  # the bottom face
       rows, cols = np.floor(v[ok]).astype(int), np.floor(u[ok]).astype(int)
-      seen = np.abs(depth[rows, cols] - z[ok]) < 1.5  # depth map agrees: not hidden behind something
+      tolerance = 0.5 if meta["agent_type"] == "uav" else 1.5
+      seen = np.abs(depth[rows, cols] - z[ok]) < tolerance  # depth map agrees: not hidden behind something
       expected = np.broadcast_to(ids[:, None] + 1, z.shape)[ok]
       good = int((instance[rows, cols][seen] == expected[seen]).sum())
       checked[meta["agent_type"]] += int(seen.sum())

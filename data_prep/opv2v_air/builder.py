@@ -62,7 +62,7 @@ def to_example(frame: dict[str, Any]) -> dict[str, Any]:
 class Opv2vAir(tfds.core.GeneratorBasedBuilder):
   """OPV2V(-Air) cooperative ground-air frames: agents, cameras, depth, boxes."""
 
-  VERSION = tfds.core.Version("2.1.0")
+  VERSION = tfds.core.Version("3.0.0")
   RELEASE_NOTES = {
     "1.0.0": "Initial release (docs/data_format.md §2).",
     "2.0.0": (
@@ -72,6 +72,10 @@ class Opv2vAir(tfds.core.GeneratorBasedBuilder):
     "2.1.0": (
       "Same features; agent_kinds may be 2 (RSU); the metadata records the cameras per agent kind "
       "(cameras_per_kind); splits may include test_culvercity."
+    ),
+    "3.0.0": (
+      "Same features; marks the synthetic world v3 (data_prep.synth WORLD_VERSION 3: more parking lots, most "
+      "open ones behind hedges that hide their cars from the street; float32 shading)."
     ),
   }
   MANUAL_DOWNLOAD_INSTRUCTIONS = (

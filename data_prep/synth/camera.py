@@ -83,12 +83,12 @@ def matrix_to_pose(matrix: np.ndarray) -> np.ndarray:
 
 @functools.lru_cache(maxsize=8)
 def pixel_directions(width: int, height: int, fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
-  """``(H * W, 3)`` OpenCV-frame ray directions ``((u - cx) / fx, (v - cy) / fy, 1)`` through pixel centres.
+  """``(H * W, 3)`` float32 OpenCV-frame ray directions ``((u - cx) / fx, (v - cy) / fy, 1)`` through pixel centres.
 
   Cached and read-only: every camera of a dataset shares one intrinsic.
   """
   uu, vv = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
-  d = np.stack([(uu - cx) / fx, (vv - cy) / fy, np.ones_like(uu)], axis=-1).reshape(-1, 3)
+  d = np.stack([(uu - cx) / fx, (vv - cy) / fy, np.ones_like(uu)], axis=-1).reshape(-1, 3).astype(np.float32)
   d.flags.writeable = False
   return d
 
@@ -133,13 +133,13 @@ class PinholeCamera:
     """Rays through pixel centres.
 
     Returns:
-      origin ``(3,)`` and directions ``(H * W, 3)`` in the world frame, row-major
+      origin ``(3,)`` and float32 directions ``(H * W, 3)`` in the world frame, row-major
       over pixels; each direction has unit OpenCV z, so a hit's ray parameter is
       its depth along the optical axis.
     """
     d_cam = pixel_directions(self.width, self.height, *np.asarray(self.intrinsic).reshape(-1)[[0, 4, 2, 5]])
     m = self.world_from_opencv
-    r = m[:3, :3]
+    r = m[:3, :3].astype(np.float32)
     dirs = d_cam[:, 0:1] * r[:, 0]  # (x r0 + y r1) + r2, summed in place: no (H * W, 3) temporaries
     dirs += d_cam[:, 1:2] * r[:, 1]
     dirs += r[:, 2]

@@ -36,7 +36,8 @@ from gair_jax import geometry
 
 # 1: the axis-aligned street grid, level UAVs at a fixed 50 m. 2: streets at any heading, bends and angled
 # lots, trees and carports over cars, UAVs that tilt, bob and may change altitude, a heading rule and presence.
-WORLD_VERSION = 2
+# 3: more lots, fewer of them covered, most open ones behind hedges (cars seen from above only); float32 shading.
+WORLD_VERSION = 3
 SPLITS = ("train", "validate", "test")
 FRAME_PERIOD_S = 0.1
 FIRST_TIMESTAMP = 68

@@ -31,7 +31,7 @@ from gair_jax import geometry
 
 _NEAR = 0.05
 _BATCH_MAX_PIXELS = 4096  # boxes covering at most this many pixels are cast in one batch
-_SHADE_CHUNK = 32768  # pixels shaded together
+_SHADE_CHUNK = 65536  # pixels shaded together
 _EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6], [3, 7]])
 _GLASS = np.array([0.09, 0.11, 0.14])
 _TYRE = np.array([0.05, 0.05, 0.05])
@@ -77,6 +77,22 @@ class Solids:
   def cos_sin_yaws(self) -> tuple[np.ndarray, np.ndarray]:
     """``(N,)`` cosines and sines of the yaws, computed once per set of solids."""
     return np.cos(self.yaws), np.sin(self.yaws)
+
+  @functools.cached_property
+  def float32(self) -> dict[str, np.ndarray]:
+    """The fields shading reads, as float32 (``centers``, ``half_sizes``, ``cos``, ``sin``, ``albedos``,
+    ``floor_heights``, ``window_spacings``), computed once per set of solids."""
+    cos_yaw, sin_yaw = self.cos_sin_yaws
+    fields = dict(
+      centers=self.centers,
+      half_sizes=self.half_sizes,
+      cos=cos_yaw,
+      sin=sin_yaw,
+      albedos=self.albedos,
+      floor_heights=self.floor_heights,
+      window_spacings=self.window_spacings,
+    )
+    return {name: np.asarray(value, np.float32) for name, value in fields.items()}
 
   @property
   def boxes(self) -> np.ndarray:
@@ -181,38 +197,39 @@ class ShadowMap:
     ``-top * sun_xy / sun_z``: a point p is shadowed when ``p - lam * shift`` lies
     in the footprint for some lam in [bottom / top, 1] (a box standing on the
     ground: [0, 1]; a canopy or roof casts a shadow detached from its footprint).
+    Every box is tested on the cells of its shadow's bounding rectangle, all
+    boxes' (cell, box) pairs in one batch.
     """
     mask = self.mask.copy()
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
     shift_per_m = -sun_dir[:2] / max(sun_dir[2], 1e-3)
-    for box in boxes:
-      top = box[2] + box[5] / 2
-      lam_min = max(box[2] - box[5] / 2, 0.0) / max(top, 1e-6)
-      shift = shift_per_m * top
-      corners = geometry.box_corners(box)[:4, :2]
-      pts = np.concatenate([corners + lam_min * shift, corners + shift])
-      i0, j0 = np.floor((pts.min(0) - self.origin) / self.resolution).astype(int)
-      i1, j1 = np.ceil((pts.max(0) - self.origin) / self.resolution).astype(int)
-      i0, j0 = max(i0, 0), max(j0, 0)
-      i1, j1 = min(i1, mask.shape[0]), min(j1, mask.shape[1])
-      if i0 >= i1 or j0 >= j1:
-        continue
-      xs = self.origin[0] + (np.arange(i0, i1) + 0.5) * self.resolution
-      ys = self.origin[1] + (np.arange(j0, j1) + 0.5) * self.resolution
-      px, py = np.meshgrid(xs - box[0], ys - box[1], indexing="ij")
-      c, s = np.cos(box[6]), np.sin(box[6])
-      lx, ly = c * px + s * py, -s * px + c * py
-      sx, sy = c * shift[0] + s * shift[1], -s * shift[0] + c * shift[1]
-      lam_lo, lam_hi = np.full_like(lx, lam_min), np.ones_like(lx)
-      for q, sq, h in ((lx, sx, box[3] / 2), (ly, sy, box[4] / 2)):
-        if abs(sq) < 1e-9:
-          inside = np.abs(q) <= h
-          lam_hi = np.where(inside, lam_hi, -1.0)
-        else:
-          a, b = (q - h) / sq, (q + h) / sq
-          lam_lo = np.maximum(lam_lo, np.minimum(a, b))
-          lam_hi = np.minimum(lam_hi, np.maximum(a, b))
-      mask[i0:i1, j0:j1] |= lam_lo <= lam_hi
+    top = boxes[:, 2] + boxes[:, 5] / 2
+    lam_min = np.maximum(boxes[:, 2] - boxes[:, 5] / 2, 0.0) / np.maximum(top, 1e-6)
+    shift = top[:, None] * shift_per_m  # (N, 2)
+    corners = geometry.box_corners(boxes)[:, :4, :2]  # (N, 4, 2)
+    pts = np.concatenate([corners + lam_min[:, None, None] * shift[:, None], corners + shift[:, None]], axis=1)
+    lo = np.maximum(np.floor((pts.min(1) - self.origin) / self.resolution).astype(int), 0)
+    hi = np.minimum(np.ceil((pts.max(1) - self.origin) / self.resolution).astype(int), mask.shape)
+    extent = np.maximum(hi - lo, 0)  # (N, 2) cells along i and j
+    sizes = extent[:, 0] * extent[:, 1]
+    box = np.repeat(np.arange(len(boxes)), sizes)
+    offset = np.arange(sizes.sum()) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    i = lo[box, 0] + offset // extent[box, 1]
+    j = lo[box, 1] + offset % extent[box, 1]
+    px = self.origin[0] + (i + 0.5) * self.resolution - boxes[box, 0]
+    py = self.origin[1] + (j + 0.5) * self.resolution - boxes[box, 1]
+    c, s = np.cos(boxes[box, 6]), np.sin(boxes[box, 6])
+    lx, ly = c * px + s * py, -s * px + c * py
+    sx, sy = c * shift[box, 0] + s * shift[box, 1], -s * shift[box, 0] + c * shift[box, 1]
+    lam_lo, lam_hi = lam_min[box], np.ones(len(box))
+    for q, sq, h in ((lx, sx, boxes[box, 3] / 2), (ly, sy, boxes[box, 4] / 2)):
+      parallel = np.abs(sq) < 1e-9  # the sun's shift has no component along this axis
+      with np.errstate(divide="ignore", invalid="ignore"):
+        a, b = (q - h) / sq, (q + h) / sq
+      lam_lo = np.where(parallel, lam_lo, np.maximum(lam_lo, np.minimum(a, b)))
+      lam_hi = np.where(parallel, np.where(np.abs(q) <= h, lam_hi, -1.0), np.minimum(lam_hi, np.maximum(a, b)))
+    shadowed = lam_lo <= lam_hi
+    mask[i[shadowed], j[shadowed]] = True
     return ShadowMap(self.origin, self.resolution, mask)
 
   def lookup(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -393,9 +410,14 @@ def _shade(
 ) -> np.ndarray:
   """``(P, 3)`` uint8 colours of P pixels from their world rays ``(P, 3)``, depth, hit and ray lengths ``(P,)``.
 
-  Every pixel is shaded on its own, so an image is shaded in chunks that keep the temporaries in cache.
+  Every pixel is shaded on its own, so an image is shaded in chunks that keep the temporaries in cache; shading
+  is float32 throughout (hit points to a fraction of a millimetre within a town, colours to far below one
+  step of the uint8 output).
   """
+  origin = np.asarray(origin, np.float32)
+  dirs, depth, ray_lengths = (np.asarray(a, np.float32) for a in (dirs, depth, ray_lengths))
   colour = np.empty((hit.size, 3), np.float32)
+  tint = scene.lighting.tint.astype(np.float32)
   sky = np.flatnonzero(hit == -2)
   colour[sky] = _sky(scene.lighting, dirs[sky, 2] / ray_lengths[sky])
   ground = np.flatnonzero(hit == -1)
@@ -405,21 +427,21 @@ def _shade(
     gy = origin[1] + t * dirs[ground, 1]
     lit = ~scene.shadows.lookup(gx, gy)
     albedo = town_lib.ground_albedo(scene.town, gx, gy)
-    light = scene.lighting.ambient + scene.lighting.sun * scene.lighting.sun_dir[2] * lit
-    colour[ground] = albedo * (light[:, None] * scene.lighting.tint)
+    light = np.float32(scene.lighting.ambient) + np.float32(scene.lighting.sun * scene.lighting.sun_dir[2]) * lit
+    colour[ground] = albedo * (light[:, None] * tint)
   boxes = np.flatnonzero(hit >= 0)
   if len(boxes):
     idx = hit[boxes]
     p = origin + depth[boxes, None] * dirs[boxes]
     albedo, normal = _surface(scene.solids, idx, p)
-    lambert = np.clip(normal @ scene.lighting.sun_dir, 0.0, None)
+    lambert = np.clip(normal @ scene.lighting.sun_dir.astype(np.float32), 0.0, None)
     light = scene.lighting.ambient * (0.85 + 0.15 * normal[:, 2]) + scene.lighting.sun * lambert
-    colour[boxes] = albedo * (light[:, None] * scene.lighting.tint)
+    colour[boxes] = albedo * (light[:, None] * tint)
   # Haze on every hit (none on the sky). Ray directions have unit optical-axis z; their lengths are those of
   # the camera-frame directions. Adding 0 * (...) to a sky pixel leaves it as it is.
   with np.errstate(invalid="ignore"):
     dist = depth * ray_lengths
-    haze = np.where(hit != -2, 1.0 - np.exp(-dist / 900.0), 0.0).astype(np.float32)
+    haze = np.where(hit != -2, 1.0 - np.exp(dist * np.float32(-1.0 / 900.0)), np.float32(0.0))
   colour += haze[:, None] * (scene.lighting.sky_horizon.astype(np.float32) - colour)
   return np.round(255.0 * np.sqrt(np.clip(colour, 0, 1))).astype(np.uint8)
 
@@ -431,10 +453,11 @@ def _sky(lighting: Lighting, up: np.ndarray) -> np.ndarray:
 
 
 def _surface(solids: Solids, idx: np.ndarray, p_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-  """Albedo ``(K, 3)`` and world normal ``(K, 3)`` at hit points ``(K, 3)`` on solids ``idx``."""
-  half = solids.half_sizes[idx]
-  c, s = (v[idx] for v in solids.cos_sin_yaws)
-  rel = p_world - solids.centers[idx]
+  """Albedo ``(K, 3)`` and world normal ``(K, 3)`` (float32) at float32 hit points ``(K, 3)`` on solids ``idx``."""
+  f32 = solids.float32
+  half = f32["half_sizes"][idx]
+  c, s = f32["cos"][idx], f32["sin"][idx]
+  rel = p_world - f32["centers"][idx]
   local = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2]], -1)
   q = local / half
   axis = np.argmax(np.abs(q), axis=1)
@@ -442,7 +465,7 @@ def _surface(solids: Solids, idx: np.ndarray, p_world: np.ndarray) -> tuple[np.n
   n_local = np.zeros_like(q)
   n_local[np.arange(len(q)), axis] = sign
   normal = np.stack([c * n_local[:, 0] - s * n_local[:, 1], s * n_local[:, 0] + c * n_local[:, 1], n_local[:, 2]], -1)
-  albedo = solids.albedos[idx]  # a fancy-indexed copy: styling below writes into it
+  albedo = f32["albedos"][idx]  # a fancy-indexed copy: styling below writes into it
   height = local[:, 2] + half[:, 2]  # metres above the box bottom
   kind = solids.kind[idx]
   veh = kind == VEHICLE
@@ -457,8 +480,8 @@ def _surface(solids: Solids, idx: np.ndarray, p_world: np.ndarray) -> tuple[np.n
   # Buildings: window grid on facades, grey flat roofs.
   b = kind == BUILDING
   along = np.where(axis == 0, local[:, 1] + half[:, 1], local[:, 0] + half[:, 0])
-  fz = np.mod(height / solids.floor_heights[idx], 1.0)
-  fa = np.mod(along / solids.window_spacings[idx], 1.0)
+  fz = np.mod(height / f32["floor_heights"][idx], 1.0)
+  fa = np.mod(along / f32["window_spacings"][idx], 1.0)
   window = b & side & (fz > 0.35) & (fz < 0.8) & (fa > 0.2) & (fa < 0.75) & (height > 1.0)
   albedo[window] = _WINDOW
   roof = b & (axis == 2)

@@ -14,13 +14,16 @@ crosses every street of the other (`Crossing`).
 Cross-section of a street, from its centre line outwards (each side): two
 3.5 m driving lanes, a 2.5 m parking strip, then a 3 m sidewalk. Beyond the
 sidewalks lie parking lots with angled stalls (`ParkingLot`, some under a
-carport roof), street trees whose canopies overhang the parking strip, and
-buildings aligned with the nearest street; what is left is grass.
+carport roof that hides their cars from above, most open ones behind a hedge
+that hides them from the street's cameras), street trees whose canopies
+overhang the parking strip, and buildings aligned with the nearest street;
+what is left is grass.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -35,6 +38,11 @@ LOT_DEPTH = 7.0  # m across a parking lot (one row of stalls)
 STALL_WIDTH = 2.7  # m between stall lines, across the stall
 CARPORT_MIN_CLEARANCE = 2.5  # m under a carport roof (taller than any parked class)
 CANOPY_MIN_CLEARANCE = 3.6  # m under a tree canopy (taller than any vehicle class)
+LOT_TRIES_PER_SIDE = 5  # places tried for a lot along each side of a street (most find free ground)
+COVERED_LOT_SHARE = 0.4  # of the lots, the share under a carport roof
+HEDGED_LOT_SHARE = 0.8  # of the open (uncovered) lots, the share behind a hedge
+HEDGE_HEIGHT = (1.9, 2.4)  # m: above a car's roof cameras (about 1.65 m), below a van's
+HEDGE_GAP = 4.0  # m: the driveway through a hedge
 
 # Prop kinds (`Props.kind`), also the renderer's styling classes.
 FOLIAGE = 2
@@ -116,20 +124,24 @@ class Road:
   def local(self, x, y) -> tuple[np.ndarray, np.ndarray]:
     """Street coordinates of world ground points ``(N,)``: ``s`` of the nearest centre point and the
     signed distance from it along the normal (positive on the left), exact to millimetres within 20 m."""
-    t, n = self.base_axes
-    dx = np.asarray(x, dtype=np.float64) - self.origin[0]
-    dy = np.asarray(y, dtype=np.float64) - self.origin[1]
-    s = dx * t[0] + dy * t[1]
-    lateral = dx * n[0] + dy * n[1]
+    # Constants as Python floats: float32 points (the renderer's shading) stay float32, float64 ones float64.
+    (t0, t1), (n0, n1) = (map(float, axis) for axis in self.base_axes)
+    x, y = np.asarray(x), np.asarray(y)
+    if x.dtype != np.float32:
+      x, y = x.astype(np.float64), y.astype(np.float64)
+    dx = x - float(self.origin[0])
+    dy = y - float(self.origin[1])
+    s = dx * t0 + dy * t1
+    lateral = dx * n0 + dy * n1
     if self.amplitude == 0.0:
       return s, lateral
-    k = 2 * np.pi / self.wavelength
+    k, amplitude, phase = 2 * np.pi / self.wavelength, float(self.amplitude), float(self.phase)
     # One Newton step on d/ds |p - c(s)|^2 = 0 from the base-line foot point.
-    off = lateral - self.amplitude * np.sin(k * s + self.phase)
-    slope = self.amplitude * k * np.cos(k * s + self.phase)
+    off = lateral - amplitude * np.sin(k * s + phase)
+    slope = amplitude * k * np.cos(k * s + phase)
     s = s + off * slope / (1.0 + slope**2)
-    off = lateral - self.amplitude * np.sin(k * s + self.phase)
-    slope = self.amplitude * k * np.cos(k * s + self.phase)
+    off = lateral - amplitude * np.sin(k * s + phase)
+    slope = amplitude * k * np.cos(k * s + phase)
     return s, off / np.sqrt(1.0 + slope**2)
 
 
@@ -246,6 +258,72 @@ class Town:
 
   def crossings_of(self, road: int) -> list[Crossing]:
     return [c for c in self.crossings if c.road == road]
+
+  @functools.cached_property
+  def reach_cells(self) -> _ReachCells | None:
+    """The cells within reach of each street and lot (`_ReachCells`), built once per town; None when the town
+    has more streets and lots than one uint64 has bits."""
+    return _ReachCells.of(self)
+
+
+_CELL = 8.0  # m: side of a `_ReachCells` cell
+_CELL_MARGIN = 120.0  # m: the cell grid extends this far beyond the town square
+
+
+def _street_reach(road: Road) -> float:
+  """How far from a street's base line its paint and sidewalks can lie (m)."""
+  return CURB + 3.5 + road.amplitude
+
+
+def _lot_reach(lot: ParkingLot) -> float:
+  """How far from a lot's centre (per axis) its asphalt can lie (m)."""
+  return float(np.hypot(lot.length / 2, LOT_DEPTH / 2))
+
+
+@dataclasses.dataclass(frozen=True)
+class _ReachCells:
+  """A coarse world grid whose cells know which streets and lots may reach them: `ground_albedo` then tests a
+  point only against those, with the same exact test as before, so the colours are the same.
+
+  Attributes:
+    origin: ``(2,)`` world xy of cell (0, 0)'s corner; cells are `_CELL` m squares indexed ``[ix, iy]``.
+    bits: ``(Nx, Ny)`` uint64; bit ``r`` set where street ``r`` may reach the cell, bit ``len(roads) + l``
+      where lot ``l`` may; a point off the grid is tested against every street and lot.
+  """
+
+  origin: np.ndarray
+  bits: np.ndarray
+
+  @classmethod
+  def of(cls, town: Town) -> _ReachCells | None:
+    if len(town.roads) + len(town.lots) > 64:
+      return None
+    origin = np.full(2, -_CELL_MARGIN)
+    shape = np.ceil((np.asarray(town.extent) + 2 * _CELL_MARGIN) / _CELL).astype(int)
+    cx = origin[0] + (np.arange(shape[0]) + 0.5) * _CELL
+    cy = origin[1] + (np.arange(shape[1]) + 0.5) * _CELL
+    gx, gy = np.meshgrid(cx, cy, indexing="ij")
+    half_diagonal = _CELL * np.sqrt(0.5)
+    bits = np.zeros(tuple(shape), np.uint64)
+    for r, road in enumerate(town.roads):
+      normal = road.base_axes[1]
+      distance = np.abs(normal[0] * gx + normal[1] * gy - normal @ road.origin)
+      bits |= (distance < _street_reach(road) + half_diagonal).astype(np.uint64) << np.uint64(r)
+    for k, lot in enumerate(town.lots):
+      near = (np.abs(gx - lot.center[0]) < _lot_reach(lot) + _CELL / 2) & (
+        np.abs(gy - lot.center[1]) < _lot_reach(lot) + _CELL / 2
+      )
+      bits |= near.astype(np.uint64) << np.uint64(len(town.roads) + k)
+    return cls(origin, bits)
+
+  def lookup(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``(N,)`` uint64 bits of the cells of world points ``(N,)`` (every bit set off the grid)."""
+    i = np.floor((x - self.origin[0]) * (1.0 / _CELL)).astype(np.int64)
+    j = np.floor((y - self.origin[1]) * (1.0 / _CELL)).astype(np.int64)
+    on = (i >= 0) & (j >= 0) & (i < self.bits.shape[0]) & (j < self.bits.shape[1])
+    out = np.full(i.shape, np.uint64(2**64 - 1))
+    out[on] = self.bits[i[on], j[on]]
+    return out
 
 
 def make_town(rng: np.random.Generator, blocks: int) -> Town:
@@ -404,10 +482,10 @@ def _place_lots(rng, roads: list[Road], occupancy: _Occupancy) -> list[ParkingLo
   lots = []
   for road in roads:
     for side in (1.0, -1.0):
-      for _ in range(2):
+      for _ in range(LOT_TRIES_PER_SIDE):
         length = float(rng.uniform(16.0, 32.0))
         s = float(rng.uniform(road.s_town[0] + 10.0, road.s_town[1] - 10.0))
-        if rng.uniform() < 0.4:
+        if rng.uniform() < 0.2:
           continue
         point, tangent, normal = road.frame([s])
         center = point[0] + side * (CURB + 1.5 + LOT_DEPTH / 2) * normal[0]
@@ -418,16 +496,25 @@ def _place_lots(rng, roads: list[Road], occupancy: _Occupancy) -> list[ParkingLo
         occupancy.take(_rect_points(center, yaw, length / 2 + 2.0, LOT_DEPTH / 2 + 2.0))
         angle = np.deg2rad(rng.uniform(40.0, 65.0))
         lots.append(
-          ParkingLot(center, yaw, length, float(angle if rng.uniform() < 0.5 else np.pi - angle), rng.uniform() < 0.6)
+          ParkingLot(
+            center,
+            yaw,
+            length,
+            float(angle if rng.uniform() < 0.5 else np.pi - angle),
+            rng.uniform() < COVERED_LOT_SHARE,
+          )
         )
   return lots
 
 
 def _props(rng, roads, crossings, lots) -> Props:
-  """Carport roofs and posts over covered lots, and street trees whose canopies overhang the parking strip."""
+  """Carport roofs and posts over covered lots, hedges in front of most open lots, and street trees whose
+  canopies overhang the parking strip."""
   rows = []  # (centre (3,), half (3,), yaw, albedo (3,), kind)
   for lot in lots:
     if not lot.covered:
+      if rng.uniform() < HEDGED_LOT_SHARE:
+        rows.extend(_hedge(rng, lot))
       continue
     bottom = float(rng.uniform(CARPORT_MIN_CLEARANCE + 0.2, 3.1))
     albedo = np.clip(_CARPORT * rng.uniform(0.8, 1.2) + rng.normal(0, 0.02, 3), 0, 1)
@@ -468,6 +555,27 @@ def _props(rng, roads, crossings, lots) -> Props:
     np.array(albedos, dtype=np.float64),
     np.array(kinds, dtype=np.int64),
   )
+
+
+def _hedge(rng, lot: ParkingLot) -> list[tuple]:
+  """Hedge boxes around an open lot's street side (between the sidewalk and the lot, with a driveway gap) and
+  its two short ends: taller than a car's roof cameras, so the parked cars behind them are seen from above,
+  through the gap or from behind the lot only."""
+  height = float(rng.uniform(*HEDGE_HEIGHT))
+  half_length = lot.length / 2 + 0.5
+  gap = float(rng.uniform(-half_length + 4.0, half_length - 4.0))  # the driveway's centre along the lot
+  green = np.clip(_FOLIAGE * rng.uniform(0.9, 1.3) + rng.normal(0, 0.02, 3), 0, 1)
+  v = -(LOT_DEPTH / 2 + 0.75)  # in the 1.5 m strip between the sidewalk and the lot
+  rows = []
+  for u0, u1 in ((-half_length, gap - HEDGE_GAP / 2), (gap + HEDGE_GAP / 2, half_length)):
+    xy = lot.to_world((u0 + u1) / 2, v)
+    rows.append(([*xy, height / 2], [(u1 - u0) / 2, 0.4, height / 2], lot.yaw, green, FOLIAGE))
+  # And along both short ends, from behind the front hedge (boxes that overlap would tie in depth) to the far side.
+  v0, v1 = v + 0.4, LOT_DEPTH / 2
+  for end in (-1.0, 1.0):
+    xy = lot.to_world(end * half_length, (v0 + v1) / 2)
+    rows.append(([*xy, height / 2], [0.4, (v1 - v0) / 2, height / 2], lot.yaw, green, FOLIAGE))
+  return rows
 
 
 def _in_lot(lots, xy: np.ndarray) -> bool:
@@ -555,23 +663,36 @@ def ground_albedo(town: Town, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     x, y: ``(N,)`` world coordinates on the ground plane.
 
   Returns:
-    ``(N, 3)`` albedo: asphalt with lane marks and crosswalks on streets and
+    ``(N, 3)`` float32 albedo: asphalt with lane marks and crosswalks on streets and
     stall lines in lots, paving on sidewalks, grass elsewhere, all with mild
     procedural noise.
 
-  Speed: each street is evaluated only at the points within reach of its base
-  line (one dot product culls the rest), each lot only near its centre.
+  Speed: float32 throughout (millimetres at a town's scale); a point is tested
+  only against the streets and lots whose reach covers its cell of the town's
+  `_ReachCells`, and each street's marks are evaluated only at the points
+  within reach of its base line, each lot's only near its centre.
   """
-  x = np.asarray(x, dtype=np.float64)
-  y = np.asarray(y, dtype=np.float64)
-  nearest = np.full(x.shape, np.inf)
+  x = np.asarray(x, dtype=np.float32)
+  y = np.asarray(y, dtype=np.float32)
+  nearest = np.full(x.shape, np.inf, np.float32)
   on_count = np.zeros(x.shape, np.int8)
   band_count = np.zeros(x.shape, np.int8)
+  cells = town.reach_cells
+  reaching = None if cells is None else cells.lookup(x, y)
+
+  def near(bit: int) -> np.ndarray:
+    """Indices of the points whose cell street or lot number `bit` may reach (all without cells)."""
+    if reaching is None:
+      return np.arange(x.size)
+    return np.flatnonzero(reaching & np.uint64(1 << bit))
+
   per_road = []  # (point indices, along, |lateral|) of each street's candidates
-  for road in town.roads:
+  for r, road in enumerate(town.roads):
     normal = road.base_axes[1]
-    base_lateral = normal[0] * x + normal[1] * y - normal @ road.origin  # across the street's base line
-    cand = np.flatnonzero(np.abs(base_lateral) < CURB + 3.5 + road.amplitude)
+    near_road = near(r)
+    # Across the street's base line.
+    base_lateral = float(normal[0]) * x[near_road] + float(normal[1]) * y[near_road] - float(normal @ road.origin)
+    cand = near_road[np.abs(base_lateral) < _street_reach(road)]
     along, lateral = road.local(x[cand], y[cand])
     lateral = np.abs(lateral)
     per_road.append((cand, along, lateral))
@@ -581,22 +702,24 @@ def ground_albedo(town: Town, x: np.ndarray, y: np.ndarray) -> np.ndarray:
   road = on_count > 0
   sidewalk = np.flatnonzero(~road & (nearest < CURB))
 
-  noise = value_noise(x, y, town.texture_seed, cell=0.7)
-  out = np.empty(x.shape + (3,))
-  out[:] = _GRASS * (0.8 + 0.4 * noise)[:, None]
-  for lot in town.lots:
-    reach = np.hypot(lot.length / 2, LOT_DEPTH / 2)
-    cand = np.flatnonzero((np.abs(x - lot.center[0]) < reach) & (np.abs(y - lot.center[1]) < reach))
-    u, v = lot.to_local(x[cand], y[cand])
+  noise = value_noise(x, y, town.texture_seed, cell=0.7).astype(np.float32)
+  out = np.empty(x.shape + (3,), np.float32)
+  out[:] = _GRASS.astype(np.float32) * (0.8 + 0.4 * noise)[:, None]
+  for k, lot in enumerate(town.lots):
+    reach = _lot_reach(lot)
+    near_lot = near(len(town.roads) + k)
+    lx, ly = x[near_lot], y[near_lot]
+    cand = near_lot[(np.abs(lx - float(lot.center[0])) < reach) & (np.abs(ly - float(lot.center[1])) < reach)]
+    u, v = lot.to_local(x[cand].astype(np.float64), y[cand].astype(np.float64))
     inside = (np.abs(u) < lot.length / 2) & (np.abs(v) < LOT_DEPTH / 2)
     out[cand[inside]] = _LOT_ASPHALT * (0.95 + 0.1 * noise[cand[inside]])[:, None]
     across = u * np.sin(lot.stall_angle) - v * np.cos(lot.stall_angle)
     line = inside & (np.mod(across, STALL_WIDTH) < 0.12) & (np.abs(v) < LOT_DEPTH / 2 - 0.3)
     out[cand[line]] = _WHITE_MARK
-  out[road] = _ASPHALT * (0.95 + 0.1 * noise[road])[:, None]
+  out[road] = _ASPHALT.astype(np.float32) * (0.95 + 0.1 * noise[road])[:, None]
   sx, sy = x[sidewalk], y[sidewalk]
   tiles = (np.abs(np.mod(sx, 1.5)) < 0.06) | (np.abs(np.mod(sy, 1.5)) < 0.06)
-  out[sidewalk] = _SIDEWALK * ((0.95 + 0.1 * noise[sidewalk]) * np.where(tiles, 0.8, 1.0))[:, None]
+  out[sidewalk] = _SIDEWALK.astype(np.float32) * ((0.95 + 0.1 * noise[sidewalk]) * np.where(tiles, 0.8, 1.0))[:, None]
 
   for cand, along, a in per_road:
     mine = (a < ROAD_HALF_WIDTH) & (on_count[cand] == 1)  # on this street, not in a junction
