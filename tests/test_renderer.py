@@ -56,3 +56,33 @@ def test_culled_casting_equals_every_ray_against_every_box(tiny_world_frame):
       checked["uav"] += agent.kind == "uav"
   # Both code paths drew visible boxes, in vehicle and UAV cameras.
   assert checked["batched"] > 0 and checked["one_by_one"] > 0 and checked["uav"] > 0, checked
+
+
+def test_shadow_map_sweeps_each_footprint_along_the_sun_and_batches_boxes_as_a_union():
+  # The sun at 45 deg elevation in +x: a 2 m box standing on the ground shades 2 m of ground toward -x; a roof
+  # from 3 m to 4 m up shades a patch 3-4 m toward -x, detached from its footprint.
+  sun = np.array([np.sqrt(0.5), 0.0, np.sqrt(0.5)])
+  empty = renderer.ShadowMap.empty((-20.0, -20.0), (20.0, 20.0), 0.25)
+  standing = np.array([[0.0, 0.0, 1.0, 2.0, 2.0, 2.0, 0.0]])
+  roof = np.array([[10.0, 10.0, 3.5, 2.0, 2.0, 1.0, 0.0]])
+  shade = empty.with_boxes(standing, sun)
+  assert shade.lookup(np.array([-2.9, -0.5, 0.5]), np.zeros(3)).tolist() == [True, True, True]
+  assert not shade.lookup(np.array([-3.5, 1.5, 0.0]), np.array([0.0, 0.0, 1.5])).any()
+  detached = empty.with_boxes(roof, sun)
+  assert detached.lookup(np.array([10.0 - 3.5, 10.0 - 4.5]), np.full(2, 10.0)).tolist() == [True, True]
+  assert not detached.lookup(np.array([10.0, 10.0 - 1.5]), np.full(2, 10.0)).any()  # under the roof: lit
+  # Yawed boxes in one batch give the union of their maps one by one.
+  rng = np.random.default_rng(0)
+  boxes = np.concatenate(
+    [
+      rng.uniform(-15, 15, (12, 2)),
+      rng.uniform(0.5, 3.0, (12, 1)),
+      rng.uniform(1, 5, (12, 3)),
+      rng.uniform(-3, 3, (12, 1)),
+    ],
+    axis=1,
+  )
+  one_by_one = np.zeros_like(empty.mask)
+  for box in boxes:
+    one_by_one |= empty.with_boxes(box[None], sun).mask
+  np.testing.assert_array_equal(empty.with_boxes(boxes, sun).mask, one_by_one)
