@@ -122,17 +122,18 @@ class Demo:
     print(report, end="")
     write_json(self.tfds / "build_done.json", {"report": report.splitlines()})
 
-  def _stage_config(self, stage_config: ml_collections.ConfigDict, steps: int) -> ml_collections.ConfigDict:
+  def stage_config(self, stage_config: ml_collections.ConfigDict, steps: int) -> ml_collections.ConfigDict:
+    """A copy of a stage's config reading this job's TFDS data, `steps` long."""
     c = ml_collections.ConfigDict(stage_config.to_dict())
     c.data.data_dir = str(self.tfds)
     c.train.steps = steps
     return c
 
   def train_stage1(self) -> None:
-    train_lib.train(self._stage_config(self.config.stage1, self.config.stage1_steps), self.stage1_dir)
+    train_lib.train(self.stage_config(self.config.stage1, self.config.stage1_steps), self.stage1_dir)
 
   def train_stage2(self) -> None:
-    c = self._stage_config(self.config.stage2, self.config.stage2_steps)
+    c = self.stage_config(self.config.stage2, self.config.stage2_steps)
     c.stage1_workdir = str(self.stage1_dir)
     train_lib.train(c, self.stage2_dir)
 

@@ -137,3 +137,35 @@ def test_every_switch_changes_only_its_own_fields_of_ours_stage_2(tmp_path):
 
 def _tuple(value):
   return tuple(value) if isinstance(value, (list, tuple)) else value
+
+
+def test_a_candidate_with_its_own_stage_1_changes_the_anchors_of_both_stages_and_its_evaluation(tmp_path):
+  study = selection.Selection(selection_config.get_config("small"), tmp_path)
+  study.check()  # every candidate's fields exist in each config it changes
+  name = "anchor_yaws_4"
+  yaws = [0.0, 45.0, 90.0, 135.0]
+  own = study.dirs(name)["stage1"]
+  assert (
+    own == tmp_path / "selection" / name / "stage1" and study.dirs("cdsc_identity")["stage1"] == study.ours.stage1_dir
+  )
+  # Its stage 1 is ours' (data, length, schedule) with the anchors changed, and nothing else.
+  ours1 = _leaves(study.ours.stage_config(study.ours.config.stage1, study.ours.config.stage1_steps))
+  theirs1 = _leaves(study.stage1_config(name))
+  assert {k: (ours1[k], theirs1[k]) for k in ours1 if ours1[k] != theirs1[k]} == {
+    "model.anchor.yaws_deg": ([0.0, 90.0], yaws)
+  }
+  # Its stage 2 starts from that stage 1 with the same anchors; the evaluation builds the same head.
+  stage2 = study.stage2_config(name)
+  assert stage2.stage1_workdir == str(own) and list(stage2.model.anchor.yaws_deg) == yaws
+  assert list(study.eval_config(name).model.anchor.yaws_deg) == yaws
+  assert study.stage2_config("tz_true_dz").stage1_workdir == str(study.ours.stage1_dir)
+  assert list(study.eval_config("tz_true_dz").model.anchor.yaws_deg) == [0.0, 90.0]
+  # Four anchors a cell: the head's outputs double against ours'.
+  config = base_config("tiny")
+  batch = synthetic.synthetic_batch(config, 1, num_vehicles=1, num_uavs=0)
+  heads = {}
+  for anchor_yaws in ([0.0, 90.0], yaws):
+    config.model.anchor.yaws_deg = anchor_yaws
+    heads[len(anchor_yaws)] = _init_shapes(models.build_model(config.model), batch)["params"]["head"]
+  sizes = {a: sum(leaf.size for leaf in jax.tree.leaves(h)) for a, h in heads.items()}
+  assert sizes[4] > sizes[2]

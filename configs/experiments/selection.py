@@ -14,9 +14,11 @@ Issue 30 §4's candidates ask where ours loses: the stage-2 sample composition
 into the vehicle's frame and fused with the frozen vehicle path, labels in the
 vehicle frame, against UAV-as-ego samples), CDSC's start (`cdsc_identity`), the
 t_z calibration's Δz (`tz_true_dz`: the true Δz against SOPT's) and what
-stage 2 freezes (`frozen_fusion_only`: `shrink` and `head` train too). The
-budget is fixed before any run (`BUDGET`): each trains ours' stage-2 length
-(the recipe's epochs) from ours' stage 1, with ours' batch and schedule.
+stage 2 freezes (`frozen_fusion_only`: `shrink` and `head` train too); and
+where world v2 showed ours loses most, the anchors (`anchor_yaws_4`, with its
+own stage 1). The budget is fixed before any run (`BUDGET`): each trains ours'
+stage-2 length (the recipe's epochs) from ours' stage 1, with ours' batch and
+schedule; a candidate with its own stage 1 trains it for ours' stage-1 length.
 """
 
 from __future__ import annotations
@@ -29,8 +31,13 @@ from configs.experiments import table2 as table2_config
 # (the four numbers every table of the README reports), 3 V + 2 U on the validate split.
 CRITERION = (("bev", "0.5"), ("bev", "0.7"), ("3d", "0.5"), ("3d", "0.7"))
 DEFAULT = "default"  # ours' own stage 2 (WORKDIR/stage2), as configs/stage2.py has it
+# A candidate's changes with this key set train their own stage 1 (ours' stage-1 config, length and data with the
+# candidate's `model` changes) in WORKDIR/selection/NAME/stage1, and its stage 2 from it: for model fields that
+# stage 1's modules depend on (the anchors shape the head).
+OWN_STAGE1 = "own_stage1"
 # Every §4 candidate's budget, fixed before any run: ours' stage-2 length (its epochs over the training frames,
-# configs/demo.py's `stage2_steps`), batch and schedule; only the `steps_*` candidates change the length.
+# configs/demo.py's `stage2_steps`), batch and schedule; a candidate with its own stage 1 trains it for ours' stage-1
+# length (`stage1_steps`). No candidate changes a length.
 BUDGET = "ours' stage-2 steps, batch and schedule"
 
 # Issue 30 §4: one config switch each, every one from ours' stage 1 (the same checkpoint).
@@ -50,6 +57,12 @@ SWITCHES = {
   # Only `fusion` frozen: `shrink` and `head` train in stage 2 too (and the merge takes them from it).
   "frozen_fusion_only": {"train": {"frozen_modules": ("fusion",)}},
 }
+# Where world v2 showed ours loses most (docs/results.md: no car at an angle to the ego's axes is found): anchors at
+# 0, 45, 90 and 135 deg instead of OpenCOOD's 0 and 90, so a car at 45 deg matches an anchor by standup IoU as an
+# aligned car does. The head changes, so the candidate trains its own stage 1 (ours' length) and its stage 2 from it.
+STAGE1_SWITCHES = {
+  "anchor_yaws_4": {OWN_STAGE1: True, "model": {"anchor": {"yaws_deg": (0.0, 45.0, 90.0, 135.0)}}},
+}
 
 
 def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
@@ -62,7 +75,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
   # Candidate name -> the fields of ours' stage-2 config it changes (nested like the config);
   # DEFAULT changes nothing. Issue 30 §4's switches, each at ours' own stage-2 length (the recipe's epochs):
   # the step-count candidates of the earlier recipe went with it (docs/experiments/selection.md keeps them).
-  c.candidates = {DEFAULT: {}, **SWITCHES}
+  c.candidates = {DEFAULT: {}, **SWITCHES, **STAGE1_SWITCHES}
   if variant == "tiny":
     # CI's plumbing: the two switches that change the samples or the start (`cdsc_identity` reuses ours' compiled
     # train step); `tz_true_dz` and `frozen_fusion_only` (a train step each to compile) are left to

@@ -1,18 +1,21 @@
-"""Model selection on the validate split: stage-2 candidates from ours' stage 1, scored on `validate`, the best kept.
+"""Model selection on the validate split: candidates from ours' stage 1 (or their own), scored on `validate`.
 
 Layout of the workdir (the Table II one, `gair_jax.experiments.table2`): ours'
 main job in the root (`stage1/` is every candidate's start, `stage2/` and
 `merged/` the `default` candidate's model), then `selection/NAME/{stage2,
 merged,eval_validate}/` per candidate (`default` has only its evaluation
-there), `selection/timings.json`, and `selection.md`, `selection.json`,
-`selection.png` in the root. Every run whose output exists is skipped, so the
-command resumes. Nothing here reads the test split.
+there; a candidate marked `OWN_STAGE1` also trains `selection/NAME/stage1/`
+with its `model` changes, ours' stage-1 length), `selection/timings.json`, and
+`selection.md`, `selection.json`, `selection.png` in the root. Every run whose
+output exists is skipped, so the command resumes. Nothing here reads the test
+split.
 """
 
 from __future__ import annotations
 
 import json
 import pathlib
+import time
 
 from matplotlib.figure import Figure
 import ml_collections
@@ -26,6 +29,8 @@ from gair_jax.experiments import figures
 from gair_jax.experiments import stage2_runs
 from gair_jax.experiments import study
 from gair_jax.experiments import tables
+from gair_jax.train import train as train_lib
+from gair_jax.train import training_logs
 
 COMBINATION = "v2v2u"  # every candidate is scored with ours' 3 V + 2 U
 THRESHOLDS = ("0.3", "0.5", "0.7")
@@ -33,13 +38,15 @@ THRESHOLDS = ("0.3", "0.5", "0.7")
 HEADING_METRICS = (("bev", "0.5"), ("bev", "0.7"))
 
 
-def apply_overrides(config: ml_collections.ConfigDict, overrides, where: str) -> None:
+def apply_overrides(
+  config: ml_collections.ConfigDict, overrides, where: str, what: str = "ours' stage-2 config"
+) -> None:
   """Sets every leaf of the nested mapping `overrides` in `config`; ValueError naming `where` for an unknown field."""
   for key, value in overrides.items():
     if key not in config:
-      raise ValueError(f"{where}.{key} is not a field of ours' stage-2 config")
+      raise ValueError(f"{where}.{key} is not a field of {what}")
     if isinstance(value, (dict, ml_collections.ConfigDict)):
-      apply_overrides(config[key], value, f"{where}.{key}")
+      apply_overrides(config[key], value, f"{where}.{key}", what)
     else:
       config[key] = value
 
@@ -77,28 +84,50 @@ class Selection(study.Study):
   name = "selection"
 
   def __init__(self, config: ml_collections.ConfigDict, workdir):
-    super().__init__(config, workdir)
-    self.root = self.workdir / "selection"
+    self.root = pathlib.Path(workdir) / "selection"  # before the base class checks the candidates' configs
     self.timings_path = self.root / "timings.json"
+    super().__init__(config, workdir)
 
   def dirs(self, name: str) -> dict[str, pathlib.Path]:
-    """``stage2``, ``merged`` and ``eval`` folders of a candidate (ours' models for the default)."""
+    """``stage1``, ``stage2``, ``merged`` and ``eval`` folders of a candidate (ours' models for the default;
+    ours' stage 1 unless the candidate trains its own)."""
     dirs = stage2_runs.run_dirs(self.root / name, self.config.split)
+    dirs["stage1"] = self.root / name / "stage1" if self.own_stage1(name) else self.ours.stage1_dir
     if name == selection_config.DEFAULT:
       dirs.update(stage2=self.ours.stage2_dir, merged=self.ours.merged_dir)
     return dirs
 
-  def stage2_config(self, name: str) -> ml_collections.ConfigDict:
-    """Ours' stage-2 config from ours' stage 1 with the candidate's fields changed."""
-    c = stage2_runs.ours_stage2_config(self.ours)
-    apply_overrides(c, self.config.candidates[name], f"{self.config_file}: config.candidates.{name}")
+  def own_stage1(self, name: str) -> bool:
+    """Whether the candidate trains its own stage 1 (`selection_config.OWN_STAGE1` set in its changes)."""
+    return bool(self.config.candidates[name].get(selection_config.OWN_STAGE1, False))
+
+  def changes(self, name: str) -> dict:
+    """The candidate's config changes without the `OWN_STAGE1` mark."""
+    return {k: v for k, v in self.config.candidates[name].items() if k != selection_config.OWN_STAGE1}
+
+  def _where(self, name: str) -> str:
+    return f"{self.config_file}: config.candidates.{name}"
+
+  def stage1_config(self, name: str) -> ml_collections.ConfigDict:
+    """Ours' stage-1 config (its data, steps and schedule) with the candidate's `model` changes."""
+    c = self.ours.stage_config(self.ours.config.stage1, self.ours.config.stage1_steps)
+    apply_overrides(c.model, self.changes(name).get("model", {}), f"{self._where(name)}.model", "ours' stage-1 model")
     return c
 
-  def eval_config(self, merged_dir: pathlib.Path) -> ml_collections.ConfigDict:
-    """Ours' 3 V + 2 U evaluation (frames rule, post-processing) on the selection split."""
+  def stage2_config(self, name: str) -> ml_collections.ConfigDict:
+    """Ours' stage-2 config from ours' stage 1 (or the candidate's own) with the candidate's fields changed."""
+    c = stage2_runs.ours_stage2_config(self.ours)
+    apply_overrides(c, self.changes(name), self._where(name))
+    c.stage1_workdir = str(self.dirs(name)["stage1"])
+    return c
+
+  def eval_config(self, name: str) -> ml_collections.ConfigDict:
+    """Ours' 3 V + 2 U evaluation (frames rule, post-processing) on the selection split, of the candidate's merged
+    model, with its `model` changes (anchors change the head's outputs)."""
     c = self.ours.eval_config(COMBINATION)
     c.eval.split = self.config.split
-    c.eval.checkpoint_dir = str(merged_dir)
+    c.eval.checkpoint_dir = str(self.dirs(name)["merged"])
+    apply_overrides(c.model, self.changes(name).get("model", {}), f"{self._where(name)}.model", "ours' eval model")
     return c
 
   def check(self) -> None:
@@ -109,7 +138,11 @@ class Selection(study.Study):
     if selection_config.DEFAULT not in self.config.candidates or self.config.candidates[selection_config.DEFAULT]:
       raise ValueError(f"{where}: config.candidates needs {selection_config.DEFAULT!r} with no changes (ours' stage 2)")
     for name in self.config.candidates:
-      self.stage2_config(name)  # unknown fields fail here, before any training
+      # Unknown fields fail here, before any training.
+      self.stage2_config(name)
+      self.eval_config(name)
+      if self.own_stage1(name):
+        self.stage1_config(name)
 
   def run_missing(self) -> None:
     """Runs what is missing: ours through the main job's steps, then every candidate."""
@@ -118,15 +151,30 @@ class Selection(study.Study):
     self.ours.run()
     for name in self.config.candidates:
       dirs = self.dirs(name)
+      record = timings.setdefault(name, {})
+      if self.own_stage1(name):
+        self.train_own_stage1(name, dirs["stage1"], record)
+        demo_lib.write_json(self.timings_path, timings)
       stage2_runs.train_merge_evaluate(
         f"selection] [{name}",
         self.stage2_config(name),
         dirs,
-        self.eval_config(dirs["merged"]),
-        timings.setdefault(name, {}),
+        self.eval_config(name),
+        record,
         lambda: demo_lib.write_json(self.timings_path, timings),
       )
     demo_lib.write_json(self.timings_path, timings)
+
+  def train_own_stage1(self, name: str, stage1_dir: pathlib.Path, record: dict) -> None:
+    """The candidate's own stage 1 (ours' length), skipped when finished; its seconds go in `record`."""
+    c = self.stage1_config(name)
+    if training_logs.trained_steps(stage1_dir) == int(c.train.steps):
+      print(f"[selection] [{name}] own stage 1 already done, skipped")
+      return
+    print(f"[selection] [{name}] own stage 1, {c.train.steps} steps", flush=True)
+    begin = time.perf_counter()
+    train_lib.train(c, stage1_dir)
+    record["stage1_seconds"] = round(time.perf_counter() - begin, 1)
 
   def rows(self) -> list[dict]:
     """One dict per candidate: its changes, validate AP, score, frames, stage-2 steps and seconds."""
@@ -157,6 +205,8 @@ class Selection(study.Study):
         {
           "name": name,
           "changes": flatten(overrides),
+          "own_stage1": self.own_stage1(name),
+          "stage1_seconds": timings.get(name, {}).get("stage1_seconds") if self.own_stage1(name) else None,
           "ap": results["ap"],
           "ap_ci95": results.get("ap_ci95"),
           "heading": heading,
@@ -213,7 +263,7 @@ class Selection(study.Study):
         *tables.ap_cells(r["ap"], metrics, r["ap_ci95"]),
         tables.percent(r["score"]),
         "—" if r is default else _difference_cell(r["score_vs_default"]),
-        "?" if r["stage2_seconds"] is None else f"{r['stage2_seconds']:.0f}",
+        _seconds_cell(r),
         _dz_cell(r["sopt_dz"]),
       ]
       for r in rows
@@ -275,6 +325,14 @@ def _resolved(diff: dict) -> str:
   if diff["low"] > 0.0 or diff["high"] < 0.0:
     return ": its interval excludes zero"
   return ": its interval includes zero, so the split does not resolve the two; the rule, fixed before any run, still takes the higher score"
+
+
+def _seconds_cell(row: dict) -> str:
+  """Stage-2 seconds, and the candidate's own stage 1 where it trained one: ``'2147 (+6648 own stage 1)'``."""
+  cell = "?" if row["stage2_seconds"] is None else f"{row['stage2_seconds']:.0f}"
+  if row["own_stage1"]:
+    cell += " (+? own stage 1)" if row["stage1_seconds"] is None else f" (+{row['stage1_seconds']:.0f} own stage 1)"
+  return cell
 
 
 def _dz_cell(dz: dict | None) -> str:
