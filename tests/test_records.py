@@ -12,6 +12,7 @@ import pytest
 from configs.experiments import pose_noise as pose_noise_config
 from configs.experiments import table2 as table2_config
 from data_prep.opv2v_air import Opv2vAir
+from data_prep.synth import generator
 from gair_jax.evaluate import matches
 from gair_jax.experiments import carry
 from gair_jax.experiments import records
@@ -99,7 +100,7 @@ def test_a_record_of_other_data_or_of_the_old_world_is_refused_naming_file_and_d
 
 def test_dataset_identity_is_the_builds_and_changes_with_its_raw_data(tiny_tfds, tmp_path):
   identity = records.dataset_identity(tiny_tfds)
-  assert identity["version"] == str(Opv2vAir.VERSION) and identity["raw"]["world_versions"] == [2]
+  assert identity["version"] == str(Opv2vAir.VERSION) and identity["raw"]["world_versions"] == [generator.WORLD_VERSION]
   assert len(identity["raw"]["protocol_sha256"]) == 64
   assert records.dataset_identity(tiny_tfds) == identity
   # Another build (here: the same one whose raw data had another protocol, as another world or seed gives) is other data.
