@@ -360,6 +360,21 @@ def test_traffic_never_overlaps_and_stays_on_streets_or_in_lots():
       assert inside.all(), (k, t)
 
 
+def test_ground_colours_are_the_same_with_and_without_the_towns_reach_cells():
+  """`town.ground_albedo` tests a point only against the streets and lots that reach its cell: the colours are
+  those of testing every street and lot, on the town, beyond it and far off the cell grid."""
+  town = town_lib.make_town(np.random.default_rng(3), 4)
+  assert town.reach_cells is not None and town.lots and town.roads
+  rng = np.random.default_rng(4)
+  x = np.concatenate([rng.uniform(-30, town.extent[0] + 30, 20000), rng.uniform(-900, 900, 2000)])
+  y = np.concatenate([rng.uniform(-30, town.extent[1] + 30, 20000), rng.uniform(-900, 900, 2000)])
+  with_cells = town_lib.ground_albedo(town, x, y)
+  town.__dict__["reach_cells"] = None  # the cached property's value: no cells, every street and lot tested
+  np.testing.assert_array_equal(town_lib.ground_albedo(town, x, y), with_cells)
+  # The points cover every kind of ground: grass, asphalt and paint.
+  assert len(np.unique(with_cells.round(2), axis=0)) > 50
+
+
 def test_splits_never_share_a_scenario_or_town(tiny_raw):
   names, towns = {}, {}
   for split in ("train", "validate", "test"):
