@@ -108,10 +108,14 @@ class Selection(study.Study):
   def _where(self, name: str) -> str:
     return f"{self.config_file}: config.candidates.{name}"
 
+  def _apply_model_changes(self, config: ml_collections.ConfigDict, name: str, what: str) -> None:
+    """The candidate's `model` changes, set in a stage-1 or evaluation config (`what` names it in errors)."""
+    apply_overrides(config.model, self.changes(name).get("model", {}), f"{self._where(name)}.model", what)
+
   def stage1_config(self, name: str) -> ml_collections.ConfigDict:
     """Ours' stage-1 config (its data, steps and schedule) with the candidate's `model` changes."""
     c = self.ours.stage_config(self.ours.config.stage1, self.ours.config.stage1_steps)
-    apply_overrides(c.model, self.changes(name).get("model", {}), f"{self._where(name)}.model", "ours' stage-1 model")
+    self._apply_model_changes(c, name, "ours' stage-1 model")
     return c
 
   def stage2_config(self, name: str) -> ml_collections.ConfigDict:
@@ -127,7 +131,7 @@ class Selection(study.Study):
     c = self.ours.eval_config(COMBINATION)
     c.eval.split = self.config.split
     c.eval.checkpoint_dir = str(self.dirs(name)["merged"])
-    apply_overrides(c.model, self.changes(name).get("model", {}), f"{self._where(name)}.model", "ours' eval model")
+    self._apply_model_changes(c, name, "ours' eval model")
     return c
 
   def check(self) -> None:
@@ -222,21 +226,24 @@ class Selection(study.Study):
         }
       )
     stage2_runs.check_same_frames(rows, "the selection's candidates")
+    default = next(r for r in rows if r["name"] == selection_config.DEFAULT)
     for row in rows:
-      row["score_vs_default"] = self.score_difference(match_sets[row["name"]], match_sets[selection_config.DEFAULT])
+      row["score_vs_default"] = self.score_difference(
+        row, default, match_sets[row["name"]], match_sets[default["name"]]
+      )
     return rows
 
-  def score_difference(self, candidate: matches.MatchSet, default: matches.MatchSet) -> dict:
-    """``{'difference', 'low', 'high'}`` of the candidate's score minus the default's, the interval from the same
-    scenario resamples (`eval.bootstrap_samples`; ``low`` and ``high`` None without resamples)."""
+  def score_difference(
+    self, row: dict, default: dict, candidate: matches.MatchSet, default_set: matches.MatchSet
+  ) -> dict:
+    """``{'difference', 'low', 'high'}`` of a row's score minus the default's, the interval from the same scenario
+    resamples of both match sets (`eval.bootstrap_samples`; ``low`` and ``high`` None without resamples)."""
     eval_c = self.config.ours.eval
     samples, seed = int(eval_c.bootstrap_samples), int(eval_c.bootstrap_seed)
-    metrics = [(mode, float(t)) for mode, t in selection_config.CRITERION]
     if not samples:
-      bootstrap.check_same_frames(candidate, default)
-      difference = np.mean([candidate.curve(m, t).ap - default.curve(m, t).ap for m, t in metrics])
-      return {"difference": float(difference), "low": None, "high": None}
-    difference, low, high = bootstrap.paired_mean_difference(candidate, default, metrics, samples, seed)
+      return {"difference": row["score"] - default["score"], "low": None, "high": None}
+    metrics = [(mode, float(t)) for mode, t in selection_config.CRITERION]
+    difference, low, high = bootstrap.paired_mean_difference(candidate, default_set, metrics, samples, seed)
     return {"difference": difference, "low": low, "high": high}
 
   def report(self, rows: list[dict]) -> study.Report:
