@@ -14,11 +14,12 @@ altitude too. Every regenerated test split is labelled with the main test
 split's labels (the objects the team sees at the default altitude,
 docs/experiments/altitude.md).
 
-Cost on `small` (the generator renders about a frame a second on 2 cores):
-each altitude's test split is 96 scenarios x 3 frames, about 5 minutes to
-render and 1 to build; the range training split 72 x 3 frames, about 4
-minutes; ours' stage 2 (Table II's length) and 3 x 5 evaluations. The models
-are Table II's (trained through `Table2` where missing).
+Cost on `small` (world v3, 2 cores: the whole preset, 192 scenarios, renders
+in 3.6 minutes and builds in 83 s): each altitude's test split is 96 scenarios
+x 3 frames (215 s of rendering summed over the 2 workers at 50 m), the range
+training split 72 x 3 frames; then ours' stage 2 (Table II's length) and
+3 x 5 evaluations (about 75 s each). The models are Table II's (trained
+through `Table2` where missing).
 """
 
 from __future__ import annotations

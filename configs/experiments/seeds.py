@@ -13,7 +13,7 @@ Table II of `methods` in `WORKDIR/seeds/wW_tT/` with its own records
 
 Cost on `small`: each run other than (0, 0) trains ours' two stages and HEAL
 (Table II's budget: 1,620 steps each), and a run of another world generates
-and builds its dataset first (about 10 minutes on 2 cores).
+and builds its dataset first (about 5 minutes on 2 cores: `small`'s generation 3.6 min and build 83 s on world v3).
 """
 
 from __future__ import annotations
