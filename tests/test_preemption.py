@@ -86,6 +86,7 @@ def test_sigterm_saves_the_current_step_and_resume_matches(uninterrupted, tiny_t
   monkeypatch.undo()
   summary = train.train(config, tmp_path)
   assert summary["steps"] == STEPS and _checkpoint_steps(tmp_path) == [2, STEPS]
+  assert summary["processes"] == 2  # the cost of both processes (wall_seconds, cpu_seconds) is the summary's
   want, got = _losses(uninterrupted), _losses(tmp_path)
   assert [r["step"] for r in got] == list(range(1, STEPS + 1))
   for want_row, got_row in zip(want, got):

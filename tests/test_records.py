@@ -147,6 +147,7 @@ def test_a_carried_run_goes_back_only_into_an_empty_run_and_under_its_config(tmp
     (train_dir / "checkpoints" / str(step) / "commit_success.txt").write_text("ok")
   (train_dir / "checkpoints" / "750.orbax-checkpoint-tmp").mkdir()  # an unfinished save is never carried
   (train_dir / "metrics.jsonl").write_text('{"step": 500}\n')
+  (train_dir / "cost.json").write_text('{"wall_seconds": 9.0, "cpu_seconds": 7.0, "processes": 1}\n')
   with pytest.raises(FileNotFoundError, match="no finished checkpoint"):
     carry.save(tmp_path / "empty", dest, 1.0, "abc")
   assert carry.save(train_dir, dest, 1234.56, "abc") == dest
@@ -158,5 +159,6 @@ def test_a_carried_run_goes_back_only_into_an_empty_run_and_under_its_config(tmp
     carry.restore(dest, fresh, "other")
   assert carry.restore(dest, fresh, "abc")["step"] == 500
   assert (fresh / "checkpoints" / "500" / "commit_success.txt").exists() and (fresh / "metrics.jsonl").exists()
+  assert (fresh / "cost.json").read_text() == (train_dir / "cost.json").read_text()  # its seconds go on adding up
   carry.discard(dest)
   assert not dest.exists()

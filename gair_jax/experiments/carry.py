@@ -9,6 +9,7 @@ current step), the study copies what resuming needs into
 
   checkpoints/STEP/   the latest checkpoint (parameters, optimizer state, config)
   metrics.jsonl       the logged metrics so far (the loss curves continue)
+  cost.json           the seconds spent so far (`training_logs.TrainingCost`)
   carry.json          step, training seconds spent so far, the experiment
                       config's sha256 it was made under
 
@@ -24,7 +25,11 @@ import json
 import pathlib
 import shutil
 
+from gair_jax.train import training_logs
+
 CARRY_FILE = "carry.json"
+# What a training's workdir holds besides its checkpoints that its resumed run goes on from.
+_RUN_FILES = ("metrics.jsonl", training_logs.COST_FILE)
 
 
 def latest_checkpoint(train_dir) -> pathlib.Path | None:
@@ -35,7 +40,7 @@ def latest_checkpoint(train_dir) -> pathlib.Path | None:
 
 
 def save(train_dir, dest, seconds: float, config_sha256: str) -> pathlib.Path:
-  """Copies ``train_dir``'s latest checkpoint and metrics to ``dest`` (replacing it whole); returns ``dest``."""
+  """Copies ``train_dir``'s latest checkpoint, metrics and cost to ``dest`` (replacing it whole); returns ``dest``."""
   train_dir, dest = pathlib.Path(train_dir), pathlib.Path(dest)
   latest = latest_checkpoint(train_dir)
   if latest is None:
@@ -43,8 +48,9 @@ def save(train_dir, dest, seconds: float, config_sha256: str) -> pathlib.Path:
   tmp = dest.with_name(dest.name + ".tmp")
   shutil.rmtree(tmp, ignore_errors=True)
   shutil.copytree(latest, tmp / "checkpoints" / latest.name)
-  if (train_dir / "metrics.jsonl").exists():
-    shutil.copy2(train_dir / "metrics.jsonl", tmp / "metrics.jsonl")
+  for name in _RUN_FILES:
+    if (train_dir / name).exists():
+      shutil.copy2(train_dir / name, tmp / name)
   carried = {"step": int(latest.name), "seconds": round(float(seconds), 1), "config_sha256": config_sha256}
   (tmp / CARRY_FILE).write_text(json.dumps(carried, indent=1) + "\n")
   shutil.rmtree(dest, ignore_errors=True)
@@ -69,8 +75,9 @@ def restore(dest, train_dir, config_sha256: str) -> dict | None:
       f"experiment config than today's ({config_sha256!r}); delete {dest} to train from the start"
     )
   shutil.copytree(dest / "checkpoints", train_dir / "checkpoints", dirs_exist_ok=True)
-  if (dest / "metrics.jsonl").exists():
-    shutil.copy2(dest / "metrics.jsonl", train_dir / "metrics.jsonl")
+  for name in _RUN_FILES:
+    if (dest / name).exists():
+      shutil.copy2(dest / name, train_dir / name)
   return carried
 
 

@@ -181,9 +181,7 @@ class Selection(study.Study):
     record["stage1_seconds"] = round(time.perf_counter() - begin, 1)
 
   def rows(self) -> list[dict]:
-    """One dict per candidate: its changes, validate AP, score, frames, stage-2 steps and seconds."""
-    timings = self.timings()
-    demo_timings = json.loads(self.ours.timings_path.read_text()) if self.ours.timings_path.exists() else {}
+    """One dict per candidate: its changes, validate AP, score, frames, stage-2 steps, CPU seconds (summaries)."""
     rows, match_sets = [], {}
     for name, overrides in self.config.candidates.items():
       dirs = self.dirs(name)
@@ -200,17 +198,12 @@ class Selection(study.Study):
         resamples.get("samples", 0),
         resamples.get("seed", 0),
       )
-      seconds = (
-        demo_timings.get("stage2", {}).get("seconds")
-        if name == selection_config.DEFAULT
-        else timings.get(name, {}).get("stage2_seconds")
-      )
       rows.append(
         {
           "name": name,
           "changes": flatten(overrides),
           "own_stage1": self.own_stage1(name),
-          "stage1_seconds": timings.get(name, {}).get("stage1_seconds") if self.own_stage1(name) else None,
+          "stage1_cpu_seconds": _cpu_seconds(dirs["stage1"]) if self.own_stage1(name) else None,
           "ap": results["ap"],
           "ap_ci95": results.get("ap_ci95"),
           "heading": heading,
@@ -220,7 +213,7 @@ class Selection(study.Study):
           "examples": results.get("frames", {}).get("examples"),
           "gt_sha256": results.get("inputs_sha256", {}).get("gt_boxes"),
           "stage2_steps": summary["steps"],
-          "stage2_seconds": seconds,
+          "stage2_cpu_seconds": summary.get("cpu_seconds"),
           "sopt_dz": early_sopt_dz(dirs["stage2"]),
           "dirs": {k: str(v) for k, v in dirs.items()},
         }
@@ -283,7 +276,7 @@ class Selection(study.Study):
       "score",
       "Δ score to the default",
     ]
-    lines += tables.table([*columns, "stage-2 s", "SOPT Δz / true (m), step ≤ 300"], table_rows)
+    lines += tables.table([*columns, "stage-2 CPU s", "SOPT Δz / true (m), step ≤ 300"], table_rows)
     counts = ", ".join(f"{s}: {rows[0]['heading'][s]['num_gt']} GT boxes" for s in matches.HEADING_SUBSETS)
     lines += [
       "",
@@ -334,11 +327,17 @@ def _resolved(diff: dict) -> str:
   return ": its interval includes zero, so the split does not resolve the two; the rule, fixed before any run, still takes the higher score"
 
 
+def _cpu_seconds(train_dir: pathlib.Path) -> float | None:
+  """The training's CPU seconds over every process that ran it (its summary.json); None when not logged."""
+  return json.loads((train_dir / "summary.json").read_text()).get("cpu_seconds")
+
+
 def _seconds_cell(row: dict) -> str:
-  """Stage-2 seconds, and the candidate's own stage 1 where it trained one: ``'2147 (+6648 own stage 1)'``."""
-  cell = "?" if row["stage2_seconds"] is None else f"{row['stage2_seconds']:.0f}"
+  """Stage-2 CPU seconds, and the candidate's own stage 1 where it trained one: ``'2147 (+6648 own stage 1)'``."""
+  cell = "?" if row["stage2_cpu_seconds"] is None else f"{row['stage2_cpu_seconds']:.0f}"
   if row["own_stage1"]:
-    cell += " (+? own stage 1)" if row["stage1_seconds"] is None else f" (+{row['stage1_seconds']:.0f} own stage 1)"
+    stage1 = row["stage1_cpu_seconds"]
+    cell += " (+? own stage 1)" if stage1 is None else f" (+{stage1:.0f} own stage 1)"
   return cell
 
 

@@ -248,8 +248,8 @@ class Table2(study.Study):
     ``epochs``: each training's steps / steps per epoch (one pass over the training frames). ``images_seen``:
     ``{'vehicle': n, 'uav': n}``, steps x batch x agent slots x cameras per agent summed over the trainings
     (slots: an agent out of comm range still counts). ``summary_seconds`` / ``summary_cpu_seconds``: the
-    trainings' wall and CPU seconds (of each training's last process; None for a summary written before CPU
-    seconds were logged).
+    trainings' wall and CPU seconds, each over every process that ran it (a summary without ``processes``,
+    written before that, counts its last process only; without ``cpu_seconds``, None).
     """
     epochs, images, seconds, cpu_seconds = [], {"vehicle": 0, "uav": 0}, 0.0, 0.0
     for workdir, config in self.trainings(name):
@@ -378,8 +378,8 @@ class Table2(study.Study):
       f"method). Baselines: one stage on {self._baseline_vehicles()} V + 2 U samples, UAVs as pseudo-vehicles; "
       "OpenCOOD-Air: stage 1 + stage 2 + merge; every training the same epochs (passes over the training frames). "
       "Images seen: steps x batch x agent slots x cameras, vehicle / UAV cameras; train s / CPU s: the trainings' "
-      "wall and CPU seconds (their summaries; CPU s counts every thread and does not change when another job "
-      "shares the machine). "
+      "wall and CPU seconds over every process that ran them, resumes included (their summaries; CPU s counts "
+      "every thread and does not change when the training is paused or another job shares the machine). "
       f"Intervals: {resamples}. {tables.INTERVALS_NOTE}",
       "",
       *tables.table(

@@ -62,7 +62,6 @@ import json
 import os
 import pathlib
 import sys
-import time
 
 from absl import app
 from absl import flags
@@ -401,8 +400,8 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
   eval_every = int(config.train.eval_every)
   validator = validation.Validator(config, compiled.replicated) if eval_every else None
   wanted, best = validation.criterion(config), checkpoint.best_record(workdir)
-  last_metrics, last_saved, started = {}, manager.latest_step(), time.time()
-  cpu_started = time.process_time()
+  last_metrics, last_saved = {}, manager.latest_step()
+  cost = training_logs.TrainingCost(workdir, resuming, enabled=jax.process_index() == 0)
   clock = preemption.CheckpointClock(config.train.checkpoint_minutes)
   with (
     preemption.StopRequests() as stop,
@@ -445,6 +444,7 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
         progress.write(f"step {done} {validation.PREFIX}: " + ", ".join(f"{k}={v:.4f}" for k, v in scores.items()))
       if done % config.train.checkpoint_every == 0 or done == total_steps or time_due or stopping:
         checkpoint.save_train_state(manager, state, config)
+        cost.save()
         last_saved = done
         clock.restart()
       progress.update(1)
@@ -453,6 +453,7 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
         log.close()
         raise preemption.TrainingInterrupted(stop.signal_number, done, manager.directory)
   manager.close()
+  cost_totals = cost.save()
 
   summary = {
     "stage": config.get("stage"),
@@ -461,10 +462,9 @@ def train(config: ml_collections.ConfigDict, workdir) -> dict:
     "steps_per_epoch": steps_per_epoch,
     "devices": jax.device_count(),
     "checkpoint_step": last_saved,
-    "wall_seconds": round(time.time() - started, 2),
-    # CPU seconds of this process (every thread; compiles included): a training's cost that another job on
-    # the machine, or a paused process, does not change the way it changes the wall time.
-    "cpu_seconds": round(time.process_time() - cpu_started, 2),
+    # wall_seconds, cpu_seconds, processes: the training's cost over every process that ran it (resumes
+    # included; `training_logs.TrainingCost`); CPU seconds do not change with pauses or other jobs.
+    **cost_totals,
     "final_metrics": last_metrics,
     "parameter_groups": groups,
     "warm_start": warm_report,

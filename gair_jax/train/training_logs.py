@@ -6,13 +6,16 @@ Files in the workdir:
   and one `{"step": s, "validate/<metric>": value, ...}` line per validation,
   appended across resumed runs (the latest value of a step's metric wins);
 - `loss_curves.png`: every metric against the step, written at the end;
-- `summary.json`: the run's summary dict.
+- `summary.json`: the run's summary dict;
+- `cost.json`: the wall and CPU seconds spent on the training so far, summed
+  over every process that ran it (`TrainingCost`).
 """
 
 from __future__ import annotations
 
 import json
 import pathlib
+import time
 
 import matplotlib
 
@@ -21,6 +24,9 @@ import matplotlib.pyplot as plt
 from tensorboardX import SummaryWriter
 
 from gair_jax import files
+
+COST_FILE = "cost.json"
+_COST_FIELDS = ("wall_seconds", "cpu_seconds", "processes")
 
 
 def read_metrics(path) -> dict[int, dict[str, float]]:
@@ -108,3 +114,52 @@ def trained_steps(workdir) -> int | None:
   """The step count of the finished run in `workdir` (its summary.json), or None while it has none."""
   summary = pathlib.Path(workdir) / "summary.json"
   return json.loads(summary.read_text()).get("steps") if summary.exists() else None
+
+
+def read_cost(workdir) -> dict:
+  """`cost.json` of `workdir` (``wall_seconds``, ``cpu_seconds``, ``processes``); zeros when it has none."""
+  path = pathlib.Path(workdir) / COST_FILE
+  if not path.exists():
+    return dict.fromkeys(_COST_FIELDS, 0)
+  try:
+    cost = json.loads(path.read_text())
+  except json.JSONDecodeError as error:
+    raise ValueError(f"{path}: not JSON ({error}); delete it to count this training's cost from now on") from None
+  for field in _COST_FIELDS:
+    if not isinstance(cost.get(field), (int, float)) or cost[field] < 0:
+      raise ValueError(f"{path}: field {field!r} is {cost.get(field)!r}, expected a number >= 0")
+  return {field: cost[field] for field in _COST_FIELDS}
+
+
+class TrainingCost:
+  """The seconds spent on one training, summed over every process that ran it.
+
+  A resumed process starts from what the earlier ones wrote to `cost.json`; a
+  training that starts from step 0 starts from zero. `save` (at every
+  checkpoint and at the end) rewrites the file atomically, so the time a
+  process spent after its last checkpoint (one killed without saving) is not
+  counted. CPU seconds are this process's, every thread and compiles included
+  (with several hosts, process 0's): unlike the wall time, a paused process or
+  another job on the machine does not change them.
+  """
+
+  def __init__(self, workdir, resuming: bool, enabled: bool = True):
+    self.path = pathlib.Path(workdir) / COST_FILE
+    self.enabled = enabled
+    self._earlier = read_cost(workdir) if resuming else dict.fromkeys(_COST_FIELDS, 0)
+    self._wall, self._cpu = time.time(), time.process_time()
+
+  def totals(self) -> dict:
+    """``{'wall_seconds', 'cpu_seconds', 'processes'}`` of every process so far, this one included."""
+    return {
+      "wall_seconds": round(self._earlier["wall_seconds"] + time.time() - self._wall, 2),
+      "cpu_seconds": round(self._earlier["cpu_seconds"] + time.process_time() - self._cpu, 2),
+      "processes": int(self._earlier["processes"]) + 1,
+    }
+
+  def save(self) -> dict:
+    """Writes `totals` to `cost.json` (process 0 only) and returns them."""
+    totals = self.totals()
+    if self.enabled:
+      files.write_json_atomic(self.path, totals)
+    return totals
