@@ -267,20 +267,13 @@ class Ablation(study.Study):
 
   # ----------------------------------------------------------------- table
   def rows(self) -> list[dict]:
-    """One dict per cell: switches, AP (3 V + 2 U), frames, stage-2 steps / seconds / trainables / final losses."""
-    timings = self.timings()
-    demo_timings = json.loads(self.ours.timings_path.read_text()) if self.ours.timings_path.exists() else {}
+    """One dict per cell: switches, AP (3 V + 2 U), frames, stage-2 steps / CPU seconds / trainables / final losses."""
     rows = []
     for cell in self.config.cells:
       dirs = self.cell_dirs(cell)
       use_cdsc, use_sopt = ablation_config.parse_cell(cell)
       results = json.loads((dirs["eval"] / "eval" / "results.json").read_text())
       summary = json.loads((dirs["stage2"] / "summary.json").read_text())
-      seconds = (
-        demo_timings.get("stage2", {}).get("seconds")
-        if dirs["stage2"] == self.ours.stage2_dir
-        else timings.get(cell, {}).get("stage2_seconds")
-      )
       rows.append(
         {
           "cell": cell,
@@ -295,7 +288,7 @@ class Ablation(study.Study):
           "gt_sha256": results.get("inputs_sha256", {}).get("gt_boxes"),
           "paper": paper.TABLE5[cell],
           "stage2_steps": summary["steps"],
-          "stage2_seconds": seconds,
+          "stage2_cpu_seconds": summary.get("cpu_seconds"),  # over every process that trained it
           "stage2_trainable_params": sum(g["count"] for g in summary["parameter_groups"] if g["status"] == "trainable"),
           "stage2_final_metrics": summary["final_metrics"],
           "dirs": {k: str(v) for k, v in dirs.items()},
@@ -348,7 +341,7 @@ class Ablation(study.Study):
       "BEV AP@0.3",
       "3D AP@0.3",
       "stage-2 trainable params",
-      "stage-2 s",
+      "stage-2 CPU s",
     ]
     at_03 = lambda r: tables.ap_cells(r["ap"], (("bev", "0.3"), ("3d", "0.3")), r.get("ap_ci95"))
     paired = self.paired(rows)
@@ -356,7 +349,7 @@ class Ablation(study.Study):
     for r in rows:
       r["paired"] = paired[r["cell"]]
       theirs = r["paper"]
-      seconds = "?" if r["stage2_seconds"] is None else f"{r['stage2_seconds']:.0f}"
+      seconds = "?" if r["stage2_cpu_seconds"] is None else f"{r['stage2_cpu_seconds']:.0f}"
       table_rows.append(
         [
           _mark(r["cell"], "cdsc"),
