@@ -10,6 +10,7 @@ import shapely
 
 from gair_jax import geometry
 from gair_jax.evaluate import iou
+from gair_jax.evaluate import shapely_check
 
 TOLERANCE = 1e-4
 PI = np.pi
@@ -86,23 +87,6 @@ def _random_pairs(rng, count, spread):
   return a.astype(np.float32), b.astype(np.float32)
 
 
-def _shapely_ious(boxes_a, boxes_b):
-  """Reference ``(bev, 3d)`` IoU in float64 from Shapely polygons of the float32 boxes."""
-  boxes_a, boxes_b = np.asarray(boxes_a, np.float64), np.asarray(boxes_b, np.float64)
-  poly_a = shapely.polygons(geometry.box_corners(boxes_a)[:, :4, :2])
-  poly_b = shapely.polygons(geometry.box_corners(boxes_b)[:, :4, :2])
-  inter = shapely.area(shapely.intersection(poly_a, poly_b))
-  area_a, area_b = shapely.area(poly_a), shapely.area(poly_b)
-  union = area_a + area_b - inter
-  bev = np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
-  top = np.minimum(boxes_a[:, 2] + boxes_a[:, 5] / 2, boxes_b[:, 2] + boxes_b[:, 5] / 2)
-  bottom = np.maximum(boxes_a[:, 2] - boxes_a[:, 5] / 2, boxes_b[:, 2] - boxes_b[:, 5] / 2)
-  inter_volume = inter * np.maximum(top - bottom, 0.0)
-  union_volume = area_a * boxes_a[:, 5] + area_b * boxes_b[:, 5] - inter_volume
-  iou_3d = np.divide(inter_volume, union_volume, out=np.zeros_like(inter), where=union_volume > 0)
-  return bev, iou_3d
-
-
 def _same_footprint_pairs(rng, count):
   """Footprints equal up to float32 rounding (yaw + k*pi/2 on squares, +-1e-6 m jitter).
 
@@ -164,7 +148,7 @@ def box_pairs():
 
 def test_bev_and_3d_iou_match_shapely(box_pairs):
   boxes_a, boxes_b, _ = box_pairs
-  ref_bev, ref_3d = _shapely_ious(boxes_a, boxes_b)
+  ref_bev, ref_3d = shapely_check.shapely_ious(boxes_a, boxes_b)
   bev = np.asarray(iou.bev_iou_elementwise(boxes_a, boxes_b))
   iou_3d = np.asarray(iou.iou3d_elementwise(boxes_a, boxes_b))
   assert bev.dtype == np.float32 and bev.shape == (len(boxes_a),)
@@ -199,7 +183,7 @@ def test_hard_cases_have_the_expected_values(box_pairs):
 def test_pairwise_on_hard_cases_matches_shapely(box_pairs):
   boxes_a, boxes_b, num_hard = box_pairs
   boxes_a, boxes_b = boxes_a[:num_hard], boxes_b[:num_hard]
-  ref_bev, ref_3d = _shapely_ious(np.repeat(boxes_a, num_hard, axis=0), np.tile(boxes_b, (num_hard, 1)))
+  ref_bev, ref_3d = shapely_check.shapely_ious(np.repeat(boxes_a, num_hard, axis=0), np.tile(boxes_b, (num_hard, 1)))
   for pairwise, reference in ((iou.bev_iou, ref_bev), (iou.iou3d, ref_3d)):
     matrix = np.asarray(pairwise(boxes_a, boxes_b))
     assert matrix.dtype == np.float32 and np.all(np.isfinite(matrix))
@@ -222,7 +206,7 @@ def test_pairwise_matches_shapely_and_is_symmetric():
   rng = np.random.default_rng(1)
   boxes_a, _ = _random_pairs(rng, 6, spread=3.0)
   boxes_b, _ = _random_pairs(rng, 6, spread=3.0)
-  ref_bev, ref_3d = _shapely_ious(np.repeat(boxes_a, 6, axis=0), np.tile(boxes_b, (6, 1)))
+  ref_bev, ref_3d = shapely_check.shapely_ious(np.repeat(boxes_a, 6, axis=0), np.tile(boxes_b, (6, 1)))
   for pairwise, reference in ((iou.bev_iou, ref_bev), (iou.iou3d, ref_3d)):
     matrix = np.asarray(pairwise(boxes_a, boxes_b))
     assert matrix.shape == (6, 6)
@@ -239,7 +223,7 @@ def test_elementwise_vmaps_over_leading_axes():
   mapped = np.asarray(jax.vmap(iou.bev_iou_elementwise)(jnp.asarray(boxes_a), jnp.asarray(boxes_b)))
   assert direct.shape == (3, 4)
   np.testing.assert_allclose(mapped, direct, atol=1e-6)
-  reference, _ = _shapely_ious(boxes_a.reshape(-1, 7), boxes_b.reshape(-1, 7))
+  reference, _ = shapely_check.shapely_ious(boxes_a.reshape(-1, 7), boxes_b.reshape(-1, 7))
   np.testing.assert_allclose(direct.reshape(-1), reference, atol=TOLERANCE)
 
 
