@@ -70,3 +70,12 @@ def test_selection_refuses_the_test_split_and_unknown_fields(tmp_path):
   config.candidates = {selection_config.DEFAULT: {}, "bad": {"train": {"stepz": 3}}}
   with pytest.raises(ValueError, match=r"config.candidates.bad.train.stepz is not a field"):
     selection.Selection(config, tmp_path).check()
+  yaws = list(config.ours.stage1.model.anchor.yaws_deg)  # ours' own anchors: the candidate would retrain ours
+  config.candidates = {
+    selection_config.DEFAULT: {},
+    "same": {selection_config.OWN_STAGE1: True, "model": {"anchor": {"yaws_deg": tuple(yaws)}}},
+  }
+  with pytest.raises(ValueError, match=r"config.candidates.same: changes nothing"):
+    selection.Selection(config, tmp_path).check()
+  config.candidates["same"]["model"]["anchor"]["yaws_deg"] = (*yaws, 45.0)
+  selection.Selection(config, tmp_path).check()

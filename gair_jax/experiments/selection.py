@@ -62,6 +62,11 @@ def flatten(overrides, prefix: str = "") -> dict:
   return flat
 
 
+def _plain(value):
+  """Tuples as lists (a config keeps a tuple it was given as a list), to compare config values."""
+  return [_plain(v) for v in value] if isinstance(value, (list, tuple)) else value
+
+
 def early_sopt_dz(stage2_dir: pathlib.Path, until: int = 300) -> dict | None:
   """SOPT's predicted and true Δz (m) at the last logged step up to `until` of a stage-2 run; None without SOPT."""
   metrics = stage2_dir / "metrics.jsonl"
@@ -147,6 +152,22 @@ class Selection(study.Study):
       self.eval_config(name)
       if self.own_stage1(name):
         self.stage1_config(name)
+      if name != selection_config.DEFAULT and self.changes_nothing(name):
+        raise ValueError(
+          f"{self._where(name)}: changes nothing, ours' stage 2 already has {flatten(self.changes(name))} "
+          "(a winner made the default?): drop the candidate, it would train the default again"
+        )
+
+  def changes_nothing(self, name: str) -> bool:
+    """Whether every field the candidate sets already has that value in ours' stage-2 config."""
+    ours = stage2_runs.ours_stage2_config(self.ours)
+    for field, value in flatten(self.changes(name)).items():
+      current = ours
+      for key in field.split("."):
+        current = current[key]
+      if _plain(current) != _plain(value):
+        return False
+    return True
 
   def run_missing(self) -> None:
     """Runs what is missing: ours through the main job's steps, then every candidate."""
