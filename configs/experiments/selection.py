@@ -15,8 +15,9 @@ into the vehicle's frame and fused with the frozen vehicle path, labels in the
 vehicle frame, against UAV-as-ego samples), CDSC's start (`cdsc_identity`), the
 t_z calibration's Δz (`tz_true_dz`: the true Δz against SOPT's) and what
 stage 2 freezes (`frozen_fusion_only`: `shrink` and `head` train too); and
-where world v2 showed ours loses most, the anchors (`anchor_yaws_4`, with its
-own stage 1). The budget is fixed before any run (`BUDGET`): each trains ours'
+where worlds v2 and v3 showed ours loses most, angled cars: the anchors
+(`anchor_yaws_4`, with its own stage 1; v3: not the cause) and the BEV grid
+(`bev_grid_04`, its own stage 1). The budget is fixed before any run (`BUDGET`): each trains ours'
 stage-2 length (the recipe's epochs) from ours' stage 1, with ours' batch and
 schedule; a candidate with its own stage 1 trains it for ours' stage-1 length.
 """
@@ -62,6 +63,16 @@ SWITCHES = {
 # aligned car does. The head changes, so the candidate trains its own stage 1 (ours' length) and its stage 2 from it.
 STAGE1_SWITCHES = {
   "anchor_yaws_4": {OWN_STAGE1: True, "model": {"anchor": {"yaws_deg": (0.0, 45.0, 90.0, 135.0)}}},
+  # World v3 showed the anchors are not why (docs/experiments/selection.md): the vehicle and UAV splat grids at
+  # HEAL's 0.4 m instead of `small`'s 0.8 m (the head's cells too), so that a car covers about 10 x 4 cells and
+  # the lifted camera features can carry its heading. About 4x the cells in the BEV backbone and the fusion.
+  "bev_grid_04": {
+    OWN_STAGE1: True,
+    "model": {
+      "veh_encoder": {"xbound": (-25.6, 25.6, 0.4), "ybound": (-25.6, 25.6, 0.4)},
+      "uav_encoder": {"xbound": (-25.6, 25.6, 0.4), "ybound": (-25.6, 25.6, 0.4)},
+    },
+  },
 }
 
 
