@@ -100,6 +100,10 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
   m.uav_encoder.geometry = ml_collections.config_dict.placeholder(str)
   m.anchor = dict(l=3.9, w=1.6, h=1.56, z=-1.0, yaws_deg=[0.0, 90.0])
   m.targets = dict(pos_threshold=0.6, neg_threshold=0.45, dir_offset=0.7853, num_dir_bins=2)
+  # How anchors meet labels (gair_jax/models/anchors.py, MATCHING_BOUNDS): unset = OpenCOOD's / HEAL's standup
+  # IoU; "nearest_bev" = OpenPCDet's, each box turned to its nearest axis first. Unset by default, so records
+  # and checkpoints made before the field keep matching.
+  m.targets.matching = ml_collections.config_dict.placeholder(str)
   m.use_sopt = True
   # CDSC on the UAV path (Table V's ablation switch): False sends the UAV encoder's BEV map to the
   # fusion directly, bilinearly resampled onto the vehicle grid where the cell sizes differ (lambda);

@@ -56,6 +56,15 @@ def config_to_json(config: ml_collections.ConfigDict) -> dict:
   return json.loads(config.to_json_best_effort())
 
 
+def without_unset(node):
+  """A config dict (`config_to_json`'s) without its None leaves: an option left unset shaped no run, so adding
+  one to the configs later (as `eval.send_threshold`, `model.targets.matching`) keeps the records and
+  checkpoints made before it comparable."""
+  if not isinstance(node, dict):
+    return node
+  return {k: without_unset(v) for k, v in node.items() if v is not None}
+
+
 def config_from_json(data: dict) -> ml_collections.ConfigDict:
   """Inverse of `config_to_json`; lists come back as tuples (configs use tuples)."""
 

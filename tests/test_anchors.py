@@ -114,3 +114,45 @@ def test_depth_bin_targets_lid_bins_at_the_frustum_pixels():
   assert (bins == -1).sum() == 2 * 12 * 16 - 2
   with pytest.raises(ValueError, match="group"):
     anchor_lib.depth_bin_targets(jnp.asarray(depth), CFG, "rsu")
+
+
+def _car_at(yaw_deg: float) -> np.ndarray:
+  """One 4.5 x 1.86 m car (world v3's mean size) on the centre of cell (row 10, col 20)."""
+  return np.array([[-25.6 + 1.6 * 20.5, -25.6 + 1.6 * 10.5, -0.9, 4.5, 1.86, 1.5, np.deg2rad(yaw_deg)]], np.float32)
+
+
+@pytest.mark.parametrize("yaw_deg", [60.0, -30.0, 130.0])
+def test_nearest_bev_matching_finds_positives_for_angled_cars(grid, yaw_deg):
+  """A car far off the anchors' axes: standup IoU leaves it one forced positive amid negatives, while
+  nearest-BEV IoU (OpenPCDet) gives it threshold positives on the anchor of its nearer axis, centred on it."""
+  gt, mask = jnp.asarray(_car_at(yaw_deg)), jnp.ones((1,), bool)
+  nearer = 1 if abs((yaw_deg + 90.0) % 180.0 - 90.0) > 45.0 else 0
+  labels = {}
+  for matching in (None, "nearest_bev"):
+    cfg = model_config("tiny")
+    cfg.targets.matching = matching
+    labels[matching] = np.asarray(anchor_lib.assign_targets(grid, gt, mask, cfg)["labels"])
+  assert (labels[None] == 1).sum() == 1  # only the forced best anchor
+  assert (labels[None][10, 20] == 0).any()  # an anchor on the car's centre trained as background
+  centre = anchor_lib.nearest_axis_bev(grid[10, 20, nearer][None])
+  assert float(anchor_lib.standup_iou(centre, anchor_lib.nearest_axis_bev(gt))[0, 0]) > CFG.targets.pos_threshold
+  assert labels["nearest_bev"][10, 20, nearer] == 1 and labels["nearest_bev"][10, 20, 1 - nearer] != 1
+
+
+def test_nearest_bev_keeps_aligned_cars_as_standup(grid):
+  """For boxes on the axes both rules are the same IoU, so aligned cars get the same labels."""
+  gt = np.concatenate([_car_at(0.0), _car_at(90.0) + np.array([[8.0, 8.0, 0, 0, 0, 0, 0]], np.float32)])
+  mask = jnp.ones((2,), bool)
+  cfg = model_config("tiny")
+  cfg.targets.matching = "nearest_bev"
+  standup = anchor_lib.assign_targets(grid, jnp.asarray(gt), mask, CFG)["labels"]
+  nearest = anchor_lib.assign_targets(grid, jnp.asarray(gt), mask, cfg)["labels"]
+  np.testing.assert_array_equal(np.asarray(nearest), np.asarray(standup))
+  assert int((np.asarray(standup) == 1).sum()) >= 2
+
+
+def test_unknown_matching_names_the_field(grid):
+  cfg = model_config("tiny")
+  cfg.targets.matching = "rotated"
+  with pytest.raises(ValueError, match="targets.matching"):
+    anchor_lib.assign_targets(grid, jnp.asarray(_car_at(0.0)), jnp.ones((1,), bool), cfg)

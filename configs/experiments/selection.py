@@ -16,8 +16,10 @@ vehicle frame, against UAV-as-ego samples), CDSC's start (`cdsc_identity`), the
 t_z calibration's Δz (`tz_true_dz`: the true Δz against SOPT's) and what
 stage 2 freezes (`frozen_fusion_only`: `shrink` and `head` train too); and
 where worlds v2 and v3 showed ours loses most, angled cars: the anchors
-(`anchor_yaws_4`, with its own stage 1; v3: not the cause) and the BEV grid
-(`bev_grid_04`, its own stage 1). The budget is fixed before any run (`BUDGET`): each trains ours'
+(`anchor_yaws_4`, with its own stage 1; v3: not the cause), how anchors
+meet labels (`anchor_matching_nearest`: OpenPCDet's nearest-BEV IoU against
+OpenCOOD's standup IoU, its own stage 1) and the BEV grid (`bev_grid_04`, its
+own stage 1). The budget is fixed before any run (`BUDGET`): each trains ours'
 stage-2 length (the recipe's epochs) from ours' stage 1, with ours' batch and
 schedule; a candidate with its own stage 1 trains it for ours' stage-1 length.
 """
@@ -63,6 +65,11 @@ SWITCHES = {
 # aligned car does. The head changes, so the candidate trains its own stage 1 (ours' length) and its stage 2 from it.
 STAGE1_SWITCHES = {
   "anchor_yaws_4": {OWN_STAGE1: True, "model": {"anchor": {"yaws_deg": (0.0, 45.0, 90.0, 135.0)}}},
+  # World v3's stage 1 on its own training frames finds no car 10 deg or more off the ego's axes (BEV AP@0.3 2.8)
+  # and predicts every box at yaw 0 or 180: by OpenCOOD's standup IoU a car at 60 deg overlaps no anchor by more
+  # than 0.34, so all its anchors but the one forced are trained as background (< neg_threshold 0.45). OpenPCDet's
+  # nearest-BEV IoU turns each box to its nearer axis first (0.75 for that car). Its own stage 1 (the targets).
+  "anchor_matching_nearest": {OWN_STAGE1: True, "model": {"targets": {"matching": "nearest_bev"}}},
   # World v3 showed the anchors are not why (docs/experiments/selection.md): the vehicle and UAV splat grids at
   # HEAL's 0.4 m instead of `small`'s 0.8 m (the head's cells too), so that a car covers about 10 x 4 cells and
   # the lifted camera features can carry its heading. About 4x the cells in the BEV backbone and the fusion.

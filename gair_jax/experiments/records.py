@@ -50,6 +50,7 @@ import jax
 import ml_collections
 
 from data_prep import build
+from gair_jax import checkpoint
 from gair_jax import demo as demo_lib
 from gair_jax.evaluate import matches as matches_lib
 
@@ -68,18 +69,10 @@ def directory(config: ml_collections.ConfigDict, workdir) -> pathlib.Path:
   return REPO_ROOT / config.records_dir  # an absolute records_dir stays as it is
 
 
-def _without_unset(node):
-  """A config dict without its None leaves: an option left unset shaped no result, so adding one to the
-  configs later (as `eval.send_threshold`) keeps the records made before it."""
-  if not isinstance(node, dict):
-    return node
-  return {k: _without_unset(v) for k, v in node.items() if v is not None}
-
-
 def recorded_config(config: ml_collections.ConfigDict, keys=None) -> dict:
   """``config`` as the plain dict a record is made under: only ``keys`` (default: all), paths and unset
   (None) options left out."""
-  data = _without_unset(json.loads(config.to_json_best_effort(sort_keys=True)))
+  data = checkpoint.without_unset(json.loads(config.to_json_best_effort(sort_keys=True)))
   if keys is not None:
     data = {k: data[k] for k in keys if k in data}
   for path in _UNRECORDED:

@@ -56,6 +56,41 @@ def standup_bev(boxes: jax.Array) -> jax.Array:
   )
 
 
+def nearest_axis_bev(boxes: jax.Array) -> jax.Array:
+  """Axis-aligned BEV bounds ``(..., 4)`` of boxes turned to the nearest axis (OpenPCDet's "nearest BEV").
+
+  A box within 45 deg of the x axis keeps ``(l, w)`` along ``(x, y)``; otherwise
+  it is taken as ``(w, l)``: the bounds of the box rotated to yaw 0 or 90 deg.
+  """
+  off_x_axis = jnp.abs(limit_period(boxes[..., 6], 0.5, np.pi)) >= np.pi / 4
+  size_x = jnp.where(off_x_axis, boxes[..., 4], boxes[..., 3])
+  size_y = jnp.where(off_x_axis, boxes[..., 3], boxes[..., 4])
+  return jnp.stack(
+    [
+      boxes[..., 0] - 0.5 * size_x,
+      boxes[..., 1] - 0.5 * size_y,
+      boxes[..., 0] + 0.5 * size_x,
+      boxes[..., 1] + 0.5 * size_y,
+    ],
+    axis=-1,
+  )
+
+
+# `targets.matching`: how anchors and labels are compared for the assignment. Unset = "standup", OpenCOOD's
+# and HEAL's rule (`VoxelPostprocessor.generate_label`: the IoU of the axis-aligned boxes enclosing each box);
+# "nearest_bev" = OpenPCDet's (`boxes3d_nearest_bev_iou`) and mmdetection3d's: each box turned to its nearest
+# axis first, so a car at 45 or 60 deg overlaps the anchor of its nearer axis as an aligned car does.
+MATCHING_BOUNDS = {"standup": standup_bev, "nearest_bev": nearest_axis_bev}
+
+
+def matching_bounds(targets_config: ml_collections.ConfigDict):
+  """The bounds function of ``targets.matching`` (unset = "standup"); ValueError naming the field otherwise."""
+  matching = targets_config.get("matching") or "standup"
+  if matching not in MATCHING_BOUNDS:
+    raise ValueError(f"model config: targets.matching must be one of {sorted(MATCHING_BOUNDS)}, got {matching!r}")
+  return MATCHING_BOUNDS[matching]
+
+
 def standup_iou(a: jax.Array, b: jax.Array) -> jax.Array:
   """IoU ``(K, M)`` of axis-aligned boxes ``(K, 4)`` and ``(M, 4)`` (metric areas)."""
   lo = jnp.maximum(a[:, None, :2], b[None, :, :2])
@@ -137,8 +172,9 @@ def assign_targets(
     model_config: the ``model`` config (``targets`` thresholds, dir offset).
 
   Returns:
-    ``labels (Hf, Wf, A)`` int32: 1 positive (standup BEV IoU > pos threshold
-    with some GT, or the best anchor of a GT with IoU > 0), 0 negative (IoU <
+    ``labels (Hf, Wf, A)`` int32: 1 positive (BEV IoU > pos threshold with some
+    GT, or the best anchor of a GT with IoU > 0; the IoU of the boxes' axis-aligned
+    bounds of `targets.matching`, `MATCHING_BOUNDS`), 0 negative (IoU <
     neg threshold with every GT), -1 ignored; ``reg_targets (Hf, Wf, A, 7)``
     (`encode_boxes` of the matched GT, zero where not positive);
     ``dir_targets (Hf, Wf, A)`` int32 (`direction_bin` of the matched GT yaw).
@@ -154,7 +190,8 @@ def assign_targets(
       "dir_targets": jnp.zeros(grid_shape, jnp.int32),
     }
   safe_gt = jnp.where(gt_mask[:, None], gt_boxes, jnp.array([0, 0, 0, 1, 1, 1, 0], gt_boxes.dtype))
-  iou = standup_iou(standup_bev(flat), standup_bev(safe_gt))
+  bounds = matching_bounds(t)
+  iou = standup_iou(bounds(flat), bounds(safe_gt))
   iou = jnp.where(gt_mask[None, :], iou, 0.0)
   best_gt = jnp.argmax(iou, axis=1)
   best_iou = jnp.max(iou, axis=1)
