@@ -42,7 +42,9 @@ def merged_config(
 ) -> ml_collections.ConfigDict:
   """The merged model's config: stage 1's model and data, stage 2's UAV path, no SOPT."""
   for section in SHARED_MODEL_SECTIONS:
-    section1, section2 = (checkpoint.without_unset(checkpoint.config_to_json(c.model[section])) for c in (config1, config2))
+    section1, section2 = (
+      checkpoint.without_unset(checkpoint.config_to_json(c.model[section])) for c in (config1, config2)
+    )
     if section1 != section2:
       raise ValueError(
         f"{stage2_dir}: config.model.{section} differs from the stage-1 run's in {stage1_dir}; "
