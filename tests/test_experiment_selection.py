@@ -54,6 +54,26 @@ def test_selection_tiny_scores_every_candidate_on_validate_and_resumes(tiny_tfds
   assert default["score_vs_default"] == {"difference": 0.0, "low": 0.0, "high": 0.0}
   for row in rows.values():
     assert row["score_vs_default"]["difference"] == pytest.approx(row["score"] - default["score"], abs=1e-9)
+  # Ours' stage 1 alone (3 V) on validate: the stage-1 table's reference row, from its own evaluation.
+  stage1_results = json.loads(
+    (workdir / "selection" / selection_config.DEFAULT / "eval_stage1_validate" / "eval" / "results.json").read_text()
+  )
+  assert stage1_results["split"] == "validate" and stage1_results["agents"]["senders"] == [3, 0]
+  assert stage1_results["checkpoint"]["dir"] == str(workdir / "stage1")
+  assert rows["vehicle_ego"]["stage1"] is None  # ours' stage 1: no row of its own
+  cell = default["stage1"]["cells"]["angled:bev@0.5"]
+  want = stage1_results["heading"]["ap"]["angled"]["bev"]["0.5"]
+  assert (None if cell is None else cell["ap"]) == pytest.approx(want)
+  # With a candidate's own stage 1 beside it, the table prints both and the paired differences to ours'.
+  twin = {
+    **default,
+    "name": "twin",
+    "stage1": {**default["stage1"], "vs_default": {"all:bev@0.5": "+0.0 [+0.0, +0.0]", "angled:bev@0.5": "+0.0"}},
+  }
+  lines = selection.Selection(config, workdir).stage1_table([default, twin])
+  assert any(line.startswith("| stage 1 of | BEV AP@0.5 |") for line in lines)
+  assert any(line.startswith("| twin |") and line.endswith("| +0.0 [+0.0, +0.0] | +0.0 |") for line in lines)
+  assert selection.Selection(config, workdir).stage1_table([default]) == []
   text = markdown.read_text()
   assert "`model.cdsc.start=identity`" in text and "**(best)**" in text and "The test split is not read" in text
   assert "| candidate | aligned: BEV AP@0.5 |" in text and "Δ score to the default" in text

@@ -5,7 +5,10 @@ main job in the root (`stage1/` is every candidate's start, `stage2/` and
 `merged/` the `default` candidate's model), then `selection/NAME/{stage2,
 merged,eval_validate}/` per candidate (`default` has only its evaluation
 there; a candidate marked `OWN_STAGE1` also trains `selection/NAME/stage1/`
-with its `model` changes, ours' stage-1 length), `selection/timings.json`, and
+with its `model` changes, ours' stage-1 length), the stage-1 models alone
+(3 V) of `default` and of each `OWN_STAGE1` candidate evaluated in
+`selection/NAME/eval_stage1_validate/` (a second table: what a candidate's
+stage 1 changes before any UAV), `selection/timings.json`, and
 `selection.md`, `selection.json`, `selection.png` in the root. Every run whose
 output exists is skipped, so the command resumes. Nothing here reads the test
 split.
@@ -24,6 +27,7 @@ import numpy as np
 from configs.experiments import selection as selection_config
 from gair_jax import demo as demo_lib
 from gair_jax.evaluate import bootstrap
+from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.evaluate import matches
 from gair_jax.experiments import figures
 from gair_jax.experiments import stage2_runs
@@ -33,9 +37,19 @@ from gair_jax.train import train as train_lib
 from gair_jax.train import training_logs
 
 COMBINATION = "v2v2u"  # every candidate is scored with ours' 3 V + 2 U
+STAGE1_COMBINATION = "vehicles"  # a stage-1 model alone is evaluated with ours' 3 V
 THRESHOLDS = ("0.3", "0.5", "0.7")
 # AP by heading (aligned with the ego's axes / angled), a second table: where a candidate wins or loses.
 HEADING_METRICS = (("bev", "0.5"), ("bev", "0.7"))
+# The stage-1 table's cells: (subset, mode, IoU); its paired differences to ours' stage 1 are on STAGE1_DIFFERENCES.
+STAGE1_METRICS = (
+  ("all", "bev", "0.5"),
+  ("all", "bev", "0.7"),
+  ("aligned", "bev", "0.5"),
+  ("angled", "bev", "0.3"),
+  ("angled", "bev", "0.5"),
+)
+STAGE1_DIFFERENCES = (("all", "bev", "0.5"), ("angled", "bev", "0.5"))
 
 
 def apply_overrides(
@@ -98,6 +112,7 @@ class Selection(study.Study):
     ours' stage 1 unless the candidate trains its own)."""
     dirs = stage2_runs.run_dirs(self.root / name, self.config.split)
     dirs["stage1"] = self.root / name / "stage1" if self.own_stage1(name) else self.ours.stage1_dir
+    dirs["eval_stage1"] = self.root / name / f"eval_stage1_{self.config.split}"
     if name == selection_config.DEFAULT:
       dirs.update(stage2=self.ours.stage2_dir, merged=self.ours.merged_dir)
     return dirs
@@ -139,6 +154,28 @@ class Selection(study.Study):
     self._apply_model_changes(c, name, "ours' eval model")
     return c
 
+  def has_stage1_row(self, name: str) -> bool:
+    """Whether the candidate's stage 1 alone is evaluated: the default's (ours') and each own stage 1."""
+    return name == selection_config.DEFAULT or self.own_stage1(name)
+
+  def stage1_eval_config(self, name: str) -> ml_collections.ConfigDict:
+    """Ours' 3 V evaluation on the selection split of the candidate's stage-1 model, with its `model` changes."""
+    c = self.ours.eval_config(STAGE1_COMBINATION)
+    c.eval.split = self.config.split
+    c.eval.checkpoint_dir = str(self.dirs(name)["stage1"])
+    self._apply_model_changes(c, name, "ours' eval model")
+    return c
+
+  def evaluate_stage1(self, name: str, record: dict) -> None:
+    """The candidate's stage 1 alone on the selection split, skipped when its results exist."""
+    out = self.dirs(name)["eval_stage1"]
+    if (out / "eval" / "results.json").exists():
+      return
+    print(f"[selection] [{name}] evaluating its stage 1 alone on {self.config.split!r}", flush=True)
+    begin = time.perf_counter()
+    evaluate_lib.evaluate(self.stage1_eval_config(name), out)
+    record["stage1_eval_seconds"] = round(time.perf_counter() - begin, 1)
+
   def check(self) -> None:
     """Raises naming the config field when the config cannot select anything honestly."""
     where = self.config_file
@@ -152,6 +189,8 @@ class Selection(study.Study):
       self.eval_config(name)
       if self.own_stage1(name):
         self.stage1_config(name)
+      if self.has_stage1_row(name):
+        self.stage1_eval_config(name)
       if name != selection_config.DEFAULT and self.changes_nothing(name):
         raise ValueError(
           f"{self._where(name)}: changes nothing, ours' stage 2 already has {flatten(self.changes(name))} "
@@ -179,6 +218,9 @@ class Selection(study.Study):
       record = timings.setdefault(name, {})
       if self.own_stage1(name):
         self.train_own_stage1(name, dirs["stage1"], record)
+        demo_lib.write_json(self.timings_path, timings)
+      if self.has_stage1_row(name):
+        self.evaluate_stage1(name, record)
         demo_lib.write_json(self.timings_path, timings)
       stage2_runs.train_merge_evaluate(
         f"selection] [{name}",
@@ -245,7 +287,39 @@ class Selection(study.Study):
       row["score_vs_default"] = self.score_difference(
         row, default, match_sets[row["name"]], match_sets[default["name"]]
       )
+    self.add_stage1_rows(rows)
     return rows
+
+  def add_stage1_rows(self, rows: list[dict]) -> None:
+    """Puts `stage1` in the rows of `has_stage1_row` candidates: the stage-1 model alone (3 V) on the selection
+    split, `STAGE1_METRICS` with intervals and `STAGE1_DIFFERENCES` paired against ours' stage 1."""
+    samples, seed = int(self.config.ours.eval.bootstrap_samples), int(self.config.ours.eval.bootstrap_seed)
+    stage1_sets = {
+      r["name"]: matches.load_matches(self.dirs(r["name"])["eval_stage1"])
+      for r in rows
+      if self.has_stage1_row(r["name"])
+    }
+    ours = stage1_sets[selection_config.DEFAULT]
+    for row in rows:
+      if row["name"] not in stage1_sets:
+        row["stage1"] = None
+        continue
+      match_set = stage1_sets[row["name"]]
+      subsets = sorted({subset for subset, _, _ in STAGE1_METRICS})
+      aps = tables.subset_aps(match_set, subsets, [(m, t) for _, m, t in STAGE1_METRICS], samples, seed)
+      row["stage1"] = {
+        "num_frames": match_set.num_frames,
+        "cells": {f"{sub}:{m}@{t}": aps[sub]["ap"][f"{m}@{t}"] for sub, m, t in STAGE1_METRICS},
+        "vs_default": {
+          f"{sub}:{m}@{t}": cell
+          for (sub, m, t), cell in zip(
+            STAGE1_DIFFERENCES,
+            (tables.paired_cells(match_set, ours, [(m, t)], samples, seed, sub)[0] for sub, m, t in STAGE1_DIFFERENCES),
+          )
+        }
+        if row["name"] != selection_config.DEFAULT
+        else None,
+      }
 
   def score_difference(
     self, row: dict, default: dict, candidate: matches.MatchSet, default_set: matches.MatchSet
@@ -259,6 +333,34 @@ class Selection(study.Study):
     metrics = [(mode, float(t)) for mode, t in selection_config.CRITERION]
     difference, low, high = bootstrap.paired_mean_difference(candidate, default_set, metrics, samples, seed)
     return {"difference": difference, "low": low, "high": high}
+
+  def stage1_table(self, rows: list[dict]) -> list[str]:
+    """Markdown lines of the stage-1 models alone (3 V) of the rows that have one; [] when only ours' has."""
+    with_stage1 = [r for r in rows if r["stage1"] is not None]
+    if len(with_stage1) < 2:
+      return []
+    differences = [f"Δ {_stage1_label(*d)} to ours'" for d in STAGE1_DIFFERENCES]
+    return [
+      "",
+      f"Stage 1 alone (3 V, no UAV; the `{self.config.split}` split, {with_stage1[0]['stage1']['num_frames']} frames): "
+      "what a candidate's own stage 1 changes before stage 2 adds the UAVs, against ours' stage 1 on the same "
+      "resamples:",
+      "",
+      *tables.table(
+        ["stage 1 of", *(_stage1_label(*m) for m in STAGE1_METRICS), *differences],
+        [
+          [
+            r["name"],
+            *(tables.subset_cell(r["stage1"]["cells"][f"{sub}:{m}@{t}"]) for sub, m, t in STAGE1_METRICS),
+            *(
+              "—" if r["stage1"]["vs_default"] is None else r["stage1"]["vs_default"][f"{sub}:{m}@{t}"]
+              for sub, m, t in STAGE1_DIFFERENCES
+            ),
+          ]
+          for r in with_stage1
+        ],
+      ),
+    ]
 
   def report(self, rows: list[dict]) -> study.Report:
     """selection.md (a row per candidate, the best marked, the verdict), its data and bar chart."""
@@ -322,6 +424,7 @@ class Selection(study.Study):
         ],
       ),
     ]
+    lines += self.stage1_table(rows)
     verdict = (
       f"The validate split keeps the defaults: `{selection_config.DEFAULT}` scores highest."
       if best is default
@@ -332,6 +435,11 @@ class Selection(study.Study):
     lines += ["", verdict, "", "![score per candidate](selection.png)", ""]
     data = {"split": self.config.split, "criterion": selection_config.CRITERION, "best": best["name"], "rows": rows}
     return study.Report("\n".join(lines), data, bar_chart(rows, best["name"]))
+
+
+def _stage1_label(subset: str, mode: str, threshold: str) -> str:
+  label = tables.metric_label(mode, threshold)
+  return label if subset == "all" else f"{subset}: {label}"
 
 
 def _difference_cell(diff: dict) -> str:
