@@ -60,7 +60,11 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
   # the untrained CDSC passes the UAV map through; a selection candidate, configs/experiments/selection.py).
   cdsc_config = dict(dim=64, num_blocks=3, start="random")
   sopt_config = dict(dim=128, num_layers=2, num_heads=4, mlp_ratio=4, patch=8, clip=70.0, output_scale=10.0)
+  matching = None  # `targets.matching` below: unset = OpenCOOD's / HEAL's standup IoU (the paper's)
   if variant == "small":
+    # The validate split chose OpenPCDet's nearest-BEV assignment over the standup IoU on world v3 (selection
+    # candidate `anchor_matching_nearest`: score 15.0 vs 13.6, paired +1.4 [+0.0, +2.7]; docs/experiments/selection.md).
+    matching = "nearest_bev"
     # 0.8 m splat grid and a stride-1 BEV backbone: the head still sees 0.8 m cells (as HEAL)
     # at a quarter of the splat cost of a 0.4 m grid.
     half, veh_step, num_bins = 25.6, 0.8, 24
@@ -76,6 +80,7 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
     cdsc_config.update(dim=32)
     sopt_config.update(dim=32, num_layers=1, patch=4)
   elif variant == "tiny":
+    matching = "nearest_bev"  # as `small`, whose code path CI runs
     half, veh_step, num_bins = 25.6, 0.8, 16
     image.update(
       stem_channels=8, stage_channels=[8, 16, 24, 32], stage_blocks=[1, 1, 1, 1], up_channels=32, feature_channels=16
@@ -101,9 +106,10 @@ def model_config(variant: str = "full") -> ml_collections.ConfigDict:
   m.anchor = dict(l=3.9, w=1.6, h=1.56, z=-1.0, yaws_deg=[0.0, 90.0])
   m.targets = dict(pos_threshold=0.6, neg_threshold=0.45, dir_offset=0.7853, num_dir_bins=2)
   # How anchors meet labels (gair_jax/models/anchors.py, MATCHING_BOUNDS): unset = OpenCOOD's / HEAL's standup
-  # IoU; "nearest_bev" = OpenPCDet's, each box turned to its nearest axis first. Unset by default, so records
-  # and checkpoints made before the field keep matching.
+  # IoU (`full`); "nearest_bev" = OpenPCDet's, each box turned to its nearest axis first (`small`, `tiny`).
+  # A placeholder, so records and checkpoints made before the field keep matching where it is unset.
   m.targets.matching = ml_collections.config_dict.placeholder(str)
+  m.targets.matching = matching
   m.use_sopt = True
   # CDSC on the UAV path (Table V's ablation switch): False sends the UAV encoder's BEV map to the
   # fusion directly, bilinearly resampled onto the vehicle grid where the cell sizes differ (lambda);

@@ -143,10 +143,12 @@ def test_nearest_bev_keeps_aligned_cars_as_standup(grid):
   """For boxes on the axes both rules are the same IoU, so aligned cars get the same labels."""
   gt = np.concatenate([_car_at(0.0), _car_at(90.0) + np.array([[8.0, 8.0, 0, 0, 0, 0, 0]], np.float32)])
   mask = jnp.ones((2,), bool)
-  cfg = model_config("tiny")
-  cfg.targets.matching = "nearest_bev"
-  standup = anchor_lib.assign_targets(grid, jnp.asarray(gt), mask, CFG)["labels"]
-  nearest = anchor_lib.assign_targets(grid, jnp.asarray(gt), mask, cfg)["labels"]
+  labels = {}
+  for matching in (None, "nearest_bev"):
+    cfg = model_config("tiny")
+    cfg.targets.matching = matching
+    labels[matching] = anchor_lib.assign_targets(grid, jnp.asarray(gt), mask, cfg)["labels"]
+  standup, nearest = labels[None], labels["nearest_bev"]
   np.testing.assert_array_equal(np.asarray(nearest), np.asarray(standup))
   assert int((np.asarray(standup) == 1).sum()) >= 2
 

@@ -20,6 +20,7 @@ from gair_jax import checkpoint
 from gair_jax import models
 from gair_jax.data import synthetic
 from gair_jax.experiments import selection
+from gair_jax.models import anchors as anchor_lib
 from gair_jax.models import cdsc
 from gair_jax.train import losses
 from gair_jax.train import merge
@@ -139,33 +140,34 @@ def _tuple(value):
   return tuple(value) if isinstance(value, (list, tuple)) else value
 
 
-def test_a_candidate_with_its_own_stage_1_changes_the_anchors_of_both_stages_and_its_evaluation(tmp_path):
+def test_a_candidate_with_its_own_stage_1_changes_the_grid_of_both_stages_and_its_evaluation(tmp_path):
   study = selection.Selection(selection_config.get_config("small"), tmp_path)
   study.check()  # every candidate's fields exist in each config it changes
-  name = "anchor_yaws_4"
-  yaws = [0.0, 45.0, 90.0, 135.0]
+  name = "bev_grid_04"
+  grid = [-25.6, 25.6, 0.4]
   own = study.dirs(name)["stage1"]
   assert (
     own == tmp_path / "selection" / name / "stage1" and study.dirs("cdsc_identity")["stage1"] == study.ours.stage1_dir
   )
-  # Its stage 1 is ours' (data, length, schedule) with the anchors changed, and nothing else.
+  assert study.has_stage1_row(name) and study.has_stage1_row("default") and not study.has_stage1_row("cdsc_identity")
+  # Its stage 1 is ours' (data, length, schedule) with the grids changed, and nothing else.
   ours1 = _leaves(study.ours.stage_config(study.ours.config.stage1, study.ours.config.stage1_steps))
   theirs1 = _leaves(study.stage1_config(name))
-  assert {k: (ours1[k], theirs1[k]) for k in ours1 if ours1[k] != theirs1[k]} == {
-    "model.anchor.yaws_deg": ([0.0, 90.0], yaws)
+  assert {k: theirs1[k] for k in ours1 if ours1[k] != theirs1[k]} == {
+    f"model.{enc}.{axis}": grid for enc in ("veh_encoder", "uav_encoder") for axis in ("xbound", "ybound")
   }
-  # Its stage 2 starts from that stage 1 with the same anchors; the evaluation builds the same head.
+  # Its stage 2 starts from that stage 1 on the same grid; both evaluations (merged and stage 1 alone) build it.
   stage2 = study.stage2_config(name)
-  assert stage2.stage1_workdir == str(own) and list(stage2.model.anchor.yaws_deg) == yaws
-  assert list(study.eval_config(name).model.anchor.yaws_deg) == yaws
+  assert stage2.stage1_workdir == str(own) and list(stage2.model.veh_encoder.xbound) == grid
+  assert list(study.eval_config(name).model.veh_encoder.xbound) == grid
+  stage1_eval = study.stage1_eval_config(name)
+  assert list(stage1_eval.model.uav_encoder.ybound) == grid and stage1_eval.eval.checkpoint_dir == str(own)
+  assert (stage1_eval.data.max_vehicles, stage1_eval.data.max_uavs) == (3, 0) and stage1_eval.eval.split == "validate"
   assert study.stage2_config("tz_true_dz").stage1_workdir == str(study.ours.stage1_dir)
-  assert list(study.eval_config("tz_true_dz").model.anchor.yaws_deg) == [0.0, 90.0]
-  # Four anchors a cell: the head's outputs double against ours'.
-  config = base_config("tiny")
-  batch = synthetic.synthetic_batch(config, 1, num_vehicles=1, num_uavs=0)
-  heads = {}
-  for anchor_yaws in ([0.0, 90.0], yaws):
-    config.model.anchor.yaws_deg = anchor_yaws
-    heads[len(anchor_yaws)] = _init_shapes(models.build_model(config.model), batch)["params"]["head"]
-  sizes = {a: sum(leaf.size for leaf in jax.tree.leaves(h)) for a, h in heads.items()}
-  assert sizes[4] > sizes[2]
+  assert list(study.eval_config("tz_true_dz").model.veh_encoder.xbound) == [-25.6, 25.6, 0.8]
+  # The 0.4 m grid doubles the head's grid on each axis against ours' 0.8 m.
+  anchors = {
+    tuple(c.model.veh_encoder.xbound): anchor_lib.make_anchors(c.model)
+    for c in (study.stage1_config("default"), study.stage1_config(name))
+  }
+  assert anchors[tuple(grid)].shape[:2] == (128, 128) and anchors[(-25.6, 25.6, 0.8)].shape[:2] == (64, 64)

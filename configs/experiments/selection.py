@@ -15,11 +15,10 @@ into the vehicle's frame and fused with the frozen vehicle path, labels in the
 vehicle frame, against UAV-as-ego samples), CDSC's start (`cdsc_identity`), the
 t_z calibration's Δz (`tz_true_dz`: the true Δz against SOPT's) and what
 stage 2 freezes (`frozen_fusion_only`: `shrink` and `head` train too); and
-where worlds v2 and v3 showed ours loses most, angled cars: the anchors
-(`anchor_yaws_4`, with its own stage 1; v3: not the cause), how anchors
-meet labels (`anchor_matching_nearest`: OpenPCDet's nearest-BEV IoU against
-OpenCOOD's standup IoU, its own stage 1) and the BEV grid (`bev_grid_04`, its
-own stage 1). The budget is fixed before any run (`BUDGET`): each trains ours'
+where worlds v2 and v3 showed ours loses most, angled cars, the BEV grid
+(`bev_grid_04`, its own stage 1). World v3's first round chose how anchors
+meet labels (OpenPCDet's nearest-BEV IoU, now `small`'s default) and refuted
+more anchor yaws (docs/experiments/selection.md). The budget is fixed before any run (`BUDGET`): each trains ours'
 stage-2 length (the recipe's epochs) from ours' stage 1, with ours' batch and
 schedule; a candidate with its own stage 1 trains it for ours' stage-1 length.
 """
@@ -60,19 +59,17 @@ SWITCHES = {
   # Only `fusion` frozen: `shrink` and `head` train in stage 2 too (and the merge takes them from it).
   "frozen_fusion_only": {"train": {"frozen_modules": ("fusion",)}},
 }
-# Where world v2 showed ours loses most (docs/results.md: no car at an angle to the ego's axes is found): anchors at
-# 0, 45, 90 and 135 deg instead of OpenCOOD's 0 and 90, so a car at 45 deg matches an anchor by standup IoU as an
-# aligned car does. The head changes, so the candidate trains its own stage 1 (ours' length) and its stage 2 from it.
+# Candidates with their own stage 1 (ours' length), for model fields the stage-1 modules depend on. World v3's first
+# round also scored `anchor_yaws_4` (anchors at 0/45/90/135 deg: it lost, -4.9 [-7.3, -2.8]) and
+# `anchor_matching_nearest` (`model.targets.matching = "nearest_bev"`: it won and is `small`'s default now);
+# docs/experiments/selection.md keeps both rows. With nearest-BEV matching a 45 deg anchor meets labels as the
+# 90 deg one does, so more anchor yaws are no candidate.
 STAGE1_SWITCHES = {
-  "anchor_yaws_4": {OWN_STAGE1: True, "model": {"anchor": {"yaws_deg": (0.0, 45.0, 90.0, 135.0)}}},
-  # World v3's stage 1 on its own training frames finds no car 10 deg or more off the ego's axes (BEV AP@0.3 2.8)
-  # and predicts every box at yaw 0 or 180: by OpenCOOD's standup IoU a car at 60 deg overlaps no anchor by more
-  # than 0.34, so all its anchors but the one forced are trained as background (< neg_threshold 0.45). OpenPCDet's
-  # nearest-BEV IoU turns each box to its nearer axis first (0.75 for that car). Its own stage 1 (the targets).
-  "anchor_matching_nearest": {OWN_STAGE1: True, "model": {"targets": {"matching": "nearest_bev"}}},
-  # World v3 showed the anchors are not why (docs/experiments/selection.md): the vehicle and UAV splat grids at
-  # HEAL's 0.4 m instead of `small`'s 0.8 m (the head's cells too), so that a car covers about 10 x 4 cells and
-  # the lifted camera features can carry its heading. About 4x the cells in the BEV backbone and the fusion.
+  # With nearest-BEV matching, stage 1's angled cars get positives, yet on validate their boxes are off by a median
+  # 19-25 deg of yaw and score 0.13 (aligned: 1 deg, 0.23; docs/experiments/selection.md): the vehicle and UAV
+  # splat grids at HEAL's 0.4 m instead of `small`'s 0.8 m (the head's cells too), so that a car covers about
+  # 10 x 4 cells and the lifted camera features can carry its heading. About 4x the cells in the BEV backbone
+  # and the fusion.
   "bev_grid_04": {
     OWN_STAGE1: True,
     "model": {
