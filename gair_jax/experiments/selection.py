@@ -209,11 +209,12 @@ class Selection(study.Study):
     return True
 
   def run_missing(self) -> None:
-    """Runs what is missing: ours through the main job's steps, then every candidate."""
+    """Runs what is missing: ours through the main job's steps, then every candidate; those from ours' stage 1
+    first (a stage 2 each), then those that train their own stage 1 (the longest)."""
     self.root.mkdir(parents=True, exist_ok=True)
     timings = self.timings()
     self.ours.run()
-    for name in self.config.candidates:
+    for name in sorted(self.config.candidates, key=self.own_stage1):
       dirs = self.dirs(name)
       record = timings.setdefault(name, {})
       if self.own_stage1(name):
