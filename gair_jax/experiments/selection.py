@@ -247,7 +247,7 @@ class Selection(study.Study):
   def rows(self) -> list[dict]:
     """One dict per candidate: its changes, validate AP, score, frames, stage-2 steps, CPU seconds (summaries)."""
     rows, match_sets = [], {}
-    for name, overrides in self.config.candidates.items():
+    for name in self.config.candidates:
       dirs = self.dirs(name)
       results = json.loads((dirs["eval"] / "eval" / "results.json").read_text())
       if results["split"] != self.config.split:
@@ -265,7 +265,7 @@ class Selection(study.Study):
       rows.append(
         {
           "name": name,
-          "changes": flatten(overrides),
+          "changes": flatten(self.changes(name)),
           "own_stage1": self.own_stage1(name),
           "stage1_cpu_seconds": _cpu_seconds(dirs["stage1"]) if self.own_stage1(name) else None,
           "ap": results["ap"],
