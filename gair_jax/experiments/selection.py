@@ -301,25 +301,22 @@ class Selection(study.Study):
       if self.has_stage1_row(r["name"])
     }
     ours = stage1_sets[selection_config.DEFAULT]
+    subsets = sorted({subset for subset, _, _ in STAGE1_METRICS})
     for row in rows:
       if row["name"] not in stage1_sets:
         row["stage1"] = None
         continue
       match_set = stage1_sets[row["name"]]
-      subsets = sorted({subset for subset, _, _ in STAGE1_METRICS})
       aps = tables.subset_aps(match_set, subsets, [(m, t) for _, m, t in STAGE1_METRICS], samples, seed)
       row["stage1"] = {
         "num_frames": match_set.num_frames,
-        "cells": {f"{sub}:{m}@{t}": aps[sub]["ap"][f"{m}@{t}"] for sub, m, t in STAGE1_METRICS},
-        "vs_default": {
-          f"{sub}:{m}@{t}": cell
-          for (sub, m, t), cell in zip(
-            STAGE1_DIFFERENCES,
-            (tables.paired_cells(match_set, ours, [(m, t)], samples, seed, sub)[0] for sub, m, t in STAGE1_DIFFERENCES),
-          )
-        }
-        if row["name"] != selection_config.DEFAULT
-        else None,
+        "cells": {_stage1_key(sub, m, t): aps[sub]["ap"][f"{m}@{t}"] for sub, m, t in STAGE1_METRICS},
+        "vs_default": None
+        if row["name"] == selection_config.DEFAULT
+        else {
+          _stage1_key(sub, m, t): tables.paired_cells(match_set, ours, [(m, t)], samples, seed, sub)[0]
+          for sub, m, t in STAGE1_DIFFERENCES
+        },
       }
 
   def score_difference(
@@ -352,10 +349,10 @@ class Selection(study.Study):
         [
           [
             r["name"],
-            *(tables.subset_cell(r["stage1"]["cells"][f"{sub}:{m}@{t}"]) for sub, m, t in STAGE1_METRICS),
+            *(tables.subset_cell(r["stage1"]["cells"][_stage1_key(*m)]) for m in STAGE1_METRICS),
             *(
-              "—" if r["stage1"]["vs_default"] is None else r["stage1"]["vs_default"][f"{sub}:{m}@{t}"]
-              for sub, m, t in STAGE1_DIFFERENCES
+              "—" if r["stage1"]["vs_default"] is None else r["stage1"]["vs_default"][_stage1_key(*d)]
+              for d in STAGE1_DIFFERENCES
             ),
           ]
           for r in with_stage1
@@ -436,6 +433,11 @@ class Selection(study.Study):
     lines += ["", verdict, "", "![score per candidate](selection.png)", ""]
     data = {"split": self.config.split, "criterion": selection_config.CRITERION, "best": best["name"], "rows": rows}
     return study.Report("\n".join(lines), data, bar_chart(rows, best["name"]))
+
+
+def _stage1_key(subset: str, mode: str, threshold: str) -> str:
+  """A stage-1 row's cell key: ``'angled:bev@0.5'``."""
+  return f"{subset}:{mode}@{threshold}"
 
 
 def _stage1_label(subset: str, mode: str, threshold: str) -> str:
