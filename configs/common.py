@@ -81,6 +81,10 @@ def base_config(variant: str = "full") -> ml_collections.ConfigDict:
   c.data.rot_lim = (-3.6, 3.6)
   c.data.bot_pct_lim = (0.0, 0.05)
   c.data.augment = True
+  # Training only: the ego's frame turned about its z axis by a uniform angle in +-bev_rotation_deg (degrees),
+  # labels and collaborators with it (`gair_jax.data.sample.rotate_ego_frame`, BEVDet's BEV rotation); unset = off,
+  # as HEAL's camera pipeline has it. The `bev_rotation_45` selection candidate sets it in stage 1.
+  c.data.bev_rotation_deg = ml_collections.config_dict.placeholder(float)
   # Gaussian pose noise applied to the poses the model sees (never labels).
   c.data.pose_noise_pos_std = 0.0  # metres, on x and y
   c.data.pose_noise_yaw_std = 0.0  # degrees

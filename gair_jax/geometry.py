@@ -45,6 +45,28 @@ def pose_to_matrix(pose) -> np.ndarray:
   return m
 
 
+def matrix_to_pose(matrix) -> np.ndarray:
+  """Inverse of `pose_to_matrix`: ``(..., 4, 4)`` agent->world matrices to ``(..., 6)`` poses.
+
+  Pitch comes back in ``[-90, 90]`` degrees, roll and yaw in ``(-180, 180]``;
+  exact (to float rounding) for every pose whose pitch is within that range.
+  """
+  m = np.asarray(matrix, dtype=np.float64)
+  pitch = np.arcsin(np.clip(m[..., 2, 0], -1.0, 1.0))
+  roll = np.arctan2(-m[..., 2, 1], m[..., 2, 2])
+  yaw = np.arctan2(m[..., 1, 0], m[..., 0, 0])
+  angles = np.rad2deg(np.stack([roll, yaw, pitch], axis=-1))
+  return np.concatenate([m[..., :3, 3], angles], axis=-1)
+
+
+def yaw_rotation(radians: float) -> np.ndarray:
+  """``(4, 4)`` rotation by `radians` about the z axis (counter-clockwise seen from above)."""
+  c, s = np.cos(radians), np.sin(radians)
+  turn = np.eye(4)
+  turn[:2, :2] = [[c, -s], [s, c]]
+  return turn
+
+
 def relative_transform(pose_from, pose_to) -> np.ndarray:
   """``T_to<-from``: maps points in the ``pose_from`` frame into ``pose_to``'s (``x1_to_x2``)."""
   return np.linalg.inv(pose_to_matrix(pose_to)) @ pose_to_matrix(pose_from)

@@ -303,6 +303,61 @@ def test_same_seed_same_batches_and_different_seed_differs():
   assert any(not np.array_equal(a["veh_images"], c["veh_images"]) for a, c in zip(first, other))
 
 
+def test_matrix_to_pose_inverts_pose_to_matrix():
+  rng = np.random.default_rng(0)
+  poses = np.concatenate(
+    [rng.uniform(-100, 100, (64, 3)), rng.uniform(-179, 179, (64, 2)), rng.uniform(-89, 89, (64, 1))], axis=1
+  )
+  back = geometry.matrix_to_pose(geometry.pose_to_matrix(poses))
+  np.testing.assert_allclose(back, poses, atol=1e-9)
+
+
+def _train_batches(**overrides):
+  ds = dataset_from_source(
+    SOURCE, data_config(**overrides), seed=3, train=True, lidar_range=LIDAR_RANGE, process_index=0, process_count=1
+  )
+  return list(iterate(ds))
+
+
+def test_bev_rotation_turns_the_ego_frame_its_labels_and_collaborators_and_nothing_else():
+  plain, turned = _train_batches(), _train_batches(bev_rotation_deg=45.0)
+  angles, turned_labels = [], 0
+  for a, b in zip(plain, turned):
+    for i in range(a["veh_ids"].shape[0]):
+      # The turn, read from the ego's first camera: a rotation about z within +-45 deg, the same for all its cameras.
+      turn = b["veh_cam_to_agent"][i, 0, 0].astype(np.float64) @ np.linalg.inv(a["veh_cam_to_agent"][i, 0, 0])
+      angle = np.arctan2(turn[1, 0], turn[0, 0])
+      np.testing.assert_allclose(turn, geometry.yaw_rotation(angle), atol=1e-5)
+      assert abs(np.rad2deg(angle)) <= 45.0
+      angles.append(angle)
+      np.testing.assert_allclose(b["veh_cam_to_agent"][i, 0], turn @ a["veh_cam_to_agent"][i, 0], atol=1e-4)
+      np.testing.assert_allclose(b["veh_cam_to_agent"][i, 1:], a["veh_cam_to_agent"][i, 1:], atol=1e-6)
+      for g in ("veh", "uav"):  # collaborators: agent->ego turned; the ego itself stays the identity
+        present = a[f"{g}_mask"][i]
+        expected = turn @ a[f"{g}_agent_to_ego"][i]
+        if g == "veh":
+          expected[0] = np.eye(4)
+        np.testing.assert_allclose(b[f"{g}_agent_to_ego"][i][present], expected[present], atol=1e-4)
+      np.testing.assert_allclose(b["uav_offset_gt"][i], a["uav_offset_gt"][i] @ turn[:3, :3].T, atol=1e-4)
+      # Labels in the turned frame: the same objects turned, those still in range; none outside it.
+      labels_a = dict(zip(a["gt_ids"][i][a["gt_mask"][i]], a["gt_boxes"][i][a["gt_mask"][i]]))
+      labels_b = dict(zip(b["gt_ids"][i][b["gt_mask"][i]], b["gt_boxes"][i][b["gt_mask"][i]]))
+      assert set(labels_b) <= set(labels_a)
+      turned_labels += len(labels_b)
+      for obj, box in labels_b.items():
+        expected = geometry.transform_boxes(turn, labels_a[obj][None])[0]
+        np.testing.assert_allclose(box, expected, atol=1e-4)
+        assert (np.abs(box[:2]) <= 25.6).all()
+      # The images, depths and everything else of the sample are untouched.
+      for key in ("veh_images", "uav_images", "veh_depth", "veh_post_rot", "uav_cam_to_agent", "gt_seen_by_uav"):
+        np.testing.assert_array_equal(a[key][i], b[key][i], err_msg=key)
+  assert np.ptp(angles) > 0.1 and turned_labels > 0
+  # Evaluation never turns.
+  evaluated = first_batch(data_config(bev_rotation_deg=45.0))
+  for key, value in first_batch(data_config()).items():
+    np.testing.assert_array_equal(evaluated[key], value, err_msg=key)
+
+
 def test_iterator_state_restores_mid_epoch():
   def pipeline():
     return dataset_from_source(

@@ -171,3 +171,31 @@ def test_a_candidate_with_its_own_stage_1_changes_the_grid_of_both_stages_and_it
     for c in (study.stage1_config("default"), study.stage1_config(name))
   }
   assert anchors[tuple(grid)].shape[:2] == (128, 128) and anchors[(-25.6, 25.6, 0.8)].shape[:2] == (64, 64)
+
+
+def test_a_stage_1_only_change_reaches_the_candidates_stage_1_and_nothing_after_it(tmp_path):
+  study = selection.Selection(selection_config.get_config("small"), tmp_path)
+  name = "bev_rotation_45"
+  ours1 = _leaves(study.stage1_config(selection_config.DEFAULT))
+  theirs1 = _leaves(study.stage1_config(name))
+  assert {k: (ours1.get(k), theirs1[k]) for k in theirs1 if ours1.get(k) != theirs1[k]} == {
+    "data.bev_rotation_deg": (None, 45.0)
+  }
+  # Stage 2 starts from the candidate's own stage 1 and is otherwise ours'; the evaluation is ours'.
+  ours2, theirs2 = _leaves(study.stage2_config(selection_config.DEFAULT)), _leaves(study.stage2_config(name))
+  assert {k for k in ours2 if ours2[k] != theirs2[k]} == {"stage1_workdir"}
+  assert theirs2["stage1_workdir"] == str(tmp_path / "selection" / name / "stage1")
+  assert _leaves(study.eval_config(name)) == _leaves(study.eval_config(selection_config.DEFAULT)) | {
+    "eval.checkpoint_dir": str(tmp_path / "selection" / name / "merged")
+  }
+  assert study.listed_changes(name) == {"stage1.data.bev_rotation_deg": 45.0} and not study.changes_nothing(name)
+
+
+def test_a_stage_1_only_change_without_an_own_stage_1_is_refused(tmp_path):
+  config = selection_config.get_config("small")
+  config.candidates = {
+    selection_config.DEFAULT: {},
+    "lost": {selection_config.STAGE1_ONLY: {"data": {"bev_rotation_deg": 45.0}}},
+  }
+  with pytest.raises(ValueError, match="lost.stage1_only changes a stage 1"):
+    selection.Selection(config, tmp_path)

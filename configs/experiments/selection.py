@@ -16,11 +16,13 @@ vehicle frame, against UAV-as-ego samples), CDSC's start (`cdsc_identity`), the
 t_z calibration's Δz (`tz_true_dz`: the true Δz against SOPT's) and what
 stage 2 freezes (`frozen_fusion_only`: `shrink` and `head` train too); and
 where worlds v2 and v3 showed ours loses most, angled cars, the BEV grid
-(`bev_grid_04`, its own stage 1). World v3's first round chose how anchors
+(`bev_grid_04`, its own stage 1) and a rotation augmentation (`bev_rotation_45`). World v3's first round chose how anchors
 meet labels (OpenPCDet's nearest-BEV IoU, now `small`'s default) and refuted
 more anchor yaws (docs/experiments/selection.md). The budget is fixed before any run (`BUDGET`): each trains ours'
 stage-2 length (the recipe's epochs) from ours' stage 1, with ours' batch and
 schedule; a candidate with its own stage 1 trains it for ours' stage-1 length.
+Added to round 2 before its own-stage-1 candidates ran: `bev_rotation_45`
+(BEVDet's BEV rotation in stage 1), the cheaper test of the same question.
 """
 
 from __future__ import annotations
@@ -37,6 +39,9 @@ DEFAULT = "default"  # ours' own stage 2 (WORKDIR/stage2), as configs/stage2.py 
 # candidate's `model` changes) in WORKDIR/selection/NAME/stage1, and its stage 2 from it: for model fields that
 # stage 1's modules depend on (the anchors shape the head).
 OWN_STAGE1 = "own_stage1"
+# Fields of such a candidate's own stage-1 config alone (nested like it; its stage 2 and evaluation keep ours'):
+# for training-only settings of stage 1, such as an augmentation.
+STAGE1_ONLY = "stage1_only"
 # Every §4 candidate's budget, fixed before any run: ours' stage-2 length (its epochs over the training frames,
 # configs/demo.py's `stage2_steps`), batch and schedule; a candidate with its own stage 1 trains it for ours' stage-1
 # length (`stage1_steps`). No candidate changes a length.
@@ -65,6 +70,11 @@ SWITCHES = {
 # docs/experiments/selection.md keeps both rows. With nearest-BEV matching a 45 deg anchor meets labels as the
 # 90 deg one does, so more anchor yaws are no candidate.
 STAGE1_SWITCHES = {
+  # The same lever without a larger model: BEVDet's BEV rotation augmentation in stage 1 (the ego's frame turned
+  # by a uniform +-45 deg, labels and collaborators with it, `data.bev_rotation_deg`). 60 % of the labels lie on
+  # the street grid's headings; +-45 deg turns each of them to any heading, so every car is also seen angled, at
+  # no cost per step. Stage 2 keeps ours' samples (its UAVs already head freely).
+  "bev_rotation_45": {OWN_STAGE1: True, STAGE1_ONLY: {"data": {"bev_rotation_deg": 45.0}}},
   # With nearest-BEV matching, stage 1's angled cars get positives, yet on validate their boxes are off by a median
   # 19-25 deg of yaw and score 0.13 (aligned: 1 deg, 0.23; docs/experiments/selection.md): the vehicle and UAV
   # splat grids at HEAL's 0.4 m instead of `small`'s 0.8 m (the head's cells too), so that a car covers about

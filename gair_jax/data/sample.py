@@ -12,6 +12,7 @@ falls in any BEV grid.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -74,6 +75,25 @@ def _noisy_poses(poses, pos_std: float, yaw_std: float, rng: np.random.Generator
     draw = rng.normal(size=(noisy.shape[0], 3)) * np.array([pos_std, pos_std, yaw_std])
     noisy[:, [0, 1, 4]] += draw
   return noisy
+
+
+def rotate_ego_frame(frame: Frame, ego_index: int, radians: float) -> Frame:
+  """`frame` with the ego's own frame turned by `radians` about its z axis (BEVDet's BEV rotation augmentation).
+
+  The ego's pose becomes `T_ego · Rz(-radians)` and its cameras' camera->agent
+  transforms `Rz(radians) · C`, so every camera keeps its world pose and images:
+  the ego's lifted BEV, its labels, the collaborators' agent->ego transforms and
+  the UAV offsets, all derived from these poses, come out turned by `radians`,
+  and the range filter applies in the turned frame. Exact for cameras: nothing
+  is resampled.
+  """
+  turn = geometry.yaw_rotation(radians)
+  poses = np.array(frame.lidar_poses, np.float64)
+  poses[ego_index] = geometry.matrix_to_pose(geometry.pose_to_matrix(poses[ego_index]) @ np.linalg.inv(turn))
+  cam_to_agent = np.array(frame.camera_to_agent, np.float32)
+  cams = np.flatnonzero(frame.camera_agent == ego_index)
+  cam_to_agent[cams] = (turn @ cam_to_agent[cams].astype(np.float64)).astype(np.float32)
+  return dataclasses.replace(frame, lidar_poses=poses, camera_to_agent=cam_to_agent)
 
 
 def _camera_block(frame: Frame, cams, final_hw, config, rng):
@@ -177,7 +197,8 @@ def make_sample(
     ego_index: agent index of the ego.
     config: the `data` config block.
     lidar_range: `(6,)` detection range in a vehicle's frame.
-    augment_images: random camera augmentation (training), else HEAL's eval transform.
+    augment_images: random camera augmentation (training) and, if `data.bev_rotation_deg` is set, the ego's
+      frame turned by a uniform angle within it (`rotate_ego_frame`); else HEAL's eval transform.
     rng: the sample's generator; augmentation and pose noise use independent children.
     cameras: camera-axis size of each group (`group_cameras`); None: the defaults.
 
@@ -187,6 +208,11 @@ def make_sample(
   # Child generators seeded from draws, not `rng.spawn` (whose counter lives in
   # the generator's seed sequence, which grain reuses across samples).
   aug_rng, noise_rng = (np.random.default_rng(s) for s in rng.integers(0, 2**63, size=2))
+  max_turn = config.get("bev_rotation_deg")
+  if augment_images and max_turn:
+    # A third draw, after the other two: samples without the rotation keep their augmentation and noise.
+    turn_deg = np.random.default_rng(rng.integers(0, 2**63)).uniform(-max_turn, max_turn)
+    frame = rotate_ego_frame(frame, ego_index, np.deg2rad(turn_deg))
   vehicles, uavs = select_agents(
     frame, ego_index, comm_range=config.comm_range, max_vehicles=config.max_vehicles, max_uavs=config.max_uavs
   )

@@ -5,7 +5,7 @@ main job in the root (`stage1/` is every candidate's start, `stage2/` and
 `merged/` the `default` candidate's model), then `selection/NAME/{stage2,
 merged,eval_validate}/` per candidate (`default` has only its evaluation
 there; a candidate marked `OWN_STAGE1` also trains `selection/NAME/stage1/`
-with its `model` changes, ours' stage-1 length), the stage-1 models alone
+with its `model` changes and its `STAGE1_ONLY` ones, ours' stage-1 length), the stage-1 models alone
 (3 V) of `default` and of each `OWN_STAGE1` candidate evaluated in
 `selection/NAME/eval_stage1_validate/` (a second table: what a candidate's
 stage 1 changes before any UAV), `selection/timings.json`, and
@@ -122,8 +122,18 @@ class Selection(study.Study):
     return bool(self.config.candidates[name].get(selection_config.OWN_STAGE1, False))
 
   def changes(self, name: str) -> dict:
-    """The candidate's config changes without the `OWN_STAGE1` mark."""
-    return {k: v for k, v in self.config.candidates[name].items() if k != selection_config.OWN_STAGE1}
+    """The candidate's changes to its stage 2 and evaluation: without the `OWN_STAGE1` mark and `STAGE1_ONLY`."""
+    marks = (selection_config.OWN_STAGE1, selection_config.STAGE1_ONLY)
+    return {k: v for k, v in self.config.candidates[name].items() if k not in marks}
+
+  def stage1_only_changes(self, name: str) -> dict:
+    """The candidate's changes to its own stage 1 alone (`STAGE1_ONLY`), nested like the config."""
+    return dict(self.config.candidates[name].get(selection_config.STAGE1_ONLY, {}))
+
+  def listed_changes(self, name: str) -> dict:
+    """Every field the candidate changes, flat; its `STAGE1_ONLY` fields prefixed `stage1.`."""
+    stage1 = {f"stage1.{k}": v for k, v in flatten(self.stage1_only_changes(name)).items()}
+    return {**flatten(self.changes(name)), **stage1}
 
   def _where(self, name: str) -> str:
     return f"{self.config_file}: config.candidates.{name}"
@@ -133,9 +143,11 @@ class Selection(study.Study):
     apply_overrides(config.model, self.changes(name).get("model", {}), f"{self._where(name)}.model", what)
 
   def stage1_config(self, name: str) -> ml_collections.ConfigDict:
-    """Ours' stage-1 config (its data, steps and schedule) with the candidate's `model` changes."""
+    """Ours' stage-1 config (its data, steps and schedule) with the candidate's `model` and `STAGE1_ONLY` changes."""
     c = self.ours.stage_config(self.ours.config.stage1, self.ours.config.stage1_steps)
     self._apply_model_changes(c, name, "ours' stage-1 model")
+    where = f"{self._where(name)}.{selection_config.STAGE1_ONLY}"
+    apply_overrides(c, self.stage1_only_changes(name), where, "ours' stage-1 config")
     return c
 
   def stage2_config(self, name: str) -> ml_collections.ConfigDict:
@@ -189,6 +201,11 @@ class Selection(study.Study):
       self.eval_config(name)
       if self.own_stage1(name):
         self.stage1_config(name)
+      elif self.stage1_only_changes(name):
+        raise ValueError(
+          f"{self._where(name)}.{selection_config.STAGE1_ONLY} changes a stage 1, but the candidate does not set "
+          f"{selection_config.OWN_STAGE1} (it would train from ours' stage 1 and change nothing of it)"
+        )
       if self.has_stage1_row(name):
         self.stage1_eval_config(name)
       if name != selection_config.DEFAULT and self.changes_nothing(name):
@@ -198,14 +215,19 @@ class Selection(study.Study):
         )
 
   def changes_nothing(self, name: str) -> bool:
-    """Whether every field the candidate sets already has that value in ours' stage-2 config."""
-    ours = stage2_runs.ours_stage2_config(self.ours)
-    for field, value in flatten(self.changes(name)).items():
-      current = ours
-      for key in field.split("."):
-        current = current[key]
-      if _plain(current) != _plain(value):
-        return False
+    """Whether every field the candidate sets already has that value in ours' stage-2 config (its `STAGE1_ONLY`
+    fields: in ours' stage-1 config)."""
+    ours1 = self.ours.stage_config(self.ours.config.stage1, self.ours.config.stage1_steps)
+    for ours, changes in (
+      (stage2_runs.ours_stage2_config(self.ours), self.changes(name)),
+      (ours1, self.stage1_only_changes(name)),
+    ):
+      for field, value in flatten(changes).items():
+        current = ours
+        for key in field.split("."):
+          current = current[key]
+        if _plain(current) != _plain(value):
+          return False
     return True
 
   def run_missing(self) -> None:
@@ -265,7 +287,7 @@ class Selection(study.Study):
       rows.append(
         {
           "name": name,
-          "changes": flatten(self.changes(name)),
+          "changes": self.listed_changes(name),
           "own_stage1": self.own_stage1(name),
           "stage1_cpu_seconds": _cpu_seconds(dirs["stage1"]) if self.own_stage1(name) else None,
           "ap": results["ap"],
