@@ -36,6 +36,10 @@ def test_every_ap_is_printed_with_its_interval_and_every_difference_signed_with_
   assert tables.difference(diff(0.008, 0.061)) == "+3.4 [+0.8, +6.1] *"
   assert tables.difference(diff(-0.01, 0.061)) == "+3.4 [-1.0, +6.1]"
   assert tables.difference(None, -0.02) == "-2.0" and tables.difference(None) == "—"
+  # Nothing prints as an interval of zeros with a star, nor as "-0.0".
+  assert tables.signed_interval(0.0003, 0.0001, 0.0005) == "+0.03 [+0.01, +0.05] *"
+  assert tables.signed_interval(0.0, 0.0, 0.0) == "+0.0 [+0.0, +0.0]"
+  assert tables.signed_interval(-0.00001, -0.0004, 0.0003) == "+0.0 [+0.0, +0.0]"
 
 
 def test_paired_cells_are_the_paired_differences_of_the_same_frames():

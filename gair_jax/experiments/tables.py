@@ -54,9 +54,9 @@ def results_cells(results: dict, metrics: Iterable[tuple[str, str]] = METRICS) -
   return ap_cells(results["ap"], metrics, results.get("ap_ci95"))
 
 
-def signed(fraction: float) -> str:
-  """A difference of AP (fractions) in %, signed: ``'+3.4'``."""
-  return f"{100 * fraction:+.1f}"
+def signed(fraction: float, digits: int = 1) -> str:
+  """A difference of AP (fractions) in %, signed: ``'+3.4'``; a value that rounds to zero is ``'+0.0'``."""
+  return f"{round(100 * fraction, digits) + 0.0:+.{digits}f}"
 
 
 def difference(diff: bootstrap.PairedDifference | None, value: float | None = None) -> str:
@@ -70,11 +70,15 @@ def difference(diff: bootstrap.PairedDifference | None, value: float | None = No
 
 
 def signed_interval(value: float, low: float | None, high: float | None) -> str:
-  """``'+3.4 [+0.8, +6.1] *'`` of a difference and its interval (fractions; ``*`` where it excludes zero),
-  ``'+3.4'`` without an interval (``low`` None)."""
+  """``'+3.4 [+0.8, +6.1] *'`` of a difference and its interval (fractions; ``*`` where it excludes zero, with two
+  decimals where a bound would round to zero), ``'+3.4'`` without an interval (``low`` None)."""
   if low is None:
     return signed(value)
-  return f"{signed(value)} [{signed(low)}, {signed(high)}]" + (" *" if low > 0.0 or high < 0.0 else "")
+  excludes_zero = low > 0.0 or high < 0.0
+  # An interval that excludes zero by less than 0.05 points would print a bound of +0.0 beside its star: two decimals.
+  digits = 2 if excludes_zero and min(abs(low), abs(high)) < 0.0005 else 1
+  cell = f"{signed(value, digits)} [{signed(low, digits)}, {signed(high, digits)}]"
+  return cell + (" *" if excludes_zero else "")
 
 
 def paired_cells(
