@@ -31,7 +31,7 @@ VARIANTS = model.VARIANTS
 # `--config.train.steps_per_epoch=FRAMES // BATCH`.
 TRAIN_FRAMES = {"full": 20 * 40, "small": 72 * 3, "tiny": 3 * 5}
 # Epochs of every training of `small` (each of ours' two stages and each baseline of Table II); the paper: 50.
-# 30 is what the 2-core CPU allows (docs/recipe.md: stage 1 on 3 vehicles, 1,620 steps, 56 min on world v3) and keeps
+# 30 is what the 2-core CPU allows (docs/recipe.md: stage 1 on 3 vehicles, 1,620 steps, 79 min on world v3) and keeps
 # stage 2 at the length the validate split chose (1,600 steps then; 30 x 54 = 1,620).
 SMALL_EPOCHS = 30
 

@@ -6,8 +6,8 @@ r"""The main job: synthetic scenes -> TFDS -> stage 1 -> stage 2 -> merge -> eva
 Both stages follow the paper's recipe (docs/recipe.md): `small` (default)
 trains each stage `common.SMALL_EPOCHS` epochs (one epoch = one pass over the
 216 training frames at batch 4 = 54 steps: 1,620 steps a stage) on the `small`
-synthetic preset; stage 1 on all 3 vehicles, 3,379 s on the 2-core CPU (about
-2.1 s a step, 5,718 CPU s; world v3, 2026-12-22); stage 2 2,013 CPU s. `tiny` is the
+synthetic preset; stage 1 on all 3 vehicles, 4,716 s on the 2-core CPU (about
+2.9 s a step, 7,962 CPU s; stage 2 1,540 s, 2,634 CPU s; world v3, quiet, 2026-12-25). `tiny` is the
 few-minute version CI runs. Scale up with `preset` (`full` is the paper's
 sensor setup and needs an accelerator) or the step counts.
 """
