@@ -18,6 +18,7 @@ from configs.common import base_config
 from configs.experiments import selection as selection_config
 from gair_jax import checkpoint
 from gair_jax import models
+from gair_jax.data import pipeline as data_pipeline
 from gair_jax.data import synthetic
 from gair_jax.experiments import selection
 from gair_jax.models import anchors as anchor_lib
@@ -199,3 +200,56 @@ def test_a_stage_1_only_change_without_an_own_stage_1_is_refused(tmp_path):
   }
   with pytest.raises(ValueError, match="lost.stage1_only changes a stage 1"):
     selection.Selection(config, tmp_path)
+
+
+def test_a_train_world_changes_only_the_data_both_trainings_read(tmp_path):
+  study = selection.Selection(selection_config.get_config("small"), tmp_path)
+  name = "train_scenarios_288"
+  own_tfds = str(tmp_path / "selection" / name / "tfds")
+  ours1, theirs1 = _leaves(study.stage1_config(selection_config.DEFAULT)), _leaves(study.stage1_config(name))
+  assert {k: (ours1[k], theirs1[k]) for k in ours1 if ours1[k] != theirs1[k]} == {
+    "data.data_dir": (str(tmp_path / "tfds"), own_tfds)
+  }
+  ours2, theirs2 = _leaves(study.stage2_config(selection_config.DEFAULT)), _leaves(study.stage2_config(name))
+  assert {k for k in ours2 if ours2[k] != theirs2[k]} == {"stage1_workdir", "data.data_dir"}
+  assert theirs2["data.data_dir"] == own_tfds and theirs2["stage1_workdir"] == str(study.dirs(name)["stage1"])
+  # Scored on ours' validate split: both evaluations read ours' build.
+  assert study.eval_config(name).data.data_dir == study.stage1_eval_config(name).data.data_dir == str(tmp_path / "tfds")
+  assert study.listed_changes(name) == {"train_world.train_scenarios": 288} and not study.changes_nothing(name)
+
+
+@pytest.mark.parametrize(
+  ("world", "message"),
+  [({"uav_altitude": 40.0}, r"\['uav_altitude'\] would change the scenes"), ({"train_scenarios": 2}, "fewer than")],
+)
+def test_a_train_world_that_would_not_hold_ours_is_refused(tmp_path, world, message):
+  config = selection_config.get_config("tiny")
+  config.candidates = {selection_config.DEFAULT: {}, "bad": {selection_config.TRAIN_WORLD: world}}
+  with pytest.raises(ValueError, match=rf"config.candidates.bad.train_world.*{message}"):
+    selection.Selection(config, tmp_path)
+
+
+@pytest.mark.slow
+def test_a_train_world_holds_ours_train_scenarios_byte_for_byte_and_more(tiny_raw, tmp_path):
+  config = selection_config.get_config("tiny")
+  config.candidates = {selection_config.DEFAULT: {}, "more": {selection_config.TRAIN_WORLD: {"train_scenarios": 4}}}
+  study = selection.Selection(config, tmp_path)
+  record = {}
+  study.prepare_train_world("more", record)
+  raw = tmp_path / "selection" / "more" / "raw"
+  ours = sorted((tiny_raw / "train").iterdir())
+  theirs = sorted((raw / "train").iterdir())
+  assert len(ours) == 3 and [p.name for p in theirs[:3]] == [p.name for p in ours] and len(theirs) == 4
+  assert sorted(p.name for p in raw.iterdir()) == ["generate_stats.json", "train"]  # no validate or test scenes
+  for mine, their in zip(ours, theirs[:3]):
+    files = sorted(f.relative_to(mine) for f in mine.rglob("*") if f.is_file())
+    assert len(files) > 20 and all(
+      (mine / f).read_bytes() == (their / f).read_bytes() for f in files if f.name != "data_protocol.yaml"
+    ), mine.name
+    # The scenario's record of the preset names the train split's size, and only that differs.
+    protocol = (their / "data_protocol.yaml").read_text().replace("train_scenarios: 4", "train_scenarios: 3")
+    assert protocol == (mine / "data_protocol.yaml").read_text()
+  assert len(data_pipeline.open_split(study.train_data_dir("more"), "train")) == 4 * 5  # scenarios x timestamps
+  assert record["train_world_seconds"] > 0
+  study.prepare_train_world("more", record)  # finished: nothing is generated or built again
+  assert sorted((raw / "train").iterdir()) == theirs

@@ -22,7 +22,8 @@ more anchor yaws (docs/experiments/selection.md). The budget is fixed before any
 stage-2 length (the recipe's epochs) from ours' stage 1, with ours' batch and
 schedule; a candidate with its own stage 1 trains it for ours' stage-1 length.
 Added to round 2 before its own-stage-1 candidates ran: `bev_rotation_45`
-(BEVDet's BEV rotation in stage 1), the cheaper test of the same question.
+(BEVDet's BEV rotation in stage 1), the cheaper test of the same question; after
+it lost, `train_scenarios_288` (4x the training scenes at ours' steps).
 """
 
 from __future__ import annotations
@@ -42,6 +43,13 @@ OWN_STAGE1 = "own_stage1"
 # Fields of such a candidate's own stage-1 config alone (nested like it; its stage 2 and evaluation keep ours'):
 # for training-only settings of stage 1, such as an augmentation.
 STAGE1_ONLY = "stage1_only"
+# Fields of the synthetic preset (`data_prep/synth/presets.py`) of a candidate's training data, nested under this key;
+# only `TRAIN_WORLD_FIELDS`. Both its trainings (its own stage 1 and its stage 2) read a train split generated with
+# them from ours' preset and seed (WORKDIR/selection/NAME/{raw,tfds}); it is scored on ours' validate split. A
+# scenario's random stream depends only on the seed, its split and its index, so that train split holds ours' train
+# scenarios, byte for byte, and more.
+TRAIN_WORLD = "train_world"
+TRAIN_WORLD_FIELDS = ("train_scenarios",)
 # Every §4 candidate's budget, fixed before any run: ours' stage-2 length (its epochs over the training frames,
 # configs/demo.py's `stage2_steps`), batch and schedule; a candidate with its own stage 1 trains it for ours' stage-1
 # length (`stage1_steps`). No candidate changes a length.
@@ -75,6 +83,12 @@ STAGE1_SWITCHES = {
   # the street grid's headings; +-45 deg turns each of them to any heading, so every car is also seen angled, at
   # no cost per step. Stage 2 keeps ours' samples (its UAVs already head freely).
   "bev_rotation_45": {OWN_STAGE1: True, STAGE1_ONLY: {"data": {"bev_rotation_deg": 45.0}}},
+  # Ours' stage 1 fits angled cars' headings on its training frames (6.6 deg at step 719) but not on validate
+  # (19-25 deg), and neither seeing every heading (`bev_rotation_45`) nor more anchors changed that: 4x the training
+  # scenarios (288 x 3 = 864 frames instead of 216) at ours' steps, so 7.5 epochs instead of 30 over more scenes;
+  # its own stage 1 and its stage 2 both train on them. It costs ours' steps plus about 8 min of generating and
+  # building.
+  "train_scenarios_288": {OWN_STAGE1: True, TRAIN_WORLD: {"train_scenarios": 288}},
   # With nearest-BEV matching, stage 1's angled cars get positives, yet on validate their boxes are off by a median
   # 19-25 deg of yaw and score 0.13 (aligned: 1 deg, 0.23; docs/experiments/selection.md): the vehicle and UAV
   # splat grids at HEAL's 0.4 m instead of `small`'s 0.8 m (the head's cells too), so that a car covers about

@@ -5,7 +5,8 @@ main job in the root (`stage1/` is every candidate's start, `stage2/` and
 `merged/` the `default` candidate's model), then `selection/NAME/{stage2,
 merged,eval_validate}/` per candidate (`default` has only its evaluation
 there; a candidate marked `OWN_STAGE1` also trains `selection/NAME/stage1/`
-with its `model` changes and its `STAGE1_ONLY` ones, ours' stage-1 length), the stage-1 models alone
+with its `model` changes and its `STAGE1_ONLY` ones, ours' stage-1 length; one with a
+`TRAIN_WORLD` generates and builds its train split in `selection/NAME/{raw,tfds}/`), the stage-1 models alone
 (3 V) of `default` and of each `OWN_STAGE1` candidate evaluated in
 `selection/NAME/eval_stage1_validate/` (a second table: what a candidate's
 stage 1 changes before any UAV), `selection/timings.json`, and
@@ -17,6 +18,7 @@ split.
 from __future__ import annotations
 
 import json
+import os
 import pathlib
 import time
 
@@ -25,6 +27,8 @@ import ml_collections
 import numpy as np
 
 from configs.experiments import selection as selection_config
+from data_prep.synth import generator
+from data_prep.synth import presets
 from gair_jax import demo as demo_lib
 from gair_jax.evaluate import bootstrap
 from gair_jax.evaluate import evaluate as evaluate_lib
@@ -122,18 +126,29 @@ class Selection(study.Study):
     return bool(self.config.candidates[name].get(selection_config.OWN_STAGE1, False))
 
   def changes(self, name: str) -> dict:
-    """The candidate's changes to its stage 2 and evaluation: without the `OWN_STAGE1` mark and `STAGE1_ONLY`."""
-    marks = (selection_config.OWN_STAGE1, selection_config.STAGE1_ONLY)
+    """The candidate's changes to its stage 2 and evaluation: without the `OWN_STAGE1` mark, `STAGE1_ONLY` and
+    `TRAIN_WORLD`."""
+    marks = (selection_config.OWN_STAGE1, selection_config.STAGE1_ONLY, selection_config.TRAIN_WORLD)
     return {k: v for k, v in self.config.candidates[name].items() if k not in marks}
 
   def stage1_only_changes(self, name: str) -> dict:
     """The candidate's changes to its own stage 1 alone (`STAGE1_ONLY`), nested like the config."""
     return dict(self.config.candidates[name].get(selection_config.STAGE1_ONLY, {}))
 
+  def train_world(self, name: str) -> dict:
+    """The preset fields of the candidate's training data (`TRAIN_WORLD`); empty: it trains on ours'."""
+    return dict(self.config.candidates[name].get(selection_config.TRAIN_WORLD, {}))
+
+  def train_data_dir(self, name: str) -> pathlib.Path:
+    """The TFDS build the candidate's trainings read: its own train world's, or ours'."""
+    return self.root / name / "tfds" if self.train_world(name) else self.ours.tfds
+
   def listed_changes(self, name: str) -> dict:
-    """Every field the candidate changes, flat; its `STAGE1_ONLY` fields prefixed `stage1.`."""
+    """Every field the candidate changes, flat; its `STAGE1_ONLY` fields prefixed `stage1.`, its `TRAIN_WORLD`
+    ones `train_world.`."""
     stage1 = {f"stage1.{k}": v for k, v in flatten(self.stage1_only_changes(name)).items()}
-    return {**flatten(self.changes(name)), **stage1}
+    world = {f"{selection_config.TRAIN_WORLD}.{k}": v for k, v in self.train_world(name).items()}
+    return {**flatten(self.changes(name)), **stage1, **world}
 
   def _where(self, name: str) -> str:
     return f"{self.config_file}: config.candidates.{name}"
@@ -148,6 +163,7 @@ class Selection(study.Study):
     self._apply_model_changes(c, name, "ours' stage-1 model")
     where = f"{self._where(name)}.{selection_config.STAGE1_ONLY}"
     apply_overrides(c, self.stage1_only_changes(name), where, "ours' stage-1 config")
+    c.data.data_dir = str(self.train_data_dir(name))
     return c
 
   def stage2_config(self, name: str) -> ml_collections.ConfigDict:
@@ -155,6 +171,7 @@ class Selection(study.Study):
     c = stage2_runs.ours_stage2_config(self.ours)
     apply_overrides(c, self.changes(name), self._where(name))
     c.stage1_workdir = str(self.dirs(name)["stage1"])
+    c.data.data_dir = str(self.train_data_dir(name))
     return c
 
   def eval_config(self, name: str) -> ml_collections.ConfigDict:
@@ -208,15 +225,59 @@ class Selection(study.Study):
         )
       if self.has_stage1_row(name):
         self.stage1_eval_config(name)
+      self.check_train_world(name)
       if name != selection_config.DEFAULT and self.changes_nothing(name):
         raise ValueError(
           f"{self._where(name)}: changes nothing, ours' stage 2 already has {flatten(self.changes(name))} "
           "(a winner made the default?): drop the candidate, it would train the default again"
         )
 
+  def check_train_world(self, name: str) -> None:
+    """Raises naming the field where the candidate's `TRAIN_WORLD` cannot give a train split that holds ours'."""
+    fields = self.train_world(name)
+    if not fields:
+      return
+    where = f"{self._where(name)}.{selection_config.TRAIN_WORLD}"
+    unknown = sorted(set(fields) - set(selection_config.TRAIN_WORLD_FIELDS))
+    if unknown:
+      raise ValueError(
+        f"{where}: {unknown} would change the scenes themselves, and then the train split would no longer hold "
+        f"ours' scenes; a train world may change only {selection_config.TRAIN_WORLD_FIELDS}"
+      )
+    if self.ours.config.data_dir:
+      raise ValueError(f"{where}: ours trains on the build {self.ours.config.data_dir}, not on generated scenes")
+    ours = presets.get_config(self.ours.config.preset).train_scenarios
+    if int(fields.get("train_scenarios", ours)) < ours:
+      raise ValueError(f"{where}.train_scenarios: {fields['train_scenarios']} is fewer than ours' {ours}")
+
+  def prepare_train_world(self, name: str, record: dict) -> None:
+    """Generates (ours' preset and seed with the candidate's `TRAIN_WORLD` fields) and builds the candidate's train
+    split, skipped when its build is finished; an interrupted generation keeps its finished scenarios."""
+    tfds_dir = self.train_data_dir(name)
+    if not self.train_world(name) or (tfds_dir / "build_done.json").exists():
+      return
+    raw = self.root / name / "raw"
+    begin = time.perf_counter()
+    print(f"[selection] [{name}] generating its train split with {self.train_world(name)}", flush=True)
+    stats = generator.generate(
+      self.ours.config.preset,
+      raw,
+      seed=self.ours.config.seed,
+      progress=True,
+      workers=os.cpu_count() or 1,
+      splits=("train",),
+      **self.train_world(name),
+    )
+    demo_lib.write_json(raw / "generate_stats.json", stats)
+    demo_lib.build_tfds(raw, tfds_dir, splits=("train",))
+    record["train_world_seconds"] = round(time.perf_counter() - begin, 1)
+
   def changes_nothing(self, name: str) -> bool:
     """Whether every field the candidate sets already has that value in ours' stage-2 config (its `STAGE1_ONLY`
-    fields: in ours' stage-1 config)."""
+    fields: in ours' stage-1 config; its `TRAIN_WORLD` ones: in ours' preset)."""
+    ours_preset = presets.get_config(self.ours.config.preset)
+    if any(getattr(ours_preset, k) != v for k, v in self.train_world(name).items()):
+      return False
     ours1 = self.ours.stage_config(self.ours.config.stage1, self.ours.config.stage1_steps)
     for ours, changes in (
       (stage2_runs.ours_stage2_config(self.ours), self.changes(name)),
@@ -239,6 +300,7 @@ class Selection(study.Study):
     for name in sorted(self.config.candidates, key=self.own_stage1):
       dirs = self.dirs(name)
       record = timings.setdefault(name, {})
+      self.prepare_train_world(name, record)
       if self.own_stage1(name):
         self.train_own_stage1(name, dirs["stage1"], record)
         demo_lib.write_json(self.timings_path, timings)
