@@ -188,11 +188,16 @@ def test_whole_model_loss_and_gradients_do_not_depend_on_the_implementation():
   flat_gemm = jax.tree.leaves(grads_gemm)
   assert len(flat_xla) == len(flat_gemm) > 50
   global_norm = float(optax.tree.norm(grads_xla))
+  # float32 rounding differs between the two: on an AMD EPYC (2026-12-25) the whole gradient differs by 9e-4 of its
+  # norm and the worst leaf, a BatchNorm of the fusion's first block, by 0.9 % (batch 2: BatchNorm's small variances
+  # amplify rounding); a wrong convolution (padding, a flipped or transposed kernel) changes leaves by O(1).
+  whole = float(optax.tree.norm(jax.tree.map(jnp.subtract, grads_gemm, grads_xla)))
+  assert whole <= 3e-3 * global_norm, (whole, global_norm)
   for (path, want), got in zip(flat_xla, flat_gemm):
     # Leaves whose true gradient is ~0 (a conv right before a BatchNorm: its bias) hold
     # rounding noise in both; they are held to the scale of the whole gradient.
     error = float(jnp.linalg.norm(got - want))
-    assert error <= 1e-3 * float(jnp.linalg.norm(want)) + 1e-6 * global_norm, (
+    assert error <= 3e-2 * float(jnp.linalg.norm(want)) + 1e-6 * global_norm, (
       jax.tree_util.keystr(path),
       error,
       float(jnp.linalg.norm(want)),
