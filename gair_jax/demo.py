@@ -118,7 +118,9 @@ class Demo:
     write_json(self.raw / "generate_stats.json", stats)
 
   def build(self) -> None:
-    build_tfds(self.raw, self.tfds)
+    report = _run_command("data_prep.build", f"--raw={self.raw}", f"--data_dir={self.tfds}")
+    print(report, end="")
+    write_json(self.tfds / "build_done.json", {"report": report.splitlines()})
 
   def stage_config(self, stage_config: ml_collections.ConfigDict, steps: int) -> ml_collections.ConfigDict:
     """A copy of a stage's config reading this job's TFDS data, `steps` long."""
@@ -261,15 +263,6 @@ class Demo:
     report = self.workdir / "report.md"
     report.write_text("\n".join(lines))
     return report
-
-
-def build_tfds(raw: pathlib.Path, tfds_dir: pathlib.Path, splits: tuple[str, ...] = ()) -> None:
-  """Builds `raw`'s splits (`splits`, default every one present) into `tfds_dir` with `python -m data_prep.build`,
-  then marks the build finished (`tfds_dir/build_done.json`, its report)."""
-  args = [f"--raw={raw}", f"--data_dir={tfds_dir}"] + ([f"--splits={','.join(splits)}"] if splits else [])
-  report = _run_command("data_prep.build", *args)
-  print(report, end="")
-  write_json(tfds_dir / "build_done.json", {"report": report.splitlines()})
 
 
 def _run_command(module: str, *args: str) -> str:

@@ -234,8 +234,8 @@ def test_a_train_world_holds_ours_train_scenarios_byte_for_byte_and_more(tiny_ra
   config = selection_config.get_config("tiny")
   config.candidates = {selection_config.DEFAULT: {}, "more": {selection_config.TRAIN_WORLD: {"train_scenarios": 4}}}
   study = selection.Selection(config, tmp_path)
-  record = {}
-  study.prepare_train_world("more", record)
+  record, saved = {}, []
+  study.prepare_train_world("more", record, lambda: saved.append(dict(record)))
   raw = tmp_path / "selection" / "more" / "raw"
   ours = sorted((tiny_raw / "train").iterdir())
   theirs = sorted((raw / "train").iterdir())
@@ -250,6 +250,7 @@ def test_a_train_world_holds_ours_train_scenarios_byte_for_byte_and_more(tiny_ra
     protocol = (their / "data_protocol.yaml").read_text().replace("train_scenarios: 4", "train_scenarios: 3")
     assert protocol == (mine / "data_protocol.yaml").read_text()
   assert len(data_pipeline.open_split(study.train_data_dir("more"), "train")) == 4 * 5  # scenarios x timestamps
-  assert record["train_world_seconds"] > 0
-  study.prepare_train_world("more", record)  # finished: nothing is generated or built again
+  assert record["generate_seconds"] > 0 and record["build_seconds"] > 0 and saved[-1] == record
+  study.prepare_train_world("more", record, lambda: saved.append(None))  # finished: nothing is generated or built again
   assert sorted((raw / "train").iterdir()) == theirs
+  assert None not in saved

@@ -29,7 +29,6 @@ it from the evaluations' label digests.
 from __future__ import annotations
 
 import json
-import os
 import pathlib
 import time
 
@@ -50,6 +49,7 @@ from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.evaluate import matches as matches_lib
 from gair_jax.experiments import figures
 from gair_jax.experiments import paper
+from gair_jax.experiments import regenerated_data
 from gair_jax.experiments import stage2_runs
 from gair_jax.experiments import study
 from gair_jax.experiments import table2 as table2_lib
@@ -161,27 +161,19 @@ class Altitude(study.Study):
     return root
 
   def make_data(self, folder: pathlib.Path, splits: tuple[str, ...], visibility_root, timings: dict, **overrides):
-    """Generates ``splits`` of the main dataset (preset, seed) with ``overrides`` into ``folder/raw`` and builds
-    them into ``folder/tfds``, the labels from the maps of the tree ``visibility_root()`` returns (None: the
-    agent folders'); each step skipped when done."""
-    raw, tfds = folder / "raw", folder / "tfds"
-    seconds = timings.setdefault(folder.name, {})
-    if not (raw / "generate_stats.json").exists():
-      print(f"[{NAME}] generating {folder.name}: {', '.join(splits)} with {overrides}", flush=True)
-      begin = time.perf_counter()
-      stats = synth.generate(
-        self.config.ours.preset, raw, self.config.ours.seed, workers=os.cpu_count() or 1, splits=splits, **overrides
-      )
-      demo_lib.write_json(raw / "generate_stats.json", stats)
-      seconds["generate_seconds"] = round(time.perf_counter() - begin, 1)
-      demo_lib.write_json(self.timings_path, timings)
-    if not (tfds / "build_done.json").exists():
-      print(f"[{NAME}] building {folder.name}", flush=True)
-      begin = time.perf_counter()
-      report = build_lib.build_dataset(raw, tfds, splits=splits, visibility_root=visibility_root())
-      demo_lib.write_json(tfds / "build_done.json", {"splits": report["splits"]})
-      seconds["build_seconds"] = round(time.perf_counter() - begin, 1)
-      demo_lib.write_json(self.timings_path, timings)
+    """``splits`` of the main dataset (preset, seed) with ``overrides`` in ``folder/{raw,tfds}``
+    (`regenerated_data.generate_and_build`), their seconds in ``timings[folder.name]``."""
+    regenerated_data.generate_and_build(
+      NAME,
+      self.config.ours.preset,
+      self.config.ours.seed,
+      folder,
+      splits,
+      timings.setdefault(folder.name, {}),
+      lambda: demo_lib.write_json(self.timings_path, timings),
+      visibility_root,
+      **overrides,
+    )
 
   # ------------------------------------------------------------ evaluations
   def checkpoint_dir(self, model: str) -> pathlib.Path:

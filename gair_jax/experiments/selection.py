@@ -18,7 +18,6 @@ split.
 from __future__ import annotations
 
 import json
-import os
 import pathlib
 import time
 
@@ -27,13 +26,13 @@ import ml_collections
 import numpy as np
 
 from configs.experiments import selection as selection_config
-from data_prep.synth import generator
 from data_prep.synth import presets
 from gair_jax import demo as demo_lib
 from gair_jax.evaluate import bootstrap
 from gair_jax.evaluate import evaluate as evaluate_lib
 from gair_jax.evaluate import matches
 from gair_jax.experiments import figures
+from gair_jax.experiments import regenerated_data
 from gair_jax.experiments import stage2_runs
 from gair_jax.experiments import study
 from gair_jax.experiments import tables
@@ -250,27 +249,21 @@ class Selection(study.Study):
     if int(fields.get("train_scenarios", ours)) < ours:
       raise ValueError(f"{where}.train_scenarios: {fields['train_scenarios']} is fewer than ours' {ours}")
 
-  def prepare_train_world(self, name: str, record: dict) -> None:
+  def prepare_train_world(self, name: str, record: dict, save) -> None:
     """Generates (ours' preset and seed with the candidate's `TRAIN_WORLD` fields) and builds the candidate's train
-    split, skipped when its build is finished; an interrupted generation keeps its finished scenarios."""
-    tfds_dir = self.train_data_dir(name)
-    if not self.train_world(name) or (tfds_dir / "build_done.json").exists():
-      return
-    raw = self.root / name / "raw"
-    begin = time.perf_counter()
-    print(f"[selection] [{name}] generating its train split with {self.train_world(name)}", flush=True)
-    stats = generator.generate(
-      self.ours.config.preset,
-      raw,
-      seed=self.ours.config.seed,
-      progress=True,
-      workers=os.cpu_count() or 1,
-      splits=("train",),
-      **self.train_world(name),
-    )
-    demo_lib.write_json(raw / "generate_stats.json", stats)
-    demo_lib.build_tfds(raw, tfds_dir, splits=("train",))
-    record["train_world_seconds"] = round(time.perf_counter() - begin, 1)
+    split in `selection/NAME/{raw,tfds}` (`regenerated_data.generate_and_build`; its seconds in `record`, `save()`
+    records them), skipped when done."""
+    if self.train_world(name):
+      regenerated_data.generate_and_build(
+        f"selection] [{name}",
+        self.ours.config.preset,
+        self.ours.config.seed,
+        self.root / name,
+        ("train",),
+        record,
+        save,
+        **self.train_world(name),
+      )
 
   def changes_nothing(self, name: str) -> bool:
     """Whether every field the candidate sets already has that value in ours' stage-2 config (its `STAGE1_ONLY`
@@ -300,7 +293,7 @@ class Selection(study.Study):
     for name in sorted(self.config.candidates, key=self.own_stage1):
       dirs = self.dirs(name)
       record = timings.setdefault(name, {})
-      self.prepare_train_world(name, record)
+      self.prepare_train_world(name, record, lambda: demo_lib.write_json(self.timings_path, timings))
       if self.own_stage1(name):
         self.train_own_stage1(name, dirs["stage1"], record)
         demo_lib.write_json(self.timings_path, timings)
